@@ -1,0 +1,1 @@
+"""Blocks: the paper's system as python-control NonlinearIOSystem blocks."""
