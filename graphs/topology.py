@@ -444,13 +444,14 @@ def _empty(n, leader):
     return G, names
 
 
-def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader"):
+def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader", n_pinned=1):
     """A random digraph satisfying Assumption 2, followers r1..rn.
 
-    First a random spanning arborescence: the followers are shuffled, and each
-    one in turn receives from a uniformly chosen earlier node, the leader
-    included (so several robots may be pinned). Then every ordered pair of
-    distinct followers gets an extra edge with probability `p`.
+    First a random spanning arborescence rooted at the leader: the followers
+    are shuffled; the first `n_pinned` of them receive from the leader, and
+    each later one from a uniformly chosen earlier follower. Then every
+    ordered pair of distinct followers gets an extra edge with probability
+    `p`. The leader's out-edges are exactly the `n_pinned` tree edges.
 
     Parameters
     ----------
@@ -464,6 +465,9 @@ def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader"):
         If true every edge gets ``weight`` uniform in [0.2, 3]; otherwise no
         weight attribute (weight 1).
     leader : node
+    n_pinned : int
+        Number of robots receiving from the leader, 1..n. With one (the
+        default, as in the paper's example) Lemma 1 fails most often.
 
     Examples
     --------
@@ -477,12 +481,15 @@ def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader"):
     n = _check_n(n)
     if not (isinstance(p, numbers.Real) and 0 <= p <= 1):
         raise ValueError(f"p must be a probability in [0, 1], got {p!r}")
+    if isinstance(n_pinned, bool) or not isinstance(n_pinned, numbers.Integral) \
+            or not 1 <= n_pinned <= n:
+        raise ValueError(f"n_pinned must be an integer in 1..{n}, got {n_pinned!r}")
     rng = np.random.default_rng(seed)
     G, names = _empty(n, leader)
     perm = rng.permutation(n)
-    parent = rng.integers(0, np.arange(1, n + 1))  # 0: leader, j: perm[j - 1]
+    parent = rng.integers(0, np.maximum(np.arange(n), 1))  # index into perm
     for k in range(n):
-        u = leader if parent[k] == 0 else names[perm[parent[k] - 1]]
+        u = leader if k < n_pinned else names[perm[parent[k]]]
         G.add_edge(u, names[perm[k]])
     extra = rng.random((n, n)) < p
     np.fill_diagonal(extra, False)

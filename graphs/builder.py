@@ -1,0 +1,273 @@
+"""The one builder: a digraph and a scenario become the closed loop.
+
+::
+
+                 +-----------+  sr, vr, theta_r, rho, ...   (to every controller)
+                 | reference |----------------------------------------+
+                 +-----------+                                        |
+                                                                      v
+   +---------+ x,y,theta +-------------+ sx,sy +----------+ E, J +------------+
+   | robot_i |---------->|transformer_i|------>| field_i  |----->|controller_i|--> m_i to
+   +---------+           +-------------+       +----------+      |            |    out-neighbours
+        ^                  ^   | theta_bar, h, dh                |            |
+        |  w_r, w_l        |   +-------------------------------->|            |<-- m_j from
+        +------------------|-------------------------------------|            |    in-neighbours j
+                           +------------ zeta_dot ---------------|            |
+                                         +-------------+  a_hat  |            |
+                                         | estimator_i |-------->|            |
+                                         +-------------+<--------+------------+
+                                          (only if mu_i = 0)   z_i
+
+Naming
+------
+Blocks are ``robot_<n>``, ``transformer_<n>``, ``field_<n>``,
+``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader) and
+one ``reference``. python-control forbids ``.`` in signal names, so the
+closed loop's outputs are ``<n>_<signal>`` (``r1_x``, ``r2_a_hat_y``) and the
+reference's are ``ref_<signal>`` (``ref_sr_x``); states are
+``<block>_<state>`` (``robot_r1_theta``, ``transformer_r2_zeta``).
+:func:`robot_signals` reads one robot's signals out of a ``TimeResponseData``.
+
+The per-robot constants live in each block's closure, so python-control's
+merged ``params`` namespace cannot mix robots up.
+"""
+
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+
+from blocks.controller import (
+    ESTIMATE_INPUTS,
+    FIELD_INPUTS,
+    OUTPUTS as CONTROLLER_OUTPUTS,
+    OWN_INPUTS,
+    REFERENCE_INPUTS,
+    ControllerGains,
+    make_controller,
+)
+from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
+from blocks.obstacle_field import OUTPUTS as FIELD_OUTPUTS, make_obstacle_field
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
+from blocks.robot import make_robot
+from blocks.transformer import make_transformer
+
+from .lemma1 import lemma1_report
+from .scenario import Scenario, default_scenario
+from .topology import topology as make_topology
+
+__all__ = [
+    "FormationInfo",
+    "build_formation",
+    "initial_state",
+    "robot_signals",
+    "ROBOT_OUTPUTS",
+]
+
+#: Per-robot outputs of the closed loop, ``<robot>_<signal>``.
+ROBOT_OUTPUTS = (
+    ["x", "y", "theta", "zeta", "sx", "sy", "theta_bar"]
+    + [s for s in CONTROLLER_OUTPUTS]
+    + ["Ex", "Ey", "inside"]
+)
+
+
+@dataclass(frozen=True)
+class FormationInfo:
+    """What the builder knows about the system it built (``sys.formation``).
+
+    Attributes
+    ----------
+    scenario : Scenario
+    topology : graphs.topology.Topology
+    lemma1 : graphs.lemma1.Lemma1Report
+    P : dict
+        The P_i each controller uses, by robot name.
+    robots : tuple of str
+        Robot names in graph order.
+    estimating : tuple of str
+        Robots that run an adaptive estimator (mu_i = 0).
+    x0 : dict
+        Initial state by state name.
+    """
+
+    scenario: Scenario
+    topology: object
+    lemma1: object
+    P: dict
+    robots: tuple
+    estimating: tuple
+    x0: dict
+
+
+def _p_vector(report):
+    P = np.asarray(report.P_used, dtype=float)
+    return np.diag(P) if P.ndim == 2 else P
+
+
+def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
+    """Build the closed loop as one ``control.InterconnectedSystem``.
+
+    Parameters
+    ----------
+    graph : networkx.DiGraph, optional
+        Communication digraph (edge u -> v: v receives u's data; ``weight``
+        attribute a_vu, default 1). Defaults to the scenario's ``[graph]``.
+        Its followers must be exactly the scenario's robots.
+    scenario : Scenario, optional
+        Defaults to :func:`graphs.scenario.default_scenario`.
+    obstacles : bool
+        False switches the potential field off (the paper's Figure 11).
+    P : {"auto", "paper", "alternative"}, optional
+        Which Lemma 1 P the controllers use; defaults to the scenario's choice.
+    name : str
+        Name of the interconnected system.
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        With the attribute ``formation`` (:class:`FormationInfo`).
+
+    Examples
+    --------
+    >>> sys = build_formation()
+    >>> sys.formation.robots, sys.formation.estimating
+    (('r1', 'r2'), ('r2',))
+    >>> sys.nstates      # 3 + 1 per robot, 4 per estimator
+    12
+    >>> sys.output_labels[:3]
+    ['r1_x', 'r1_y', 'r1_theta']
+    """
+    sc = default_scenario() if scenario is None else scenario
+    if not obstacles:
+        sc = sc.without_obstacles()
+    G = sc.graph() if graph is None else graph
+    topo = make_topology(G, sc.leader)
+    names = [r.name for r in sc.robots]
+    if set(topo.followers) != set(names):
+        missing = sorted(set(topo.followers) - set(names))
+        extra = sorted(set(names) - set(topo.followers))
+        raise ValueError(
+            "graph followers and scenario robots differ: "
+            f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
+        )
+    report = lemma1_report(topo, which=P or sc.P)
+    pvec = _p_vector(report)
+    obs = sc.obstacle_set()
+
+    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d)]
+    connections = []  # (destination input, source output)
+    outputs = []  # (closed-loop label, source output)
+    x0 = {}
+    estimating = []
+    for rname in topo.followers:
+        spec = sc.robot(rname)
+        i = topo.index[rname]
+        mu = float(topo.mu[i])
+        nbrs = tuple(topo.neighbors[rname])
+        gains = ControllerGains(
+            k1=sc.k1, k2=sc.k2, P=float(pvec[i]), mu=mu, offset=spec.offset,
+            wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
+        )
+        rb, tf, fd, ctl, est = (f"{k}_{rname}" for k in
+                                ("robot", "transformer", "field", "controller", "estimator"))
+        syslist += [
+            make_robot(rb, spec.wheel_radius, spec.half_axle),
+            make_transformer(tf, spec.omega1, spec.omega2),
+            make_obstacle_field(fd, obs),
+            make_controller(ctl, gains, nbrs),
+        ]
+        x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
+                   f"{rb}_theta": spec.pose[2], f"{tf}_zeta": spec.zeta})
+        connections += [(f"{rb}.{s}", f"{ctl}.{s}") for s in ("w_r", "w_l")]
+        connections += [(f"{tf}.{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
+        connections += [(f"{tf}.zeta_dot", f"{ctl}.zeta_dot")]
+        connections += [(f"{fd}.px", f"{tf}.sx"), (f"{fd}.py", f"{tf}.sy")]
+        connections += [(f"{ctl}.theta", f"{rb}.theta")]
+        connections += [(f"{ctl}.{s}", f"{tf}.{s}") for s in OWN_INPUTS if s != "theta"]
+        connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in FIELD_INPUTS]
+        connections += [(f"{ctl}.{s}", f"reference.{s}") for s in REFERENCE_INPUTS]
+        for j, _w in nbrs:
+            connections += [(f"{ctl}.m_x_{j}", f"controller_{j}.m_x"),
+                            (f"{ctl}.m_y_{j}", f"controller_{j}.m_y")]
+        outputs += [(f"{rname}_{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
+        outputs += [(f"{rname}_{s}", f"{tf}.{s}") for s in ("zeta", "sx", "sy", "theta_bar")]
+        outputs += [(f"{rname}_{s}", f"{ctl}.{s}") for s in CONTROLLER_OUTPUTS]
+        outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
+        if not gains.pinned:
+            estimating.append(rname)
+            syslist.append(make_estimator(est, spec.gamma))
+            connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
+            connections += [(f"{est}.{s}", f"{ctl}.{s}") for s in ("z_x", "z_y")]
+            connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]
+            outputs += [(f"{rname}_{s}", f"{est}.{s}") for s in ESTIMATOR_STATES]
+            x0.update({f"{est}_a_hat_x": spec.a_hat[0], f"{est}_a_hat_y": spec.a_hat[1],
+                       f"{est}_d_hat_x": spec.d_hat[0], f"{est}_d_hat_y": spec.d_hat[1]})
+    outputs += [(f"ref_{s}", f"reference.{s}") for s in REFERENCE_OUTPUTS]
+
+    sys = ct.interconnect(
+        syslist,
+        connections=[[dst, src] for dst, src in connections],
+        inplist=[],
+        inputs=[],
+        outlist=[src for _, src in outputs],
+        outputs=[lbl for lbl, _ in outputs],
+        name=name,
+        check_unused=False,
+    )
+    missing = set(sys.state_labels) - set(x0)
+    if missing:  # every state must have been set by name above
+        raise RuntimeError(f"initial state not assembled for: {sorted(missing)}")
+    sys.formation = FormationInfo(
+        scenario=sc, topology=topo, lemma1=report,
+        P={r: float(pvec[topo.index[r]]) for r in topo.followers},
+        robots=tuple(topo.followers), estimating=tuple(estimating), x0=x0,
+    )
+    return sys
+
+
+def initial_state(sys, overrides=None):
+    """The initial state vector of a built formation, assembled by state name.
+
+    Parameters
+    ----------
+    sys : control.InterconnectedSystem
+        From :func:`build_formation`.
+    overrides : dict, optional
+        ``{state_name: value}`` to change, e.g. ``{"robot_r1_theta": 0.3}``.
+
+    Examples
+    --------
+    >>> sys = build_formation()
+    >>> x0 = initial_state(sys, {"robot_r1_theta": 0.3})
+    >>> float(x0[sys.find_state("robot_r1_theta")]), float(x0[sys.find_state("estimator_r2_a_hat_y")])
+    (0.3, 1.2)
+    """
+    vals = dict(sys.formation.x0)
+    for k, v in (overrides or {}).items():
+        if k not in vals:
+            raise KeyError(f"unknown state {k!r}; states are {sys.state_labels}")
+        vals[k] = float(v)
+    return np.array([vals[s] for s in sys.state_labels], dtype=float)
+
+
+def robot_signals(response, robot):
+    """One robot's outputs from a ``TimeResponseData``, as ``{signal: array}``.
+
+    Examples
+    --------
+    >>> import control as ct
+    >>> sys = build_formation()
+    >>> resp = ct.input_output_response(sys, [0.0, 0.01], X0=initial_state(sys),
+    ...                                 solve_ivp_method="LSODA")
+    >>> sorted(robot_signals(resp, "r2"))[:4]
+    ['Ex', 'Ey', 'a_hat_x', 'a_hat_y']
+    """
+    prefix = f"{robot}_"
+    out = {}
+    for k, lbl in enumerate(response.output_labels):
+        if lbl.startswith(prefix):
+            out[lbl[len(prefix):]] = np.asarray(response.outputs)[k]
+    if not out:
+        raise KeyError(f"no signals for robot {robot!r}")
+    return out

@@ -1,0 +1,494 @@
+"""Scenario files: a strict TOML reader and the paper's built-in default.
+
+A scenario fixes everything a run needs: the horizon and solver, the gains,
+the reference (9), the digraph, the robots and the obstacles. The schema is
+documented in the README ("Scenario files"). Every value is checked; any
+problem raises :class:`ScenarioError` with a one-line message naming the
+file, the key (``robots[1].omega2``) and the reason. Nothing in a file is
+ever executed: the basis functions are parsed by
+:func:`blocks.expressions.parse_expression`, an ``ast`` whitelist.
+
+Examples
+--------
+>>> sc = default_scenario()
+>>> [r.name for r in sc.robots], sc.reference.a
+(['r1', 'r2'], (1.0, 10.0))
+>>> parse_scenario({"gains": {"k1": 1}}, source="inline")
+Traceback (most recent call last):
+...
+graphs.scenario.ScenarioError: inline: reference: missing required section
+"""
+
+import dataclasses
+import importlib.resources
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from blocks.expressions import ExpressionError, parse_expression
+from blocks.obstacle_field import Obstacles
+from blocks.transformer import transverse_point
+
+__all__ = [
+    "ScenarioError",
+    "SimulationSpec",
+    "ReferenceSpec",
+    "RobotSpec",
+    "ObstacleSpec",
+    "Scenario",
+    "load_scenario",
+    "parse_scenario",
+    "default_scenario",
+    "DEFAULT_SCENARIO",
+    "P_CHOICES",
+    "METHODS",
+]
+
+P_CHOICES = ("auto", "paper", "alternative")
+METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+
+#: File name of the built-in default (the paper's Section 4 with two obstacles).
+DEFAULT_SCENARIO = "paper.toml"
+
+
+class ScenarioError(ValueError):
+    """A scenario could not be accepted.
+
+    ``str(err)`` is one line: ``"<source>: <key>: <reason>"``.
+
+    Examples
+    --------
+    >>> err = ScenarioError("s.toml", "robots[1].omega2", "must be in (0, pi/2), got 2.0")
+    >>> str(err)
+    's.toml: robots[1].omega2: must be in (0, pi/2), got 2.0'
+    >>> err.key
+    'robots[1].omega2'
+    """
+
+    def __init__(self, source, key, reason):
+        self.source, self.key, self.reason = str(source), str(key), str(reason)
+        super().__init__(f"{self.source}: {self.key}: {self.reason}".replace("\n", " "))
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Horizon, output grid and solver settings (``[simulation]``)."""
+
+    t_final: float = 100.0
+    output_step: float = 0.05
+    method: str = "LSODA"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``)."""
+
+    rho: tuple
+    a: tuple
+    d: tuple = (0.0, 0.0)
+    heading: str = "broadcast"
+
+    @property
+    def rho_text(self):
+        return tuple(getattr(f, "text", repr(f)) for f in self.rho)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot (``[[robots]]``): pose, transverse function, offset, estimator."""
+
+    name: str
+    pose: tuple
+    wheel_radius: float
+    half_axle: float
+    omega1: float
+    omega2: float
+    zeta: float = 0.0
+    offset: tuple = (0.0, 0.0)
+    gamma: float = 1.0
+    a_hat: tuple = (0.0, 0.0)
+    d_hat: tuple = (0.0, 0.0)
+
+    def s_bar0(self):
+        """The transformed point (5) at the initial state."""
+        x, y, th = self.pose
+        sx, sy, _ = transverse_point(x, y, th, self.zeta, self.omega1, self.omega2)
+        return sx, sy
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One circular obstacle (``[[obstacles]]``)."""
+
+    center: tuple
+    inner_radius: float
+    outer_radius: float
+    strength: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete, validated scenario.
+
+    Build one with :func:`load_scenario`, :func:`parse_scenario` or
+    :func:`default_scenario`; derive variants with :meth:`replace`,
+    :meth:`without_obstacles` or :meth:`with_graph`.
+    """
+
+    simulation: SimulationSpec
+    k1: float
+    k2: float
+    reference: ReferenceSpec
+    leader: str
+    edges: tuple
+    robots: tuple
+    obstacles: tuple = ()
+    P: str = "auto"
+    source: str = "<scenario>"
+    extra: dict = field(default_factory=dict, compare=False)
+
+    def graph(self):
+        """The communication digraph (edge u -> v: v receives u's data)."""
+        G = nx.DiGraph()
+        G.add_node(self.leader)
+        G.add_nodes_from(r.name for r in self.robots)
+        for u, v, w in self.edges:
+            G.add_edge(u, v, weight=w)
+        return G
+
+    def robot(self, name):
+        """The :class:`RobotSpec` called ``name``."""
+        for r in self.robots:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    def obstacle_set(self):
+        """The obstacles as a vectorised :class:`blocks.obstacle_field.Obstacles`."""
+        if not self.obstacles:
+            return Obstacles.none()
+        return Obstacles(
+            [o.center for o in self.obstacles],
+            [o.inner_radius for o in self.obstacles],
+            [o.outer_radius for o in self.obstacles],
+            [o.strength for o in self.obstacles],
+        )
+
+    def replace(self, **changes):
+        """A copy with some fields changed (``dataclasses.replace``)."""
+        return dataclasses.replace(self, **changes)
+
+    def without_obstacles(self):
+        """The same scenario with the field switched off (Figures 7, 8, 11)."""
+        return dataclasses.replace(self, obstacles=())
+
+    def with_simulation(self, **changes):
+        """A copy with some ``[simulation]`` values changed."""
+        return dataclasses.replace(self, simulation=dataclasses.replace(self.simulation, **changes))
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Reader:
+    """Typed access to a TOML table that remembers the key path for errors."""
+
+    def __init__(self, source):
+        self.source = source
+
+    def fail(self, key, reason):
+        raise ScenarioError(self.source, key, reason)
+
+    def table(self, doc, key, path, allowed, required=True):
+        if key not in doc:
+            if required:
+                self.fail(path, "missing required section")
+            return None
+        val = doc[key]
+        if not isinstance(val, dict):
+            self.fail(path, f"must be a table, got {_tname(val)}")
+        self.no_unknown(val, path, allowed)
+        return val
+
+    def no_unknown(self, tbl, path, allowed):
+        for k in tbl:
+            if k not in allowed:
+                where = f"{path}.{k}" if path else k
+                self.fail(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+    def number(self, tbl, key, path, default=None, lo=None, hi=None, lo_open=True, hi_open=True,
+               required=False):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if required or default is None:
+                self.fail(p, "missing required key")
+            return float(default)
+        return self.check_number(tbl[key], p, lo, hi, lo_open, hi_open)
+
+    def check_number(self, v, p, lo=None, hi=None, lo_open=True, hi_open=True):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(p, f"must be a number, got {_tname(v)}")
+        v = float(v)
+        if not math.isfinite(v):
+            self.fail(p, f"must be finite, got {v}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            self.fail(p, f"must be {'>' if lo_open else '>='} {lo:g}, got {v:g}")
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            self.fail(p, f"must be {'<' if hi_open else '<='} {hi:g}, got {v:g}")
+        return v
+
+    def vector(self, tbl, key, path, n, default=None):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if default is None:
+                self.fail(p, "missing required key")
+            return tuple(float(x) for x in default)
+        v = tbl[key]
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(p, f"must be a list of {n} numbers, got {_short(v)}")
+        return tuple(self.check_number(x, f"{p}[{i}]") for i, x in enumerate(v))
+
+    def string(self, tbl, key, path, default=None, choices=None):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if default is None:
+                self.fail(p, "missing required key")
+            return default
+        v = tbl[key]
+        if not isinstance(v, str):
+            self.fail(p, f"must be a string, got {_tname(v)}")
+        if choices is not None and v not in choices:
+            self.fail(p, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+
+def _tname(v):
+    return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(
+        type(v), type(v).__name__
+    )
+
+
+def _short(v):
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+_TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles"}
+_SIM = {"t_final", "output_step", "method", "rtol", "atol"}
+_GAINS = {"k1", "k2", "P"}
+_REF = {"rho", "a", "d", "heading"}
+_GRAPH = {"leader", "edges"}
+_ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1", "omega2",
+          "gamma", "a_hat", "d_hat"}
+_OBST = {"center", "inner_radius", "outer_radius", "strength"}
+
+
+def parse_scenario(doc, source="<scenario>"):
+    """Validate a TOML document (a dict) and return a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        On the first problem, naming ``source``, the key and the reason.
+    """
+    rd = _Reader(source)
+    if not isinstance(doc, dict):
+        rd.fail("(document)", f"must be a table, got {_tname(doc)}")
+    rd.no_unknown(doc, "", _TOP)
+    for k in ("title", "description"):
+        if k in doc and not isinstance(doc[k], str):
+            rd.fail(k, f"must be a string, got {_tname(doc[k])}")
+
+    sim_t = rd.table(doc, "simulation", "simulation", _SIM, required=False) or {}
+    t_final = rd.number(sim_t, "t_final", "simulation", 100.0, lo=0.0)
+    step = rd.number(sim_t, "output_step", "simulation", 0.05, lo=0.0)
+    if step > t_final:
+        rd.fail("simulation.output_step", f"must be <= t_final ({t_final:g}), got {step:g}")
+    if t_final / step > 1e6:
+        rd.fail("simulation.output_step", f"gives more than 1e6 output samples ({t_final / step:.3g})")
+    sim = SimulationSpec(
+        t_final=t_final,
+        output_step=step,
+        method=rd.string(sim_t, "method", "simulation", "LSODA", choices=METHODS),
+        rtol=rd.number(sim_t, "rtol", "simulation", 1e-8, lo=0.0, hi=1.0),
+        atol=rd.number(sim_t, "atol", "simulation", 1e-10, lo=0.0, hi=1.0),
+    )
+
+    gains = rd.table(doc, "gains", "gains", _GAINS)
+    k1 = rd.number(gains, "k1", "gains", lo=0.0, required=True)
+    k2 = rd.number(gains, "k2", "gains", lo=0.0, required=True)
+    pchoice = rd.string(gains, "P", "gains", "auto", choices=P_CHOICES)
+
+    ref_t = rd.table(doc, "reference", "reference", _REF)
+    if "rho" not in ref_t:
+        rd.fail("reference.rho", "missing required key")
+    rho_raw = ref_t["rho"]
+    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
+        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
+    rho = []
+    for i, text in enumerate(rho_raw):
+        key = f"reference.rho[{i}]"
+        if not isinstance(text, str):
+            rd.fail(key, f"must be an expression string, got {_tname(text)}")
+        try:
+            f = parse_expression(text)
+            # Probe the horizon: a basis that is not finite on [0, t_final]
+            # is refused now, not mid-simulation.
+            probe = np.linspace(0.0, t_final, 257)
+            f(probe), f.d1(probe), f.d2(probe)
+        except ExpressionError as exc:
+            rd.fail(key, str(exc))
+        rho.append(f)
+    reference = ReferenceSpec(
+        rho=tuple(rho),
+        a=rd.vector(ref_t, "a", "reference", 2),
+        d=rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0)),
+        heading=rd.string(ref_t, "heading", "reference", "broadcast", choices=("broadcast",)),
+    )
+    vprobe = np.hypot(reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
+    if np.all(vprobe == 0):
+        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
+
+    if "robots" not in doc:
+        rd.fail("robots", "missing required section")
+    robots_raw = doc["robots"]
+    if not isinstance(robots_raw, list) or not robots_raw:
+        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
+    robots, names = [], set()
+    for i, rt in enumerate(robots_raw):
+        p = f"robots[{i}]"
+        if not isinstance(rt, dict):
+            rd.fail(p, f"must be a table, got {_tname(rt)}")
+        rd.no_unknown(rt, p, _ROBOT)
+        name = rd.string(rt, "name", p)
+        if not _NAME.match(name):
+            rd.fail(f"{p}.name", f"must match {_NAME.pattern} (letters, digits, _), got {name!r}")
+        if name in names:
+            rd.fail(f"{p}.name", f"duplicate robot name {name!r}")
+        names.add(name)
+        robots.append(
+            RobotSpec(
+                name=name,
+                pose=rd.vector(rt, "pose", p, 3),
+                zeta=rd.number(rt, "zeta", p, 0.0),
+                offset=rd.vector(rt, "offset", p, 2, default=(0.0, 0.0)),
+                wheel_radius=rd.number(rt, "wheel_radius", p, lo=0.0, required=True),
+                half_axle=rd.number(rt, "half_axle", p, lo=0.0, required=True),
+                omega1=rd.number(rt, "omega1", p, lo=0.0, required=True),
+                omega2=rd.number(rt, "omega2", p, lo=0.0, hi=math.pi / 2, required=True),
+                gamma=rd.number(rt, "gamma", p, 1.0, lo=0.0),
+                a_hat=rd.vector(rt, "a_hat", p, 2, default=(0.0, 0.0)),
+                d_hat=rd.vector(rt, "d_hat", p, 2, default=(0.0, 0.0)),
+            )
+        )
+
+    graph_t = rd.table(doc, "graph", "graph", _GRAPH)
+    leader = rd.string(graph_t, "leader", "graph")
+    if leader in names:
+        rd.fail("graph.leader", f"{leader!r} is also a robot name")
+    if "edges" not in graph_t:
+        rd.fail("graph.edges", "missing required key")
+    edges_raw = graph_t["edges"]
+    if not isinstance(edges_raw, list) or not edges_raw:
+        rd.fail("graph.edges", "must be a non-empty list of [sender, receiver(, weight)]")
+    edges, seen = [], set()
+    for k, e in enumerate(edges_raw):
+        p = f"graph.edges[{k}]"
+        if not isinstance(e, list) or len(e) not in (2, 3):
+            rd.fail(p, f"must be [sender, receiver] or [sender, receiver, weight], got {_short(e)}")
+        u, v = e[0], e[1]
+        for j, node in enumerate((u, v)):
+            if not isinstance(node, str):
+                rd.fail(f"{p}[{j}]", f"must be a robot name string, got {_tname(node)}")
+            if node != leader and node not in names:
+                rd.fail(f"{p}[{j}]", f"unknown robot {node!r} (not the leader and not in [[robots]])")
+        if u == v:
+            rd.fail(p, f"self-loop on {u!r} is not allowed")
+        if v == leader:
+            rd.fail(p, f"edge into the leader {leader!r} is not allowed (the leader is the root)")
+        if (u, v) in seen:
+            rd.fail(p, f"duplicate edge {u!r} -> {v!r}")
+        seen.add((u, v))
+        w = rd.check_number(e[2], f"{p}[2]", lo=0.0) if len(e) == 3 else 1.0
+        edges.append((u, v, w))
+    G = nx.DiGraph()
+    G.add_nodes_from([leader, *names])
+    G.add_edges_from((u, v) for u, v, _ in edges)
+    reach = nx.descendants(G, leader)
+    unreachable = [r.name for r in robots if r.name not in reach]
+    if unreachable:
+        rd.fail("graph.edges", f"robots not reachable from leader {leader!r} (Assumption 2): "
+                f"{', '.join(unreachable)}")
+
+    obstacles = []
+    obs_raw = doc.get("obstacles", [])
+    if not isinstance(obs_raw, list):
+        rd.fail("obstacles", "must be an array of tables ([[obstacles]])")
+    for i, ot in enumerate(obs_raw):
+        p = f"obstacles[{i}]"
+        if not isinstance(ot, dict):
+            rd.fail(p, f"must be a table, got {_tname(ot)}")
+        rd.no_unknown(ot, p, _OBST)
+        center = rd.vector(ot, "center", p, 2)
+        r_in = rd.number(ot, "inner_radius", p, lo=0.0, required=True)
+        r_out = rd.number(ot, "outer_radius", p, required=True)
+        if r_out <= r_in:
+            rd.fail(f"{p}.outer_radius", f"must be > inner_radius ({r_in:g}), got {r_out:g}")
+        obstacles.append(ObstacleSpec(center, r_in, r_out, rd.number(ot, "strength", p, 1.0, lo=0.0)))
+    for i, r in enumerate(robots):
+        sx, sy = r.s_bar0()
+        for k, o in enumerate(obstacles):
+            dist = math.hypot(sx - o.center[0], sy - o.center[1])
+            if dist <= o.inner_radius:
+                rd.fail(f"robots[{i}].pose", f"transformed start point ({sx:.4g}, {sy:.4g}) is inside "
+                        f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
+
+    return Scenario(
+        simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=tuple(edges),
+        robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
+        extra={k: doc[k] for k in ("title", "description") if k in doc},
+    )
+
+
+def load_scenario(path):
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ScenarioError
+        For a missing or unreadable file, invalid TOML, or any invalid value.
+    """
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except FileNotFoundError:
+        raise ScenarioError(path, "(file)", "no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(path, "(file)", "is a directory, not a scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(path, "(file)", f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        doc = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(path, "(file)", f"is not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
+    return parse_scenario(doc, source=path)
+
+
+def default_scenario():
+    """The built-in default: the paper's Section 4 (MATH-NOTES §9) with two obstacles.
+
+    The paper gives no obstacle data; the two obstacles of MATH-NOTES §10 sit on
+    robot 1's and robot 2's paths at (18, 6.2) and (37, -2.4).
+    """
+    text = importlib.resources.files("graphs").joinpath("scenarios", DEFAULT_SCENARIO).read_text()
+    return parse_scenario(tomllib.loads(text), source=f"<default:{DEFAULT_SCENARIO}>")
