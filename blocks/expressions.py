@@ -862,6 +862,14 @@ def _parse_tree(text):
             raise ExpressionError(f"control character {ch!r} is not allowed", text, i)
     src = text.strip()
     lead = len(text) - len(text.lstrip())
+    depth = 0
+    for i, ch in enumerate(src):  # parentheses make no ast nodes but count as nesting
+        if ch == "(":
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ExpressionError(f"expression is nested too deeply (more than {MAX_DEPTH} levels)", text, lead + i)
+        elif ch == ")":
+            depth -= 1
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -871,14 +879,6 @@ def _parse_tree(text):
         raise ExpressionError(f"syntax error: {err.msg}", text, col) from None
     except (ValueError, RecursionError, MemoryError) as err:
         raise ExpressionError(f"syntax error: {err}", text) from None
-    depth = 0
-    for i, ch in enumerate(src):  # parentheses make no ast nodes but count as nesting
-        if ch == "(":
-            depth += 1
-            if depth > MAX_DEPTH:
-                raise ExpressionError(f"expression is nested too deeply (more than {MAX_DEPTH} levels)", text, lead + i)
-        elif ch == ")":
-            depth -= 1
     try:
         _dunder_check(module)
         return _convert(module.body, 0), text

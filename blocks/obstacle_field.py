@@ -20,7 +20,14 @@ with the robot, the time and the cause.
 Signals
 -------
 inputs  : ``px``, ``py`` (the point where the field is evaluated, s_bar)
-outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyx``, ``Jyy``, ``inside``
+outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyx``, ``Jyy``, ``inside``,
+          ``m_x``, ``m_y``
+
+``m = p + q - E`` is what the robot's neighbours receive (the terms
+``s_bar_j + q_j - E_j`` of z_i). It comes out of this block, not out of the
+controller, so that no controller reads another controller: the longest
+chain of static blocks stays robot -> transformer -> field -> controller
+whatever the number of robots (STYLE.md, "Wiring for speed").
 """
 
 import control as ct
@@ -37,7 +44,7 @@ __all__ = [
 ]
 
 INPUTS = ["px", "py"]
-OUTPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyx", "Jyy", "inside"]
+OUTPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyx", "Jyy", "inside", "m_x", "m_y"]
 
 # exp(x) underflows to 0 below about -745; below this B is treated as exactly 0.
 _EXP_FLOOR = -700.0
@@ -168,12 +175,14 @@ def field_terms(px, py, obstacles):
 
 
 def field_output(t, x, u, params):
-    """Outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside`` at the input point."""
+    """Outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside, m_x, m_y`` at the input point."""
     E, J, inside = field_terms(u[0], u[1], params["obstacles"])
-    return np.array([E[0], E[1], J[0, 0], J[0, 1], J[1, 0], J[1, 1], float(inside)])
+    qx, qy = params["offset"]
+    return np.array([E[0], E[1], J[0, 0], J[0, 1], J[1, 0], J[1, 1], float(inside),
+                     u[0] + qx - E[0], u[1] + qy - E[1]])
 
 
-def make_obstacle_field(name, obstacles=None):
+def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0)):
     """Static obstacle-field block, (7)-(8).
 
     Parameters
@@ -181,12 +190,14 @@ def make_obstacle_field(name, obstacles=None):
     name : str
         System name, e.g. ``"field_r1"``.
     obstacles : Obstacles, optional
-        The obstacles; none by default (then every output is 0).
+        The obstacles; none by default (then E = J = 0).
+    offset : pair of float
+        The robot's formation offset q_i, used only for the ``m`` outputs.
 
     Returns
     -------
     control.NonlinearIOSystem
-        Inputs ``px, py``; outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside``.
+        Inputs ``px, py``; outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside, m_x, m_y``.
 
     Examples
     --------
@@ -198,7 +209,8 @@ def make_obstacle_field(name, obstacles=None):
     1.0
     """
     obs = Obstacles.none() if obstacles is None else obstacles
-    local = {"obstacles": obs}
+    qx, qy = (float(v) for v in offset)
+    local = {"obstacles": obs, "offset": (qx, qy)}
 
     def output(t, x, u, params):
         return field_output(t, x, u, local)

@@ -2,21 +2,21 @@
 
 ::
 
-                 +-----------+  sr, vr, theta_r, rho, ...   (to every controller)
-                 | reference |----------------------------------------+
-                 +-----------+                                        |
-                                                                      v
-   +---------+ x,y,theta +-------------+ sx,sy +----------+ E, J +------------+
-   | robot_i |---------->|transformer_i|------>| field_i  |----->|controller_i|--> m_i to
-   +---------+           +-------------+       +----------+      |            |    out-neighbours
-        ^                  ^   | theta_bar, h, dh                |            |
-        |  w_r, w_l        |   +-------------------------------->|            |<-- m_j from
-        +------------------|-------------------------------------|            |    in-neighbours j
-                           +------------ zeta_dot ---------------|            |
-                                         +-------------+  a_hat  |            |
-                                         | estimator_i |-------->|            |
-                                         +-------------+<--------+------------+
-                                          (only if mu_i = 0)   z_i
+    reference ---- s_r, v_r, theta_r, theta_r_dot, rho, rho_dot ----------> controller_i
+                                                                        (every robot)
+    robot_i --x,y,theta--> transformer_i --sx,sy--> field_i --E, J_E--> controller_i
+       ^                      ^    |                   |                   |  |  |
+       |                      |    +-- theta_bar, h, dh ------------------>+  |  |
+       |                      |                        +-- m_i --> controller_k  |
+       |                      |                            (out-neighbours k)    |
+       |                      +------------------ zeta_dot ---------------------+
+       +------------------------------------------ w_r, w_l --------------------+
+
+    estimator_i <-- z_i, rho -- ;  estimator_i -- a_hat, d_hat --> controller_i
+    (only for robots not pinned to the leader, mu_i = 0)
+
+The longest chain of static blocks is transformer -> field -> controller,
+whatever the number of robots: neighbours read ``m_j`` from ``field_j``.
 
 Naming
 ------
@@ -174,7 +174,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         syslist += [
             make_robot(rb, spec.wheel_radius, spec.half_axle),
             make_transformer(tf, spec.omega1, spec.omega2),
-            make_obstacle_field(fd, obs),
+            make_obstacle_field(fd, obs, spec.offset),
             make_controller(ctl, gains, nbrs),
         ]
         x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
@@ -188,8 +188,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in FIELD_INPUTS]
         connections += [(f"{ctl}.{s}", f"reference.{s}") for s in REFERENCE_INPUTS]
         for j, _w in nbrs:
-            connections += [(f"{ctl}.m_x_{j}", f"controller_{j}.m_x"),
-                            (f"{ctl}.m_y_{j}", f"controller_{j}.m_y")]
+            connections += [(f"{ctl}.m_x_{j}", f"field_{j}.m_x"),
+                            (f"{ctl}.m_y_{j}", f"field_{j}.m_y")]
         outputs += [(f"{rname}_{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
         outputs += [(f"{rname}_{s}", f"{tf}.{s}") for s in ("zeta", "sx", "sy", "theta_bar")]
         outputs += [(f"{rname}_{s}", f"{ctl}.{s}") for s in CONTROLLER_OUTPUTS]

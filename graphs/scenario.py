@@ -13,10 +13,10 @@ Examples
 >>> sc = default_scenario()
 >>> [r.name for r in sc.robots], sc.reference.a
 (['r1', 'r2'], (1.0, 10.0))
->>> parse_scenario({"gains": {"k1": 1}}, source="inline")
+>>> parse_scenario({"gains": {"k1": 1, "k2": -2}}, source="inline")
 Traceback (most recent call last):
 ...
-graphs.scenario.ScenarioError: inline: reference: missing required section
+graphs.scenario.ScenarioError: inline: gains.k2: must be > 0, got -2
 """
 
 import dataclasses

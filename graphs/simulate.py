@@ -105,7 +105,7 @@ def output_times(t_final, step):
     --------
     >>> output_times(1.0, 0.25).tolist()
     [0.0, 0.25, 0.5, 0.75, 1.0]
-    >>> output_times(1.0, 0.3).tolist()
+    >>> output_times(1.0, 0.3).round(12).tolist()
     [0.0, 0.3, 0.6, 0.9, 1.0]
     """
     n = int(math.floor(t_final / step + 1e-9))

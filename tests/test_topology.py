@@ -178,6 +178,7 @@ def test_topology_bundle(weighted):
     np.testing.assert_array_equal(T.U, np.diag(MU_W))
     np.testing.assert_allclose(T.L, np.diag(A_W.sum(axis=1)) - A_W, atol=1e-15)
     assert T.pinned == (False, True, True)
+    assert list(T.neighbors) == list(T.followers)
     assert T.neighbors == {"c": (("a", 0.7), ("b", 1.3)), "a": (("c", 2.0),), "b": (("a", 3.0),)}
     # neighbors reproduce A, which is all a controller needs
     for name, senders in T.neighbors.items():

@@ -1,0 +1,441 @@
+"""blocks.expressions: values, exact derivatives, refusals, and fuzzing."""
+
+import math
+import os
+import pickle
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from blocks.expressions import MAX_DEPTH, MAX_LENGTH, Expression, ExpressionError, parse_expression
+
+TS = np.array([0.3, 1.7, 4.2, 12.5, 31.0])
+
+# text -> numpy reference
+REFERENCE = {
+    "t": lambda t: t,
+    "sin(0.1*t)": lambda t: np.sin(0.1 * t),
+    "10*cos(2*pi*t/50) + t**2": lambda t: 10 * np.cos(2 * np.pi * t / 50) + t**2,
+    "exp(-t/3)*sqrt(t+1)": lambda t: np.exp(-t / 3) * np.sqrt(t + 1),
+    "(t+1)**(t/10)": lambda t: (t + 1) ** (t / 10),
+    "-t**2/(1+t)": lambda t: -(t**2) / (1 + t),
+    "2**t": lambda t: 2.0**t,
+    "3": lambda t: np.full_like(t, 3.0),
+    "+t - -2.5e-1": lambda t: t + 0.25,
+}
+
+
+def fd1(f, t, h):
+    return (f(t + h) - f(t - h)) / (2 * h)
+
+
+def fd2(f, t, h):
+    return (f(t + h) - 2 * f(t) + f(t - h)) / h**2
+
+
+# --------------------------------------------------------------------------
+# Values
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text", list(REFERENCE))
+def test_values_match_numpy(text):
+    rho, ref = parse_expression(text), REFERENCE[text]
+    np.testing.assert_allclose(rho(TS), ref(TS), rtol=1e-13)
+    for t in TS:
+        value = rho(float(t))
+        assert type(value) is float
+        assert value == pytest.approx(float(ref(np.array(t))), rel=1e-13)
+
+
+def test_shapes_and_types():
+    rho = parse_expression("sin(t) + t")
+    t2 = np.linspace(0, 1, 6).reshape(2, 3)
+    assert rho(t2).shape == (2, 3)
+    assert rho(np.array(2.0)).shape == ()
+    assert type(rho(np.float32(2.0))) is float
+    assert type(rho(np.int64(2))) is float
+    assert type(rho(2)) is float
+    np.testing.assert_array_equal(rho([0.0, 1.0]), rho(np.array([0.0, 1.0])))
+    const = parse_expression("3")
+    assert const(t2).shape == (2, 3) and np.all(const(t2) == 3.0)
+    assert const.d1(t2).shape == (2, 3) and np.all(const.d1(t2) == 0.0)
+    assert const.d2(t2).shape == (2, 3) and np.all(const.d2(t2) == 0.0)
+    assert const.d1(5.0) == 0.0 and type(const.d1(5.0)) is float
+    assert parse_expression("t").d2(np.zeros(4)).shape == (4,)
+
+
+def test_text_repr_and_pickle():
+    rho = parse_expression("sin(0.1*t)")
+    assert rho.text == "sin(0.1*t)"
+    assert repr(rho) == "Expression('sin(0.1*t)')"
+    assert str(rho) == "sin(0.1*t)"
+    assert isinstance(rho, Expression)
+    assert Expression("sin(0.1*t)")(3.0) == rho(3.0)
+    back = pickle.loads(pickle.dumps(rho))
+    assert back.text == rho.text and back(3.0) == rho(3.0) and back.d2(3.0) == rho.d2(3.0)
+    d = pickle.loads(pickle.dumps(parse_expression("2**t").derivative()))
+    assert d(1.0) == pytest.approx(2 * math.log(2))
+    err = pickle.loads(pickle.dumps(_refusal("sin(foo)")))
+    assert (err.reason, err.text, err.column) == ("unsupported name 'foo'", "sin(foo)", 4)
+
+
+# --------------------------------------------------------------------------
+# Derivatives
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text", list(REFERENCE))
+@pytest.mark.parametrize("t", [0.5, 2.0, 7.3, 20.0])
+def test_derivatives_match_finite_differences(text, t):
+    rho = parse_expression(text)
+    d1, d2 = rho.d1(t), rho.d2(t)
+    scale = max(1.0, abs(rho(t)))
+    assert abs(d1 - fd1(rho, t, 1e-4 * max(1.0, t))) < 1e-6 * max(scale, abs(d1))
+    assert abs(d2 - fd2(rho, t, 1e-3 * max(1.0, t))) < 1e-5 * max(scale, abs(d2))
+    # d2 is also the derivative of d1
+    assert abs(d2 - fd1(rho.d1, t, 1e-4 * max(1.0, t))) < 1e-6 * max(1.0, abs(rho.d1(t)), abs(d2))
+    np.testing.assert_allclose(rho.d1(TS), [rho.d1(float(s)) for s in TS], rtol=1e-12)
+    np.testing.assert_allclose(rho.d2(TS), [rho.d2(float(s)) for s in TS], rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "text, d1, d2",
+    [
+        ("sin(0.1*t)", lambda t: 0.1 * np.cos(0.1 * t), lambda t: -0.01 * np.sin(0.1 * t)),
+        (
+            "10*cos(2*pi*t/50) + t**2",
+            lambda t: -10 * (2 * np.pi / 50) * np.sin(2 * np.pi * t / 50) + 2 * t,
+            lambda t: -10 * (2 * np.pi / 50) ** 2 * np.cos(2 * np.pi * t / 50) + 2,
+        ),
+        ("2**t", lambda t: np.log(2) * 2**t, lambda t: np.log(2) ** 2 * 2**t),
+        (
+            "(t+1)**(t/10)",
+            lambda t: (t + 1) ** (t / 10) * (np.log(t + 1) / 10 + t / (10 * (t + 1))),
+            lambda t: (t + 1) ** (t / 10)
+            * ((np.log(t + 1) / 10 + t / (10 * (t + 1))) ** 2 + 1 / (5 * (t + 1)) - t / (10 * (t + 1) ** 2)),
+        ),
+        ("t**3", lambda t: 3 * t**2, lambda t: 6 * t),
+        ("sqrt(t)", lambda t: 0.5 / np.sqrt(t), lambda t: -0.25 * t**-1.5),
+        ("exp(-t/3)", lambda t: -np.exp(-t / 3) / 3, lambda t: np.exp(-t / 3) / 9),
+    ],
+)
+def test_derivatives_match_hand_formulas(text, d1, d2):
+    rho = parse_expression(text)
+    np.testing.assert_allclose(rho.d1(TS), d1(TS), rtol=1e-12)
+    np.testing.assert_allclose(rho.d2(TS), d2(TS), rtol=1e-12)
+
+
+def test_derivative_expression():
+    rho = parse_expression("10*cos(2*pi*t/50) + t**2")
+    d = rho.derivative()
+    assert isinstance(d, Expression) and d is rho.derivative()  # cached
+    assert "sin" in d.text and "log" not in d.text
+    np.testing.assert_allclose(d(TS), rho.d1(TS), rtol=0)
+    np.testing.assert_allclose(d.d1(TS), rho.d2(TS), rtol=0)
+    # its text is valid input again, with the same values
+    np.testing.assert_allclose(parse_expression(d.text)(TS), rho.d1(TS), rtol=1e-14)
+    # third derivative
+    np.testing.assert_allclose(d.d2(TS), 10 * (2 * np.pi / 50) ** 3 * np.sin(2 * np.pi * TS / 50), rtol=1e-12)
+    assert parse_expression("t**3").derivative().text == "3*t**2"
+    assert parse_expression("sin(0.1*t)").derivative().text == "0.1*cos(0.1*t)"
+    assert parse_expression("7").derivative().text == "0"
+    assert "log" in parse_expression("t**t").derivative().text
+
+
+# --------------------------------------------------------------------------
+# Non-finite values
+# --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "text, t, which, needle",
+    [
+        ("sqrt(t-5)", 0.0, "value", "not finite at t=0.0"),
+        ("1/t", 0.0, "value", "not finite at t=0.0"),
+        ("1/t", 0.0, "d1", "first derivative not finite at t=0.0"),
+        ("sqrt(t)", 0.0, "d1", "first derivative not finite"),
+        ("t**1.5", 0.0, "d2", "second derivative not finite"),
+        ("exp(t)", 1000.0, "value", "not finite at t=1000.0"),
+        ("t**0.5", -1.0, "value", "not finite at t=-1.0"),
+        ("(-8)**(1/3)", 1.0, "value", "not finite"),
+        ("10**400", 1.0, "value", "not finite"),
+        ("sin(t)", math.inf, "value", "not finite at t=inf"),
+        ("sqrt(t-5)", np.array([9.0, 6.0, 3.0, 0.0]), "value", "not finite at t=3.0"),
+        ("1/t", np.array([[1.0, 2.0], [0.0, 3.0]]), "d2", "second derivative not finite at t=0.0"),
+    ],
+)
+def test_not_finite_raises_without_warnings(text, t, which, needle):
+    rho = parse_expression(text)
+    fn = {"value": rho, "d1": rho.d1, "d2": rho.d2}[which]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ExpressionError) as info:
+            fn(t)
+    assert needle in str(info.value)
+    assert info.value.text == text and info.value.column is None
+    assert "\n" not in str(info.value)
+
+
+def test_intermediate_overflow_is_ieee():
+    # Only the final value is checked; math and numpy paths agree on it.
+    assert parse_expression("1/(1/t)")(0.0) == 0.0
+    assert parse_expression("exp(-exp(1000*t))")(1.0) == 0.0
+    np.testing.assert_array_equal(parse_expression("exp(-exp(1000*t))")(np.array([1.0, 2.0])), [0.0, 0.0])
+
+
+# --------------------------------------------------------------------------
+# Refusals
+# --------------------------------------------------------------------------
+
+
+def _refusal(text):
+    with pytest.raises(ExpressionError) as info:
+        parse_expression(text)
+    return info.value
+
+
+REFUSED = [
+    # text, expected column (None: not known), substring of the reason
+    ("__import__('os').system('echo pwned')", 0, "'__import__' is not allowed"),
+    ("t.__class__", 2, "'__class__' is not allowed"),
+    ("t.real", 0, "attribute access"),
+    ("[t]", 0, "lists are not allowed"),
+    ("(t, 1)", 0, "tuples are not allowed"),
+    ("t[0]", 0, "subscripts"),
+    ("t if 1 else 2", 0, "conditional"),
+    ("sin(t, 2)", 0, "exactly one argument (2 given)"),
+    ("sin()", 0, "exactly one argument (0 given)"),
+    ("sin(x=t)", 4, "keyword arguments"),
+    ("sin(*t)", 4, "starred"),
+    ("log(t)", 0, "function 'log' is not allowed (allowed: sin, cos, exp, sqrt)"),
+    ("abs(t)", 0, "function 'abs' is not allowed"),
+    ("foo", 0, "unsupported name 'foo'"),
+    ("e", 0, "unsupported name 'e'"),
+    ("2*x + t", 2, "unsupported name 'x'"),
+    ("sin", 0, "must be called"),
+    ("t(1)", 0, "'t' is not a function"),
+    ("np.sin(t)", 0, "attribute access"),
+    ("sin(t)(t)", 0, "only calls of"),
+    ("'a'", 0, "string literals"),
+    ("b'a'", 0, "string literals"),
+    ("f'{t}'", 0, "f-strings"),
+    ("1j", 0, "complex literals"),
+    ("2 + 3j", 4, "complex literals"),
+    ("True", 0, "True is not allowed"),
+    ("None", 0, "None is not allowed"),
+    ("...", 0, "Ellipsis is not allowed"),
+    ("1e999", 0, "not finite"),
+    ("sin(", 3, "syntax error"),
+    ("sin(0.1*", 3, "syntax error"),
+    ("t ** ** 2", 5, "syntax error"),
+    ("t;1", 1, "syntax error"),
+    ("t\nimport os", 2, "syntax error"),
+    ("t +\n foo", 3, "syntax error"),
+    ("", None, "empty"),
+    ("   \t ", None, "empty"),
+    ("t" + "+t" * 999, None, "too long"),
+    ("(" * 500 + "t" + ")" * 500, None, "too long"),
+    ("(" * 300 + "t" + ")" * 300, MAX_DEPTH, "nested too deeply"),
+    ("sin(" * 150 + "t" + ")" * 150, None, "nested too deeply"),
+    ("-" * 500 + "t", None, "nested too deeply"),
+    ("t" + "+t" * 200, None, "nested too deeply"),
+    ("lambda: 1", 0, "lambda"),
+    ("(t := 1)", 1, "assignment"),
+    ("t < 1", 0, "comparisons"),
+    ("t and 1", 0, "'and'/'or'"),
+    ("not t", 0, "unary operator 'not'"),
+    ("~t", 0, "unary operator '~'"),
+    ("t // 2", 0, "operator '//'"),
+    ("t % 2", 0, "operator '%'"),
+    ("t @ t", 0, "operator '@'"),
+    ("[x for x in t]", 0, "comprehensions"),
+    ("{}", 0, "dicts"),
+    ("t\x00", 1, "control character"),
+    ("t + \x1b[2J", 4, "control character"),
+    ("  foo", 2, "unsupported name 'foo'"),
+    ("é + foo", 0, "unsupported name 'é'"),
+    ("t + (é * foo)", 5, "unsupported name 'é'"),
+    ("t + yield", None, "syntax error"),
+    ("t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t", None, "too complex"),
+]
+
+
+@pytest.mark.parametrize("text, column, needle", REFUSED, ids=lambda v: repr(v)[:30] if isinstance(v, str) else None)
+def test_refused(text, column, needle):
+    err = _refusal(text)
+    msg = str(err)
+    assert "\n" not in msg and "\r" not in msg
+    assert needle in err.reason and needle in msg
+    assert err.text == text
+    assert len(msg) < 250
+    if column is not None:
+        assert err.column == column
+        assert f"at column {column}" in msg
+    else:
+        assert err.column is None or f"at column {err.column}" in msg
+
+
+def test_exact_messages():
+    assert str(_refusal("sin(foo)")) == "unsupported name 'foo' at column 4 in 'sin(foo)'"
+    assert str(_refusal("log(t)")) == (
+        "function 'log' is not allowed (allowed: sin, cos, exp, sqrt) at column 0 in 'log(t)'"
+    )
+    assert str(_refusal("sin(0.1*")) == "syntax error: '(' was never closed at column 3 in 'sin(0.1*'"
+    assert str(_refusal("t\nimport os")) == r"syntax error: invalid syntax at column 2 in 't\nimport os'"
+    long_err = _refusal("t + " * 40 + "foo")
+    assert "..." in str(long_err) and "foo'" in str(long_err) and long_err.column == 160
+
+
+@pytest.mark.parametrize("value", [3, 2.5, None, b"t", ["t"], np.float64(1.0)])
+def test_non_str_refused(value):
+    with pytest.raises(ExpressionError) as info:
+        parse_expression(value)
+    assert "must be a str" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_accepted_edge_cases():
+    assert parse_expression(" t ")(2.0) == 2.0
+    assert parse_expression("(t\n + 1)")(2.0) == 3.0
+    assert parse_expression("t  # linear")(2.0) == 2.0
+    assert parse_expression("1_000*t + 0x10")(1.0) == 1016.0
+    assert parse_expression("2**-t")(1.0) == 0.5
+    assert parse_expression("-(-t)")(2.0) == 2.0
+    assert parse_expression("pi")(0.0) == math.pi
+    assert parse_expression("(" * MAX_DEPTH + "t" + ")" * MAX_DEPTH)(1.0) == 1.0
+    assert parse_expression("-" * MAX_DEPTH + "t")(1.0) == 1.0
+    assert parse_expression("t" + " " * (MAX_LENGTH - 1))(1.0) == 1.0
+
+
+def test_import_injection_has_no_side_effect(monkeypatch, tmp_path):
+    calls = []
+    monkeypatch.setattr(os, "system", lambda cmd: calls.append(cmd) or 0)
+    marker = tmp_path / "pwned"
+    attacks = [
+        "__import__('os').system('echo pwned')",
+        f"__import__('pathlib').Path({str(marker)!r}).touch()",
+        f"open({str(marker)!r}, 'w')",
+        "().__class__.__base__.__subclasses__()",
+        "t\nimport os; os.system('echo pwned')",
+    ]
+    for text in attacks:
+        with pytest.raises(ExpressionError) as info:
+            parse_expression(text)
+        assert "\n" not in str(info.value)
+    assert calls == []
+    assert not marker.exists()
+
+
+# --------------------------------------------------------------------------
+# Fuzzing
+# --------------------------------------------------------------------------
+
+GRAMMAR_CHARS = "t pi sin cos exp sqrt ()+-*/.0123456789e_jx[],=:'\n"
+
+
+def _parse_or_refuse(text):
+    try:
+        return parse_expression(text)
+    except ExpressionError as err:
+        assert "\n" not in str(err)
+        assert isinstance(err.reason, str)
+        assert err.column is None or (isinstance(err.column, int) and 0 <= err.column <= len(text))
+        return None
+
+
+def _eval_or_refuse(fn, t):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            value = fn(t)
+        except ExpressionError as err:
+            assert "not finite" in str(err) and "\n" not in str(err)
+            return None
+    assert np.all(np.isfinite(value))
+    return value
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.one_of(st.text(max_size=60), st.text(alphabet=GRAMMAR_CHARS, max_size=40)))
+def test_fuzz_text(text):
+    rho = _parse_or_refuse(text)
+    if rho is not None:
+        for fn in (rho, rho.d1, rho.d2):
+            value = _eval_or_refuse(fn, 1.3)
+            assert value is None or type(value) is float
+            _eval_or_refuse(fn, np.array([0.0, -2.0, 7.5]))
+
+
+_LEAVES = st.one_of(
+    st.just("t"),
+    st.just("pi"),
+    st.integers(0, 9).map(str),
+    st.floats(0.05, 5.0).map(lambda x: repr(round(x, 3))),
+)
+
+
+def _join(parts):
+    a, op, b, pa, pb = parts
+    return f"{f'({a})' if pa else a}{op}{f'({b})' if pb else b}"
+
+
+def _extend(children):
+    return st.one_of(
+        st.tuples(children, st.sampled_from(["+", "-", "*", "/", "**", " + ", " * "]), children, st.booleans(), st.booleans()).map(_join),
+        children.map(lambda a: f"-({a})"),
+        st.tuples(st.sampled_from(["sin", "cos", "exp", "sqrt"]), children).map(lambda p: f"{p[0]}({p[1]})"),
+    )
+
+
+EXPRESSIONS = st.recursive(_LEAVES, _extend, max_leaves=8)
+
+
+@settings(max_examples=200, deadline=None)
+@given(EXPRESSIONS, st.sampled_from([0.0, -1.5, 0.7, 3.0, 40.0]))
+def test_fuzz_grammar_parses_and_evaluates(text, t):
+    rho = parse_expression(text)  # always valid grammar
+    assert rho.text == text
+    ts = np.array([t, t + 0.25])
+    for fn in (rho, rho.d1, rho.d2):
+        _eval_or_refuse(fn, t)
+        value = _eval_or_refuse(fn, ts)
+        assert value is None or value.shape == ts.shape
+    d = rho.derivative()
+    if "log" not in d.text:
+        again = parse_expression(d.text)
+        v, w = _eval_or_refuse(d, t), _eval_or_refuse(again, t)
+        if v is not None and w is not None:
+            assert w == pytest.approx(v, rel=1e-12, abs=1e-300)
+
+
+def _fd_checked(f, t):
+    """Central difference of f at t, or reject if f is not smooth/well-conditioned there."""
+    h = 1e-4
+    try:
+        values = [f(t + k * h) for k in (-2, -1, 0, 1, 2)]
+    except ExpressionError:
+        assume(False)
+    assume(all(abs(v) < 1e4 for v in values))
+    fd_h = (values[3] - values[1]) / (2 * h)
+    fd_2h = (values[4] - values[0]) / (4 * h)
+    scale = max(1.0, abs(fd_h))
+    assume(abs(fd_h - fd_2h) < 1e-7 * scale)  # truncation and rounding error both small
+    return fd_h, scale
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(EXPRESSIONS, st.floats(0.2, 3.0))
+def test_fuzz_derivatives_match_finite_differences(text, t):
+    rho = parse_expression(text)
+    fd, scale = _fd_checked(rho, t)
+    try:
+        d1 = rho.d1(t)
+    except ExpressionError:
+        assume(False)
+    assert abs(d1 - fd) <= 1e-6 * scale, (text, t, d1, fd)
+    fd2_, scale2 = _fd_checked(rho.d1, t)
+    d2 = rho.d2(t)
+    assert abs(d2 - fd2_) <= 1e-6 * scale2, (text, t, d2, fd2_)
