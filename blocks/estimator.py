@@ -74,4 +74,6 @@ def make_estimator(name, gamma):
     def update(t, x, u, params):
         return estimator_update(t, x, u, local)
 
-    return ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name)
+    sys = ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name)
+    sys.feedthrough_inputs = []  # outputs are the states (graphs.ordered)
+    return sys

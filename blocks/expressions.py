@@ -51,6 +51,7 @@ blocks.expressions.ExpressionError: function 'sin' takes exactly one argument (2
 
 import ast
 import math
+import re
 import unicodedata
 import warnings
 
@@ -657,7 +658,11 @@ class _Compiled:
 
     def __call__(self, t):
         if type(t) is float or isinstance(t, _SCALAR_TYPES):
-            t = float(t)
+            if type(t) is not float:
+                try:
+                    t = float(t)
+                except OverflowError:  # a huge Python int
+                    raise ExpressionError(f"t is too large for a float ({self.what}evaluation)", self.owner.text) from None
             try:
                 r = self.scalar(t)
             except (ArithmeticError, ValueError):
@@ -835,14 +840,14 @@ def _char_column(src, lead, lineno, col, chars=False):
     if lineno is None or col is None:
         return None
     try:
-        lines = src.split("\n")
-        lineno = min(max(int(lineno), 1), len(lines))
-        line = lines[lineno - 1]
+        starts = [0] + [m.end() for m in re.finditer(r"\r\n|\r|\n", src)]  # Python's line ends
+        ends = [m.start() for m in re.finditer(r"\r\n|\r|\n", src)] + [len(src)]
+        i = min(max(int(lineno), 1), len(starts)) - 1
+        line = src[starts[i] : ends[i]]
         col = max(int(col), 0)
         if not chars:
             col = len(line.encode("utf-8")[:col].decode("utf-8", errors="ignore"))
-        pos = sum(len(s) + 1 for s in lines[: lineno - 1]) + min(col, len(line))
-        return lead + pos
+        return lead + starts[i] + min(col, len(line))
     except (TypeError, ValueError, OverflowError):  # pragma: no cover - defensive
         return None
 

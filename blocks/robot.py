@@ -87,6 +87,8 @@ def make_robot(name, wheel_radius, half_axle):
     def update(t, x, u, params):
         return robot_update(t, x, u, local)
 
-    return ct.nlsys(
+    sys = ct.nlsys(
         update, robot_output, inputs=INPUTS, outputs=STATES, states=STATES, name=name
     )
+    sys.feedthrough_inputs = []  # outputs are the states (graphs.ordered)
+    return sys

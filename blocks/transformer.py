@@ -250,6 +250,6 @@ def make_transformer(name, omega1, omega2):
     def output(t, x, u, params):
         return transformer_output(t, x, u, local)
 
-    return ct.nlsys(
-        update, output, inputs=INPUTS, outputs=OUTPUTS, states=STATES, name=name
-    )
+    sys = ct.nlsys(update, output, inputs=INPUTS, outputs=OUTPUTS, states=STATES, name=name)
+    sys.feedthrough_inputs = ["x", "y", "theta"]  # not zeta_dot (graphs.ordered)
+    return sys

@@ -53,6 +53,7 @@ from blocks.robot import make_robot
 from blocks.transformer import make_transformer
 
 from .lemma1 import lemma1_report
+from .ordered import ordered
 from .scenario import Scenario, default_scenario
 from .topology import topology as make_topology
 
@@ -105,7 +106,8 @@ def _p_vector(report):
     return np.diag(P) if P.ndim == 2 else P
 
 
-def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
+def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",
+                    fast=True):
     """Build the closed loop as one ``control.InterconnectedSystem``.
 
     Parameters
@@ -122,6 +124,11 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         Which Lemma 1 P the controllers use; defaults to the scenario's choice.
     name : str
         Name of the interconnected system.
+    fast : bool
+        True (default) returns a :class:`graphs.ordered.OrderedInterconnectedSystem`,
+        which evaluates each static block once per call in topological order;
+        False returns python-control's plain ``InterconnectedSystem`` (same
+        trajectory, about 4x slower).
 
     Returns
     -------
@@ -215,6 +222,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         name=name,
         check_unused=False,
     )
+    if fast:
+        sys = ordered(sys)
     missing = set(sys.state_labels) - set(x0)
     if missing:  # every state must have been set by name above
         raise RuntimeError(f"initial state not assembled for: {sorted(missing)}")

@@ -157,7 +157,7 @@ def _check(sys_, t, x, u0, fidx):
         bad = [sys_.state_labels[k] for k in np.flatnonzero(~np.isfinite(x))]
         return Fault(t, None, "non-finite state",
                      f"non-finite state at t = {t:.6g} s: {', '.join(bad[:5])}")
-    y = sys_.output(t, x, u0)
+    y = sys_._out(t, x, u0)
     for robot, kf, _ in fidx:
         code = int(round(y[kf]))
         if code:
@@ -218,9 +218,11 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     fidx = _fault_indices(sys)
     nfev = [0]
 
+    sys._update_params(None)  # once, as input_output_response does; then the fast paths
+
     def rhs(t, x):
         nfev[0] += 1
-        return sys.dynamics(t, x, u0)
+        return sys._rhs(t, x, u0)
 
     kwargs = dict(rtol=rtol, atol=atol)
     if jac_sparsity is not None and method in ("BDF", "Radau"):
@@ -268,7 +270,7 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         X = X0[:, None]
     Y = np.empty((sys.noutputs, t_out.size))
     for k, t in enumerate(t_out):
-        Y[:, k] = sys.output(t, X[:, k], u0)
+        Y[:, k] = sys._out(t, X[:, k], u0)
     bad = ~np.all(np.isfinite(Y), axis=0)
     if np.any(bad):  # never hand back a NaN without saying so
         k = int(np.argmax(bad))

@@ -3,6 +3,7 @@
 import math
 import os
 import pickle
+import sys
 import warnings
 
 import numpy as np
@@ -288,6 +289,35 @@ def test_exact_messages():
     assert str(_refusal("t\nimport os")) == r"syntax error: invalid syntax at column 2 in 't\nimport os'"
     long_err = _refusal("t + " * 40 + "foo")
     assert "..." in str(long_err) and "foo'" in str(long_err) and long_err.column == 160
+
+
+@pytest.mark.parametrize(
+    "text, name",
+    [("(t\r+ foo)", "foo"), ("(t\r\n+ foo)", "foo"), ("(t\n\n  + foo)", "foo"), ("(t # é\n+ 2*bar)", "bar"), ("'ééé' + __x__", "__x__"), ("ééé.__class__", "__class__")],
+)
+def test_columns_are_character_offsets(text, name):
+    err = _refusal(text)
+    assert text[err.column :].startswith(name)
+
+
+def test_recursion_error_never_escapes():
+    rho = parse_expression("(t*" * 30 + "t" + ")" * 30)  # accepted; its d2 tree is ~90 levels deep
+    depth, frame = 0, sys._getframe()
+    while frame is not None:
+        depth, frame = depth + 1, frame.f_back
+    old = sys.getrecursionlimit()
+    sys.setrecursionlimit(depth + 40)
+    try:
+        with pytest.raises(ExpressionError, match="nested too deeply to evaluate"):
+            rho.d2(0.5)
+    finally:
+        sys.setrecursionlimit(old)
+    assert rho.d2(0.5) == pytest.approx(31 * 30 * 0.5**29)
+
+
+def test_huge_int_t():
+    with pytest.raises(ExpressionError, match="too large"):
+        parse_expression("t")(10**400)
 
 
 @pytest.mark.parametrize("value", [3, 2.5, None, b"t", ["t"], np.float64(1.0)])

@@ -1,0 +1,124 @@
+"""An InterconnectedSystem that evaluates its static outputs once, in order.
+
+python-control resolves the outputs of feed-through blocks by fixed-point
+iteration: each evaluation makes (longest chain of static blocks + 1)
+passes over *every* block and compares the input vectors until nothing
+changes. For the formation loop (chain transformer -> field -> controller)
+that is five passes per right-hand side, and any intermediate pass sees
+half-propagated inputs.
+
+:class:`OrderedInterconnectedSystem` is the same system with one override:
+``_compute_static_io`` evaluates every block exactly once, in a
+topological order of the block graph, gathering each block's inputs from
+the outputs already computed. Blocks whose outputs do not depend on their
+inputs (``feedthrough_inputs = []``: the robot, the estimator) are
+evaluated first, and a block that declares which inputs reach its outputs
+(the transformer: ``x, y, theta`` but not ``zeta_dot``) only waits for those. If the block graph has a cycle through feed-through
+blocks, the system falls back to python-control's iteration. The result
+is identical (``tests/test_ordered.py`` compares both on random states), and
+the object is still a ``control.InterconnectedSystem``: it can be inspected,
+simulated with ``control.input_output_response`` and interconnected further.
+"""
+
+import graphlib
+
+import control as ct
+import numpy as np
+
+__all__ = ["OrderedInterconnectedSystem", "ordered"]
+
+
+def _feedthrough_mask(sys):
+    """Which inputs the outputs depend on: the block's ``feedthrough_inputs``
+    (a list of input names) if it declares one, else all of them."""
+    names = getattr(sys, "feedthrough_inputs", None)
+    if names is None:
+        return np.ones(sys.ninputs, dtype=bool)
+    return np.array([lbl in set(names) for lbl in sys.input_labels], dtype=bool)
+
+
+def _feedthrough(sys):
+    return bool(np.any(_feedthrough_mask(sys)))
+
+
+class OrderedInterconnectedSystem(ct.InterconnectedSystem):
+    """``control.InterconnectedSystem`` with a single ordered pass over static outputs.
+
+    Build one with :func:`ordered`; ``order`` is the evaluation order (block
+    names), or None when the block graph has a feed-through cycle and
+    python-control's fixed-point iteration is used instead.
+    """
+
+    def _prepare_order(self):
+        cm = np.asarray(self.connect_map)
+        nin, nout = cm.shape
+        rows, cols = np.nonzero(cm)
+        self.order, self._plan = None, None
+        if np.unique(rows).size != rows.size:
+            return  # an input summed from several outputs: keep the general iteration
+        self._gather = (rows, cols, cm[rows, cols])
+        out_block = np.empty(nout, dtype=int)
+        in_block = np.empty(nin, dtype=int)
+        for b, s in enumerate(self.syslist):
+            out_block[self.output_offset[b]:self.output_offset[b] + s.noutputs] = b
+            in_block[self.input_offset[b]:self.input_offset[b] + s.ninputs] = b
+        deps = {b: set() for b in range(len(self.syslist))}
+        mine = {b: [] for b in range(len(self.syslist))}
+        masks = [_feedthrough_mask(s) for s in self.syslist]
+        for k, (r, c) in enumerate(zip(rows, cols)):
+            b = int(in_block[r])
+            if masks[b][r - self.input_offset[b]]:
+                mine[b].append(k)
+                deps[b].add(int(out_block[c]))
+        try:
+            order = list(graphlib.TopologicalSorter(deps).static_order())
+        except graphlib.CycleError:
+            return
+        # Blocks without feed-through first (their outputs need no inputs).
+        order = [b for b in order if not _feedthrough(self.syslist[b])] + \
+                [b for b in order if _feedthrough(self.syslist[b])]
+        plan = []
+        for b in order:
+            s = self.syslist[b]
+            k = np.asarray(mine[b], dtype=int)
+            gather = (rows[k], cols[k], cm[rows[k], cols[k]]) if _feedthrough(s) and k.size else None
+            plan.append((s, self.state_offset[b], s.nstates, self.input_offset[b], s.ninputs,
+                         self.output_offset[b], s.noutputs, gather))
+        self._plan = plan
+        self.order = [self.syslist[b].name for b in order]
+
+    def _compute_static_io(self, t, x, u):
+        if self._plan is None:
+            return super()._compute_static_io(t, x, u)
+        nin, nout = self.connect_map.shape
+        ext = self.input_map @ u if self.ninputs else np.zeros(nin)
+        ulist = ext.copy()
+        ylist = np.zeros(nout + nin)
+        for s, xo, nx, io, ni, oo, no, gather in self._plan:
+            if gather is not None:
+                r, c, g = gather
+                ulist[r] = ext[r] + ylist[c] * g
+            ylist[oo:oo + no] = s._out(t, x[xo:xo + nx], ulist[io:io + ni])
+        rows, cols, gains = self._gather
+        ulist[rows] = ext[rows] + ylist[cols] * gains
+        ylist[nout:] = ulist
+        return ulist, ylist
+
+
+def ordered(sys):
+    """Return ``sys`` (an InterconnectedSystem) as an :class:`OrderedInterconnectedSystem`.
+
+    Examples
+    --------
+    >>> import control as ct
+    >>> from graphs.builder import build_formation
+    >>> sys = ordered(build_formation(fast=False))
+    >>> isinstance(sys, ct.InterconnectedSystem), sys.order[:2]
+    (True, ['robot_r1', 'robot_r2'])
+    """
+    if not isinstance(sys, ct.InterconnectedSystem):
+        raise TypeError(f"expected a control.InterconnectedSystem, got {type(sys).__name__}")
+    new = OrderedInterconnectedSystem.__new__(OrderedInterconnectedSystem)
+    new.__dict__.update(sys.__dict__)
+    new._prepare_order()
+    return new
