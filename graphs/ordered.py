@@ -114,7 +114,7 @@ def ordered(sys):
     >>> from graphs.builder import build_formation
     >>> sys = ordered(build_formation(fast=False))
     >>> isinstance(sys, ct.InterconnectedSystem), sys.order[:2]
-    (True, ['robot_r1', 'robot_r2'])
+    (True, ['reference', 'robot_r1'])
     """
     if not isinstance(sys, ct.InterconnectedSystem):
         raise TypeError(f"expected a control.InterconnectedSystem, got {type(sys).__name__}")
