@@ -41,6 +41,8 @@ __all__ = [
     "ObstacleSpec",
     "Scenario",
     "load_scenario",
+    "read_toml",
+    "graph_section",
     "parse_scenario",
     "default_scenario",
     "DEFAULT_SCENARIO",
@@ -290,6 +292,49 @@ _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1
 _OBST = {"center", "inner_radius", "outer_radius", "strength"}
 
 
+def _parse_graph(rd, doc, names, order):
+    """Validate ``[graph]`` against the robot names; return ``(leader, edges)``."""
+    graph_t = rd.table(doc, "graph", "graph", _GRAPH)
+    leader = rd.string(graph_t, "leader", "graph")
+    if leader in names:
+        rd.fail("graph.leader", f"{leader!r} is also a robot name")
+    if "edges" not in graph_t:
+        rd.fail("graph.edges", "missing required key")
+    edges_raw = graph_t["edges"]
+    if not isinstance(edges_raw, list) or not edges_raw:
+        rd.fail("graph.edges", "must be a non-empty list of [sender, receiver(, weight)]")
+    edges, seen = [], set()
+    for k, e in enumerate(edges_raw):
+        p = f"graph.edges[{k}]"
+        if not isinstance(e, list) or len(e) not in (2, 3):
+            rd.fail(p, f"must be [sender, receiver] or [sender, receiver, weight], got {_short(e)}")
+        u, v = e[0], e[1]
+        for j, node in enumerate((u, v)):
+            if not isinstance(node, str):
+                rd.fail(f"{p}[{j}]", f"must be a robot name string, got {_tname(node)}")
+            if node != leader and node not in names:
+                rd.fail(f"{p}[{j}]", f"unknown robot {node!r} (not the leader and not in [[robots]])")
+        if u == v:
+            rd.fail(p, f"self-loop on {u!r} is not allowed")
+        if v == leader:
+            rd.fail(p, f"edge into the leader {leader!r} is not allowed (the leader is the root)")
+        if (u, v) in seen:
+            rd.fail(p, f"duplicate edge {u!r} -> {v!r}")
+        seen.add((u, v))
+        w = rd.check_number(e[2], f"{p}[2]", lo=0.0) if len(e) == 3 else 1.0
+        edges.append((u, v, w))
+    G = nx.DiGraph()
+    G.add_nodes_from([leader, *names])
+    G.add_edges_from((u, v) for u, v, _ in edges)
+    reach = nx.descendants(G, leader)
+    unreachable = [n for n in order if n not in reach]
+    if unreachable:
+        rd.fail("graph.edges", f"robots not reachable from leader {leader!r} (Assumption 2): "
+                f"{', '.join(unreachable)}")
+
+    return leader, tuple(edges)
+
+
 def parse_scenario(doc, source="<scenario>"):
     """Validate a TOML document (a dict) and return a :class:`Scenario`.
 
@@ -372,6 +417,9 @@ def parse_scenario(doc, source="<scenario>"):
             rd.fail(f"{p}.name", f"must match {_NAME.pattern} (letters, digits, _), got {name!r}")
         if name in names:
             rd.fail(f"{p}.name", f"duplicate robot name {name!r}")
+        clash = [n for n in names if name.startswith(n + "_") or n.startswith(name + "_")]
+        if clash:  # signal labels are "<robot>_<signal>": keep them unambiguous
+            rd.fail(f"{p}.name", f"{name!r} and {clash[0]!r}: one name may not be the other plus '_...'")
         names.add(name)
         robots.append(
             RobotSpec(
@@ -389,43 +437,7 @@ def parse_scenario(doc, source="<scenario>"):
             )
         )
 
-    graph_t = rd.table(doc, "graph", "graph", _GRAPH)
-    leader = rd.string(graph_t, "leader", "graph")
-    if leader in names:
-        rd.fail("graph.leader", f"{leader!r} is also a robot name")
-    if "edges" not in graph_t:
-        rd.fail("graph.edges", "missing required key")
-    edges_raw = graph_t["edges"]
-    if not isinstance(edges_raw, list) or not edges_raw:
-        rd.fail("graph.edges", "must be a non-empty list of [sender, receiver(, weight)]")
-    edges, seen = [], set()
-    for k, e in enumerate(edges_raw):
-        p = f"graph.edges[{k}]"
-        if not isinstance(e, list) or len(e) not in (2, 3):
-            rd.fail(p, f"must be [sender, receiver] or [sender, receiver, weight], got {_short(e)}")
-        u, v = e[0], e[1]
-        for j, node in enumerate((u, v)):
-            if not isinstance(node, str):
-                rd.fail(f"{p}[{j}]", f"must be a robot name string, got {_tname(node)}")
-            if node != leader and node not in names:
-                rd.fail(f"{p}[{j}]", f"unknown robot {node!r} (not the leader and not in [[robots]])")
-        if u == v:
-            rd.fail(p, f"self-loop on {u!r} is not allowed")
-        if v == leader:
-            rd.fail(p, f"edge into the leader {leader!r} is not allowed (the leader is the root)")
-        if (u, v) in seen:
-            rd.fail(p, f"duplicate edge {u!r} -> {v!r}")
-        seen.add((u, v))
-        w = rd.check_number(e[2], f"{p}[2]", lo=0.0) if len(e) == 3 else 1.0
-        edges.append((u, v, w))
-    G = nx.DiGraph()
-    G.add_nodes_from([leader, *names])
-    G.add_edges_from((u, v) for u, v, _ in edges)
-    reach = nx.descendants(G, leader)
-    unreachable = [r.name for r in robots if r.name not in reach]
-    if unreachable:
-        rd.fail("graph.edges", f"robots not reachable from leader {leader!r} (Assumption 2): "
-                f"{', '.join(unreachable)}")
+    leader, edges = _parse_graph(rd, doc, names, [r.name for r in robots])
 
     obstacles = []
     obs_raw = doc.get("obstacles", [])
@@ -451,20 +463,46 @@ def parse_scenario(doc, source="<scenario>"):
                         f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
 
     return Scenario(
-        simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=tuple(edges),
+        simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
     )
 
 
-def load_scenario(path):
-    """Read and validate a scenario TOML file.
+def graph_section(doc, source="<scenario>"):
+    """Only ``[graph]`` and the ``[[robots]]`` names: ``(leader, names, edges)``.
 
-    Raises
-    ------
-    ScenarioError
-        For a missing or unreadable file, invalid TOML, or any invalid value.
+    What ``formation-sim graph`` needs; the rest of the file is not read.
+
+    Examples
+    --------
+    >>> doc = {"graph": {"leader": "L", "edges": [["L", "a"], ["a", "b", 2.0]]},
+    ...        "robots": [{"name": "a"}, {"name": "b"}]}
+    >>> graph_section(doc)
+    ('L', ('a', 'b'), (('L', 'a', 1.0), ('a', 'b', 2.0)))
     """
+    rd = _Reader(source)
+    if not isinstance(doc, dict):
+        rd.fail("(document)", f"must be a table, got {_tname(doc)}")
+    robots_raw = doc.get("robots")
+    if not isinstance(robots_raw, list) or not robots_raw:
+        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
+    names = []
+    for i, rt in enumerate(robots_raw):
+        if not isinstance(rt, dict):
+            rd.fail(f"robots[{i}]", f"must be a table, got {_tname(rt)}")
+        name = rd.string(rt, "name", f"robots[{i}]")
+        if not _NAME.match(name):
+            rd.fail(f"robots[{i}].name", f"must match {_NAME.pattern}, got {name!r}")
+        if name in names:
+            rd.fail(f"robots[{i}].name", f"duplicate robot name {name!r}")
+        names.append(name)
+    leader, edges = _parse_graph(rd, doc, set(names), names)
+    return leader, tuple(names), edges
+
+
+def read_toml(path):
+    """Read a TOML file; every failure is a :class:`ScenarioError` naming the file."""
     path = str(path)
     try:
         with open(path, "rb") as fh:
@@ -476,12 +514,22 @@ def load_scenario(path):
     except OSError as exc:
         raise ScenarioError(path, "(file)", f"cannot be read: {exc.strerror or exc}") from None
     try:
-        doc = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
         raise ScenarioError(path, "(file)", f"is not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
-    return parse_scenario(doc, source=path)
+
+
+def load_scenario(path):
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ScenarioError
+        For a missing or unreadable file, invalid TOML, or any invalid value.
+    """
+    return parse_scenario(read_toml(path), source=str(path))
 
 
 def default_scenario():

@@ -1,0 +1,231 @@
+"""``formation-sim``: the command line.
+
+::
+
+    formation-sim graph SCENARIO.toml [--json]
+    formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
+                      [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
+
+Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
+the key and the reason; nothing written); 3 the run stopped early (fault or
+solver failure): the partial trajectory and ``metrics.json`` with
+``"complete": false`` are written.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import warnings
+
+import numpy as np
+
+from .scenario import METHODS, ScenarioError, default_scenario, graph_section, load_scenario, read_toml
+
+__all__ = ["main"]
+
+PROG = "formation-sim"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, no usage dump
+        sys.stderr.write(f"{PROG}: error: {message} (see {PROG} --help)\n")
+        raise SystemExit(2)
+
+
+def _refuse(message):
+    sys.stderr.write(f"{PROG}: {' '.join(str(message).split())}\n")
+    return 2
+
+
+def _warn_line(w):
+    sys.stderr.write(f"{PROG}: warning: {' '.join(str(w.message).split())}\n")
+
+
+def _parser():
+    p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
+                "avoidance (transverse functions + potential fields), as python-control blocks.")
+    sub = p.add_subparsers(dest="command", metavar="{graph,run}", parser_class=_Parser)
+    g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
+    g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
+    g.add_argument("--json", action="store_true", help="print the report as JSON")
+    r = sub.add_parser("run", help="simulate a scenario (default: the paper's Section 4)")
+    r.add_argument("scenario", nargs="?", help="scenario TOML file (default: built-in paper scenario)")
+    r.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
+    r.add_argument("--no-obstacles", action="store_true", help="switch the potential field off")
+    r.add_argument("--engine", choices=("blocks", "fused"), default="blocks",
+                   help="blocks: the python-control block diagram (default); fused: one vectorised RHS")
+    r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
+    r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
+    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return p
+
+
+# ---------------------------------------------------------------------------- graph
+
+
+def _graph_report(args):
+    from .lemma1 import Lemma1Warning, lemma1_report
+    from .topology import TopologyError, topology
+
+    import networkx as nx
+
+    try:
+        doc = read_toml(args.scenario)
+        leader, names, edges = graph_section(doc, source=args.scenario)
+    except ScenarioError as exc:
+        return _refuse(exc)
+    G = nx.DiGraph()
+    G.add_node(leader)
+    G.add_nodes_from(names)
+    G.add_edges_from((u, v, {"weight": w}) for u, v, w in edges)
+    choice = doc.get("gains", {}).get("P", "auto") if isinstance(doc.get("gains"), dict) else "auto"
+    if choice not in ("auto", "paper", "alternative"):
+        return _refuse(ScenarioError(args.scenario, "gains.P", f"must be auto, paper or alternative, got {choice!r}"))
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", Lemma1Warning)
+            rep = lemma1_report(topology(G, leader), which=choice)
+    except TopologyError as exc:
+        return _refuse(f"{args.scenario}: graph: {exc}")
+    for w in caught:
+        _warn_line(w)
+    d = rep.to_dict()
+    if args.json:
+        json.dump(d, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    np.set_printoptions(precision=4, suppress=True, linewidth=100)
+    out = sys.stdout
+    out.write(f"graph of {args.scenario}: leader {leader!r}, followers {', '.join(d['followers'])}\n")
+    out.write(f"L =\n{np.array(d['laplacian'])}\nU = diag({np.diag(d['pinning']).tolist()})\n")
+    out.write(f"qbar = (L+U)^-1 1 = {np.array(d['qbar'])}\n")
+    out.write(f"paper's P = diag(1/qbar) = diag({np.diag(d['P']).round(6).tolist()})\n")
+    out.write(f"Q = P(L+U) + (L+U)^T P, eigenvalues {np.array(d['Q_eigenvalues'])}\n")
+    verdict = "holds" if d["holds"] else "does NOT hold"
+    out.write(f"Lemma 1 {verdict} (lambda_min(Q) > {d.get('threshold', d.get('tolerance')):.3g})\n")
+    out.write(f"P used by the controllers ({d['P_choice']}): diag({np.diag(d['P_used']).round(6).tolist()})\n")
+    return 0
+
+
+# ---------------------------------------------------------------------------- run
+
+
+def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
+    from .metrics import run_metrics, trajectory_columns
+    from .plotting import plot_errors, plot_trajectories
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    names, data = trajectory_columns(result.response, scenario, estimating)
+    np.savetxt(os.path.join(out_dir, "trajectory.csv"), data, delimiter=",",
+               header=",".join(names), comments="", fmt="%.10g")
+    metrics = run_metrics(result, scenario, report)
+    with open(os.path.join(out_dir, "metrics.json"), "w") as fh:
+        json.dump(metrics, fh, indent=2, allow_nan=False, default=_json_default)
+        fh.write("\n")
+    title = f"{scenario.extra.get('title', scenario.source)} ({result.engine})"
+    ax = plot_trajectories(result.response, scenario, title=title)
+    ax.figure.savefig(os.path.join(out_dir, "trajectories.png"), dpi=120, bbox_inches="tight")
+    plt.close(ax.figure)
+    axes = plot_errors(result.response, scenario, title="formation error $s_i - s_r + q_i$")
+    axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
+    plt.close(axes[0].figure)
+    return metrics
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)
+
+
+def _summary(metrics, out_dir):
+    lines = [f"{metrics['engine']} engine, {metrics['method']}: {metrics['nfev']} RHS evaluations, "
+             f"{metrics['wall_seconds']:.2f} s; t reached {metrics['t_reached']:g} s"]
+    for name, m in metrics["robots"].items():
+        clear = ", ".join(f"{c['min_distance_to_center']:.3f}" for c in m["min_clearance_to_obstacles"])
+        lines.append(f"  {name}: final |s - s_r + q| = {m['final_error']:.4f} "
+                     f"(Theorem 1 bound {m['theorem1_bound']:.4f}), max over 2nd half "
+                     f"{m['max_error_second_half']:.4f}" + (f", min distance to obstacles {clear}" if clear else ""))
+    lines.append(f"wrote {out_dir}/trajectory.csv, metrics.json, trajectories.png, errors.png")
+    return "\n".join(lines) + "\n"
+
+
+def _run(args):
+    from .builder import build_formation
+    from .lemma1 import Lemma1Warning
+    from .simulate import simulate
+    from .topology import TopologyError
+
+    try:
+        scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
+    except ScenarioError as exc:
+        return _refuse(exc)
+    src = args.scenario or "<default>"
+    if args.t_final is not None:
+        if not (math.isfinite(args.t_final) and args.t_final > 0):
+            return _refuse(f"--t-final: must be a finite number > 0, got {args.t_final}")
+        step = min(scenario.simulation.output_step, args.t_final)
+        scenario = scenario.with_simulation(t_final=args.t_final, output_step=step)
+    if args.method is not None:
+        scenario = scenario.with_simulation(method=args.method)
+    if args.no_obstacles:
+        scenario = scenario.without_obstacles()
+    stem = "paper" if args.scenario is None else os.path.splitext(os.path.basename(args.scenario))[0]
+    out_dir = args.out or os.path.join("out", stem)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        return _refuse(f"--out: {out_dir} exists and is not a folder")
+    parent = os.path.dirname(os.path.abspath(out_dir))
+    if not os.access(parent if not os.path.exists(out_dir) else out_dir, os.W_OK):
+        return _refuse(f"--out: {out_dir} is not writable")
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", Lemma1Warning)
+            if args.engine == "fused":
+                from .fused import build_fused
+
+                system = build_fused(None, scenario)
+            else:
+                system = build_formation(None, scenario)
+    except (TopologyError, ValueError) as exc:
+        return _refuse(f"{src}: {exc}")
+    for w in caught:
+        _warn_line(w)
+    info = system.formation
+    progress = not args.quiet and sys.stderr.isatty()
+    result = simulate(system, progress=progress, raise_on_fault=False)
+    metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
+    if not args.quiet:
+        sys.stdout.write(_summary(metrics, out_dir))
+    if not result.complete:
+        sys.stderr.write(f"{PROG}: run incomplete: {result.fault.message}; partial results in {out_dir}\n")
+        return 3
+    return 0
+
+
+def main(argv=None):
+    """Entry point of the ``formation-sim`` console script."""
+    args = _parser().parse_args(argv)
+    if args.command is None:
+        _parser().print_help(sys.stderr)
+        return 2
+    try:
+        if args.command == "graph":
+            return _graph_report(args)
+        return _run(args)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{PROG}: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

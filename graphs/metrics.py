@@ -1,0 +1,120 @@
+"""What a run is judged by: formation errors, clearances, wheel speeds.
+
+All errors here are of the *actual* robot position ``s_i`` (not the
+transformed point), ``|s_i - s_r + q_i|``, against Theorem 1's bound
+``sqrt(2) omega1`` (MATH-NOTES §9 for the paper's measured values).
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ["formation_errors", "run_metrics", "trajectory_columns"]
+
+
+def _sig(resp, label):
+    return np.asarray(resp.outputs)[resp.output_labels.index(label)]
+
+
+def formation_errors(response, scenario):
+    """``{robot: |s_i - s_r + q_i|}`` over the response's time grid.
+
+    Examples
+    --------
+    >>> from graphs.builder import build_formation
+    >>> from graphs.simulate import simulate
+    >>> sys = build_formation()
+    >>> res = simulate(sys, 1.0, output_step=0.5)
+    >>> err = formation_errors(res.response, sys.formation.scenario)
+    >>> sorted(err), err["r1"].shape
+    (['r1', 'r2'], (3,))
+    """
+    srx, sry = _sig(response, "ref_sr_x"), _sig(response, "ref_sr_y")
+    out = {}
+    for r in scenario.robots:
+        x, y = _sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y")
+        out[r.name] = np.hypot(x - srx + r.offset[0], y - sry + r.offset[1])
+    return out
+
+
+def _rms(a):
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
+
+
+def run_metrics(result, scenario, lemma1=None):
+    """The ``metrics.json`` document of a run (see README, "Outputs").
+
+    Parameters
+    ----------
+    result : graphs.simulate.SimulationResult
+    scenario : graphs.scenario.Scenario
+    lemma1 : graphs.lemma1.Lemma1Report, optional
+    """
+    resp = result.response
+    t = np.asarray(resp.time)
+    errs = formation_errors(resp, scenario)
+    half = t >= 0.5 * scenario.simulation.t_final
+    pos = {r.name: (_sig(resp, f"{r.name}_x"), _sig(resp, f"{r.name}_y")) for r in scenario.robots}
+    robots = {}
+    for r in scenario.robots:
+        e = errs[r.name]
+        x, y = pos[r.name]
+        clear = []
+        for k, o in enumerate(scenario.obstacles):
+            d = np.hypot(x - o.center[0], y - o.center[1])
+            clear.append({
+                "obstacle": k,
+                "min_distance_to_center": float(d.min()),
+                "inner_radius": o.inner_radius,
+                "outer_radius": o.outer_radius,
+                "t_at_min": float(t[int(np.argmin(d))]),
+            })
+        others = [np.hypot(x - pos[o][0], y - pos[o][1]) for o in pos if o != r.name]
+        wr, wl = _sig(resp, f"{r.name}_w_r"), _sig(resp, f"{r.name}_w_l")
+        robots[r.name] = {
+            "final_error": float(e[-1]),
+            "rms_error": _rms(e),
+            "rms_error_second_half": _rms(e[half]),
+            "max_error_second_half": float(e[half].max()) if np.any(half) else float("nan"),
+            "theorem1_bound": math.sqrt(2.0) * r.omega1,
+            "min_clearance_to_obstacles": clear,
+            "min_distance_to_other_robots": float(min(o.min() for o in others)) if others else None,
+            "max_abs_w_r": float(np.abs(wr).max()),
+            "max_abs_w_l": float(np.abs(wl).max()),
+        }
+    fault = result.fault
+    doc = {
+        "scenario": scenario.source,
+        "engine": result.engine,
+        "method": result.method,
+        "rtol": result.rtol,
+        "atol": result.atol,
+        "t_final": result.t_final,
+        "t_reached": float(t[-1]) if t.size else 0.0,
+        "complete": bool(result.complete),
+        "fault": None if fault is None else {
+            "t": fault.t, "robot": fault.robot, "cause": fault.cause, "message": fault.message,
+        },
+        "wall_seconds": result.wall_seconds,
+        "nfev": int(result.nfev),
+        "steps": int(result.nsteps),
+        "obstacles": len(scenario.obstacles),
+        "robots": robots,
+    }
+    if lemma1 is not None:
+        doc["lemma1"] = lemma1.to_dict()
+    return doc
+
+
+def trajectory_columns(response, scenario, estimating):
+    """Column names and data of ``trajectory.csv`` (README, "Outputs")."""
+    names = ["t"]
+    cols = [np.asarray(response.time)]
+    for r in scenario.robots:
+        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l"]
+        if r.name in estimating:
+            sigs += ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
+        for s in sigs:
+            names.append(f"{r.name}.{s}")
+            cols.append(_sig(response, f"{r.name}_{s}"))
+    return names, np.vstack(cols).T
