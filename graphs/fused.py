@@ -1,0 +1,733 @@
+"""The fused engine: the whole closed loop as one vectorised right-hand side.
+
+:func:`build_formation` wires one set of blocks per robot; python-control
+then evaluates them one by one. :func:`build_fused` builds the *same*
+closed loop from the same scenario, graph and Lemma 1 P as one object whose
+right-hand side works on arrays of shape (N,) over all robots at once:
+
+- the transverse function (3), the coordinate change (5) and the exact Q
+  (MATH-NOTES §3) with the series of :mod:`blocks.transformer` near h3 = 0;
+- the obstacle field (7)-(8) on an (N robots x M obstacles) grid, through
+  :func:`blocks.obstacle_field.potential` (already vectorised);
+- the consensus errors ``z = (L + U) m - mu s_r`` with L + U a
+  ``scipy.sparse`` CSR matrix (no dense N x N array);
+- the corrected control law (13) of :mod:`blocks.controller`, with its
+  fault codes (:data:`blocks.controller.FAULTS`, ``FOLD_TOL``, ``Q_TOL``) and
+  its fallback (zero wheel speeds and zeta_dot for a faulty robot);
+- the adaptive law (15) of :mod:`blocks.estimator`.
+
+States and outputs carry the block diagram's names in its order, so a
+state vector or a ``TimeResponseData`` of one engine is valid for the other
+(``tests/test_fused.py`` checks that the trajectories agree to 1e-6).
+
+Jacobian
+--------
+:attr:`FusedFormation.jac_sparsity` is the pattern of the Jacobian: robot
+i's derivatives depend on its own states and on the pose and zeta of the
+robots it receives from (through m_j), nothing else. :meth:`FusedFormation.jac`
+fills that pattern by finite differences with column grouping (Curtis,
+Powell and Reid): robots that no robot hears together are perturbed in the
+same column, and all the perturbed columns are evaluated in *one* batched
+call of the vectorised right-hand side (arrays of shape (N, K)). The cost of
+a Jacobian is therefore that of a few right-hand sides whatever N is, where
+plain finite differences cost one evaluation per state (MATH-NOTES §8).
+
+Memory is O(N + edges) in the right-hand side and the Jacobian. Lemma 1
+(:func:`graphs.lemma1.lemma1_report`) is the only dense N x N computation,
+done once at build time; the object keeps its report, as the block diagram
+does, in ``formation``.
+
+Examples
+--------
+>>> fz = build_fused()
+>>> fz.engine, fz.nstates, fz.state_labels[:2]
+('fused', 12, ['robot_r1_x', 'robot_r1_y'])
+>>> fz.rhs(0.0, fz.x0).shape
+(12,)
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from blocks.controller import FAULTS, FOLD_TOL, Q_TOL
+from blocks.controller import OUTPUTS as CONTROLLER_OUTPUTS
+from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.obstacle_field import potential
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_signals
+from blocks.transformer import _SERIES_BELOW, check_amplitudes
+
+from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation
+from .lemma1 import lemma1_report
+from .scenario import default_scenario
+from .topology import topology as make_topology
+
+__all__ = [
+    "FusedFormation",
+    "build_fused",
+    "build_system",
+    "transverse_arrays",
+    "ENGINES",
+    "LSODA_MAX_STATES",
+]
+
+#: Engine names accepted by :func:`build_system`.
+ENGINES = ("blocks", "fused")
+
+#: Above this many states, :func:`graphs.simulate.simulate` runs the fused
+#: engine with BDF and the sparse Jacobian when no method is asked for
+#: (scipy's LSODA only takes a dense Jacobian).
+LSODA_MAX_STATES = 200
+
+_TWO_PI = 2.0 * math.pi
+_SQRT_EPS = math.sqrt(np.finfo(float).eps)
+
+
+# --------------------------------------------------------------------------- vectorised pieces
+
+
+def _sinc1(u):
+    """sin(u)/u and its derivative, elementwise; the series of blocks.transformer.sinc1."""
+    small = np.abs(u) < _SERIES_BELOW
+    if not small.any():
+        s, c = np.sin(u), np.cos(u)
+        return s / u, (u * c - s) / (u * u)
+    us = np.where(small, 1.0, u)
+    s, c = np.sin(us), np.cos(us)
+    u2 = u * u
+    S = np.where(small, 1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)), s / us)
+    dS = np.where(small, u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))),
+                  (us * c - s) / (us * us))
+    return S, dS
+
+
+def _cosc1(u):
+    """(1 - cos u)/u and its derivative, elementwise; the series of blocks.transformer.cosc1."""
+    small = np.abs(u) < _SERIES_BELOW
+    us = np.where(small, 1.0, u) if small.any() else u
+    s = np.sin(us)
+    omc = 2.0 * np.sin(0.5 * us) ** 2  # 1 - cos u without cancellation
+    C = omc / us
+    dC = (us * s - omc) / (us * us)
+    if small.any():
+        u2 = u * u
+        C = np.where(small, u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))), C)
+        dC = np.where(small, 0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0, dC)
+    return C, dC
+
+
+def transverse_arrays(zeta, omega1, omega2):
+    """Transverse function (3) and its zeta-derivative, elementwise over robots.
+
+    The vectorised :func:`blocks.transformer.transverse_function`: returns
+    ``(h1, h2, h3, dh1, dh2, dh3)``, each of the broadcast shape.
+
+    Examples
+    --------
+    >>> from blocks.transformer import transverse_function
+    >>> z = np.array([0.3, 1.5707963, 2.0])
+    >>> got = np.array(transverse_arrays(z, 0.1, 1.0))
+    >>> want = np.array([transverse_function(v, 0.1, 1.0) for v in z]).T
+    >>> bool(np.allclose(got, want, rtol=1e-14, atol=1e-16))
+    True
+    """
+    zeta = np.asarray(zeta, dtype=float)
+    sz, cz = np.sin(zeta), np.cos(zeta)
+    h3 = omega2 * cz
+    dh3 = -omega2 * sz
+    S, dS = _sinc1(h3)
+    C, dC = _cosc1(h3)
+    a = omega1 * sz
+    da = omega1 * cz
+    return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
+
+
+def _wrap(a):
+    """wrap_angle of blocks.controller (IEEE remainder by 2 pi), elementwise and exact."""
+    r = np.fmod(a, _TWO_PI)
+    r = np.where(r > math.pi, r - _TWO_PI, r)
+    return np.where(r < -math.pi, r + _TWO_PI, r)
+
+
+# --------------------------------------------------------------------------- the object
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Index arrays of the state vector (block-diagram order)."""
+
+    ix: np.ndarray
+    iy: np.ndarray
+    ith: np.ndarray
+    iz: np.ndarray
+    est: np.ndarray  # robot positions (0..N-1) of the estimating robots
+    iax: np.ndarray
+    iay: np.ndarray
+    idx: np.ndarray
+    idy: np.ndarray
+
+
+class FusedFormation:
+    """The closed loop of :func:`graphs.builder.build_formation` as one vectorised system.
+
+    Build one with :func:`build_fused`. The attributes mirror the block
+    diagram where :func:`graphs.simulate.simulate` needs them:
+    ``state_labels``, ``output_labels``, ``nstates``, ``noutputs``,
+    ``ninputs`` (0), ``name``, ``formation`` (a
+    :class:`graphs.builder.FormationInfo`) and ``engine = "fused"``.
+
+    Methods
+    -------
+    rhs(t, x)
+        dx/dt, shape (nstates,).
+    jac(t, x)
+        Sparse (CSC) Jacobian, finite differences on :attr:`jac_sparsity`.
+    jac_dense(t, x)
+        The same as a dense array (for LSODA).
+    outputs(t, X)
+        The closed loop's outputs on a time grid, shape (noutputs, len(t)).
+    fault_codes(t, x)
+        Per-robot fault codes and det(I - J_E) at one state.
+    quiet(t, x)
+        A cheap test that no robot can report a fault at (t, x).
+    """
+
+    engine = "fused"
+    ninputs = 0
+
+    def __init__(self, scenario, topo, report, pvec, name="formation"):
+        sc = scenario
+        self.name = name
+        robots = [sc.robot(r) for r in topo.followers]
+        N = len(robots)
+        self.n = N
+        for spec in robots:
+            check_amplitudes(spec.omega1, spec.omega2, who=f"transformer_{spec.name}")
+
+        # --- state layout and labels, exactly as build_formation assembles them
+        labels, x0, est_pos = [], {}, []
+        ix, iy, ith, iz, iax, iay, idx_, idy = ([] for _ in range(8))
+        estimating = []
+        for k, spec in enumerate(robots):
+            rb, tf, es = f"robot_{spec.name}", f"transformer_{spec.name}", f"estimator_{spec.name}"
+            o = len(labels)
+            ix.append(o), iy.append(o + 1), ith.append(o + 2), iz.append(o + 3)
+            labels += [f"{rb}_x", f"{rb}_y", f"{rb}_theta", f"{tf}_zeta"]
+            x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
+                       f"{rb}_theta": spec.pose[2], f"{tf}_zeta": spec.zeta})
+            if not topo.mu[k] > 0:
+                estimating.append(spec.name)
+                est_pos.append(k)
+                o = len(labels)
+                iax.append(o), iay.append(o + 1), idx_.append(o + 2), idy.append(o + 3)
+                labels += [f"{es}_{s}" for s in ESTIMATOR_STATES]
+                x0.update({f"{es}_a_hat_x": spec.a_hat[0], f"{es}_a_hat_y": spec.a_hat[1],
+                           f"{es}_d_hat_x": spec.d_hat[0], f"{es}_d_hat_y": spec.d_hat[1]})
+        a = lambda v: np.asarray(v, dtype=np.intp)  # noqa: E731
+        self._lay = _Layout(a(ix), a(iy), a(ith), a(iz), a(est_pos), a(iax), a(iay), a(idx_), a(idy))
+        self.state_labels = labels
+        self.nstates = len(labels)
+        self.x0 = np.array([x0[s] for s in labels], dtype=float)
+        self.formation = FormationInfo(
+            scenario=sc, topology=topo, lemma1=report,
+            P={r: float(pvec[topo.index[r]]) for r in topo.followers},
+            robots=tuple(topo.followers), estimating=tuple(estimating), x0=x0,
+        )
+
+        # --- output labels, exactly as build_formation names them
+        olabels = []
+        for spec in robots:
+            olabels += [f"{spec.name}_{s}" for s in ROBOT_OUTPUTS]
+            if spec.name in set(estimating):
+                olabels += [f"{spec.name}_{s}" for s in ESTIMATOR_STATES]
+        olabels += [f"ref_{s}" for s in REFERENCE_OUTPUTS]
+        self.output_labels = olabels
+        self.noutputs = len(olabels)
+
+        # --- per-robot constants, (N,) arrays
+        col = lambda attr: np.array([float(getattr(s, attr)) for s in robots])  # noqa: E731
+        self._w1, self._w2 = col("omega1"), col("omega2")
+        self._r, self._b = col("wheel_radius"), col("half_axle")
+        self._qx = np.array([s.offset[0] for s in robots], dtype=float)
+        self._qy = np.array([s.offset[1] for s in robots], dtype=float)
+        self._gamma_est = col("gamma")[self._lay.est]
+        self._mu = np.asarray(topo.mu, dtype=float).copy()
+        self._kP = sc.k1 * np.asarray(pvec, dtype=float)  # -k1 P_i z_i, as (k1 * P) * z
+        self._k1, self._k2 = float(sc.k1), float(sc.k2)
+        self._pinned = self._mu > 0
+        self._b_over_r = self._b / self._r           # (b/r) of u2, as blocks.controller
+        self._half_r = 0.5 * self._r                 # (r/2) of (2)
+        self._half_r_over_b = 0.5 * self._r / self._b
+        self._ref = (sc.reference.rho, sc.reference.a, sc.reference.d)
+
+        # --- obstacles
+        obs = sc.obstacle_set()
+        self.obstacles = obs
+        self._M = len(obs)
+        self._cx, self._cy = obs.centers[:, 0].copy(), obs.centers[:, 1].copy()
+
+        # --- graph: L + U as sparse CSR (O(N + E)); edges as (receiver, sender, weight)
+        rows, cols, vals = [], [], []
+        for rname in topo.followers:
+            i = topo.index[rname]
+            for j, w in topo.neighbors[rname]:
+                rows.append(i), cols.append(topo.index[j]), vals.append(float(w))
+        rows, cols, vals = a(rows), a(cols), np.asarray(vals, dtype=float)
+        deg = np.bincount(rows, weights=vals, minlength=N) if rows.size else np.zeros(N)
+        d = np.arange(N)
+        self.LU = sp.csr_array(
+            (np.concatenate([deg + self._mu, -vals]), (np.concatenate([d, rows]),
+                                                       np.concatenate([d, cols]))),
+            shape=(N, N))
+        self._edges = (rows, cols, vals)
+        self._build_jacobian_structure()
+
+        self.nfev = 0
+        self.njev = 0
+
+    def __repr__(self):
+        return (f"FusedFormation(robots={self.n}, estimating={self._lay.est.size}, "
+                f"obstacles={self._M}, states={self.nstates})")
+
+    # ------------------------------------------------------------------ core
+
+    def _reference(self, t):
+        return reference_signals(t, *self._ref)
+
+    def _core(self, ref, X, mode, safe=False):
+        """Evaluate the loop at the states ``X`` (nstates,) or (nstates, K).
+
+        ``ref`` is the 12 reference signals (scalars, or arrays broadcasting
+        against the trailing axis). ``mode`` is "rhs" (return dx/dt),
+        "codes" (fault codes and det(I - J_E)) or "outputs" (a dict of
+        per-robot signals). ``safe`` evaluates every fault case exactly
+        (the blocks' order of checks, no division by a singular matrix);
+        otherwise a fast path is tried and the safe one taken only when the
+        fast path cannot vouch that no robot faults.
+        """
+        lay = self._lay
+        batch = X.ndim == 2
+        P = (lambda v: v[:, None]) if batch else (lambda v: v)  # noqa: E731
+        xs, ys, th, ze = X[lay.ix], X[lay.iy], X[lay.ith], X[lay.iz]
+        sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
+
+        # transformer (3), (5)
+        h1, h2, h3, dh1, dh2, dh3 = transverse_arrays(ze, P(self._w1), P(self._w2))
+        tb = th - h3
+        c, s = np.cos(tb), np.sin(tb)
+        sx = xs + c * h1 - s * h2
+        sy = ys + s * h1 + c * h2
+
+        # obstacle field (7)-(8), N x M
+        M = self._M
+        if M:
+            dx = sx[..., None] - self._cx
+            dy = sy[..., None] - self._cy
+            L = np.hypot(dx, dy)
+            e, de, ins = potential(L, self.obstacles.inner_radius, self.obstacles.outer_radius,
+                                   self.obstacles.strength)
+            Ls = np.where(L > 0, L, 1.0)
+            nx_, ny_ = dx / Ls, dy / Ls
+            eL = e / Ls
+            nxx, nxy, nyy = nx_ * nx_, nx_ * ny_, ny_ * ny_
+            Ex = (e * nx_).sum(axis=-1)
+            Ey = (e * ny_).sum(axis=-1)
+            Jxx = (de * nxx + eL * (1.0 - nxx)).sum(axis=-1)
+            Jxy = (de * nxy + eL * (0.0 - nxy)).sum(axis=-1)
+            Jyy = (de * nyy + eL * (1.0 - nyy)).sum(axis=-1)
+            inside = ins.sum(axis=-1)
+            mx = sx + P(self._qx) - Ex
+            my = sy + P(self._qy) - Ey
+        else:
+            mx = sx + P(self._qx)
+            my = sy + P(self._qy)
+
+        # consensus errors: z = (L + U) m - mu s_r
+        zx = self.LU @ mx - P(self._mu) * sr_x
+        zy = self.LU @ my - P(self._mu) * sr_y
+
+        # feed-forward: s_r_dot (pinned) or the estimate's derivative (§5, (15))
+        est = lay.est
+        if est.size:
+            ahx, ahy, dhx, dhy = X[lay.iax], X[lay.iay], X[lay.idx], X[lay.idy]
+            g = P(self._gamma_est)
+            zex, zey = zx[est], zy[est]
+            adx, ady, ddx, ddy = -g * rx * zex, -g * ry * zey, -g * zex, -g * zey
+            ffx = np.empty_like(zx)
+            ffy = np.empty_like(zy)
+            ffx[...] = vr_x
+            ffy[...] = vr_y
+            ffx[est] = rdx * ahx + rx * adx + ddx
+            ffy[est] = rdy * ahy + ry * ady + ddy
+        else:
+            ffx, ffy = vr_x, vr_y
+
+        W = -self._k2 * _wrap(tb - th_r) + thd_r
+        kP = P(self._kP)
+        o0x = -kP * zx + ffx
+        o0y = -kP * zy + ffy
+
+        q12 = c * dh1 - s * dh2
+        q22 = s * dh1 + c * dh2
+        q11, q21 = np.cos(th), np.sin(th)
+        det_q = q11 * q22 - q12 * q21
+        if M:
+            a11, a12, a21, a22 = 1.0 - Jxx, -Jxy, -Jxy, 1.0 - Jyy
+            det_ij = a11 * a22 - a12 * a21
+        else:
+            det_ij = np.ones_like(det_q)
+
+        if mode == "rhs" and not safe:
+            # Fast path: valid when no robot can fault (then the blocks' code is 0).
+            ok = np.all(np.abs(det_q) > Q_TOL)
+            if M:
+                ok = ok and not inside.any() and np.all((det_ij > FOLD_TOL) & np.isfinite(det_ij))
+            if not ok:
+                return None
+            if M:
+                sdx = (a22 * o0x - a12 * o0y) / det_ij
+                sdy = (a11 * o0y - a21 * o0x) / det_ij
+            else:
+                sdx, sdy = o0x, o0y
+            bx = sdx - (-s * h1 - c * h2) * W
+            by = sdy - (c * h1 - s * h2) * W
+            v = (q22 * bx - q12 * by) / det_q
+            zd = (q11 * by - q21 * bx) / det_q
+            u1 = v / P(self._r)
+            u2 = P(self._b_over_r) * (W + dh3 * zd)
+            return self._derivatives(X, th, u1 + u2, u1 - u2, zd, zx, zy, rx, ry, P)
+
+        # Exact fault codes, in blocks.controller's order of checks.
+        finite = np.ones(det_q.shape, dtype=bool)
+        for v in (sx, sy, tb, th, h1, h2, dh1, dh2, dh3, ffx, ffy, zx, zy):
+            finite &= np.isfinite(v)
+        for v in (sr_x, sr_y, vr_x, vr_y, th_r, thd_r):
+            finite &= np.isfinite(v)
+        if M:
+            for v in (Ex, Ey, Jxx, Jxy, Jyy):
+                finite &= np.isfinite(v)
+        code = np.zeros(det_q.shape)
+        code[np.abs(det_q) <= Q_TOL] = 3
+        code[det_ij <= FOLD_TOL] = 2
+        if M:
+            code[inside > 0] = 1
+        code[~finite] = 4
+        if mode == "codes":
+            return code, det_ij, det_q
+
+        bad = code != 0
+        one = lambda v: np.where(bad, 1.0, v)  # noqa: E731
+        if M:
+            dij = one(det_ij)
+            sdx = (a22 * o0x - a12 * o0y) / dij
+            sdy = (a11 * o0y - a21 * o0x) / dij
+        else:
+            sdx, sdy = o0x, o0y
+        bx = sdx - (-s * h1 - c * h2) * W
+        by = sdy - (c * h1 - s * h2) * W
+        dq = one(det_q)
+        v = np.where(bad, 0.0, (q22 * bx - q12 * by) / dq)
+        zd = np.where(bad, 0.0, (q11 * by - q21 * bx) / dq)
+        u1 = v / P(self._r)
+        u2 = np.where(bad, 0.0, P(self._b_over_r) * (W + dh3 * zd))
+        wr, wl = u1 + u2, u1 - u2
+        if mode == "rhs":
+            return self._derivatives(X, th, wr, wl, zd, zx, zy, rx, ry, P)
+
+        # outputs
+        ex, ey = mx - sr_x, my - sr_y
+        if est.size:
+            ex = np.array(np.broadcast_to(ex, mx.shape))
+            ey = np.array(np.broadcast_to(ey, my.shape))
+            ex[est] = mx[est] - (rx * ahx + dhx)
+            ey[est] = my[est] - (ry * ahy + dhy)
+        zeros = np.zeros(sx.shape)
+        sig = dict(x=xs, y=ys, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb,
+                   w_r=wr, w_l=wl, zeta_dot=zd, z_x=zx, z_y=zy, m_x=mx, m_y=my,
+                   e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q,
+                   Ex=Ex if M else zeros, Ey=Ey if M else zeros,
+                   inside=inside.astype(float) if M else zeros)
+        return sig
+
+    def _derivatives(self, X, th, wr, wl, zd, zx, zy, rx, ry, P):
+        """Robot (2), transformer and estimator (15) state equations into one vector."""
+        lay = self._lay
+        vel = P(self._half_r) * (wr + wl)
+        out = np.empty_like(X)
+        out[lay.ix] = vel * np.cos(th)
+        out[lay.iy] = vel * np.sin(th)
+        out[lay.ith] = P(self._half_r_over_b) * (wr - wl)
+        out[lay.iz] = zd
+        est = lay.est
+        if est.size:
+            g = P(self._gamma_est)
+            zex, zey = zx[est], zy[est]
+            out[lay.iax] = -g * rx * zex
+            out[lay.iay] = -g * ry * zey
+            out[lay.idx] = -g * zex
+            out[lay.idy] = -g * zey
+        return out
+
+    def _eval(self, t, X, mode):
+        ref = self._reference(t)
+        if mode == "rhs" and np.isfinite(X).all() and np.isfinite(ref).all():
+            out = self._core(ref, X, "rhs")
+            # A non-finite z, ff or E always reaches dx/dt (IEEE arithmetic), so a
+            # finite result here means the blocks' "non-finite input" check passes.
+            if out is not None and np.isfinite(out).all():
+                return out
+        with np.errstate(all="ignore"):
+            return self._core(ref, X, mode, safe=True)
+
+    # ------------------------------------------------------------------ public API
+
+    def rhs(self, t, x):
+        """dx/dt of the closed loop at (t, x); x in :attr:`state_labels` order.
+
+        Examples
+        --------
+        >>> from graphs.builder import build_formation, initial_state
+        >>> fz, bl = build_fused(), build_formation()
+        >>> x = initial_state(bl)
+        >>> bool(np.allclose(fz.rhs(1.0, x), bl._rhs(1.0, x, []), rtol=1e-12, atol=1e-12))
+        True
+        """
+        self.nfev += 1
+        return self._eval(t, np.asarray(x, dtype=float), "rhs")
+
+    def fault_codes(self, t, x):
+        """``(codes, det_IJ)``: per-robot fault codes (:data:`FAULTS`) and det(I - J_E).
+
+        Examples
+        --------
+        >>> fz = build_fused()
+        >>> codes, det = fz.fault_codes(0.0, fz.x0)
+        >>> codes.tolist(), det.tolist()
+        ([0.0, 0.0], [1.0, 1.0])
+        """
+        code, det_ij, _ = self._eval(t, np.asarray(x, dtype=float), "codes")
+        return code, det_ij
+
+    def quiet(self, t, x, margin=1e-9):
+        """True when no robot can report a fault at (t, x): a cheap, conservative test.
+
+        Needs only the transformed points and det Q: every state and
+        reference value is finite and moderate, ``|det Q|`` is far above
+        ``Q_TOL``, and every transformed point is outside every obstacle's
+        outer radius (there E = J_E = 0 exactly, so neither a collision nor a
+        fold is possible). False means "look closer", not "fault".
+        """
+        x = np.asarray(x, dtype=float)
+        if not (np.isfinite(x).all() and np.abs(x).max(initial=0.0) < 1e30):
+            return False
+        ref = self._reference(t)
+        if not (np.isfinite(ref).all() and np.abs(ref).max() < 1e30):
+            return False
+        lay = self._lay
+        h1, h2, h3, dh1, dh2, _ = transverse_arrays(x[lay.iz], self._w1, self._w2)
+        th = x[lay.ith]
+        tb = th - h3
+        c, s = np.cos(tb), np.sin(tb)
+        det_q = np.cos(th) * (s * dh1 + c * dh2) - (c * dh1 - s * dh2) * np.sin(th)
+        if not np.all(np.abs(det_q) > 1e3 * Q_TOL):
+            return False
+        if self._M:
+            sx = x[lay.ix] + c * h1 - s * h2
+            sy = x[lay.iy] + s * h1 + c * h2
+            L = np.hypot(sx[:, None] - self._cx, sy[:, None] - self._cy)
+            if not np.all(L >= self.obstacles.outer_radius * (1.0 + margin) + margin):
+                return False
+        return True
+
+    def jac(self, t, x):
+        """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
+        self.njev += 1
+        x = np.asarray(x, dtype=float)
+        h = _SQRT_EPS * np.maximum(1.0, np.abs(x))
+        h = (x + h) - x  # exactly representable steps
+        K = self._ngroups
+        X = np.empty((self.nstates, K + 1))
+        X[:] = x[:, None]
+        X[np.arange(self.nstates), self._group] += h
+        F = self._eval(t, X, "rhs")
+        f0 = F[:, K]
+        vals = (F[self._jrows, self._jgroup] - f0[self._jrows]) / h[self._jcols]
+        return sp.csc_array((vals, self._jindices, self._jindptr), shape=(self.nstates,) * 2)
+
+    def jac_dense(self, t, x):
+        """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
+        return self.jac(t, x).toarray()
+
+    def outputs(self, t, X):
+        """The closed loop's outputs (:attr:`output_labels`) at times ``t`` and states ``X``.
+
+        Parameters
+        ----------
+        t : array_like, shape (T,)
+        X : array_like, shape (nstates, T)
+
+        Returns
+        -------
+        numpy.ndarray, shape (noutputs, T)
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        X = np.asarray(X, dtype=float).reshape(self.nstates, t.size)
+        R = np.array([self._reference(float(tk)) for tk in t]).T  # (12, T)
+        with np.errstate(all="ignore"):
+            sig = self._core(tuple(R), X, "outputs", safe=True)
+        Y = np.empty((self.noutputs, t.size))
+        lay = self._lay
+        for s in ROBOT_OUTPUTS:
+            Y[self._out_rows[s]] = np.broadcast_to(sig[s], (self.n, t.size))
+        if lay.est.size:
+            for s, idx in zip(ESTIMATOR_STATES, (lay.iax, lay.iay, lay.idx, lay.idy)):
+                Y[self._out_rows[s]] = X[idx]
+        Y[self._out_rows["ref"]] = R
+        return Y
+
+    def output(self, t, x):
+        """The outputs at one (t, x), shape (noutputs,)."""
+        return self.outputs([t], np.asarray(x, dtype=float)[:, None])[:, 0]
+
+    # ------------------------------------------------------------------ structure
+
+    def _build_jacobian_structure(self):
+        lay, N = self._lay, self.n
+        rows_, cols_, _ = self._edges
+        # states of each robot, and its "pose" states (those m_i depends on)
+        own = [[lay.ix[k], lay.iy[k], lay.ith[k], lay.iz[k]] for k in range(N)]
+        pose = [list(o) for o in own]
+        for p, k in enumerate(lay.est):
+            own[k] += [lay.iax[p], lay.iay[p], lay.idx[p], lay.idy[p]]
+        senders = [[] for _ in range(N)]
+        for i, j in zip(rows_.tolist(), cols_.tolist()):
+            senders[i].append(j)
+        jr, jc = [], []
+        for i in range(N):
+            cols = list(own[i])
+            for j in senders[i]:
+                cols += pose[j]
+            for r in own[i]:
+                jr += [r] * len(cols)
+                jc += cols
+        pattern = sp.csc_array((np.ones(len(jr)), (np.asarray(jr), np.asarray(jc))),
+                               shape=(self.nstates,) * 2)
+        pattern.sum_duplicates()
+        pattern.sort_indices()
+        pattern.data[:] = 1.0
+        self.jac_sparsity = pattern
+
+        # Robot-level colouring: robots j, k conflict when some robot hears both
+        # (or one hears the other); then no row of J sees two columns of a colour.
+        conflict = [set() for _ in range(N)]
+        for i in range(N):
+            grp = [i] + senders[i]
+            for a in grp:
+                conflict[a].update(grp)
+        colour = np.full(N, -1)
+        for k in range(N):  # greedy, in robot order
+            used = {colour[j] for j in conflict[k] if colour[j] >= 0}
+            c = 0
+            while c in used:
+                c += 1
+            colour[k] = c
+        # column group = (colour, slot within the robot's states)
+        slot_of = np.empty(self.nstates, dtype=np.intp)
+        robot_of = np.empty(self.nstates, dtype=np.intp)
+        for k in range(N):
+            for sl, st in enumerate(own[k]):
+                slot_of[st], robot_of[st] = sl, k
+        key = colour[robot_of] * 8 + slot_of
+        uniq, group = np.unique(key, return_inverse=True)
+        self._group = group.astype(np.intp)
+        self._ngroups = int(uniq.size)
+        self.ncolours = int(colour.max()) + 1 if N else 0
+        self._jindices = pattern.indices.astype(np.intp)
+        self._jindptr = pattern.indptr.astype(np.intp)
+        self._jcols = np.repeat(np.arange(self.nstates), np.diff(pattern.indptr))
+        self._jrows = self._jindices
+        self._jgroup = self._group[self._jcols]
+
+        # output rows by signal kind
+        index = {lbl: k for k, lbl in enumerate(self.output_labels)}
+        names = self.formation.robots
+        self._out_rows = {s: np.array([index[f"{r}_{s}"] for r in names], dtype=np.intp)
+                          for s in ROBOT_OUTPUTS}
+        est_names = [names[k] for k in lay.est]
+        for s in ESTIMATOR_STATES:
+            self._out_rows[s] = np.array([index[f"{r}_{s}"] for r in est_names], dtype=np.intp)
+        self._out_rows["ref"] = np.array([index[f"ref_{s}"] for s in REFERENCE_OUTPUTS],
+                                         dtype=np.intp)
+
+
+# --------------------------------------------------------------------------- builders
+
+
+def _p_vector(report):
+    P = np.asarray(report.P_used, dtype=float)
+    return np.diag(P) if P.ndim == 2 else P
+
+
+def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
+    """Build the closed loop as one :class:`FusedFormation` (engine ``"fused"``).
+
+    Same arguments and checks as :func:`graphs.builder.build_formation`; the
+    same scenario, graph and P give the same states, outputs and trajectory.
+
+    Examples
+    --------
+    >>> fz = build_fused()
+    >>> fz.formation.robots, fz.formation.estimating, fz.formation.P
+    (('r1', 'r2'), ('r2',), {'r1': 1.0, 'r2': 0.5})
+    >>> fz.jac_sparsity.shape, fz.ncolours
+    ((12, 12), 2)
+    """
+    sc = default_scenario() if scenario is None else scenario
+    if not obstacles:
+        sc = sc.without_obstacles()
+    G = sc.graph() if graph is None else graph
+    topo = make_topology(G, sc.leader)
+    names = [r.name for r in sc.robots]
+    if set(topo.followers) != set(names):
+        missing = sorted(set(topo.followers) - set(names))
+        extra = sorted(set(names) - set(topo.followers))
+        raise ValueError(
+            "graph followers and scenario robots differ: "
+            f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
+        )
+    report = lemma1_report(topo, which=P or sc.P)
+    return FusedFormation(sc, topo, report, _p_vector(report), name=name)
+
+
+def build_system(engine="blocks", graph=None, scenario=None, *, obstacles=True, P=None):
+    """The closed loop for either engine; what ``--engine`` selects.
+
+    Parameters
+    ----------
+    engine : {"blocks", "fused"}
+        ``"blocks"``: :func:`graphs.builder.build_formation` (a
+        ``control.InterconnectedSystem``); ``"fused"``: :func:`build_fused`.
+    graph, scenario, obstacles, P
+        As for :func:`graphs.builder.build_formation`.
+
+    Both results go to :func:`graphs.simulate.simulate`, which returns the
+    same kind of result (``result.engine`` says which).
+
+    Examples
+    --------
+    >>> build_system("fused").engine
+    'fused'
+    >>> type(build_system("blocks")).__name__
+    'OrderedInterconnectedSystem'
+    >>> build_system("fast")
+    Traceback (most recent call last):
+    ...
+    ValueError: engine must be one of blocks, fused; got 'fast'
+    """
+    if engine == "blocks":
+        return build_formation(graph, scenario, obstacles=obstacles, P=P)
+    if engine == "fused":
+        return build_fused(graph, scenario, obstacles=obstacles, P=P)
+    raise ValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")

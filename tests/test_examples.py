@@ -1,0 +1,44 @@
+"""Every example's main() runs headless and writes its figure."""
+
+import importlib.util
+import pathlib
+import sys
+
+import numpy as np
+import pytest
+
+EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "examples"
+
+
+def _load(name):
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    finally:
+        sys.path.remove(str(EXAMPLES))
+
+
+@pytest.mark.parametrize("name,figs,t_final", [
+    ("fig07_08_no_obstacles", ["fig07.png", "fig08.png"], 100.0),
+    ("fig09_10_obstacles", ["fig09.png", "fig10.png"], 30.0),
+    ("fig11_field_off", ["fig11.png"], 30.0),
+    ("interconnect_three_robots", ["interconnect_three_robots.png"], 30.0),
+])
+def test_example_runs(name, figs, t_final, tmp_path):
+    res, extra = _load(name).main(str(tmp_path), t_final=t_final)
+    for f in figs:
+        assert (tmp_path / f).stat().st_size > 10_000
+    if name == "fig07_08_no_obstacles":
+        # Figures 7/8 acceptance: t in [50, 100], |s_i - s_r + q_i| <= 0.15 (r1), 0.3 (r2)
+        late = res.t >= 50
+        assert extra["r1"][late].max() <= 0.15
+        assert extra["r2"][late].max() <= 0.3
+    if name == "fig11_field_off":
+        # with the field off, robot 1 drives right through obstacle 0 (inside R_o, near r_o)
+        assert extra["robots"]["r1"]["min_clearance_to_obstacles"][0]["min_distance_to_center"] < 0.5
+    if name == "interconnect_three_robots":
+        for e in extra.values():
+            assert np.all(np.isfinite(e)) and e[-1] < 0.5

@@ -1,0 +1,44 @@
+"""The simulate driver against control.input_output_response, output grid, faults."""
+
+import control as ct
+import numpy as np
+import pytest
+
+from graphs import build_formation, initial_state, simulate
+from graphs.simulate import output_times
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_simulate_equals_input_output_response(fast):
+    sys_ = build_formation(fast=fast)
+    T = output_times(8.0, 0.1)
+    ref = ct.input_output_response(sys_, T, X0=initial_state(sys_), solve_ivp_method="LSODA",
+                                   solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-12))
+    res = simulate(sys_, 8.0, output_step=0.1, rtol=1e-10, atol=1e-12)
+    assert res.complete and res.nfev > 0 and res.wall_seconds > 0
+    np.testing.assert_allclose(res.response.time, ref.time)
+    np.testing.assert_allclose(res.response.states, ref.states, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(res.response.outputs, ref.outputs, atol=1e-5, rtol=1e-6)
+
+
+def test_output_grid_ends_at_t_final():
+    res = simulate(build_formation(), 1.03, output_step=0.25)
+    assert res.response.time.tolist() == pytest.approx([0, 0.25, 0.5, 0.75, 1.0, 1.03])
+
+
+def test_initial_state_by_name_and_overrides():
+    sys_ = build_formation()
+    res = simulate(sys_, 0.2, output_step=0.1, x0={"robot_r2_y": -4.0})
+    assert res.signal("r2_y")[0] == -4.0
+    assert res.signal("r1_x")[0] == 1.0
+    with pytest.raises(KeyError, match="unknown state"):
+        initial_state(sys_, {"robot_r9_x": 0.0})
+
+
+def test_rk45_is_accepted_but_lsoda_is_the_default():
+    sys_ = build_formation()
+    assert sys_.formation.scenario.simulation.method == "LSODA"
+    res = simulate(sys_, 0.5, method="RK45")
+    assert res.method == "RK45" and res.complete
+    with pytest.raises(ValueError, match="unknown solve_ivp method"):
+        simulate(sys_, 0.5, method="Euler")
