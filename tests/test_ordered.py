@@ -19,6 +19,7 @@ def _cases():
     yield "cycle+obstacle", scenario(robots, edges, obstacles=obstacles)
 
 
+@pytest.mark.filterwarnings("ignore::graphs.lemma1.Lemma1Warning")  # the cycle case fails Lemma 1
 @pytest.mark.parametrize("name,sc", list(_cases()), ids=lambda v: v if isinstance(v, str) else "")
 def test_same_rhs_and_outputs_as_plain_iteration(name, sc):
     fast = build_formation(None, sc)
