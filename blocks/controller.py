@@ -42,6 +42,7 @@ import control as ct
 import numpy as np
 
 from .estimator import adaptive_law
+from .reference import heading as _heading
 
 __all__ = [
     "FAULTS",
@@ -128,7 +129,7 @@ class ControllerGains:
 
 
 
-def control_law(own, field, ref, est, neigh, g):
+def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
     """Evaluate the corrected (13) once.
 
     Parameters
@@ -143,6 +144,11 @@ def control_law(own, field, ref, est, neigh, g):
         ``a_hat_x, a_hat_y, d_hat_x, d_hat_y``; ignored when pinned.
     neigh : sequence of (weight, m_x_j, m_y_j)
     g : ControllerGains
+    rho_ddot : pair of float, optional
+        Given only with the *estimated* heading option for a robot that is
+        not pinned: theta_r and theta_r_dot are then computed from
+        ``rho_dot ⊙ a_hat`` and its derivative ``rho_ddot ⊙ a_hat +
+        rho_dot ⊙ a_hat_dot`` (MATH-NOTES §7) instead of the broadcast ones.
 
     Returns
     -------
@@ -171,6 +177,9 @@ def control_law(own, field, ref, est, neigh, g):
         ffx = rdx * ahx + rx * adx + ddx
         ffy = rdy * ahy + ry * ady + ddy
         ex, ey = mx - (rx * ahx + dhx), my - (ry * ahy + dhy)
+        if rho_ddot is not None:
+            th_r, thd_r = _heading(rdx * ahx, rdy * ahy,
+                                   rho_ddot[0] * ahx + rdx * adx, rho_ddot[1] * ahy + rdy * ady)
 
     W = -g.k2 * wrap_angle(tb - th_r) + thd_r
     o0x = -g.k1 * g.P * zx + ffx
@@ -212,8 +221,11 @@ def control_law(own, field, ref, est, neigh, g):
     return np.array([u1 + u2, u1 - u2, zeta_dot, zx, zy, mx, my, ex, ey, 0.0, det_ij, det_q])
 
 
-def controller_inputs(neighbors, pinned):
+def controller_inputs(neighbors, pinned, heading="broadcast"):
     """Input names of a controller with the given neighbour names.
+
+    With ``heading="estimated"`` a robot that is not pinned also reads
+    ``rho_ddot_x, rho_ddot_y``.
 
     Examples
     --------
@@ -223,12 +235,14 @@ def controller_inputs(neighbors, pinned):
     names = OWN_INPUTS + FIELD_INPUTS + REFERENCE_INPUTS
     if not pinned:
         names = names + ESTIMATE_INPUTS
+        if heading == "estimated":
+            names = names + ["rho_ddot_x", "rho_ddot_y"]
     for j in neighbors:
         names = names + [f"m_x_{j}", f"m_y_{j}"]
     return names
 
 
-def make_controller(name, gains, neighbors=()):
+def make_controller(name, gains, neighbors=(), heading="broadcast"):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -240,6 +254,11 @@ def make_controller(name, gains, neighbors=()):
         half axle the controller assumes, and gamma_i (used when not pinned).
     neighbors : sequence of (name, weight)
         The robots this one receives from (graph row i), with a_ij > 0.
+    heading : {"broadcast", "estimated"}
+        ``broadcast`` (the paper's Assumption 3): theta_r, theta_r_dot come
+        from the reference. ``estimated``: a robot that is not pinned uses
+        the heading of its own estimated reference (MATH-NOTES §7); pinned
+        robots always use the broadcast one.
 
     Returns
     -------
@@ -261,11 +280,14 @@ def make_controller(name, gains, neighbors=()):
     for j, w in neighbors:
         if not (np.isfinite(w) and w > 0):
             raise ValueError(f"{name}: weight of neighbour {j!r} must be > 0, got {w!r}")
-    names = controller_inputs([j for j, _ in neighbors], gains.pinned)
+    if heading not in ("broadcast", "estimated"):
+        raise ValueError(f"{name}: heading must be 'broadcast' or 'estimated', got {heading!r}")
+    estimated = heading == "estimated" and not gains.pinned
+    names = controller_inputs([j for j, _ in neighbors], gains.pinned, heading)
     n_fixed = len(OWN_INPUTS) + len(FIELD_INPUTS) + len(REFERENCE_INPUTS)
     i_ref = len(OWN_INPUTS) + len(FIELD_INPUTS)
     i_est = n_fixed
-    i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS))
+    i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS)) + (2 if estimated else 0)
     weights = [w for _, w in neighbors]
 
     def output(t, x, u, params):
@@ -273,7 +295,8 @@ def make_controller(name, gains, neighbors=()):
         field = u[len(OWN_INPUTS) : i_ref]
         ref = u[i_ref:n_fixed]
         est = None if gains.pinned else u[i_est : i_est + 4]
+        rdd = u[i_est + 4 : i_est + 6] if estimated else None
         neigh = [(w, u[i_nb + 2 * k], u[i_nb + 2 * k + 1]) for k, w in enumerate(weights)]
-        return control_law(own, field, ref, est, neigh, gains)
+        return control_law(own, field, ref, est, neigh, gains, rdd)
 
     return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name)

@@ -182,7 +182,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             make_robot(rb, spec.wheel_radius, spec.half_axle),
             make_transformer(tf, spec.omega1, spec.omega2),
             make_obstacle_field(fd, obs, spec.offset),
-            make_controller(ctl, gains, nbrs),
+            make_controller(ctl, gains, nbrs, heading=sc.reference.heading),
         ]
         x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
                    f"{rb}_theta": spec.pose[2], f"{tf}_zeta": spec.zeta})
@@ -207,6 +207,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
             connections += [(f"{est}.{s}", f"{ctl}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]
+            if sc.reference.heading == "estimated":
+                connections += [(f"{ctl}.{s}", f"reference.{s}") for s in ("rho_ddot_x", "rho_ddot_y")]
             outputs += [(f"{rname}_{s}", f"{est}.{s}") for s in ESTIMATOR_STATES]
             x0.update({f"{est}_a_hat_x": spec.a_hat[0], f"{est}_a_hat_y": spec.a_hat[1],
                        f"{est}_d_hat_x": spec.d_hat[0], f"{est}_d_hat_y": spec.d_hat[1]})

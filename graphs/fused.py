@@ -151,6 +151,22 @@ def _wrap(a):
     return np.where(r < -math.pi, r + _TWO_PI, r)
 
 
+try:  # the kernel behind ``csr_array @ dense``, without its per-call checks
+    from scipy.sparse._sparsetools import csr_matvecs as _csr_matvecs
+except ImportError:  # pragma: no cover - a future scipy without it
+    _csr_matvecs = None
+
+
+def _spmm(A, B):
+    """``A @ B`` for a CSR matrix and a C-contiguous float array of shape (N, k)."""
+    if _csr_matvecs is None:
+        return A @ B
+    out = np.zeros((A.shape[0], B.shape[1]))
+    _csr_matvecs(A.shape[0], A.shape[1], B.shape[1], A.indptr, A.indices, A.data,
+                 B.ravel(), out.ravel())
+    return out
+
+
 # --------------------------------------------------------------------------- the object
 
 
@@ -227,6 +243,9 @@ class FusedFormation:
                            f"{es}_d_hat_x": spec.d_hat[0], f"{es}_d_hat_y": spec.d_hat[1]})
         a = lambda v: np.asarray(v, dtype=np.intp)  # noqa: E731
         self._lay = _Layout(a(ix), a(iy), a(ith), a(iz), a(est_pos), a(iax), a(iay), a(idx_), a(idy))
+        self._G4 = np.array([ix, iy, ith, iz], dtype=np.intp).reshape(4, -1)
+        self._Gah = np.array([iax, iay], dtype=np.intp).reshape(2, -1).T.copy()
+        self._Gest = np.array([iax, iay, idx_, idy], dtype=np.intp).reshape(4, -1).T.copy()
         self.state_labels = labels
         self.nstates = len(labels)
         self.x0 = np.array([x0[s] for s in labels], dtype=float)
@@ -261,6 +280,11 @@ class FusedFormation:
         self._half_r = 0.5 * self._r                 # (r/2) of (2)
         self._half_r_over_b = 0.5 * self._r / self._b
         self._ref = (sc.reference.rho, sc.reference.a, sc.reference.d)
+        self._ref_t, self._ref_val = None, None
+        # layouts and constants of the single-state fast path (_rhs1)
+        self._nw2 = -self._w2
+        self._ngam2 = -self._gamma_est[:, None]
+        self._nkP2 = -self._kP[:, None]
 
         # --- obstacles
         obs = sc.obstacle_set()
@@ -293,8 +317,9 @@ class FusedFormation:
 
     # ------------------------------------------------------------------ core
 
-    def _reference(self, t):
-        return reference_signals(t, *self._ref)
+    @staticmethod
+    def _ref_ok(ref):
+        return math.isfinite(ref.sum())
 
     def _core(self, ref, X, mode, safe=False):
         """Evaluate the loop at the states ``X`` (nstates,) or (nstates, K).
@@ -323,30 +348,16 @@ class FusedFormation:
         # obstacle field (7)-(8), N x M
         M = self._M
         if M:
-            dx = sx[..., None] - self._cx
-            dy = sy[..., None] - self._cy
-            L = np.hypot(dx, dy)
-            e, de, ins = potential(L, self.obstacles.inner_radius, self.obstacles.outer_radius,
-                                   self.obstacles.strength)
-            Ls = np.where(L > 0, L, 1.0)
-            nx_, ny_ = dx / Ls, dy / Ls
-            eL = e / Ls
-            nxx, nxy, nyy = nx_ * nx_, nx_ * ny_, ny_ * ny_
-            Ex = (e * nx_).sum(axis=-1)
-            Ey = (e * ny_).sum(axis=-1)
-            Jxx = (de * nxx + eL * (1.0 - nxx)).sum(axis=-1)
-            Jxy = (de * nxy + eL * (0.0 - nxy)).sum(axis=-1)
-            Jyy = (de * nyy + eL * (1.0 - nyy)).sum(axis=-1)
-            inside = ins.sum(axis=-1)
+            Ex, Ey, Jxx, Jxy, Jyy, inside = self._field(sx, sy)
             mx = sx + P(self._qx) - Ex
             my = sy + P(self._qy) - Ey
         else:
             mx = sx + P(self._qx)
             my = sy + P(self._qy)
 
-        # consensus errors: z = (L + U) m - mu s_r
-        zx = self.LU @ mx - P(self._mu) * sr_x
-        zy = self.LU @ my - P(self._mu) * sr_y
+        # consensus errors: z = (L + U)(m - 1 s_r), as L 1 = 0
+        zx = self.LU @ (mx - sr_x)
+        zy = self.LU @ (my - sr_y)
 
         # feed-forward: s_r_dot (pinned) or the estimate's derivative (§5, (15))
         est = lay.est
@@ -451,6 +462,139 @@ class FusedFormation:
                    inside=inside.astype(float) if M else zeros)
         return sig
 
+    def _field(self, sx, sy):
+        """E, J_E (Jyx = Jxy) and the collision count at the points (sx, sy), any shape.
+
+        Only the (robot, obstacle) pairs closer than the outer radius are
+        evaluated (elsewhere E = J_E = 0 exactly, (7)); their contributions are
+        summed per robot in obstacle order, as blocks.obstacle_field does.
+        """
+        shape = sx.shape
+        M = self._M
+        dx = sx[..., None] - self._cx
+        dy = sy[..., None] - self._cy
+        L = np.hypot(dx, dy)
+        near = L < self.obstacles.outer_radius
+        if not near.any():
+            z = np.zeros(shape)
+            return z, z, z, z, z, z
+        cell, ob = np.nonzero(near.reshape(-1, M))
+        Ln = L.reshape(-1, M)[cell, ob]
+        e, de, ins = potential(Ln, self.obstacles.inner_radius[ob],
+                               self.obstacles.outer_radius[ob], self.obstacles.strength[ob])
+        Ls = np.where(Ln > 0, Ln, 1.0)
+        nx_ = dx.reshape(-1, M)[cell, ob] / Ls
+        ny_ = dy.reshape(-1, M)[cell, ob] / Ls
+        eL = e / Ls
+        nxx, nxy, nyy = nx_ * nx_, nx_ * ny_, ny_ * ny_
+        n = sx.size
+        acc = lambda w: np.bincount(cell, weights=w, minlength=n).reshape(shape)  # noqa: E731
+        return (acc(e * nx_), acc(e * ny_), acc(de * nxx + eL * (1.0 - nxx)),
+                acc(de * nxy + eL * (0.0 - nxy)), acc(de * nyy + eL * (1.0 - nyy)),
+                acc(ins.astype(float)))
+
+    def _rhs1(self, ref, x):
+        """dx/dt at one finite state by the shortest route, or None when a robot may fault.
+
+        The same formulas as :meth:`_core` with fewer, larger numpy operations
+        (pairs as (N, 2) arrays; sin and cos of several signals in one call),
+        because at small N the cost of a right-hand side is the number of
+        numpy calls, not the arithmetic.
+        """
+        lay, N = self._lay, self.n
+        sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
+        S4 = x[self._G4]                       # rows x, y, theta, zeta
+        th = S4[2]
+        sin2, cos2 = np.sin(S4[2:]), np.cos(S4[2:])
+        sth, sze = sin2
+        cth, cze = cos2
+        U = np.empty((3, N))                   # h3, theta_bar, h3/2
+        h3 = np.multiply(self._w2, cze, out=U[0])
+        np.subtract(th, h3, out=U[1])
+        np.multiply(0.5, h3, out=U[2])
+        dh3 = self._nw2 * sze
+        sU, cU = np.sin(U), np.cos(U)
+        s3, st, shalf = sU
+        c3, ct = cU[0], cU[1]
+        h3sq = h3 * h3
+        if np.abs(h3).min() < _SERIES_BELOW:
+            S, dS = _sinc1(h3)
+            C, dC = _cosc1(h3)
+        else:
+            S = s3 / h3
+            dS = (h3 * c3 - s3) / h3sq
+            omc = 2.0 * shalf ** 2
+            C = omc / h3
+            dC = (h3 * s3 - omc) / h3sq
+        a = self._w1 * sze
+        da = self._w1 * cze
+        h1, h2 = a * S, a * C
+        dh1 = da * S + a * dS * dh3
+        dh2 = da * C + a * dC * dh3
+        ch1, sh2, sh1, ch2 = ct * h1, st * h2, st * h1, ct * h2
+        mm = np.empty((N, 2))
+        sx = S4[0] + ch1 - sh2
+        sy = S4[1] + sh1 + ch2
+        M = self._M
+        if M:
+            Ex, Ey, Jxx, Jxy, Jyy, inside = self._field(sx, sy)
+            if inside.any():
+                return None
+            np.subtract(sx + self._qx, Ex, out=mm[:, 0])
+            np.subtract(sy + self._qy, Ey, out=mm[:, 1])
+        else:
+            np.add(sx, self._qx, out=mm[:, 0])
+            np.add(sy, self._qy, out=mm[:, 1])
+        sr2 = np.array([sr_x, sr_y])
+        z2 = _spmm(self.LU, mm - sr2)
+        ff2 = np.empty((N, 2))
+        ff2[:] = (vr_x, vr_y)
+        est = lay.est
+        if est.size:
+            ze2 = z2[est]
+            rho2 = np.array([rx, ry])
+            ad2 = self._ngam2 * rho2 * ze2      # (15), as blocks.estimator.adaptive_law
+            dd2 = self._ngam2 * ze2
+            ff2[est] = np.array([rdx, rdy]) * x[self._Gah] + rho2 * ad2 + dd2
+        d = np.fmod(U[1] - th_r, _TWO_PI)
+        if np.abs(d).max() > math.pi:
+            d = _wrap(d)
+        W = -self._k2 * d + thd_r
+        o0 = self._nkP2 * z2 + ff2
+        q12 = ct * dh1 - st * dh2
+        q22 = st * dh1 + ct * dh2
+        det_q = cth * q22 - q12 * sth
+        if not np.abs(det_q).min() > Q_TOL:
+            return None
+        o0x, o0y = o0[:, 0], o0[:, 1]
+        if M and Jxx.any() | Jxy.any() | Jyy.any():
+            a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
+            det_ij = a11 * a22 - a12 * a12
+            if not (det_ij > FOLD_TOL).all():
+                return None
+            sdx = (a22 * o0x - a12 * o0y) / det_ij
+            sdy = (a11 * o0y - a12 * o0x) / det_ij
+        else:
+            sdx, sdy = o0x, o0y
+        bx = sdx - (-sh1 - ch2) * W
+        by = sdy - (ch1 - sh2) * W
+        v = (q22 * bx - q12 * by) / det_q
+        zd = (cth * by - sth * bx) / det_q
+        u1 = v / self._r
+        u2 = self._b_over_r * (W + dh3 * zd)
+        wr, wl = u1 + u2, u1 - u2
+        out = np.empty(self.nstates)
+        D4 = np.empty((4, N))
+        vel = self._half_r * (wr + wl)
+        np.multiply(vel, cth, out=D4[0])
+        np.multiply(vel, sth, out=D4[1])
+        np.multiply(self._half_r_over_b, wr - wl, out=D4[2])
+        D4[3] = zd
+        out[self._G4] = D4
+        if est.size:
+            out[self._Gest] = np.concatenate([ad2, dd2], axis=1)
+        return out
+
     def _derivatives(self, X, th, wr, wl, zd, zx, zy, rx, ry, P):
         """Robot (2), transformer and estimator (15) state equations into one vector."""
         lay = self._lay
@@ -470,13 +614,19 @@ class FusedFormation:
             out[lay.idy] = -g * zey
         return out
 
+    def _reference(self, t):
+        if t != self._ref_t:  # a one-entry cache: the solver often repeats t
+            self._ref_val = reference_signals(t, *self._ref)
+            self._ref_t = t
+        return self._ref_val
+
     def _eval(self, t, X, mode):
         ref = self._reference(t)
-        if mode == "rhs" and np.isfinite(X).all() and np.isfinite(ref).all():
-            out = self._core(ref, X, "rhs")
+        if mode == "rhs" and math.isfinite(X.sum()) and self._ref_ok(ref):
+            out = self._rhs1(ref, X) if X.ndim == 1 else self._core(ref, X, "rhs")
             # A non-finite z, ff or E always reaches dx/dt (IEEE arithmetic), so a
             # finite result here means the blocks' "non-finite input" check passes.
-            if out is not None and np.isfinite(out).all():
+            if out is not None and math.isfinite(out.sum()):
                 return out
         with np.errstate(all="ignore"):
             return self._core(ref, X, mode, safe=True)

@@ -395,7 +395,8 @@ def parse_scenario(doc, source="<scenario>"):
         rho=tuple(rho),
         a=rd.vector(ref_t, "a", "reference", 2),
         d=rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0)),
-        heading=rd.string(ref_t, "heading", "reference", "broadcast", choices=("broadcast",)),
+        heading=rd.string(ref_t, "heading", "reference", "broadcast",
+                          choices=("broadcast", "estimated")),
     )
     vprobe = np.hypot(reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
     if np.all(vprobe == 0):
