@@ -183,9 +183,11 @@ def _run(args):
     out_dir = args.out or os.path.join("out", stem)
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         return _refuse(f"--out: {out_dir} exists and is not a folder")
-    parent = os.path.dirname(os.path.abspath(out_dir))
-    if not os.access(parent if not os.path.exists(out_dir) else out_dir, os.W_OK):
-        return _refuse(f"--out: {out_dir} is not writable")
+    probe = os.path.abspath(out_dir)
+    while not os.path.exists(probe):  # nearest existing ancestor decides
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
+        return _refuse(f"--out: {out_dir} cannot be created or written ({probe})")
 
     try:
         with warnings.catch_warnings(record=True) as caught:

@@ -111,3 +111,9 @@ def test_bad_argument_is_one_line(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--engine" in err
+
+
+def test_run_creates_nested_out_dir(tmp_path):
+    out = tmp_path / "a" / "b" / "c"
+    assert main(["run", "--out", str(out), "--t-final", "1", "--quiet"]) == 0
+    assert (out / "metrics.json").exists()

@@ -188,7 +188,7 @@ def test_e_is_its_definition(which, request):
             np.testing.assert_allclose(run[f"{n}_m_{ax}"],
                                        run[f"{n}_s{ax}"] + spec.offset[k] - run[f"{n}_E{ax}"],
                                        rtol=1e-13, atol=1e-13)
-    assert (run.sys.formation.estimating)  # at least one robot is not pinned
+    assert run.sys.formation.estimating  # at least one robot is not pinned
 
 
 # ---------------------------------------------------------------- Lyapunov function (16)

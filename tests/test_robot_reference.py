@@ -102,8 +102,8 @@ def test_reference_theta_r_dot_is_fd_of_its_own_theta_r():
                       ((parse_expression("3*cos(0.4*t) + 0.2*t"), parse_expression("sin(0.4*t)")),
                        (1.5, -2.0), (0.3, 4.0))]:
         ts = np.linspace(0.0, 60.0, 12001)
-        th = np.array([reference_signals(t, rho, a, d)[4] for t in ts])
-        thd = np.array([reference_signals(t, rho, a, d)[5] for t in ts])
+        Y = np.array([reference_signals(t, rho, a, d)[4:6] for t in ts]).T
+        th, thd = Y
         thu = np.unwrap(th)
         dt = ts[1] - ts[0]
         fd = (thu[2:] - thu[:-2]) / (2 * dt)
