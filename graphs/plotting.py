@@ -17,12 +17,13 @@ def _sig(resp, label):
     return np.asarray(resp.outputs)[resp.output_labels.index(label)]
 
 
-def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_field=True):
+def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_field=True,
+                      xlim=None, ylim=None):
     """Robot paths, the reference, the targets' offsets and the obstacles.
 
     Obstacles are drawn as a black cross with their r_o (solid) and R_o
-    (dashed) circles; robot markers show the heading at a few times.
-    Returns the matplotlib Axes.
+    (dotted) circles; robot markers show the heading at a few times.
+    ``xlim``/``ylim`` zoom (for example onto one obstacle). Returns the Axes.
     """
     plt = _plt()
     if ax is None:
@@ -47,17 +48,22 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
                 ax.add_patch(plt.Circle((cx, cy), rad, fill=False, ls=ls, color="k", lw=0.8))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_aspect("equal", adjustable="datalim")
+    if xlim is not None:
+        ax.set_xlim(*xlim)
+    if ylim is not None:
+        ax.set_ylim(*ylim)
+    ax.set_aspect("equal", adjustable="box" if (xlim or ylim) else "datalim")
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
     return ax
 
 
-def plot_errors(response, scenario, axes=None, title=None, bound=True):
+def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None):
     """Formation errors ``s_i - s_r + q_i`` in x and y over time (Figures 8, 10).
 
-    With ``bound`` the Theorem 1 bound ``±sqrt(2) omega1`` is drawn.
+    With ``bound`` the Theorem 1 bound ``±sqrt(2) omega1`` is drawn; the
+    start-up transient is metres, so pass e.g. ``ylim=(-0.5, 0.5)`` to see it.
     Returns the array of two Axes.
     """
     plt = _plt()
@@ -75,6 +81,9 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True):
         for ax in axes:
             ax.axhline(b, color="grey", ls=":", lw=1, label=r"Theorem 1: $\pm\sqrt{2}\,\omega_1$")
             ax.axhline(-b, color="grey", ls=":", lw=1)
+    if ylim is not None:
+        for ax in axes:
+            ax.set_ylim(*ylim)
     axes[0].set_ylabel("x error (m)")
     axes[1].set_ylabel("y error (m)")
     axes[1].set_xlabel("t (s)")
