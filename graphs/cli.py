@@ -127,7 +127,7 @@ def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
                header=",".join(names), comments="", fmt="%.10g")
     metrics = run_metrics(result, scenario, report)
     with open(os.path.join(out_dir, "metrics.json"), "w") as fh:
-        json.dump(metrics, fh, indent=2, allow_nan=False, default=_json_default)
+        json.dump(_finite_or_null(metrics), fh, indent=2, allow_nan=False, default=_json_default)
         fh.write("\n")
     title = f"{scenario.extra.get('title', scenario.source)} ({result.engine})"
     ax = plot_trajectories(result.response, scenario, title=title)
@@ -137,6 +137,17 @@ def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
     return metrics
+
+
+def _finite_or_null(o):
+    """nan/inf become null: a fault before t_final/2 leaves the second-half metrics undefined."""
+    if isinstance(o, dict):
+        return {k: _finite_or_null(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite_or_null(v) for v in o]
+    if isinstance(o, (float, np.floating)) and not math.isfinite(o):
+        return None
+    return o
 
 
 def _json_default(o):
@@ -205,6 +216,8 @@ def _run(args):
     info = system.formation
     progress = not args.quiet and sys.stderr.isatty()
     result = simulate(system, progress=progress, raise_on_fault=False)
+    if result.response.time.size == 0:  # not even t = 0 is finite: nothing to keep, nothing written
+        return _refuse(f"{src}: (initial state): {result.fault.message}")
     metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
     if not args.quiet:
         sys.stdout.write(_summary(metrics, out_dir))

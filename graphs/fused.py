@@ -9,16 +9,27 @@ right-hand side works on arrays of shape (N,) over all robots at once:
   (MATH-NOTES §3) with the series of :mod:`blocks.transformer` near h3 = 0;
 - the obstacle field (7)-(8) on an (N robots x M obstacles) grid, through
   :func:`blocks.obstacle_field.potential` (already vectorised);
-- the consensus errors ``z = (L + U) m - mu s_r`` with L + U a
+- the consensus errors ``z = (L + U)(m - 1 s_r)`` (L 1 = 0) with L + U a
   ``scipy.sparse`` CSR matrix (no dense N x N array);
 - the corrected control law (13) of :mod:`blocks.controller`, with its
-  fault codes (:data:`blocks.controller.FAULTS`, ``FOLD_TOL``, ``Q_TOL``) and
-  its fallback (zero wheel speeds and zeta_dot for a faulty robot);
+  fault codes (:data:`blocks.controller.FAULTS`, ``FOLD_TOL``, ``Q_TOL``,
+  checked in the same order) and its fallback (zero wheel speeds and
+  zeta_dot for a faulty robot);
 - the adaptive law (15) of :mod:`blocks.estimator`.
 
 States and outputs carry the block diagram's names in its order, so a
 state vector or a ``TimeResponseData`` of one engine is valid for the other
 (``tests/test_fused.py`` checks that the trajectories agree to 1e-6).
+
+Speed at small N
+----------------
+With two robots a numpy call costs more than the arithmetic in it, so the
+single-state right-hand side (``_rhs1``) is written for few calls: pairs as
+(N, 2) arrays, several sines in one call, the field only for the (robot,
+obstacle) pairs within an outer radius. It returns None whenever some robot
+might fault, and the exact path (``_core``, the blocks' order of checks)
+takes over; ``_core`` also serves the batched Jacobian, the fault codes and
+the outputs. ``tests/test_fused.py`` compares both with the blocks.
 
 Jacobian
 --------
@@ -52,10 +63,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from blocks.controller import FAULTS, FOLD_TOL, Q_TOL
-from blocks.controller import OUTPUTS as CONTROLLER_OUTPUTS
+from blocks.controller import FOLD_TOL, Q_TOL
 from blocks.estimator import STATES as ESTIMATOR_STATES
-from blocks.obstacle_field import potential
+from blocks.obstacle_field import _EXP_FLOOR, potential
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_signals
 from blocks.transformer import _SERIES_BELOW, check_amplitudes
 
@@ -82,6 +92,7 @@ ENGINES = ("blocks", "fused")
 LSODA_MAX_STATES = 200
 
 _TWO_PI = 2.0 * math.pi
+_OUTPUT_BLOCK = 1 << 15  # robots x output times evaluated at once by outputs()
 _SQRT_EPS = math.sqrt(np.finfo(float).eps)
 
 
@@ -291,6 +302,8 @@ class FusedFormation:
         self.obstacles = obs
         self._M = len(obs)
         self._cx, self._cy = obs.centers[:, 0].copy(), obs.centers[:, 1].copy()
+        self._R_in, self._R_out = obs.inner_radius, obs.outer_radius
+        self._Z, self._RmR = obs.strength, obs.inner_radius - obs.outer_radius
 
         # --- graph: L + U as sparse CSR (O(N + E)); edges as (receiver, sender, weight)
         rows, cols, vals = [], [], []
@@ -493,16 +506,14 @@ class FusedFormation:
                 acc(de * nxy + eL * (0.0 - nxy)), acc(de * nyy + eL * (1.0 - nyy)),
                 acc(ins.astype(float)))
 
-    def _rhs1(self, ref, x):
-        """dx/dt at one finite state by the shortest route, or None when a robot may fault.
+    def _front1(self, x):
+        """Transformer (3), (5) and the pieces of Q at one state, in few numpy calls.
 
-        The same formulas as :meth:`_core` with fewer, larger numpy operations
-        (pairs as (N, 2) arrays; sin and cos of several signals in one call),
-        because at small N the cost of a right-hand side is the number of
-        numpy calls, not the arithmetic.
+        Closed forms throughout, except d/du (sin u / u), whose closed form
+        cancels near u = 0: there the series of :func:`blocks.transformer.sinc1`.
+        (The other closed forms are accurate to a few ulp at any u != 0.)
         """
-        lay, N = self._lay, self.n
-        sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
+        N = self.n
         S4 = x[self._G4]                       # rows x, y, theta, zeta
         th = S4[2]
         sin2, cos2 = np.sin(S4[2:]), np.cos(S4[2:])
@@ -517,7 +528,8 @@ class FusedFormation:
         s3, st, shalf = sU
         c3, ct = cU[0], cU[1]
         h3sq = h3 * h3
-        if np.abs(h3).min() < _SERIES_BELOW:
+        au = np.abs(h3)
+        if not au.min() > 0.0:  # h3 = 0 exactly: the blocks' series everywhere
             S, dS = _sinc1(h3)
             C, dC = _cosc1(h3)
         else:
@@ -526,25 +538,82 @@ class FusedFormation:
             omc = 2.0 * shalf ** 2
             C = omc / h3
             dC = (h3 * s3 - omc) / h3sq
+            small = au < _SERIES_BELOW
+            if small.any():
+                dS = np.where(small, h3 * (-1.0 / 3.0 + h3sq * (1.0 / 30.0 - h3sq * (
+                    1.0 / 840.0 - h3sq / 45360.0))), dS)
         a = self._w1 * sze
         da = self._w1 * cze
         h1, h2 = a * S, a * C
         dh1 = da * S + a * dS * dh3
         dh2 = da * C + a * dC * dh3
         ch1, sh2, sh1, ch2 = ct * h1, st * h2, st * h1, ct * h2
-        mm = np.empty((N, 2))
         sx = S4[0] + ch1 - sh2
         sy = S4[1] + sh1 + ch2
-        M = self._M
-        if M:
-            Ex, Ey, Jxx, Jxy, Jyy, inside = self._field(sx, sy)
-            if inside.any():
-                return None
-            np.subtract(sx + self._qx, Ex, out=mm[:, 0])
-            np.subtract(sy + self._qy, Ey, out=mm[:, 1])
-        else:
-            np.add(sx, self._qx, out=mm[:, 0])
-            np.add(sy, self._qy, out=mm[:, 1])
+        q12 = ct * dh1 - st * dh2
+        q22 = st * dh1 + ct * dh2
+        det_q = cth * q22 - q12 * sth
+        return (U[1], sth, cth, dh3, ch1, sh2, sh1, ch2, sx, sy, q12, q22, det_q)
+
+    def _field1(self, dx, dy, L, near):
+        """E and J_E over the (robot, obstacle) pairs within the outer radius, (7)-(8).
+
+        :func:`blocks.obstacle_field.potential` and the sums of
+        :func:`blocks.obstacle_field.field_terms`, written for the pairs that
+        matter at one state. None when a point is at or inside an inner
+        radius, or so close to an outer radius that exp underflows: the exact
+        path (:meth:`_core`, which calls ``potential`` itself) decides then.
+        """
+        i, k = np.nonzero(near)
+        Ln = L[i, k]
+        if not (Ln > self._R_in[k]).all():
+            return None
+        den = Ln - self._R_out[k]
+        xarg = self._Z[k] * (Ln - self._R_in[k]) / den
+        if not xarg.min() > _EXP_FLOOR:
+            return None
+        B = np.exp(xarg)
+        omb = -np.expm1(xarg)
+        e = B / omb
+        de = e / omb * self._Z[k] * self._RmR[k] / (den * den)
+        nx_, ny_ = dx[i, k] / Ln, dy[i, k] / Ln
+        eL = e / Ln
+        nxx, nxy, nyy = nx_ * nx_, nx_ * ny_, ny_ * ny_
+        n = self.n
+        return (np.bincount(i, e * nx_, n), np.bincount(i, e * ny_, n),
+                np.bincount(i, de * nxx + eL * (1.0 - nxx), n),
+                np.bincount(i, de * nxy + eL * (0.0 - nxy), n),
+                np.bincount(i, de * nyy + eL * (1.0 - nyy), n))
+
+    def _rhs1(self, ref, x):
+        """dx/dt at one finite state by the shortest route, or None when a robot may fault.
+
+        The same formulas as :meth:`_core` with fewer, larger numpy operations
+        (pairs as (N, 2) arrays; sin and cos of several signals in one call),
+        because at small N the cost of a right-hand side is the number of
+        numpy calls, not the arithmetic.
+        """
+        lay, N = self._lay, self.n
+        sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
+        tb, sth, cth, dh3, ch1, sh2, sh1, ch2, sx, sy, q12, q22, det_q = self._front1(x)
+        if not np.abs(det_q).min() > Q_TOL:
+            return None
+        mm = np.empty((N, 2))
+        np.add(sx, self._qx, out=mm[:, 0])
+        np.add(sy, self._qy, out=mm[:, 1])
+        field = None
+        if self._M:
+            dx = sx[:, None] - self._cx
+            dy = sy[:, None] - self._cy
+            L = np.hypot(dx, dy)
+            near = L < self._R_out
+            if near.any():
+                field = self._field1(dx, dy, L, near)
+                if field is None:
+                    return None
+                Ex, Ey, Jxx, Jxy, Jyy = field
+                mm[:, 0] -= Ex
+                mm[:, 1] -= Ey
         sr2 = np.array([sr_x, sr_y])
         z2 = _spmm(self.LU, mm - sr2)
         ff2 = np.empty((N, 2))
@@ -556,18 +625,13 @@ class FusedFormation:
             ad2 = self._ngam2 * rho2 * ze2      # (15), as blocks.estimator.adaptive_law
             dd2 = self._ngam2 * ze2
             ff2[est] = np.array([rdx, rdy]) * x[self._Gah] + rho2 * ad2 + dd2
-        d = np.fmod(U[1] - th_r, _TWO_PI)
+        d = np.fmod(tb - th_r, _TWO_PI)
         if np.abs(d).max() > math.pi:
             d = _wrap(d)
         W = -self._k2 * d + thd_r
         o0 = self._nkP2 * z2 + ff2
-        q12 = ct * dh1 - st * dh2
-        q22 = st * dh1 + ct * dh2
-        det_q = cth * q22 - q12 * sth
-        if not np.abs(det_q).min() > Q_TOL:
-            return None
         o0x, o0y = o0[:, 0], o0[:, 1]
-        if M and Jxx.any() | Jxy.any() | Jyy.any():
+        if field is not None:
             a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
             det_ij = a11 * a22 - a12 * a12
             if not (det_ij > FOLD_TOL).all():
@@ -648,7 +712,7 @@ class FusedFormation:
         return self._eval(t, np.asarray(x, dtype=float), "rhs")
 
     def fault_codes(self, t, x):
-        """``(codes, det_IJ)``: per-robot fault codes (:data:`FAULTS`) and det(I - J_E).
+        """``(codes, det_IJ)``: per-robot fault codes (:data:`blocks.controller.FAULTS`) and det(I - J_E).
 
         Examples
         --------
@@ -660,36 +724,72 @@ class FusedFormation:
         code, det_ij, _ = self._eval(t, np.asarray(x, dtype=float), "codes")
         return code, det_ij
 
-    def quiet(self, t, x, margin=1e-9):
-        """True when no robot can report a fault at (t, x): a cheap, conservative test.
+    def quiet(self, t, x):
+        """True when no robot can report a fault at (t, x); see :meth:`quiet_many`.
 
-        Needs only the transformed points and det Q: every state and
-        reference value is finite and moderate, ``|det Q|`` is far above
-        ``Q_TOL``, and every transformed point is outside every obstacle's
-        outer radius (there E = J_E = 0 exactly, so neither a collision nor a
-        fold is possible). False means "look closer", not "fault".
+        Examples
+        --------
+        >>> fz = build_fused()
+        >>> fz.quiet(0.0, fz.x0)
+        True
         """
-        x = np.asarray(x, dtype=float)
-        if not (np.isfinite(x).all() and np.abs(x).max(initial=0.0) < 1e30):
-            return False
-        ref = self._reference(t)
-        if not (np.isfinite(ref).all() and np.abs(ref).max() < 1e30):
-            return False
-        lay = self._lay
-        h1, h2, h3, dh1, dh2, _ = transverse_arrays(x[lay.iz], self._w1, self._w2)
-        th = x[lay.ith]
-        tb = th - h3
-        c, s = np.cos(tb), np.sin(tb)
-        det_q = np.cos(th) * (s * dh1 + c * dh2) - (c * dh1 - s * dh2) * np.sin(th)
-        if not np.all(np.abs(det_q) > 1e3 * Q_TOL):
-            return False
-        if self._M:
-            sx = x[lay.ix] + c * h1 - s * h2
-            sy = x[lay.iy] + s * h1 + c * h2
-            L = np.hypot(sx[:, None] - self._cx, sy[:, None] - self._cy)
-            if not np.all(L >= self.obstacles.outer_radius * (1.0 + margin) + margin):
-                return False
-        return True
+        return bool(self.quiet_many([t], np.asarray(x, dtype=float)[:, None])[0])
+
+    def quiet_many(self, t, X, margin=1e-9):
+        """For each column of ``X`` (states at times ``t``): can no robot fault there?
+
+        A cheap, conservative test: every state and reference value is finite
+        and moderate (so no signal of the control law can overflow), ``|det Q|``
+        is far above ``Q_TOL``, and each transformed point is either outside
+        every obstacle's outer radius (there E = J_E = 0 exactly) or clearly
+        outside the inner radii with a finite field and ``det(I - J_E)`` well
+        above ``FOLD_TOL``. The margins absorb any rounding difference from the
+        blocks' scalar evaluation, so :func:`graphs.simulate.simulate` skips the
+        exact check of either engine where this is True. False means "look
+        closer", not "fault".
+
+        Returns
+        -------
+        numpy.ndarray of bool, shape (len(t),)
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        X = np.asarray(X, dtype=float).reshape(self.nstates, t.size)
+        R = np.array([self._reference(float(tk)) for tk in t]).T  # (12, k)
+        with np.errstate(all="ignore"):
+            ok = (np.abs(X).max(axis=0, initial=0.0) < 1e30) & (np.abs(R).max(axis=0) < 1e30)
+            if not ok.any():
+                return ok
+            X = np.where(ok, X, 0.0)
+            lay = self._lay
+            h1, h2, h3, dh1, dh2, _ = transverse_arrays(X[lay.iz], self._w1[:, None],
+                                                         self._w2[:, None])
+            th = X[lay.ith]
+            tb = th - h3
+            c, s = np.cos(tb), np.sin(tb)
+            det_q = np.cos(th) * (s * dh1 + c * dh2) - (c * dh1 - s * dh2) * np.sin(th)
+            ok &= (np.abs(det_q) > 1e3 * Q_TOL).all(axis=0)
+            if self._M:
+                sx = X[lay.ix] + c * h1 - s * h2
+                sy = X[lay.iy] + s * h1 + c * h2
+                L = np.hypot(sx[..., None] - self._cx, sy[..., None] - self._cy)  # (N, k, M)
+                far = (L >= self._R_out * (1.0 + margin) + margin).all(axis=(0, 2))
+                if not far.all():
+                    ok &= (L > self._R_in * (1.0 + margin) + margin).all(axis=(0, 2))
+                    Ex, Ey, Jxx, Jxy, Jyy, inside = self._field(sx, sy)
+                    det_ij = (1.0 - Jxx) * (1.0 - Jyy) - Jxy * Jxy
+                    ok &= far | (np.isfinite(Ex + Ey).all(axis=0)
+                                 & (det_ij > 10.0 * FOLD_TOL).all(axis=0)
+                                 & (inside == 0).all(axis=0))
+        return ok
+
+    def fault_codes_many(self, t, X):
+        """Per-robot fault codes at each column of ``X``, shape (N, len(t)), exactly."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        X = np.asarray(X, dtype=float).reshape(self.nstates, t.size)
+        R = np.array([self._reference(float(tk)) for tk in t]).T
+        with np.errstate(all="ignore"):
+            code, det_ij, _ = self._core(tuple(R), X, "codes", safe=True)
+        return code, det_ij
 
     def jac(self, t, x):
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
@@ -724,10 +824,17 @@ class FusedFormation:
         """
         t = np.atleast_1d(np.asarray(t, dtype=float))
         X = np.asarray(X, dtype=float).reshape(self.nstates, t.size)
+        Y = np.empty((self.noutputs, t.size))
+        block = max(1, _OUTPUT_BLOCK // max(1, self.n))  # bounded temporaries
+        for lo in range(0, t.size, block):
+            hi = min(t.size, lo + block)
+            self._outputs_into(Y[:, lo:hi], t[lo:hi], X[:, lo:hi])
+        return Y
+
+    def _outputs_into(self, Y, t, X):
         R = np.array([self._reference(float(tk)) for tk in t]).T  # (12, T)
         with np.errstate(all="ignore"):
             sig = self._core(tuple(R), X, "outputs", safe=True)
-        Y = np.empty((self.noutputs, t.size))
         lay = self._lay
         for s in ROBOT_OUTPUTS:
             Y[self._out_rows[s]] = np.broadcast_to(sig[s], (self.n, t.size))
@@ -735,7 +842,6 @@ class FusedFormation:
             for s, idx in zip(ESTIMATOR_STATES, (lay.iax, lay.iay, lay.idx, lay.idy)):
                 Y[self._out_rows[s]] = X[idx]
         Y[self._out_rows["ref"]] = R
-        return Y
 
     def output(self, t, x):
         """The outputs at one (t, x), shape (noutputs,)."""

@@ -18,6 +18,16 @@ blocks, the system falls back to python-control's iteration. The result
 is identical (``tests/test_ordered.py`` compares both on random states), and
 the object is still a ``control.InterconnectedSystem``: it can be inspected,
 simulated with ``control.input_output_response`` and interconnected further.
+
+Two more overrides keep the per-evaluation bookkeeping small, with the
+same numbers as python-control's:
+
+- ``_rhs`` calls only the blocks that have states, on slices prepared once;
+- ``_out`` picks the closed loop's outputs from the signal vector by index
+  instead of multiplying by the dense ``output_map`` (for N robots that
+  matrix has O(N^2) entries, almost all zero); and when the loop has no
+  external inputs and every connection has gain 1, inputs are gathered by
+  index alone.
 """
 
 import graphlib
@@ -86,23 +96,60 @@ class OrderedInterconnectedSystem(ct.InterconnectedSystem):
                          self.output_offset[b], s.noutputs, gather))
         self._plan = plan
         self.order = [self.syslist[b].name for b in order]
+        # Plain gathers (u_i = y_j) when nothing is scaled or added from outside.
+        self._unit = self.ninputs == 0 and bool(np.all(cm[rows, cols] == 1))
+        # Blocks with states, for _rhs.
+        self._dyn = [(s, self.state_offset[b], s.nstates, self.input_offset[b], s.ninputs)
+                     for b, s in enumerate(self.syslist) if s.nstates]
+        # The output map as an index, when each closed-loop output is one signal.
+        om = np.asarray(self.output_map)
+        orows, ocols = np.nonzero(om)
+        self._out_index = None
+        if (orows.size == om.shape[0] and np.array_equal(orows, np.arange(om.shape[0]))
+                and np.all(om[orows, ocols] == 1)):
+            self._out_index = ocols
 
     def _compute_static_io(self, t, x, u):
         if self._plan is None:
             return super()._compute_static_io(t, x, u)
         nin, nout = self.connect_map.shape
-        ext = self.input_map @ u if self.ninputs else np.zeros(nin)
-        ulist = ext.copy()
         ylist = np.zeros(nout + nin)
-        for s, xo, nx, io, ni, oo, no, gather in self._plan:
-            if gather is not None:
-                r, c, g = gather
-                ulist[r] = ext[r] + ylist[c] * g
-            ylist[oo:oo + no] = s._out(t, x[xo:xo + nx], ulist[io:io + ni])
         rows, cols, gains = self._gather
-        ulist[rows] = ext[rows] + ylist[cols] * gains
+        if self._unit:
+            ulist = np.zeros(nin)
+            for s, xo, nx, io, ni, oo, no, gather in self._plan:
+                if gather is not None:
+                    ulist[gather[0]] = ylist[gather[1]]
+                ylist[oo:oo + no] = s._out(t, x[xo:xo + nx], ulist[io:io + ni])
+            ulist[rows] = ylist[cols]
+        else:
+            ext = self.input_map @ u if self.ninputs else np.zeros(nin)
+            ulist = ext.copy()
+            for s, xo, nx, io, ni, oo, no, gather in self._plan:
+                if gather is not None:
+                    r, c, g = gather
+                    ulist[r] = ext[r] + ylist[c] * g
+                ylist[oo:oo + no] = s._out(t, x[xo:xo + nx], ulist[io:io + ni])
+            ulist[rows] = ext[rows] + ylist[cols] * gains
         ylist[nout:] = ulist
         return ulist, ylist
+
+    def _rhs(self, t, x, u):
+        if self._plan is None:
+            return super()._rhs(t, x, u)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        ulist, _ = self._compute_static_io(t, x, np.asarray(u, dtype=float).reshape(-1))
+        xdot = np.zeros(self.nstates)
+        for s, xo, nx, io, ni in self._dyn:
+            xdot[xo:xo + nx] = s._rhs(t, x[xo:xo + nx], ulist[io:io + ni])
+        return xdot
+
+    def _out(self, t, x, u):
+        if self._plan is None or self._out_index is None:
+            return super()._out(t, x, u)
+        x = np.asarray(x, dtype=float).reshape(-1)
+        _, ylist = self._compute_static_io(t, x, np.asarray(u, dtype=float).reshape(-1))
+        return ylist[self._out_index]
 
 
 def ordered(sys):

@@ -237,7 +237,10 @@ class _Reader:
     def check_number(self, v, p, lo=None, hi=None, lo_open=True, hi_open=True):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             self.fail(p, f"must be a number, got {_tname(v)}")
-        v = float(v)
+        try:
+            v = float(v)
+        except OverflowError:  # an int beyond the float range (tomllib keeps them exact)
+            self.fail(p, f"must be a finite number, got an integer of {len(str(abs(v)))} digits")
         if not math.isfinite(v):
             self.fail(p, f"must be finite, got {v}")
         if lo is not None and (v <= lo if lo_open else v < lo):
@@ -485,7 +488,9 @@ def graph_section(doc, source="<scenario>"):
     rd = _Reader(source)
     if not isinstance(doc, dict):
         rd.fail("(document)", f"must be a table, got {_tname(doc)}")
-    robots_raw = doc.get("robots")
+    if "robots" not in doc:
+        rd.fail("robots", "missing required section")
+    robots_raw = doc["robots"]
     if not isinstance(robots_raw, list) or not robots_raw:
         rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
     names = []
@@ -520,6 +525,10 @@ def read_toml(path):
         raise ScenarioError(path, "(file)", f"is not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
+    except ValueError as exc:  # tomllib lets int('9' * 5000) through: the digit limit
+        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per nesting level of arrays/inline tables
+        raise ScenarioError(path, "(toml)", "invalid TOML: arrays or inline tables nested too deeply") from None
 
 
 def load_scenario(path):

@@ -1,0 +1,121 @@
+"""Benchmark scenarios: N robots on a chain, a binary tree or a random rooted digraph.
+
+The formation is a square grid (spacing 3 m) translated along a circle,
+``s_r = a ⊙ (cos 0.1t, sin 0.1t)`` with ``a = (R, R)``, R = 20 m (2 m/s).
+Every robot starts near its target (0.1 m and 0.05 rad off), and the
+estimating robots start with estimates 5 % off the truth, so a run tracks a
+formation instead of gathering one from scratch.
+
+Obstacles are placed where they matter but cannot trap anybody: each one
+lies within its outer radius of some robot's target path (so the field is
+used), at least 1 m from every target path (the potential-field fold of
+MATH-NOTES §10 is at about 0.8 m for these radii), away from every start
+point and from each other (no two fields overlap by more than half). Inside the grid every point is within 1 m of
+some robot's sweep, so they end up on the flanks of the swept band. The
+choice is random but reproducible (``seed``).
+"""
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from graphs.scenario import parse_scenario
+from graphs.topology import binary_tree, chain, random_rooted_digraph
+
+__all__ = ["GRAPHS", "make_graph", "grid_scenario", "OBSTACLE_RADII"]
+
+GRAPHS = ("chain", "binary_tree", "random")
+#: Inner and outer radius of the benchmark obstacles (strength 1).
+OBSTACLE_RADII = (0.3, 1.5)
+_SPACING = 3.0
+_R = 20.0
+_CLEAR = 1.0  # minimum distance from a target path to an obstacle centre
+
+
+def make_graph(kind, n, seed=0):
+    """The digraph of a case: ``"chain"``, ``"binary_tree"`` or ``"random"``.
+
+    The random graph is :func:`graphs.topology.random_rooted_digraph` with
+    p = min(0.2, 2/n) (about two extra in-edges per robot, so E = O(N)).
+    """
+    if kind == "chain":
+        return chain(n)
+    if kind == "binary_tree":
+        return binary_tree(n)
+    if kind == "random":
+        return random_rooted_digraph(n, p=min(0.2, 2.0 / n), seed=seed)
+    raise ValueError(f"unknown graph kind {kind!r}; expected one of {GRAPHS}")
+
+
+def _targets(n, t):
+    """Grid offsets p (n, 2) and target paths (n, len(t), 2) for the exact reference."""
+    k = math.ceil(math.sqrt(n))
+    idx = np.arange(n)
+    p = _SPACING * np.stack([idx % k - (k - 1) / 2, idx // k - (k - 1) / 2], axis=1)
+    ref = _R * np.stack([np.cos(0.1 * t), np.sin(0.1 * t)], axis=1)  # (T, 2)
+    return p, p[:, None, :] + ref[None, :, :]
+
+
+def _place_obstacles(n, count, t_final, seed):
+    if count == 0:
+        return []
+    rng = np.random.default_rng(seed + 1)
+    t = np.linspace(0.0, t_final, int(t_final / 0.05) + 1)
+    _, paths = _targets(n, t)
+    pts = paths.reshape(-1, 2)
+    r_in, r_out = OBSTACLE_RADII
+    lo, hi = pts.min(axis=0) - r_out, pts.max(axis=0) + r_out
+    cand = rng.uniform(lo, hi, size=(200_000, 2))
+    d_path, _ = cKDTree(pts).query(cand)
+    d_start, _ = cKDTree(paths[:, 0, :]).query(cand)
+    # in some robot's field, clear of every fold, away from every start point
+    ok = (d_path >= _CLEAR) & (d_path <= 0.95 * r_out) & (d_start > r_out + 1.0)
+    chosen = []
+    for c in cand[ok]:
+        if all(math.dist(c, o) > r_out for o in chosen):
+            chosen.append(c)
+            if len(chosen) == count:
+                break
+    if len(chosen) < count:
+        raise RuntimeError(f"could place only {len(chosen)} of {count} obstacles")
+    return [{"center": [float(c[0]), float(c[1])], "inner_radius": r_in,
+             "outer_radius": r_out, "strength": 1.0} for c in chosen]
+
+
+def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0):
+    """``(digraph, Scenario)`` of one benchmark case.
+
+    Examples
+    --------
+    >>> G, sc = grid_scenario(10, "chain", n_obstacles=2, t_final=5.0)
+    >>> len(sc.robots), len(sc.obstacles), sc.reference.a
+    (10, 2, (20.0, 20.0))
+    """
+    G = make_graph(graph, n, seed)
+    rng = np.random.default_rng(seed)
+    p, _ = _targets(n, np.array([0.0]))
+    robots = []
+    for i in range(n):
+        x0 = p[i] + np.array([_R, 0.0]) + rng.normal(0.0, 0.1, 2)
+        robots.append({
+            "name": f"r{i + 1}",
+            "pose": [float(x0[0]), float(x0[1]), math.pi / 2 + float(rng.normal(0.0, 0.05))],
+            "zeta": 0.1,
+            "offset": [float(-p[i, 0]), float(-p[i, 1])],
+            "wheel_radius": 0.25, "half_axle": 0.75, "omega1": 0.1, "omega2": 1.0,
+            "gamma": 1.0,
+            "a_hat": [float(_R * (1 + rng.uniform(-0.05, 0.05))) for _ in range(2)],
+            "d_hat": [float(v) for v in rng.uniform(-0.1, 0.1, 2)],
+        })
+    edges = [[u, v, float(w)] for u, v, w in G.edges(data="weight", default=1.0)]
+    doc = {
+        "simulation": {"t_final": float(t_final), "output_step": 0.1, "method": "LSODA",
+                       "rtol": 1e-8, "atol": 1e-10},
+        "gains": {"k1": 2.0, "k2": 2.0, "P": "auto"},
+        "reference": {"rho": ["cos(0.1*t)", "sin(0.1*t)"], "a": [_R, _R]},
+        "graph": {"leader": "leader", "edges": edges},
+        "robots": robots,
+        "obstacles": _place_obstacles(n, n_obstacles, t_final, seed),
+    }
+    return G, parse_scenario(doc, source=f"<bench {graph} n={n} obstacles={n_obstacles}>")

@@ -1,0 +1,311 @@
+"""graphs.fused: the vectorised engine reproduces the block diagram.
+
+Labels first, then the right-hand side and outputs at random states
+(including collisions and near-folds), the Jacobian pattern against finite
+differences, whole trajectories at tight tolerances (paper scenario through
+an obstacle's field; six robots with cycles, weights, two pinned robots and
+four estimating ones), fault reports, and the benchmark baseline.
+"""
+
+import importlib
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from graphs.builder import build_formation, initial_state
+from graphs.fused import FusedFormation, build_fused, build_system
+from graphs.scenario import ObstacleSpec, default_scenario, parse_scenario
+from graphs.simulate import simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.baseline_numpy import PlainLoop, run_plain  # noqa: E402
+
+TIGHT = dict(rtol=1e-10, atol=1e-12)
+
+
+def six_robot_scenario(t_final=5.0):
+    """Six robots: leader -> r1, r4 (weight 0.5); a follower cycle r2 -> r6 -> r2;
+    weighted edges; r2, r3, r5, r6 estimate; three obstacles 1.1 m beside
+    target paths (inside their outer radius, clear of the fold)."""
+    offs = {"r1": (0, 0), "r2": (0, 3), "r3": (0, -3), "r4": (3, 0), "r5": (3, 3), "r6": (3, -3)}
+    a = (1.0, 5.0)
+
+    def target(name, t):
+        q = offs[name]
+        return a[0] * t - q[0], a[1] * math.sin(0.2 * t) - q[1]
+
+    robots = []
+    for k, (name, q) in enumerate(offs.items()):
+        x, y = target(name, 0.0)
+        robots.append(dict(name=name, pose=[x - 0.5 + 0.2 * k, y + 0.3, 0.6 + 0.1 * k],
+                           zeta=0.1 * k, offset=[float(q[0]), float(q[1])], wheel_radius=0.25,
+                           half_axle=0.75, omega1=0.1 + 0.02 * k, omega2=1.0 - 0.1 * k,
+                           gamma=2.0 + k, a_hat=[0.9, 4.5 + 0.1 * k], d_hat=[0.3, -0.2]))
+    edges = [["leader", "r1"], ["leader", "r4", 0.5], ["r1", "r2"], ["r1", "r3", 2.0],
+             ["r2", "r3"], ["r3", "r5"], ["r4", "r5"], ["r5", "r6"], ["r2", "r6", 1.5],
+             ["r6", "r2"]]
+    obstacles = []
+    for name, tk, side in (("r3", 4.0, 1), ("r5", 5.5, -1), ("r6", 3.0, 1)):
+        x, y = target(name, tk)
+        vx, vy = a[0], a[1] * 0.2 * math.cos(0.2 * tk)
+        n = math.hypot(vx, vy)
+        obstacles.append(dict(center=[x - side * 1.1 * vy / n, y + side * 1.1 * vx / n],
+                              inner_radius=0.3, outer_radius=1.5, strength=1.0))
+    doc = dict(simulation=dict(t_final=t_final, output_step=0.05),
+               gains=dict(k1=2.0, k2=1.5, P="auto"),
+               reference=dict(rho=["t", "sin(0.2*t)"], a=list(a)),
+               graph=dict(leader="leader", edges=edges), robots=robots, obstacles=obstacles)
+    return parse_scenario(doc, source="<six robots>")
+
+
+def fold_scenario(t_pass=8.0):
+    """The paper's data with one obstacle centred on robot r1's target at t_pass."""
+    c = (t_pass - 2.0, 10 * math.sin(0.1 * t_pass) - 3.0)  # s_r(t) - q_1
+    return default_scenario().replace(obstacles=(ObstacleSpec(c, 0.5, 2.0, 1.0),))
+
+
+@pytest.fixture(scope="module", params=["paper", "six"])
+def pair(request):
+    sc = default_scenario() if request.param == "paper" else six_robot_scenario()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Lemma 1 notes
+        return build_formation(scenario=sc), build_fused(scenario=sc)
+
+
+def _random_states(bl, rng, k, near_obstacles=True):
+    """States around the initial one, a third of them with robot 1 near an obstacle."""
+    x0 = initial_state(bl)
+    sc = bl.formation.scenario
+    obs = sc.obstacle_set()
+    ix = bl.find_state(f"robot_{bl.formation.robots[0]}_x")
+    out = []
+    for j in range(k):
+        t = float(rng.uniform(0.0, 30.0))
+        x = x0 + rng.normal(0.0, 0.7, x0.size)
+        if near_obstacles and len(obs) and j % 3 == 0:
+            c = obs.centers[j % len(obs)]
+            x[ix:ix + 2] = c + rng.normal(0.0, 0.9, 2)
+        out.append((t, x))
+    return out
+
+
+# ----------------------------------------------------------------------------- structure
+
+
+def test_labels_and_x0_match(pair):
+    bl, fz = pair
+    assert fz.state_labels == bl.state_labels
+    assert fz.output_labels == bl.output_labels
+    np.testing.assert_array_equal(fz.x0, initial_state(bl))
+    assert fz.formation.P == bl.formation.P
+    assert fz.formation.estimating == bl.formation.estimating
+
+
+def test_build_system_engines():
+    assert build_system("fused").engine == "fused"
+    assert isinstance(build_system("blocks", obstacles=False).formation.scenario.obstacles, tuple)
+    with pytest.raises(ValueError, match="engine must be one of"):
+        build_system("numba")
+
+
+def test_graph_and_scenario_must_agree():
+    sc = default_scenario()
+    import networkx as nx
+    G = nx.DiGraph([("leader", "r1")])
+    with pytest.raises(ValueError, match="graph followers and scenario robots differ"):
+        build_fused(G, sc)
+
+
+def test_no_dense_n_squared_arrays():
+    # Lemma 1 is dense once, inside formation.{topology, lemma1}; nothing else is.
+    from benchmarks.cases import grid_scenario
+
+    n = 400
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        G, sc = grid_scenario(n, "binary_tree", n_obstacles=3, t_final=2.0)
+        fz = build_fused(G, sc)
+    for name, val in vars(fz).items():
+        if name == "formation":
+            continue
+        arrays = val if isinstance(val, tuple) else (val,)
+        for arr in arrays:
+            if isinstance(arr, np.ndarray):
+                assert arr.size <= 150 * n < n * n / 2, name  # O(N + edges)
+    assert isinstance(fz.LU, sp.sparray) and fz.LU.nnz < 4 * n
+    J = fz.jac(0.5, fz.x0)
+    assert sp.issparse(J) and J.nnz <= fz.jac_sparsity.nnz <= 150 * n
+
+
+# ----------------------------------------------------------------------------- pointwise
+
+
+def test_rhs_equals_blocks_at_random_states(pair):
+    bl, fz = pair
+    rng = np.random.default_rng(11)
+    for t, x in _random_states(bl, rng, 60):
+        want = bl._rhs(t, x, [])
+        got = fz.rhs(t, x)
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
+
+
+def test_outputs_equal_blocks_at_random_states(pair):
+    bl, fz = pair
+    rng = np.random.default_rng(12)
+    states = _random_states(bl, rng, 40)
+    t = np.array([s[0] for s in states])
+    X = np.column_stack([s[1] for s in states])
+    Y = fz.outputs(t, X)
+    for k, (tk, xk) in enumerate(states):
+        want = bl._out(tk, xk, [])
+        np.testing.assert_allclose(Y[:, k], want, rtol=1e-10, atol=1e-10)
+
+
+def test_fault_codes_equal_blocks_inside_and_near_obstacles():
+    bl, fz = build_formation(), build_fused()
+    x0 = initial_state(bl)
+    obs = default_scenario().obstacle_set()
+    rng = np.random.default_rng(5)
+    seen = set()
+    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    for j in range(200):
+        x = x0 + rng.normal(0.0, 0.3, x0.size)
+        # put robot 1's transformed point at a random distance 0..2.2 from obstacle 1
+        ang, L = rng.uniform(0, 2 * math.pi), rng.uniform(0.0, 2.2)
+        x[0:2] = obs.centers[0] + L * np.array([math.cos(ang), math.sin(ang)])
+        y = bl._out(3.0, x, [])
+        codes, det = fz.fault_codes(3.0, x)
+        np.testing.assert_array_equal(codes, y[kf])
+        assert fz.quiet(3.0, x) <= (not codes.any())  # quiet never hides a fault
+        seen.update(codes.tolist())
+    assert {0.0, 1.0} <= seen
+
+
+def test_jacobian_pattern_covers_finite_differences(pair):
+    bl, fz = pair
+    rng = np.random.default_rng(13)
+    pattern = fz.jac_sparsity.toarray() != 0
+    for t, x in _random_states(bl, rng, 4):
+        f0 = bl._rhs(t, x, [])
+        Jd = np.empty((x.size, x.size))
+        for c in range(x.size):
+            h = 1e-7 * max(1.0, abs(x[c]))
+            xp = x.copy()
+            xp[c] += h
+            Jd[:, c] = (bl._rhs(t, xp, []) - f0) / h
+        scale = 1e-6 * (1 + np.abs(Jd).max())
+        assert not np.any((np.abs(Jd) > scale) & ~pattern)
+        np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
+
+
+def test_jacobian_colouring_is_valid():
+    # no row of J may see two columns of the same group
+    from benchmarks.cases import grid_scenario
+
+    for kind in ("chain", "binary_tree", "random"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            G, sc = grid_scenario(40, kind, t_final=2.0)
+            fz = build_fused(G, sc)
+        S = fz.jac_sparsity.tocsr()
+        for r in range(S.shape[0]):
+            groups = fz._group[S.indices[S.indptr[r]:S.indptr[r + 1]]]
+            assert groups.size == np.unique(groups).size
+
+
+# ----------------------------------------------------------------------------- trajectories
+
+
+@pytest.fixture(scope="module")
+def paper_blocks():
+    return simulate(build_formation(), 23.0, **TIGHT)
+
+
+def test_paper_trajectory_through_a_field(paper_blocks):
+    rb = paper_blocks
+    rf = simulate(build_fused(), 23.0, **TIGHT)
+    assert rf.engine == "fused" and rb.engine == "blocks" and rf.complete
+    assert np.abs(rb.signal("r1_Ex")).max() > 0.5  # r1 went through obstacle 1's field
+    np.testing.assert_array_equal(rf.t, rb.t)
+    assert np.abs(rf.response.states - rb.response.states).max() < 1e-6
+    assert rf.nfev < rb.nfev and rf.extra["njev"] > 0
+
+
+def test_baseline_loop_reproduces_blocks(paper_blocks):
+    rb = paper_blocks
+    sol, nfev, _ = run_plain(23.0, t_eval=rb.t, **TIGHT)
+    assert sol.status == 0 and nfev > 0
+    assert np.abs(sol.y - rb.response.states).max() < 1e-6
+
+
+def test_baseline_rhs_equals_blocks():
+    sc = six_robot_scenario()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bl, loop = build_formation(scenario=sc), PlainLoop(scenario=sc)
+    rng = np.random.default_rng(14)
+    for t, x in _random_states(bl, rng, 20, near_obstacles=False):
+        np.testing.assert_allclose(loop.rhs(t, x), bl._rhs(t, x, []), rtol=1e-9, atol=1e-9)
+
+
+def test_six_robot_trajectory():
+    sc = six_robot_scenario()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bl, fz = build_formation(scenario=sc), build_fused(scenario=sc)
+    rb = simulate(bl, **TIGHT)
+    rf = simulate(fz, **TIGHT)
+    assert rb.complete and rf.complete
+    assert len(bl.formation.estimating) == 4
+    fields = [np.abs(rb.signal(f"{r}_Ex")).max() for r in bl.formation.robots]
+    assert sum(f > 0 for f in fields) >= 2
+    assert np.abs(rf.response.states - rb.response.states).max() < 1e-6
+
+
+# ----------------------------------------------------------------------------- faults
+
+
+def test_fold_reported_alike():
+    sc = fold_scenario(8.0)
+    res = {}
+    for build in (build_formation, build_fused):
+        r = simulate(build(scenario=sc), 9.0, raise_on_fault=False)
+        assert not r.complete
+        res[r.engine] = r
+    fb, ff = res["blocks"].fault, res["fused"].fault
+    assert (fb.robot, fb.cause) == (ff.robot, ff.cause) == ("r1", "potential-field fold")
+    assert abs(fb.t - ff.t) < 1e-3
+    assert res["blocks"].t[-1] == res["fused"].t[-1]
+
+
+def test_batched_checks_equal_per_step_checks(monkeypatch):
+    sc = fold_scenario(8.0)
+    a = simulate(build_fused(scenario=sc), 9.0, raise_on_fault=False)
+    monkeypatch.setattr(importlib.import_module("graphs.simulate"), "_CHECK_BATCH", 1)
+    b = simulate(build_fused(scenario=sc), 9.0, raise_on_fault=False)
+    assert a.fault.message == b.fault.message
+    np.testing.assert_array_equal(a.response.states, b.response.states)
+
+
+@pytest.mark.parametrize("engine", ["blocks", "fused"])
+def test_collision_at_start_and_nonfinite_state(engine):
+    sys_ = build_system(engine)
+    obs = default_scenario().obstacle_set()
+    r = simulate(sys_, 1.0, x0={"robot_r2_x": obs.centers[1][0], "robot_r2_y": obs.centers[1][1],
+                                "transformer_r2_zeta": 0.0}, raise_on_fault=False)
+    assert (r.fault.robot, r.fault.cause, r.fault.t) == ("r2", "collision", 0.0)
+    r = simulate(sys_, 1.0, x0={"robot_r1_y": float("nan")}, raise_on_fault=False)
+    assert r.fault.cause.startswith("non-finite") and not r.complete
+
+
+def test_fused_engine_simulate_result():
+    r = simulate(build_fused(), 2.0, output_step=0.5)
+    assert r.complete and r.engine == "fused" and r.method == "LSODA"
+    assert r.response.time.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
+    assert r.response.outputs.shape == (len(r.response.output_labels), 5)
+    assert isinstance(build_fused(), FusedFormation)

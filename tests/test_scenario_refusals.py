@@ -1,0 +1,647 @@
+"""Scenario refusals: every bad input ends in one clear line, never a traceback.
+
+Each case mutates the default scenario (``graphs/scenarios/paper.toml``,
+loaded with ``tomllib``), writes it back as TOML text with the tiny
+serializer below, and checks three doors:
+
+(a) the Python API: ``load_scenario(path)`` raises :class:`ScenarioError`
+    whose ``str()`` is one line naming the file, the exact key and the reason;
+(b) the CLI, ``formation-sim run FILE --out DIR`` (in-process through
+    :func:`graphs.cli.main`, and for a few cases in a subprocess to see that
+    no ``Traceback`` ever reaches stderr): exit code 2, the same line;
+(c) ``--out DIR`` that already exists and holds a sentinel file is left
+    exactly as it was.
+"""
+
+import copy
+import datetime
+import importlib.resources
+import math
+import os
+import re
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from graphs.cli import main
+from graphs.scenario import RobotSpec, Scenario, ScenarioError, load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_TEXT = importlib.resources.files("graphs").joinpath("scenarios", "paper.toml").read_text()
+BASE = tomllib.loads(PAPER_TEXT)
+MARKER = "MARKER"
+INJECTION = f"__import__('os').system('touch {MARKER}')"
+
+
+# --------------------------------------------------------------------------- TOML writer
+# No tomli_w here and no new dependencies: this is enough for scenario documents
+# (and for the fuzz in test_random_scenarios.py, which imports it).
+
+_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _key(k):
+    return k if _BARE.match(k) else _str(k)
+
+
+def _str(s):
+    out = ['"']
+    for ch in s:
+        o = ord(ch)
+        if ch == "\\":
+            out.append("\\\\")
+        elif ch == '"':
+            out.append('\\"')
+        elif o < 0x20 or o == 0x7F:
+            out.append(f"\\u{o:04X}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return _str(v)
+    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
+        return v.isoformat()
+    if isinstance(v, list):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML for {type(v).__name__}")
+
+
+def _is_aot(v):
+    return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
+
+
+def toml_dumps(doc):
+    """A TOML document for ``doc`` such that ``tomllib.loads(toml_dumps(doc)) == doc``."""
+    head, body = [], []
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            body.append(f"\n[{_key(k)}]")
+            body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in v.items()]
+        elif _is_aot(v):
+            for t in v:
+                body.append(f"\n[[{_key(k)}]]")
+                body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in t.items()]
+        else:
+            head.append(f"{_key(k)} = {_value(v)}")
+    return "\n".join(head + body) + "\n"
+
+
+def test_writer_round_trips_the_default_scenario():
+    assert tomllib.loads(toml_dumps(BASE)) == BASE
+    odd = {"t": "a\"b\\c\n\x00é", "f": [math.inf, -0.0, 1e-300, 10**30], "x": {"y z": [True, {}]},
+           "aot": [{"a": 1}, {"b": [[1], ["x"]]}], "e": []}
+    back = tomllib.loads(toml_dumps(odd))
+    assert back == odd
+
+
+# --------------------------------------------------------------------------- the cases
+
+
+def _set(path, value):
+    """A mutation: set ``doc[path...] = value`` (creating nothing)."""
+    def mutate(doc):
+        node = doc
+        for p in path[:-1]:
+            node = node[p]
+        node[path[-1]] = value
+    return mutate
+
+
+def _del(path):
+    def mutate(doc):
+        node = doc
+        for p in path[:-1]:
+            node = node[p]
+        del node[path[-1]]
+    return mutate
+
+
+def _edges(*edges):
+    return _set(("graph", "edges"), [list(e) for e in edges])
+
+
+def _add_robots(*names, edges):
+    def mutate(doc):
+        for n in names:
+            r = copy.deepcopy(doc["robots"][0])
+            r["name"] = n
+            r["pose"] = [float(10 + len(doc["robots"])), -10.0, 0.3]
+            doc["robots"].append(r)
+        doc["graph"]["edges"] = [list(e) for e in edges]
+    return mutate
+
+
+def _s_bar0(robot_table):
+    keep = {k: robot_table[k] for k in ("name", "pose", "wheel_radius", "half_axle", "omega1",
+                                        "omega2", "zeta")}
+    return RobotSpec(**{**keep, "pose": tuple(keep["pose"])}).s_bar0()
+
+
+def _obstacle_on_robot(i, k, r_in):
+    """Obstacle k centred 0.4*r_in from robot i's transformed start point, inner radius r_in."""
+    def mutate(doc):
+        sx, sy = _s_bar0(doc["robots"][i])
+        doc["obstacles"][k].update(center=[sx, sy + 0.4 * r_in], inner_radius=r_in,
+                                   outer_radius=4 * r_in)
+        for j, r in enumerate(doc["robots"]):  # the case must name robot i, not an earlier one
+            if j < i:
+                px, py = _s_bar0(r)
+                assert math.hypot(px - sx, py - sy - 0.4 * r_in) > r_in
+    return mutate
+
+
+def _both(*mutations):
+    def mutate(doc):
+        for m in mutations:
+            m(doc)
+    return mutate
+
+
+HALF_PI = math.pi / 2
+# (id, mutation, key, reason fragments). The key must appear in the message as
+# "<file>: <key>: <reason>".
+CASES = [
+    # unknown and missing keys
+    ("unknown-top-key", _set(("colour",), "red"), "colour", ["unknown key"]),
+    ("unknown-simulation-key", _set(("simulation", "tfinal"), 10.0), "simulation.tfinal", ["unknown key"]),
+    ("unknown-robot-key", _set(("robots", 1, "omega3"), 1.0), "robots[1].omega3", ["unknown key", "omega2"]),
+    ("unknown-obstacle-key", _set(("obstacles", 0, "radius"), 1.0), "obstacles[0].radius", ["unknown key"]),
+    ("missing-gains", _del(("gains",)), "gains", ["missing required section"]),
+    ("missing-gains-k1", _del(("gains", "k1")), "gains.k1", ["missing required key"]),
+    ("missing-reference-a", _del(("reference", "a")), "reference.a", ["missing required key"]),
+    ("missing-reference-rho", _del(("reference", "rho")), "reference.rho", ["missing required key"]),
+    ("missing-graph", _del(("graph",)), "graph", ["missing required section"]),
+    ("missing-graph-leader", _del(("graph", "leader")), "graph.leader", ["missing required key"]),
+    ("missing-graph-edges", _del(("graph", "edges")), "graph.edges", ["missing required key"]),
+    ("missing-robots-section", _del(("robots",)), "robots", ["missing required section"]),
+    ("empty-robots", _set(("robots",), []), "robots", ["non-empty"]),
+    ("missing-robot-name", _del(("robots", 0, "name")), "robots[0].name", ["missing required key"]),
+    ("missing-robot-omega2", _del(("robots", 1, "omega2")), "robots[1].omega2", ["missing required key"]),
+    ("missing-robot-pose", _del(("robots", 1, "pose")), "robots[1].pose", ["missing required key"]),
+    ("missing-inner-radius", _del(("obstacles", 1, "inner_radius")), "obstacles[1].inner_radius",
+     ["missing required key"]),
+    # wrong types
+    ("string-for-number", _set(("gains", "k1"), "2.0"), "gains.k1", ["must be a number", "a string"]),
+    ("bool-for-number", _set(("robots", 0, "wheel_radius"), True), "robots[0].wheel_radius",
+     ["must be a number", "a boolean"]),
+    ("bool-in-vector", _set(("reference", "a"), [1.0, False]), "reference.a[1]", ["must be a number", "a boolean"]),
+    ("table-for-number", _set(("gains", "k2"), {"value": 2.0}), "gains.k2", ["must be a number", "a table"]),
+    ("date-for-number", _set(("simulation", "t_final"), datetime.date(2020, 1, 1)), "simulation.t_final",
+     ["must be a number"]),
+    ("string-for-list", _set(("robots", 1, "pose"), "1, 1.2, 1"), "robots[1].pose", ["must be a list of 3"]),
+    ("wrong-list-length", _set(("robots", 0, "pose"), [1.0, 1.0]), "robots[0].pose", ["must be a list of 3"]),
+    ("wrong-list-length-offset", _set(("robots", 1, "offset"), [1.0, 2.0, 3.0]), "robots[1].offset",
+     ["must be a list of 2"]),
+    ("string-in-vector", _set(("obstacles", 0, "center"), [18.0, "6.2"]), "obstacles[0].center[1]",
+     ["must be a number"]),
+    ("string-for-table", _set(("simulation",), "fast"), "simulation", ["must be a table", "a string"]),
+    ("number-for-string", _set(("graph", "leader"), 3), "graph.leader", ["must be a string"]),
+    ("number-for-robot-name", _set(("robots", 1, "name"), 2), "robots[1].name", ["must be a string"]),
+    ("title-not-string", _set(("title",), 3), "title", ["must be a string"]),
+    ("robots-not-array", _set(("robots",), "r1"), "robots", ["array of tables"]),
+    ("obstacles-not-array", _set(("obstacles",), 3), "obstacles", ["array of tables"]),
+    ("robot-not-table", _set(("robots",), [5]), "robots[0]", ["must be a table"]),
+    # non-finite numbers (TOML allows nan and inf)
+    ("nan-omega2", _set(("robots", 1, "omega2"), math.nan), "robots[1].omega2", ["must be finite", "nan"]),
+    ("inf-t-final", _set(("simulation", "t_final"), math.inf), "simulation.t_final", ["must be finite", "inf"]),
+    ("minus-inf-pose", _set(("robots", 0, "pose"), [-math.inf, 1.0, 1.0]), "robots[0].pose[0]",
+     ["must be finite"]),
+    ("nan-center", _set(("obstacles", 1, "center"), [37.0, math.nan]), "obstacles[1].center[1]",
+     ["must be finite"]),
+    ("nan-gain", _set(("gains", "k2"), math.nan), "gains.k2", ["must be finite"]),
+    ("inf-weight", _edges(("leader", "r1", math.inf), ("r1", "r2")), "graph.edges[0][2]", ["must be finite"]),
+    ("nan-a-hat", _set(("robots", 1, "a_hat"), [0.8, math.nan]), "robots[1].a_hat[1]", ["must be finite"]),
+    ("huge-integer", _set(("gains", "k1"), 10**400), "gains.k1", ["must be a finite number"]),
+    ("huge-integer-in-vector", _set(("robots", 0, "pose"), [1, 10**400, 0]), "robots[0].pose[1]",
+     ["must be a finite number"]),
+    # robot geometry
+    ("zero-wheel-radius", _set(("robots", 0, "wheel_radius"), 0.0), "robots[0].wheel_radius", ["must be > 0"]),
+    ("negative-wheel-radius", _set(("robots", 1, "wheel_radius"), -0.25), "robots[1].wheel_radius",
+     ["must be > 0", "-0.25"]),
+    ("zero-half-axle", _set(("robots", 1, "half_axle"), 0), "robots[1].half_axle", ["must be > 0"]),
+    ("negative-half-axle", _set(("robots", 0, "half_axle"), -1.0), "robots[0].half_axle", ["must be > 0"]),
+    ("zero-omega1", _set(("robots", 0, "omega1"), 0.0), "robots[0].omega1", ["must be > 0"]),
+    ("negative-omega1", _set(("robots", 1, "omega1"), -0.1), "robots[1].omega1", ["must be > 0"]),
+    ("zero-omega2", _set(("robots", 1, "omega2"), 0.0), "robots[1].omega2", ["must be > 0"]),
+    ("negative-omega2", _set(("robots", 0, "omega2"), -1.0), "robots[0].omega2", ["must be > 0"]),
+    ("omega2-pi-half", _set(("robots", 1, "omega2"), HALF_PI), "robots[1].omega2", ["must be < 1.5708"]),
+    ("omega2-too-large", _set(("robots", 1, "omega2"), 2.0), "robots[1].omega2", ["must be < 1.5708", "got 2"]),
+    ("zero-gamma", _set(("robots", 1, "gamma"), 0.0), "robots[1].gamma", ["must be > 0"]),
+    ("bad-robot-name", _set(("robots", 0, "name"), "r 1"), "robots[0].name", ["must match"]),
+    ("duplicate-robot-names", _set(("robots", 1, "name"), "r1"), "robots[1].name", ["duplicate robot name 'r1'"]),
+    ("leader-is-a-robot", _set(("graph", "leader"), "r1"), "graph.leader", ["also a robot name"]),
+    # obstacles
+    ("zero-inner-radius", _set(("obstacles", 0, "inner_radius"), 0.0), "obstacles[0].inner_radius",
+     ["must be > 0"]),
+    ("negative-inner-radius", _set(("obstacles", 1, "inner_radius"), -0.5), "obstacles[1].inner_radius",
+     ["must be > 0"]),
+    ("outer-equals-inner", _set(("obstacles", 0, "outer_radius"), 0.5), "obstacles[0].outer_radius",
+     ["must be > inner_radius"]),
+    ("outer-below-inner", _set(("obstacles", 1, "outer_radius"), 0.2), "obstacles[1].outer_radius",
+     ["must be > inner_radius"]),
+    ("zero-strength", _set(("obstacles", 0, "strength"), 0.0), "obstacles[0].strength", ["must be > 0"]),
+    ("robot0-starts-inside-obstacle", _obstacle_on_robot(0, 1, 0.5), "robots[0].pose",
+     ["inside obstacles[1]'s inner radius"]),
+    ("robot1-starts-inside-obstacle", _obstacle_on_robot(1, 0, 0.15), "robots[1].pose",
+     ["inside obstacles[0]'s inner radius"]),
+    # the graph
+    ("edge-unknown-receiver", _edges(("leader", "r1"), ("r1", "r9")), "graph.edges[1][1]",
+     ["unknown robot 'r9'"]),
+    ("edge-unknown-sender", _edges(("leader", "r1"), ("boss", "r2")), "graph.edges[1][0]",
+     ["unknown robot 'boss'"]),
+    ("edge-into-leader", _edges(("leader", "r1"), ("r1", "r2"), ("r2", "leader")), "graph.edges[2]",
+     ["edge into the leader"]),
+    ("self-loop", _edges(("leader", "r1"), ("r1", "r2"), ("r2", "r2")), "graph.edges[2]", ["self-loop", "'r2'"]),
+    ("duplicate-edge", _edges(("leader", "r1"), ("r1", "r2"), ("r1", "r2", 2.0)), "graph.edges[2]",
+     ["duplicate edge 'r1' -> 'r2'"]),
+    ("zero-weight", _edges(("leader", "r1"), ("r1", "r2", 0.0)), "graph.edges[1][2]", ["must be > 0"]),
+    ("negative-weight", _edges(("leader", "r1"), ("r1", "r2", -1.0)), "graph.edges[1][2]", ["must be > 0"]),
+    ("bool-weight", _edges(("leader", "r1"), ("r1", "r2", True)), "graph.edges[1][2]", ["must be a number"]),
+    ("edge-too-short", _edges(("leader", "r1"), ("r1",)), "graph.edges[1]", ["[sender, receiver]"]),
+    ("edge-too-long", _edges(("leader", "r1"), ("r1", "r2", 1.0, 2.0)), "graph.edges[1]", ["[sender, receiver]"]),
+    ("edges-empty", _edges(), "graph.edges", ["non-empty list"]),
+    ("edge-not-list", _set(("graph", "edges"), ["leader -> r1"]), "graph.edges[0]", ["[sender, receiver]"]),
+    ("not-rooted-one", _edges(("leader", "r1")), "graph.edges", ["not reachable from leader", ": r2"]),
+    ("not-rooted-cycle",
+     _add_robots("r3", "r4", edges=[("leader", "r1"), ("r1", "r2"), ("r3", "r4"), ("r4", "r3")]),
+     "graph.edges", ["not reachable from leader 'leader'", "Assumption 2", "r3, r4"]),
+    ("leader-sends-nothing", _edges(("r1", "r2"), ("r2", "r1")), "graph.edges", ["not reachable", "r1, r2"]),
+    # simulation and gains
+    ("zero-t-final", _set(("simulation", "t_final"), 0.0), "simulation.t_final", ["must be > 0"]),
+    ("negative-t-final", _set(("simulation", "t_final"), -5), "simulation.t_final", ["must be > 0"]),
+    ("zero-output-step", _set(("simulation", "output_step"), 0.0), "simulation.output_step", ["must be > 0"]),
+    ("output-step-above-t-final", _set(("simulation", "output_step"), 200.0), "simulation.output_step",
+     ["must be <= t_final"]),
+    ("unknown-method", _set(("simulation", "method"), "Euler"), "simulation.method",
+     ["must be one of", "'Euler'"]),
+    ("rtol-one", _set(("simulation", "rtol"), 1.0), "simulation.rtol", ["must be < 1"]),
+    ("negative-atol", _set(("simulation", "atol"), -1e-9), "simulation.atol", ["must be > 0"]),
+    ("zero-k1", _set(("gains", "k1"), 0.0), "gains.k1", ["must be > 0"]),
+    ("negative-k2", _set(("gains", "k2"), -2), "gains.k2", ["must be > 0", "got -2"]),
+    ("bad-P-choice", _set(("gains", "P"), "best"), "gains.P", ["must be one of", "'best'"]),
+    ("P-not-string", _set(("gains", "P"), 1.0), "gains.P", ["must be a string"]),
+    # the reference and rho
+    ("rho-injection", _set(("reference", "rho"), [INJECTION, "sin(0.1*t)"]), "reference.rho[0]",
+     ["'__import__' is not allowed"]),
+    ("rho-attribute", _set(("reference", "rho"), ["t", "().__class__.__bases__"]), "reference.rho[1]",
+     ["not allowed"]),
+    ("rho-syntax", _set(("reference", "rho"), ["sin(t", "t"]), "reference.rho[0]", []),
+    ("rho-unknown-function", _set(("reference", "rho"), ["t", "tan(t)"]), "reference.rho[1]", ["'tan'"]),
+    ("rho-not-finite", _set(("reference", "rho"), ["1/t", "t"]), "reference.rho[0]", ["not finite"]),
+    ("rho-overflow-on-horizon", _set(("reference", "rho"), ["t", "exp(10*t)"]), "reference.rho[1]",
+     ["not finite"]),
+    ("rho-empty", _set(("reference", "rho"), ["", "t"]), "reference.rho[0]", []),
+    ("rho-number", _set(("reference", "rho"), [1.0, "t"]), "reference.rho[0]", ["expression string"]),
+    ("rho-three", _set(("reference", "rho"), ["t", "t", "t"]), "reference.rho", ["list of 2"]),
+    ("rho-string", _set(("reference", "rho"), "t"), "reference.rho", ["list of 2"]),
+    ("reference-still", _set(("reference", "rho"), ["1", "2"]), "reference", ["never moves"]),
+    ("bad-heading", _set(("reference", "heading"), "north"), "reference.heading", ["must be one of"]),
+]
+CASE_IDS = [c[0] for c in CASES]
+assert len(set(CASE_IDS)) == len(CASE_IDS)
+
+
+def _write_case(tmp_path, mutate):
+    doc = copy.deepcopy(BASE)
+    mutate(doc)
+    path = tmp_path / "bad.toml"
+    path.write_text(toml_dumps(doc), encoding="utf-8")
+    # the file says what the case means (compared as text: nan != nan)
+    assert toml_dumps(tomllib.loads(path.read_text())) == toml_dumps(doc)
+    return path
+
+
+def _sentinel_out(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "SENTINEL").write_text("keep me\n")
+    return out
+
+
+def _assert_untouched(out):
+    assert sorted(os.listdir(out)) == ["SENTINEL"]
+    assert (out / "SENTINEL").read_text() == "keep me\n"
+
+
+def _assert_one_line(msg, path, key, fragments):
+    assert "\n" not in msg and "\r" not in msg, msg
+    assert msg.startswith(f"{path}: {key}: "), msg
+    for frag in fragments:
+        assert frag in msg, (frag, msg)
+
+
+def _cli_refuses(argv, capsys, expected):
+    code = main(argv)
+    cap = capsys.readouterr()
+    assert code == 2, cap
+    assert cap.out == ""
+    assert cap.err.endswith("\n") and cap.err.count("\n") == 1, cap.err
+    assert "Traceback" not in cap.err
+    assert expected in cap.err, (expected, cap.err)
+    return cap.err
+
+
+@pytest.mark.parametrize("case_id, mutate, key, fragments", CASES, ids=CASE_IDS)
+def test_refused(case_id, mutate, key, fragments, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    path = _write_case(tmp_path, mutate)
+    # (a) Python API
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    _assert_one_line(msg, path, key, fragments)
+    assert exc.value.key == key and exc.value.source == str(path)
+    # parse_scenario on the same dict says the same thing
+    with pytest.raises(ScenarioError) as exc2:
+        parse_scenario(tomllib.loads(path.read_text()), source=str(path))
+    assert str(exc2.value) == msg
+    # (b) CLI, (c) an existing --out folder is left alone
+    out = _sentinel_out(tmp_path)
+    _cli_refuses(["run", str(path), "--out", str(out), "--quiet"], capsys, msg)
+    _assert_untouched(out)
+    assert not (tmp_path / MARKER).exists()
+
+
+def test_refusal_never_creates_a_missing_out_folder(tmp_path, capsys):
+    path = _write_case(tmp_path, _set(("robots", 1, "omega2"), 2.0))
+    out = tmp_path / "new" / "folder"
+    _cli_refuses(["run", str(path), "--out", str(out)], capsys, "robots[1].omega2")
+    assert not (tmp_path / "new").exists()
+
+
+GRAPH_CASES = ["not-rooted-one", "not-rooted-cycle", "leader-sends-nothing", "edge-unknown-receiver",
+               "edge-into-leader", "self-loop", "duplicate-edge", "zero-weight", "duplicate-robot-names",
+               "missing-robots-section", "leader-is-a-robot", "missing-graph"]
+
+
+@pytest.mark.parametrize("case_id", GRAPH_CASES)
+def test_graph_command_refuses(case_id, tmp_path, capsys):
+    _, mutate, key, fragments = CASES[CASE_IDS.index(case_id)]
+    path = _write_case(tmp_path, mutate)
+    err = _cli_refuses(["graph", str(path)], capsys, f"{path}: {key}: ")
+    for frag in fragments:
+        assert frag in err
+
+
+def test_graph_command_names_unreachable_robots(tmp_path, capsys):
+    path = _write_case(tmp_path, _add_robots("r3", "r4", "r5", edges=[
+        ("leader", "r1"), ("r1", "r2"), ("r3", "r4"), ("r4", "r5"), ("r5", "r3")]))
+    err = _cli_refuses(["graph", str(path), "--json"], capsys, "graph.edges")
+    assert "not reachable from leader 'leader'" in err and "r3, r4, r5" in err
+    assert "r1" not in err.split("Assumption 2")[1] and "r2" not in err.split("Assumption 2")[1]
+
+
+def test_injection_never_runs(tmp_path, monkeypatch):
+    """Nothing in a file is executed, whatever door it comes in through."""
+    monkeypatch.chdir(tmp_path)
+    variants = [INJECTION, f"exec(\"import os; os.system('touch {MARKER}')\")",
+                f"eval(\"__import__('os').system('touch {MARKER}')\")",
+                f"[c for c in ().__class__.__base__.__subclasses__()]", f"sin(t) + {INJECTION}",
+                f"(lambda: {INJECTION})()", f"t if {INJECTION} else t", f"t; {INJECTION}",
+                f"t\n{INJECTION}", f"{{}}.__class__", f"globals()", "__builtins__", "breakpoint()"]
+    for k, text in enumerate(variants):
+        doc = copy.deepcopy(BASE)
+        doc["reference"]["rho"] = ["t", text]
+        path = tmp_path / f"inj{k}.toml"
+        path.write_text(toml_dumps(doc))
+        with pytest.raises(ScenarioError) as exc:
+            load_scenario(path)
+        assert exc.value.key == "reference.rho[1]" and "\n" not in str(exc.value)
+        assert main(["graph", str(path)]) == 0  # graph reads only [graph] and the names
+        assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert not (tmp_path / MARKER).exists() and not (ROOT / MARKER).exists()
+    assert not (tmp_path / "o").exists()
+
+
+# --------------------------------------------------------------------------- file-level refusals
+
+
+def _file_missing(tmp_path):
+    return tmp_path / "nope.toml"
+
+
+def _file_empty(tmp_path):
+    p = tmp_path / "empty.toml"
+    p.write_text("")
+    return p
+
+
+def _file_directory(tmp_path):
+    p = tmp_path / "adir.toml"
+    p.mkdir()
+    return p
+
+
+def _file_non_utf8(tmp_path):
+    p = tmp_path / "latin1.toml"
+    p.write_bytes(PAPER_TEXT.replace("Paper", "Caf\u00e9").encode("latin-1", errors="replace"))
+    return p
+
+
+def _file_not_toml(tmp_path):
+    p = tmp_path / "prose.toml"
+    p.write_text("This is not a scenario.\nIt is prose.\n")
+    return p
+
+
+def _file_binary(tmp_path):
+    p = tmp_path / "zeros.toml"
+    p.write_bytes(b"\x00" * 64)
+    return p
+
+
+def _file_bad_toml_value(tmp_path):
+    p = tmp_path / "badval.toml"
+    p.write_text(PAPER_TEXT.replace("k1 = 2.0", "k1 = 2.0.0"))
+    return p
+
+
+def _file_duplicate_table(tmp_path):
+    p = tmp_path / "dup.toml"
+    p.write_text(PAPER_TEXT + "\n[gains]\nk1 = 3.0\n")
+    return p
+
+
+def _file_too_many_digits(tmp_path):
+    # tomllib raises a plain ValueError (int-to-str digit limit) here, not TOMLDecodeError
+    p = tmp_path / "digits.toml"
+    p.write_text(PAPER_TEXT.replace("k1 = 2.0", "k1 = " + "9" * 5000))
+    return p
+
+
+def _file_too_deep(tmp_path):
+    # tomllib recurses per nesting level: RecursionError, not TOMLDecodeError
+    p = tmp_path / "deep.toml"
+    p.write_text("junk = " + "[" * 5000 + "]" * 5000 + "\n" + PAPER_TEXT)
+    return p
+
+
+def _file_not_a_directory(tmp_path):
+    # a path through a regular file: open() fails with ENOTDIR (an unreadable path, even as root)
+    f = tmp_path / "plain"
+    f.write_text("x")
+    return f / "s.toml"
+
+
+def _file_proc_mem(tmp_path):
+    # exists, is a regular file to open(), and every read fails with EIO, even as root
+    if not os.path.exists("/proc/self/mem"):
+        pytest.skip("no /proc/self/mem on this platform")
+    return Path("/proc/self/mem")
+
+
+# (id, make the path, key, reason fragments)
+FILE_CASES = [
+    ("missing-file", _file_missing, "(file)", ["no such file"]),
+    ("empty-file", _file_empty, "gains", ["missing required section"]),
+    ("directory", _file_directory, "(file)", ["is a directory"]),
+    ("non-utf8", _file_non_utf8, "(file)", ["not UTF-8"]),
+    ("not-toml", _file_not_toml, "(toml)", ["invalid TOML"]),
+    ("binary-zeros", _file_binary, "(toml)", ["invalid TOML"]),
+    ("bad-toml-value", _file_bad_toml_value, "(toml)", ["invalid TOML"]),
+    ("duplicate-table", _file_duplicate_table, "(toml)", ["invalid TOML"]),
+    ("too-many-digits", _file_too_many_digits, "(toml)", ["invalid TOML"]),
+    ("nested-too-deep", _file_too_deep, "(toml)", ["invalid TOML"]),
+    ("path-through-file", _file_not_a_directory, "(file)", ["cannot be read"]),
+    ("read-io-error", _file_proc_mem, "(file)", ["cannot be read", "Input/output error"]),
+]
+
+
+@pytest.mark.parametrize("case_id, make, key, fragments", FILE_CASES, ids=[c[0] for c in FILE_CASES])
+def test_file_refused(case_id, make, key, fragments, tmp_path, capsys):
+    path = make(tmp_path)
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(path)
+    msg = str(exc.value)
+    _assert_one_line(msg, path, key, fragments)
+    out = _sentinel_out(tmp_path)
+    _cli_refuses(["run", str(path), "--out", str(out), "--quiet"], capsys, msg)
+    _assert_untouched(out)
+    if case_id != "empty-file":  # graph reads the same file the same way
+        _cli_refuses(["graph", str(path)], capsys, msg)
+
+
+def test_unreadable_file_chmod_000(tmp_path, capsys):
+    path = tmp_path / "locked.toml"
+    path.write_text(PAPER_TEXT)
+    path.chmod(0)
+    try:
+        if os.access(path, os.R_OK):
+            pytest.skip("running as root: chmod 000 does not stop reading (the EIO and ENOTDIR "
+                        "cases in test_file_refused cover the unreadable-file branch)")
+        with pytest.raises(ScenarioError) as exc:
+            load_scenario(path)
+        _assert_one_line(str(exc.value), path, "(file)", ["cannot be read", "ermission"])
+        out = _sentinel_out(tmp_path)
+        _cli_refuses(["run", str(path), "--out", str(out)], capsys, str(exc.value))
+        _assert_untouched(out)
+    finally:
+        path.chmod(0o644)
+
+
+# --------------------------------------------------------------------------- subprocess: no Traceback
+
+
+def _cli(args, cwd):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, "-m", "graphs.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=120)
+
+
+SUBPROCESS_CASES = ["rho-injection", "nan-omega2", "not-rooted-cycle", "huge-integer"]
+
+
+@pytest.mark.parametrize("case_id", SUBPROCESS_CASES)
+def test_subprocess_run_refuses_without_traceback(case_id, tmp_path):
+    _, mutate, key, fragments = CASES[CASE_IDS.index(case_id)]
+    path = _write_case(tmp_path, mutate)
+    out = _sentinel_out(tmp_path)
+    proc = _cli(["run", str(path), "--out", str(out)], cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert proc.stderr.count("\n") == 1 and f"{path}: {key}: " in proc.stderr
+    for frag in fragments:
+        assert frag in proc.stderr
+    _assert_untouched(out)
+    assert not (tmp_path / MARKER).exists()
+
+
+@pytest.mark.parametrize("make, cmd", [(_file_missing, "run"), (_file_missing, "graph"),
+                                       (_file_non_utf8, "run"), (_file_too_deep, "graph")],
+                         ids=["missing-run", "missing-graph", "non-utf8-run", "too-deep-graph"])
+def test_subprocess_file_refusals(make, cmd, tmp_path):
+    path = make(tmp_path)
+    proc = _cli([cmd, str(path)], cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stderr.count("\n") == 1
+    assert f"{path}: (" in proc.stderr
+    assert not (tmp_path / "out").exists()  # the default out/<stem> was not created
+
+
+def test_subprocess_graph_unrooted_names_robots(tmp_path):
+    path = _write_case(tmp_path, CASES[CASE_IDS.index("not-rooted-cycle")][1])
+    proc = _cli(["graph", str(path)], cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.count("\n") == 1 and "r3, r4" in proc.stderr and "graph.edges" in proc.stderr
+
+
+# --------------------------------------------------------------------------- arguments
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["run", "--t-final", "nan"], "--t-final"),
+    (["run", "--t-final", "inf"], "--t-final"),
+    (["run", "--t-final", "0"], "--t-final"),
+    (["run", "--t-final", "-3"], "--t-final"),
+], ids=["t-final-nan", "t-final-inf", "t-final-zero", "t-final-negative"])
+def test_bad_run_arguments(argv, fragment, tmp_path, capsys):
+    out = _sentinel_out(tmp_path)
+    _cli_refuses(argv + ["--out", str(out)], capsys, fragment)
+    _assert_untouched(out)
+
+
+@pytest.mark.parametrize("argv", [["run", "--method", "Euler"], ["run", "--engine", "warp"],
+                                  ["graph"], ["frobnicate"], ["run", "--t-final", "soon"]],
+                         ids=["method", "engine", "graph-no-file", "unknown-command", "t-final-text"])
+def test_argparse_errors_are_one_line(argv, tmp_path, capsys):
+    out = _sentinel_out(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(argv + ["--out", str(out)] if argv[0] == "run" else argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    _assert_untouched(out)
+
+
+def test_out_is_a_file(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    _cli_refuses(["run", "--out", str(f), "--t-final", "1"], capsys, "--out")
+    assert f.read_text() == "x"
+
+
+def test_base_document_is_valid(tmp_path):
+    """The unmutated base passes, so every refusal above is due to its mutation."""
+    path = tmp_path / "ok.toml"
+    path.write_text(toml_dumps(BASE))
+    sc = load_scenario(path)
+    assert isinstance(sc, Scenario) and [r.name for r in sc.robots] == ["r1", "r2"]
