@@ -79,7 +79,7 @@ FAULTS = {
     2: "potential-field fold: I - J_E is singular (E(L) = L; the target passed "
        "through an obstacle's centre, MATH-NOTES §10)",
     3: "transverse-function matrix Q is singular",
-    4: "non-finite input",
+    4: "non-finite value (an input, or an intermediate of the control law overflowed)",
 }
 #: det(I - J_E) at or below this is a fold (it is 1 far from obstacles).
 FOLD_TOL = 1e-6
@@ -159,6 +159,11 @@ def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
     sx, sy, tb, th, h1, h2, dh1, dh2, dh3 = own
     Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside = field
     sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref
+    if not (all(map(math.isfinite, own)) and all(map(math.isfinite, field))
+            and all(map(math.isfinite, ref)) and (est is None or all(map(math.isfinite, est)))
+            and all(math.isfinite(m) for _, mx_, my_ in neigh for m in (mx_, my_))
+            and (rho_ddot is None or all(map(math.isfinite, rho_ddot)))):
+        return np.array([0.0] * 9 + [4.0, 0.0, 0.0])
 
     mx = sx + g.qx - Ex
     my = sy + g.qy - Ey
@@ -196,10 +201,8 @@ def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
     det_q = q11 * q22 - q12 * q21
 
     fault = 0
-    vals = (sx, sy, tb, th, h1, h2, dh1, dh2, dh3, Ex, Ey, Jxx, Jxy, Jyx, Jyy,
-            sr_x, sr_y, vr_x, vr_y, th_r, thd_r, ffx, ffy, zx, zy)
-    if not all(math.isfinite(v) for v in vals):
-        fault = 4
+    if not all(map(math.isfinite, (o0x, o0y, W, zx, zy, mx, my, ex, ey, det_ij, det_q))):
+        fault = 4  # finite inputs, but an intermediate overflowed
     elif inside > 0:
         fault = 1
     elif det_ij <= FOLD_TOL:
@@ -218,7 +221,10 @@ def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
     zeta_dot = (q11 * by - q21 * bx) / det_q
     u1 = v / g.r
     u2 = g.b / g.r * (W + dh3 * zeta_dot)
-    return np.array([u1 + u2, u1 - u2, zeta_dot, zx, zy, mx, my, ex, ey, 0.0, det_ij, det_q])
+    out = [u1 + u2, u1 - u2, zeta_dot]
+    if not all(map(math.isfinite, out)):
+        return np.array([0.0, 0.0, 0.0, zx, zy, mx, my, ex, ey, 4.0, det_ij, det_q])
+    return np.array(out + [zx, zy, mx, my, ex, ey, 0.0, det_ij, det_q])
 
 
 def controller_inputs(neighbors, pinned, heading="broadcast"):
@@ -291,6 +297,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
     weights = [w for _, w in neighbors]
 
     def output(t, x, u, params):
+        # Python floats: faster scalar arithmetic, and an overflow gives inf, not a warning
+        u = u.tolist() if isinstance(u, np.ndarray) else [float(v) for v in u]
         own = u[: len(OWN_INPUTS)]
         field = u[len(OWN_INPUTS) : i_ref]
         ref = u[i_ref:n_fixed]

@@ -216,7 +216,9 @@ def _run(args):
     info = system.formation
     progress = not args.quiet and sys.stderr.isatty()
     result = simulate(system, progress=progress, raise_on_fault=False)
-    if result.response.time.size == 0:  # not even t = 0 is finite: nothing to keep, nothing written
+    if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
+                                          and result.fault.t == 0.0):
+        # the initial state itself is unusable: nothing was computed, nothing is written
         return _refuse(f"{src}: (initial state): {result.fault.message}")
     metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
     if not args.quiet:
