@@ -191,9 +191,78 @@ class Scenario:
         """The same scenario with the field switched off (Figures 7, 8, 11)."""
         return dataclasses.replace(self, obstacles=())
 
+    def to_document(self):
+        """The scenario as a TOML-shaped dict that :func:`parse_scenario` reads back.
+
+        Examples
+        --------
+        >>> sc = default_scenario()
+        >>> parse_scenario(sc.to_document()).to_document() == sc.to_document()
+        True
+        """
+        sim = self.simulation
+        doc = {
+            "simulation": {"t_final": sim.t_final, "output_step": sim.output_step,
+                           "method": sim.method, "rtol": sim.rtol, "atol": sim.atol},
+            "gains": {"k1": self.k1, "k2": self.k2, "P": self.P},
+            "reference": {"rho": list(self.reference.rho_text), "a": list(self.reference.a),
+                          "d": list(self.reference.d), "heading": self.reference.heading},
+            "graph": {"leader": self.leader, "edges": [[u, v, w] for u, v, w in self.edges]},
+            "robots": [_robot_doc(r) for r in self.robots],
+            "obstacles": [{"center": list(o.center), "inner_radius": o.inner_radius,
+                           "outer_radius": o.outer_radius, "strength": o.strength}
+                          for o in self.obstacles],
+        }
+        doc.update(self.extra)
+        return doc
+
+    def with_graph(self, graph, robots=None, leader=None):
+        """A validated copy on another digraph, optionally with other robots.
+
+        Parameters
+        ----------
+        graph : networkx.DiGraph
+            Edge u -> v: v receives u's data; ``weight`` attribute, default 1.
+        robots : sequence of RobotSpec or dict, optional
+            The robots (``[[robots]]`` tables or specs); default: keep the
+            current ones (then the graph's followers must be their names).
+        leader : str, optional
+            Default: the current leader.
+
+        Every check of :func:`parse_scenario` runs again (Assumption 2, names,
+        starting points inside obstacles), so the result is as trustworthy
+        as a scenario read from a file.
+
+        Examples
+        --------
+        >>> import networkx as nx
+        >>> sc = default_scenario()
+        >>> G = nx.DiGraph([("leader", "r1"), ("leader", "r2")])
+        >>> [e[:2] for e in sc.with_graph(G).edges]
+        [('leader', 'r1'), ('leader', 'r2')]
+        >>> sc.with_graph(nx.DiGraph([("leader", "r1"), ("r2", "r1")]))
+        Traceback (most recent call last):
+        ...
+        graphs.scenario.ScenarioError: <default:paper.toml> (with_graph): graph.edges: robots not reachable from leader 'leader' (Assumption 2): r2
+        """
+        doc = self.to_document()
+        doc["graph"] = {
+            "leader": self.leader if leader is None else leader,
+            "edges": [[u, v, float(d.get("weight", 1.0))] for u, v, d in graph.edges(data=True)],
+        }
+        if robots is not None:
+            doc["robots"] = [_robot_doc(r) if isinstance(r, RobotSpec) else dict(r) for r in robots]
+        return parse_scenario(doc, source=f"{self.source} (with_graph)")
+
     def with_simulation(self, **changes):
         """A copy with some ``[simulation]`` values changed."""
         return dataclasses.replace(self, simulation=dataclasses.replace(self.simulation, **changes))
+
+
+def _robot_doc(r):
+    return {"name": r.name, "pose": list(r.pose), "zeta": r.zeta, "offset": list(r.offset),
+            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
+            "omega2": r.omega2, "gamma": r.gamma, "a_hat": list(r.a_hat), "d_hat": list(r.d_hat)}
 
 
 # --------------------------------------------------------------------------- reading
