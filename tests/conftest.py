@@ -4,7 +4,16 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+from hypothesis import settings  # noqa: E402
+
 from graphs.scenario import parse_scenario  # noqa: E402
+
+# CI runs the same examples every time (a red CI must be reproducible);
+# local runs explore new ones. Failures found locally are replayed from
+# the .hypothesis database either way.
+settings.register_profile("ci", derandomize=True, print_blob=True)
+settings.register_profile("dev", print_blob=True)
+settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 
 def robot(name, pose, offset, **kw):

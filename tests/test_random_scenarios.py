@@ -262,7 +262,8 @@ def mutated_documents(draw):
             continue
         op = draw(st.sampled_from(["set", "set", "perturb", "perturb", "delete", "junk"]))
         old = parent[last]
-        if op == "perturb" and isinstance(old, (int, float)) and not isinstance(old, bool):
+        if (op == "perturb" and isinstance(old, (int, float)) and not isinstance(old, bool)
+                and abs(old) < 1e300):  # an earlier "set" may have left a 400-digit int
             parent[last] = old * draw(st.floats(0.5, 1.5)) + draw(st.sampled_from([0.0, 0.1, -0.1]))
         elif op in ("set", "perturb"):
             parent[last] = draw(toml_values)
