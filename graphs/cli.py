@@ -96,16 +96,16 @@ def _graph_report(args):
         json.dump(d, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
-    np.set_printoptions(precision=4, suppress=True, linewidth=100)
-    out = sys.stdout
-    out.write(f"graph of {args.scenario}: leader {leader!r}, followers {', '.join(d['followers'])}\n")
-    out.write(f"L =\n{np.array(d['laplacian'])}\nU = diag({np.diag(d['pinning']).tolist()})\n")
-    out.write(f"qbar = (L+U)^-1 1 = {np.array(d['qbar'])}\n")
-    out.write(f"paper's P = diag(1/qbar) = diag({np.diag(d['P']).round(6).tolist()})\n")
-    out.write(f"Q = P(L+U) + (L+U)^T P, eigenvalues {np.array(d['Q_eigenvalues'])}\n")
-    verdict = "holds" if d["holds"] else "does NOT hold"
-    out.write(f"Lemma 1 {verdict} (lambda_min(Q) > {d.get('threshold', d.get('tolerance')):.3g})\n")
-    out.write(f"P used by the controllers ({d['P_choice']}): diag({np.diag(d['P_used']).round(6).tolist()})\n")
+    with np.printoptions(precision=4, suppress=True, linewidth=100):  # not global: callers keep theirs
+        out = sys.stdout
+        out.write(f"graph of {args.scenario}: leader {leader!r}, followers {', '.join(d['followers'])}\n")
+        out.write(f"L =\n{np.array(d['laplacian'])}\nU = diag({np.diag(d['pinning']).tolist()})\n")
+        out.write(f"qbar = (L+U)^-1 1 = {np.array(d['qbar'])}\n")
+        out.write(f"paper's P = diag(1/qbar) = diag({np.diag(d['P']).round(6).tolist()})\n")
+        out.write(f"Q = P(L+U) + (L+U)^T P, eigenvalues {np.array(d['Q_eigenvalues'])}\n")
+        verdict = "holds" if d["holds"] else "does NOT hold"
+        out.write(f"Lemma 1 {verdict} (lambda_min(Q) > {d.get('threshold', d.get('tolerance')):.3g})\n")
+        out.write(f"P used by the controllers ({d['P_choice']}): diag({np.diag(d['P_used']).round(6).tolist()})\n")
     return 0
 
 

@@ -45,6 +45,7 @@ def test_graph_text_report(tmp_path, capsys):
     assert main(["graph", str(f)]) == 0
     out = capsys.readouterr().out
     assert "Lemma 1 holds" in out and "qbar" in out
+    assert np.get_printoptions()["precision"] == 8  # the report must not change numpy's globals
 
 
 def test_graph_unrooted_exits_2_naming_robots(tmp_path, capsys):
