@@ -37,14 +37,17 @@ def make_graph(kind, n, seed=0):
     """The digraph of a case: ``"chain"``, ``"binary_tree"`` or ``"random"``.
 
     The random graph is :func:`graphs.topology.random_rooted_digraph` with
-    p = min(0.2, 2/n) (about two extra in-edges per robot, so E = O(N)).
+    p = min(0.1, 1/n): its random spanning tree plus about one extra edge per
+    robot, so E is about 2N. (With two extra edges per robot the sparse LU
+    of the stiff solver fills in: at N = 1,000 one factorisation took 0.9 s
+    instead of 0.08 s, and a 20 s run about 5 minutes.)
     """
     if kind == "chain":
         return chain(n)
     if kind == "binary_tree":
         return binary_tree(n)
     if kind == "random":
-        return random_rooted_digraph(n, p=min(0.2, 2.0 / n), seed=seed)
+        return random_rooted_digraph(n, p=min(0.1, 1.0 / n), seed=seed)
     raise ValueError(f"unknown graph kind {kind!r}; expected one of {GRAPHS}")
 
 

@@ -51,7 +51,9 @@ sys.path.insert(0, str(ROOT))
 SKIPPED = {
     ("blocks", 1000): "python-control's interconnect keeps dense connection maps of about "
                       "44,000 x 38,000 and 26,000 x 82,000 entries (about 30 GB) for 1,000 robots",
-    ("blocks", 100): "only the binary tree: about 20 ms per evaluation, minutes per case",
+    ("blocks", 100): "only the binary tree: about 10 ms per evaluation and 0.5-1.5 min per "
+                     "case; the chain and the random graph are left out to keep make bench "
+                     "near 20 minutes",
     ("plain", 100): "the plain loop runs the paper scenario and N = 10 only: its LSODA "
                     "builds dense finite-difference Jacobians, one evaluation per state",
 }

@@ -26,10 +26,15 @@ Two engines share this driver (``result.engine`` says which):
 
 Both have the same states and outputs; the stepping loop, the fault checks,
 the partial results and the ``TimeResponseData`` are the same code. The
-per-step fault check first asks a cheap, conservative question (are all
-transformed points outside every obstacle's outer radius, and is det Q far
-from 0? then no controller can report a fault) and evaluates the outputs
-only when it cannot rule a fault out.
+per-step fault check first asks a cheap, conservative question
+(:meth:`graphs.fused.FusedFormation.quiet_many`: are all transformed points
+clear of every obstacle's field or safely inside it, and is det Q far from
+0? then no controller can report a fault) and evaluates the outputs only
+where it cannot rule a fault out. It is asked for 32 accepted steps at a
+time, vectorised; on a fault the steps after the first faulty one are
+dropped, so the result is that of checking after every step. The output
+grid is filled from each step's interpolant as the solver goes, so memory
+is O(outputs x states), not O(steps x states).
 """
 
 import math
