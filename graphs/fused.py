@@ -941,6 +941,9 @@ def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="form
     ((12, 12), 2)
     """
     sc = default_scenario() if scenario is None else scenario
+    if sc.reference.heading != "broadcast":
+        raise ValueError(f"reference.heading = {sc.reference.heading!r}: the fused engine "
+                         "implements the broadcast heading only; use the blocks engine")
     if not obstacles:
         sc = sc.without_obstacles()
     G = sc.graph() if graph is None else graph
