@@ -62,6 +62,7 @@ __all__ = [
     "build_formation",
     "initial_state",
     "robot_signals",
+    "prepare",
     "ROBOT_OUTPUTS",
 ]
 
@@ -106,6 +107,30 @@ def _p_vector(report):
     return np.diag(P) if P.ndim == 2 else P
 
 
+def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
+    """What both engines start from: ``(scenario, topology, lemma1 report, P vector)``.
+
+    Checks the graph (Assumption 2 and the rest), that its followers are the
+    scenario's robots, and runs Lemma 1 with the chosen P (warning when the
+    paper's fails and ``auto`` falls back).
+    """
+    sc = default_scenario() if scenario is None else scenario
+    if not obstacles:
+        sc = sc.without_obstacles()
+    G = sc.graph() if graph is None else graph
+    topo = make_topology(G, sc.leader)
+    names = [r.name for r in sc.robots]
+    if set(topo.followers) != set(names):
+        missing = sorted(set(topo.followers) - set(names))
+        extra = sorted(set(names) - set(topo.followers))
+        raise ValueError(
+            "graph followers and scenario robots differ: "
+            f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
+        )
+    report = lemma1_report(topo, which=P or sc.P)
+    return sc, topo, report, _p_vector(report)
+
+
 def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",
                     fast=True):
     """Build the closed loop as one ``control.InterconnectedSystem``.
@@ -145,21 +170,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     >>> sys.output_labels[:3]
     ['r1_x', 'r1_y', 'r1_theta']
     """
-    sc = default_scenario() if scenario is None else scenario
-    if not obstacles:
-        sc = sc.without_obstacles()
-    G = sc.graph() if graph is None else graph
-    topo = make_topology(G, sc.leader)
-    names = [r.name for r in sc.robots]
-    if set(topo.followers) != set(names):
-        missing = sorted(set(topo.followers) - set(names))
-        extra = sorted(set(names) - set(topo.followers))
-        raise ValueError(
-            "graph followers and scenario robots differ: "
-            f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
-        )
-    report = lemma1_report(topo, which=P or sc.P)
-    pvec = _p_vector(report)
+    sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
     obs = sc.obstacle_set()
 
     syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d)]

@@ -69,10 +69,8 @@ from blocks.obstacle_field import _EXP_FLOOR, potential
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_signals
 from blocks.transformer import _SERIES_BELOW, check_amplitudes
 
-from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation
-from .lemma1 import lemma1_report
+from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation, prepare
 from .scenario import default_scenario
-from .topology import topology as make_topology
 
 __all__ = [
     "FusedFormation",
@@ -921,11 +919,6 @@ class FusedFormation:
 # --------------------------------------------------------------------------- builders
 
 
-def _p_vector(report):
-    P = np.asarray(report.P_used, dtype=float)
-    return np.diag(P) if P.ndim == 2 else P
-
-
 def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
     """Build the closed loop as one :class:`FusedFormation` (engine ``"fused"``).
 
@@ -944,20 +937,8 @@ def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="form
     if sc.reference.heading != "broadcast":
         raise ValueError(f"reference.heading = {sc.reference.heading!r}: the fused engine "
                          "implements the broadcast heading only; use the blocks engine")
-    if not obstacles:
-        sc = sc.without_obstacles()
-    G = sc.graph() if graph is None else graph
-    topo = make_topology(G, sc.leader)
-    names = [r.name for r in sc.robots]
-    if set(topo.followers) != set(names):
-        missing = sorted(set(topo.followers) - set(names))
-        extra = sorted(set(names) - set(topo.followers))
-        raise ValueError(
-            "graph followers and scenario robots differ: "
-            f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
-        )
-    report = lemma1_report(topo, which=P or sc.P)
-    return FusedFormation(sc, topo, report, _p_vector(report), name=name)
+    sc, topo, report, pvec = prepare(graph, sc, obstacles=obstacles, P=P)
+    return FusedFormation(sc, topo, report, pvec, name=name)
 
 
 def build_system(engine="blocks", graph=None, scenario=None, *, obstacles=True, P=None):
