@@ -845,6 +845,20 @@ class FusedFormation:
         """The outputs at one (t, x), shape (noutputs,)."""
         return self.outputs([t], np.asarray(x, dtype=float)[:, None])[:, 0]
 
+    def find_state(self, name):
+        """Index of a state by name, as ``control.InterconnectedSystem.find_state``.
+
+        Examples
+        --------
+        >>> build_fused().find_state("estimator_r2_a_hat_y")
+        9
+        """
+        return self.state_labels.index(name) if name in self.state_labels else None
+
+    def find_output(self, name):
+        """Index of an output by name, as ``control.InterconnectedSystem.find_output``."""
+        return self.output_labels.index(name) if name in self.output_labels else None
+
     # ------------------------------------------------------------------ structure
 
     def _build_jacobian_structure(self):
