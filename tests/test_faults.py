@@ -259,7 +259,10 @@ def test_finite_time_blow_up_is_a_solver_failure_not_nan():
         res = simulate(build_formation(None, sc), raise_on_fault=False)
     assert res.complete is False
     assert 1.0 < res.fault.t <= 1.5 + 1e-9, res.fault
-    assert res.fault.cause == "solver failure" and "stalled" in res.fault.message
+    # With scipy 1.17 LSODA stalls first (zero-length steps); with scipy 1.11 it steps on
+    # and the first non-finite value is caught in the outputs. Either is reported.
+    assert ((res.fault.cause == "solver failure" and "stalled" in res.fault.message)
+            or res.fault.cause in ("non-finite output", "non-finite state")), res.fault
     assert f"t = {res.fault.t:.6g} s" in res.fault.message
     _assert_finite(res.response)
     assert res.response.time[-1] <= res.fault.t
