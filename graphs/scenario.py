@@ -364,6 +364,29 @@ _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1
 _OBST = {"center", "inner_radius", "outer_radius", "strength"}
 
 
+def _robot_tables(rd, doc):
+    """The ``[[robots]]`` array: present, non-empty, every entry a table."""
+    if "robots" not in doc:
+        rd.fail("robots", "missing required section")
+    robots_raw = doc["robots"]
+    if not isinstance(robots_raw, list) or not robots_raw:
+        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
+    for i, rt in enumerate(robots_raw):
+        if not isinstance(rt, dict):
+            rd.fail(f"robots[{i}]", f"must be a table, got {_tname(rt)}")
+    return robots_raw
+
+
+def _robot_name(rd, rt, p, names):
+    """A robot's ``name``: a string matching :data:`_NAME`, not already in ``names``."""
+    name = rd.string(rt, "name", p)
+    if not _NAME.match(name):
+        rd.fail(f"{p}.name", f"must match {_NAME.pattern} (letters, digits, _), got {name!r}")
+    if name in names:
+        rd.fail(f"{p}.name", f"duplicate robot name {name!r}")
+    return name
+
+
 def _parse_graph(rd, doc, names, order):
     """Validate ``[graph]`` against the robot names; return ``(leader, edges)``."""
     graph_t = rd.table(doc, "graph", "graph", _GRAPH)
@@ -474,22 +497,11 @@ def parse_scenario(doc, source="<scenario>"):
     if np.all(vprobe == 0):
         rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
 
-    if "robots" not in doc:
-        rd.fail("robots", "missing required section")
-    robots_raw = doc["robots"]
-    if not isinstance(robots_raw, list) or not robots_raw:
-        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
     robots, names = [], set()
-    for i, rt in enumerate(robots_raw):
+    for i, rt in enumerate(_robot_tables(rd, doc)):
         p = f"robots[{i}]"
-        if not isinstance(rt, dict):
-            rd.fail(p, f"must be a table, got {_tname(rt)}")
         rd.no_unknown(rt, p, _ROBOT)
-        name = rd.string(rt, "name", p)
-        if not _NAME.match(name):
-            rd.fail(f"{p}.name", f"must match {_NAME.pattern} (letters, digits, _), got {name!r}")
-        if name in names:
-            rd.fail(f"{p}.name", f"duplicate robot name {name!r}")
+        name = _robot_name(rd, rt, p, names)
         clash = [n for n in names if name.startswith(n + "_") or n.startswith(name + "_")]
         if clash:  # signal labels are "<robot>_<signal>": keep them unambiguous
             rd.fail(f"{p}.name", f"{name!r} and {clash[0]!r}: one name may not be the other plus '_...'")
@@ -557,21 +569,9 @@ def graph_section(doc, source="<scenario>"):
     rd = _Reader(source)
     if not isinstance(doc, dict):
         rd.fail("(document)", f"must be a table, got {_tname(doc)}")
-    if "robots" not in doc:
-        rd.fail("robots", "missing required section")
-    robots_raw = doc["robots"]
-    if not isinstance(robots_raw, list) or not robots_raw:
-        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
     names = []
-    for i, rt in enumerate(robots_raw):
-        if not isinstance(rt, dict):
-            rd.fail(f"robots[{i}]", f"must be a table, got {_tname(rt)}")
-        name = rd.string(rt, "name", f"robots[{i}]")
-        if not _NAME.match(name):
-            rd.fail(f"robots[{i}].name", f"must match {_NAME.pattern}, got {name!r}")
-        if name in names:
-            rd.fail(f"robots[{i}].name", f"duplicate robot name {name!r}")
-        names.append(name)
+    for i, rt in enumerate(_robot_tables(rd, doc)):
+        names.append(_robot_name(rd, rt, f"robots[{i}]", names))
     leader, edges = _parse_graph(rd, doc, set(names), names)
     return leader, tuple(names), edges
 
