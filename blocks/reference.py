@@ -24,7 +24,7 @@ import math
 import control as ct
 import numpy as np
 
-__all__ = ["basis", "heading", "reference_signals", "make_reference", "OUTPUTS"]
+__all__ = ["basis", "heading", "reference_signals", "reference_tuple", "make_reference", "OUTPUTS"]
 
 OUTPUTS = [
     "sr_x", "sr_y", "vr_x", "vr_y", "theta_r", "theta_r_dot",
@@ -78,6 +78,30 @@ def heading(vx, vy, ax, ay):
     return th, thd
 
 
+def reference_tuple(t, rho, a, d):
+    """All outputs of the reference block at time ``t`` as a tuple of Python floats.
+
+    What :func:`reference_signals` returns, without the array (the scalar
+    right-hand side of :mod:`graphs.fused_scalar` reads it).
+
+    Examples
+    --------
+    >>> rho = (basis(math.cos, lambda t: -math.sin(t), lambda t: -math.cos(t)),
+    ...        basis(math.sin, math.cos, lambda t: -math.sin(t)))
+    >>> y = reference_tuple(0.5, rho, (2.0, 3.0), (1.0, -1.0))
+    >>> len(y), y == tuple(reference_signals(0.5, rho, (2.0, 3.0), (1.0, -1.0)).tolist())
+    (12, True)
+    """
+    rx, ry = rho
+    px, py = float(rx(t)), float(ry(t))
+    pdx, pdy = float(rx.d1(t)), float(ry.d1(t))
+    pddx, pddy = float(rx.d2(t)), float(ry.d2(t))
+    ax_, ay_ = a
+    vx, vy = ax_ * pdx, ay_ * pdy
+    th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy)
+    return (ax_ * px + d[0], ay_ * py + d[1], vx, vy, th, thd, px, py, pdx, pdy, pddx, pddy)
+
+
 def reference_signals(t, rho, a, d):
     """All outputs of the reference block at time ``t`` as a numpy array.
 
@@ -90,16 +114,7 @@ def reference_signals(t, rho, a, d):
     >>> y[:6].tolist()      # s_r, s_r_dot, theta_r = atan2(1, 1), theta_r_dot
     [0.0, 0.0, 1.0, 1.0, 0.7853981633974483, -0.0]
     """
-    rx, ry = rho
-    px, py = float(rx(t)), float(ry(t))
-    pdx, pdy = float(rx.d1(t)), float(ry.d1(t))
-    pddx, pddy = float(rx.d2(t)), float(ry.d2(t))
-    ax_, ay_ = a
-    vx, vy = ax_ * pdx, ay_ * pdy
-    th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy)
-    return np.array(
-        [ax_ * px + d[0], ay_ * py + d[1], vx, vy, th, thd, px, py, pdx, pdy, pddx, pddy]
-    )
+    return np.array(reference_tuple(t, rho, a, d))
 
 
 def make_reference(name, rho, a, d=(0.0, 0.0)):

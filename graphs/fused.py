@@ -23,13 +23,18 @@ state vector or a ``TimeResponseData`` of one engine is valid for the other
 
 Speed at small N
 ----------------
-With two robots a numpy call costs more than the arithmetic in it, so the
-single-state right-hand side (``_rhs1``) is written for few calls: pairs as
-(N, 2) arrays, several sines in one call, the field only for the (robot,
-obstacle) pairs within an outer radius. It returns None whenever some robot
+With two robots a numpy call costs more than the arithmetic in it. For at
+most :data:`graphs.fused_scalar.SCALAR_MAX_ROBOTS` robots the single-state
+right-hand side is :class:`graphs.fused_scalar.ScalarKernel`: the same
+formulas robot by robot in Python floats, and for at most
+:data:`graphs.fused_scalar.SCALAR_JAC_MAX_ROBOTS` robots its Jacobian too
+(``kernel="auto"``; ``benchmarks/crossover.py`` measured where each kernel
+wins). Larger formations use ``_rhs1``, written for few numpy calls: pairs
+as (N, 2) arrays, several sines in one call, the field only for the (robot,
+obstacle) pairs within an outer radius. Both return None whenever some robot
 might fault, and the exact path (``_core``, the blocks' order of checks)
 takes over; ``_core`` also serves the batched Jacobian, the fault codes and
-the outputs. ``tests/test_fused.py`` compares both with the blocks.
+the outputs. ``tests/test_fused.py`` compares every path with the blocks.
 
 Jacobian
 --------
@@ -66,10 +71,11 @@ import scipy.sparse as sp
 from blocks.controller import FOLD_TOL, Q_TOL
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.obstacle_field import _EXP_FLOOR, potential
-from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_signals
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
 from blocks.transformer import _SERIES_BELOW, check_amplitudes
 
 from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation, prepare
+from .fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS, ScalarKernel
 from .scenario import default_scenario
 
 __all__ = [
@@ -84,6 +90,13 @@ __all__ = [
 #: Engine names accepted by :func:`build_system`.
 ENGINES = ("blocks", "fused")
 
+#: Single-state kernels of the fused engine: ``"scalar"``
+#: (:class:`graphs.fused_scalar.ScalarKernel`, Python floats robot by robot),
+#: ``"numpy"`` (vectorised over robots) or ``"auto"`` (scalar for at most
+#: :data:`graphs.fused_scalar.SCALAR_MAX_ROBOTS` robots, and its Jacobian for
+#: at most :data:`graphs.fused_scalar.SCALAR_JAC_MAX_ROBOTS`).
+KERNELS = ("auto", "scalar", "numpy")
+
 #: Above this many states, :func:`graphs.simulate.simulate` runs the fused
 #: engine with BDF and the sparse Jacobian when no method is asked for
 #: (scipy's LSODA only takes a dense Jacobian).
@@ -92,6 +105,7 @@ LSODA_MAX_STATES = 200
 _TWO_PI = 2.0 * math.pi
 _OUTPUT_BLOCK = 1 << 15  # robots x output times evaluated at once by outputs()
 _SQRT_EPS = math.sqrt(np.finfo(float).eps)
+_REF_CACHE = 256  # reference values kept by FusedFormation._reference
 
 
 # --------------------------------------------------------------------------- vectorised pieces
@@ -222,7 +236,9 @@ class FusedFormation:
     engine = "fused"
     ninputs = 0
 
-    def __init__(self, scenario, topo, report, pvec, name="formation"):
+    def __init__(self, scenario, topo, report, pvec, name="formation", kernel="auto"):
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
         sc = scenario
         self.name = name
         robots = [sc.robot(r) for r in topo.followers]
@@ -289,7 +305,7 @@ class FusedFormation:
         self._half_r = 0.5 * self._r                 # (r/2) of (2)
         self._half_r_over_b = 0.5 * self._r / self._b
         self._ref = (sc.reference.rho, sc.reference.a, sc.reference.d)
-        self._ref_t, self._ref_val = None, None
+        self._ref_cache = {}
         # layouts and constants of the single-state fast path (_rhs1)
         self._nw2 = -self._w2
         self._ngam2 = -self._gamma_est[:, None]
@@ -318,6 +334,12 @@ class FusedFormation:
             shape=(N, N))
         self._edges = (rows, cols, vals)
         self._build_jacobian_structure()
+        # The single-state kernel (module docstring, "Speed at small N").
+        # "auto" takes each kernel where benchmarks/crossover.py measured it faster.
+        use = kernel if kernel != "auto" else ("scalar" if N <= SCALAR_MAX_ROBOTS else "numpy")
+        self.kernel = use
+        self._scalar = ScalarKernel(self) if use == "scalar" else None
+        self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
 
         self.nfev = 0
         self.njev = 0
@@ -330,7 +352,7 @@ class FusedFormation:
 
     @staticmethod
     def _ref_ok(ref):
-        return math.isfinite(ref.sum())
+        return math.isfinite(sum(ref))
 
     def _core(self, ref, X, mode, safe=False):
         """Evaluate the loop at the states ``X`` (nstates,) or (nstates, K).
@@ -677,14 +699,25 @@ class FusedFormation:
         return out
 
     def _reference(self, t):
-        if t != self._ref_t:  # a one-entry cache: the solver often repeats t
-            self._ref_val = reference_signals(t, *self._ref)
-            self._ref_t = t
-        return self._ref_val
+        # A small cache: the solver repeats t (Jacobians, corrector iterations),
+        # and the per-step fault check asks again at the accepted steps' times.
+        cache = self._ref_cache
+        val = cache.get(t)
+        if val is None:
+            if len(cache) >= _REF_CACHE:
+                cache.clear()
+            val = cache[t] = reference_tuple(t, *self._ref)
+        return val
 
     def _eval(self, t, X, mode):
         ref = self._reference(t)
-        if mode == "rhs" and math.isfinite(X.sum()) and self._ref_ok(ref):
+        if mode == "rhs" and self._scalar is not None and X.ndim == 1:
+            xl = X.tolist()  # finiteness checked on the lists: cheaper than numpy at this size
+            if math.isfinite(sum(xl)) and self._ref_ok(ref):
+                out = self._scalar.rhs(ref, xl)
+                if out is not None and math.isfinite(sum(out)):
+                    return np.array(out)
+        elif mode == "rhs" and math.isfinite(X.sum()) and self._ref_ok(ref):
             out = self._rhs1(ref, X) if X.ndim == 1 else self._core(ref, X, "rhs")
             # A non-finite z, ff or E always reaches dx/dt (IEEE arithmetic), so a
             # finite result here means the blocks' "non-finite input" check passes.
@@ -791,22 +824,48 @@ class FusedFormation:
 
     def jac(self, t, x):
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
+        if self._scalar_jac:
+            J = self._jac_scalar(t, x)
+            if J is not None:
+                return sp.csc_array(J)
+        return self._jac_batched(t, x)
+
+    def jac_dense(self, t, x):
+        """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
+        if self._scalar_jac:
+            J = self._jac_scalar(t, x)
+            if J is not None:
+                return J
+        return self._jac_batched(t, x).toarray()
+
+    def _jac_scalar(self, t, x):
+        x = np.asarray(x, dtype=float)
+        if not math.isfinite(x.sum()):
+            return None
+        ref = self._reference(t)
+        if not self._ref_ok(ref):
+            return None
+        self.njev += 1
+        J = self._scalar.jac(t, ref, x)
+        if J is None:
+            self.njev -= 1
+        return J
+
+    def _jac_batched(self, t, x):
         self.njev += 1
         x = np.asarray(x, dtype=float)
+        shape = (self.nstates,) * 2
         h = _SQRT_EPS * np.maximum(1.0, np.abs(x))
         h = (x + h) - x  # exactly representable steps
         K = self._ngroups
         X = np.empty((self.nstates, K + 1))
         X[:] = x[:, None]
-        X[np.arange(self.nstates), self._group] += h
+        live = self._group >= 0  # columns with no entries are not perturbed
+        X[np.flatnonzero(live), self._group[live]] += h[live]
         F = self._eval(t, X, "rhs")
         f0 = F[:, K]
         vals = (F[self._jrows, self._jgroup] - f0[self._jrows]) / h[self._jcols]
-        return sp.csc_array((vals, self._jindices, self._jindptr), shape=(self.nstates,) * 2)
-
-    def jac_dense(self, t, x):
-        """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
-        return self.jac(t, x).toarray()
+        return sp.csc_array((vals, self._jindices, self._jindptr), shape=shape)
 
     def outputs(self, t, X):
         """The closed loop's outputs (:attr:`output_labels`) at times ``t`` and states ``X``.
@@ -864,23 +923,35 @@ class FusedFormation:
     def _build_jacobian_structure(self):
         lay, N = self._lay, self.n
         rows_, cols_, _ = self._edges
-        # states of each robot, and its "pose" states (those m_i depends on)
-        own = [[lay.ix[k], lay.iy[k], lay.ith[k], lay.iz[k]] for k in range(N)]
-        pose = [list(o) for o in own]
+        # Robot i's rows: its pose (x, y, theta, zeta) rows depend on its pose,
+        # its a_hat (through the feed-forward rho_dot ⊙ a_hat) and the poses of
+        # the robots it hears (through m_j); its estimator rows (15) on z_i
+        # only, that is on the same poses. d_hat enters no derivative (only
+        # the outputs e_x, e_y), so its columns are empty.
+        pose = [[lay.ix[k], lay.iy[k], lay.ith[k], lay.iz[k]] for k in range(N)]
+        ahat = [[] for _ in range(N)]
+        erows = [[] for _ in range(N)]
+        own = [list(p) for p in pose]  # every state of robot k (for the colouring)
         for p, k in enumerate(lay.est):
-            own[k] += [lay.iax[p], lay.iay[p], lay.idx[p], lay.idy[p]]
+            ahat[k] = [lay.iax[p], lay.iay[p]]
+            erows[k] = [lay.iax[p], lay.iay[p], lay.idx[p], lay.idy[p]]
+            own[k] += erows[k]
         senders = [[] for _ in range(N)]
         for i, j in zip(rows_.tolist(), cols_.tolist()):
             senders[i].append(j)
         jr, jc = [], []
         for i in range(N):
-            cols = list(own[i])
+            heard = list(pose[i])
             for j in senders[i]:
-                cols += pose[j]
-            for r in own[i]:
-                jr += [r] * len(cols)
-                jc += cols
-        pattern = sp.csc_array((np.ones(len(jr)), (np.asarray(jr), np.asarray(jc))),
+                heard += pose[j]
+            for r in pose[i]:
+                jr += [r] * (len(heard) + len(ahat[i]))
+                jc += heard + ahat[i]
+            for r in erows[i]:
+                jr += [r] * len(heard)
+                jc += heard
+        pattern = sp.csc_array((np.ones(len(jr)), (np.asarray(jr, dtype=np.intp),
+                                                   np.asarray(jc, dtype=np.intp))),
                                shape=(self.nstates,) * 2)
         pattern.sum_duplicates()
         pattern.sort_indices()
@@ -901,15 +972,17 @@ class FusedFormation:
             while c in used:
                 c += 1
             colour[k] = c
-        # column group = (colour, slot within the robot's states)
+        # column group = (colour, slot within the robot's states); empty columns: -1
         slot_of = np.empty(self.nstates, dtype=np.intp)
         robot_of = np.empty(self.nstates, dtype=np.intp)
         for k in range(N):
             for sl, st in enumerate(own[k]):
                 slot_of[st], robot_of[st] = sl, k
+        live = np.diff(pattern.indptr) > 0
         key = colour[robot_of] * 8 + slot_of
-        uniq, group = np.unique(key, return_inverse=True)
-        self._group = group.astype(np.intp)
+        uniq, group = np.unique(key[live], return_inverse=True)
+        self._group = np.full(self.nstates, -1, dtype=np.intp)
+        self._group[live] = group
         self._ngroups = int(uniq.size)
         self.ncolours = int(colour.max()) + 1 if N else 0
         self._jindices = pattern.indices.astype(np.intp)
@@ -933,26 +1006,30 @@ class FusedFormation:
 # --------------------------------------------------------------------------- builders
 
 
-def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
+def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",
+                kernel="auto"):
     """Build the closed loop as one :class:`FusedFormation` (engine ``"fused"``).
 
     Same arguments and checks as :func:`graphs.builder.build_formation`; the
     same scenario, graph and P give the same states, outputs and trajectory.
+    ``kernel`` (:data:`KERNELS`) picks the single-state right-hand side:
+    ``"auto"`` (default) by the number of robots, or ``"scalar"`` /
+    ``"numpy"`` to force one (the results agree to rounding).
 
     Examples
     --------
     >>> fz = build_fused()
     >>> fz.formation.robots, fz.formation.estimating, fz.formation.P
     (('r1', 'r2'), ('r2',), {'r1': 1.0, 'r2': 0.5})
-    >>> fz.jac_sparsity.shape, fz.ncolours
-    ((12, 12), 2)
+    >>> fz.jac_sparsity.shape, fz.ncolours, fz.kernel
+    ((12, 12), 2, 'scalar')
     """
     sc = default_scenario() if scenario is None else scenario
     if sc.reference.heading != "broadcast":
         raise ValueError(f"reference.heading = {sc.reference.heading!r}: the fused engine "
                          "implements the broadcast heading only; use the blocks engine")
     sc, topo, report, pvec = prepare(graph, sc, obstacles=obstacles, P=P)
-    return FusedFormation(sc, topo, report, pvec, name=name)
+    return FusedFormation(sc, topo, report, pvec, name=name, kernel=kernel)
 
 
 def build_system(engine="blocks", graph=None, scenario=None, *, obstacles=True, P=None):

@@ -69,12 +69,18 @@ def fold_scenario(t_pass=8.0):
     return default_scenario().replace(obstacles=(ObstacleSpec(c, 0.5, 2.0, 1.0),))
 
 
-@pytest.fixture(scope="module", params=["paper", "six"])
+@pytest.fixture(scope="module", params=[("paper", "scalar"), ("paper", "numpy"),
+                                        ("six", "scalar"), ("six", "numpy")],
+                ids=lambda p: "-".join(p))
 def pair(request):
-    sc = default_scenario() if request.param == "paper" else six_robot_scenario()
+    """(blocks, fused) for one scenario and one forced single-state kernel."""
+    which, kernel = request.param
+    sc = default_scenario() if which == "paper" else six_robot_scenario()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Lemma 1 notes
-        return build_formation(scenario=sc), build_fused(scenario=sc)
+        fz = build_fused(scenario=sc, kernel=kernel)
+        assert fz.kernel == kernel and (fz._scalar is not None) == (kernel == "scalar")
+        return build_formation(scenario=sc), fz
 
 
 def _random_states(bl, rng, k, near_obstacles=True):
@@ -218,6 +224,81 @@ def test_jacobian_colouring_is_valid():
             assert groups.size == np.unique(groups).size
 
 
+def test_kernels_pick_by_size_and_refuse_unknown():
+    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
+    from benchmarks.cases import grid_scenario
+
+    fz = build_fused()
+    assert fz.kernel == "scalar" and fz._scalar_jac  # 2 robots
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mid = build_fused(*grid_scenario(SCALAR_JAC_MAX_ROBOTS + 1, "chain"))
+        big = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS + 1, "chain"))
+    assert mid.kernel == "scalar" and not mid._scalar_jac
+    assert big.kernel == "numpy" and big._scalar is None
+    with pytest.raises(ValueError, match="kernel must be one of auto, scalar, numpy; got 'fast'"):
+        build_fused(kernel="fast")
+
+
+def test_scalar_kernel_equals_the_exact_path_and_declines_faults():
+    # ScalarKernel.rhs against the exact vectorised path (_core, safe) at states
+    # with robot 1 anywhere from inside obstacle 1 to outside its field: equal
+    # to rounding where no robot faults, None wherever one does (then rhs()
+    # falls back to the exact path, which the blocks comparison covers).
+    fz = build_fused(kernel="scalar")
+    k = fz._scalar
+    obs = default_scenario().obstacle_set()
+    rng = np.random.default_rng(21)
+    declined = answered = 0
+    for _ in range(300):
+        x = fz.x0 + rng.normal(0.0, 0.3, fz.nstates)
+        ang, L = rng.uniform(0, 2 * math.pi), rng.uniform(0.0, 2.2)
+        x[0:2] = obs.centers[0] + L * np.array([math.cos(ang), math.sin(ang)])
+        t = float(rng.uniform(0, 50))
+        ref = fz._reference(t)
+        got = k.rhs(ref, x.tolist())
+        codes, _ = fz.fault_codes(t, x)
+        if got is None:
+            declined += 1
+            continue
+        answered += 1
+        assert not codes.any()
+        want = fz._core(ref, x, "rhs", safe=True)
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
+        # its Jacobian: the batched forward differences (the same scheme) always,
+        # and central differences of the exact path where no robot is near a
+        # fold (there the second derivatives are huge and forward differences
+        # lose digits, whichever kernel takes them)
+        J = k.jac(t, ref, x)
+        if J is not None:
+            Jb = fz._jac_batched(t, x).toarray()
+            np.testing.assert_allclose(J, Jb, rtol=1e-6, atol=1e-6 * (1 + np.abs(want).max()))
+        _, det_ij = fz.fault_codes(t, x)
+        if J is not None and det_ij.min() > 0.2:
+            Jc = np.empty_like(J)
+            for c in range(x.size):
+                h = 1e-6 * max(1.0, abs(x[c]))
+                xp, xm = x.copy(), x.copy()
+                xp[c] += h
+                xm[c] -= h
+                Jc[:, c] = (fz._core(ref, xp, "rhs", safe=True)
+                            - fz._core(ref, xm, "rhs", safe=True)) / (2 * h)
+            np.testing.assert_allclose(J, Jc, rtol=1e-4, atol=1e-5 * (1 + np.abs(Jc).max()))
+    assert declined > 20 and answered > 100
+
+
+def test_d_hat_enters_no_derivative():
+    # The pattern leaves the d_hat columns empty: the blocks' rhs must not move at all.
+    bl = build_formation()
+    x = initial_state(bl) + 0.1
+    base = bl._rhs(2.0, x, [])
+    for s in ("estimator_r2_d_hat_x", "estimator_r2_d_hat_y"):
+        xp = x.copy()
+        xp[bl.find_state(s)] += 0.37
+        np.testing.assert_array_equal(bl._rhs(2.0, xp, []), base)
+        assert build_fused().jac_sparsity[:, [bl.find_state(s)]].nnz == 0
+
+
 # ----------------------------------------------------------------------------- trajectories
 
 
@@ -253,11 +334,12 @@ def test_baseline_rhs_equals_blocks():
         np.testing.assert_allclose(loop.rhs(t, x), bl._rhs(t, x, []), rtol=1e-9, atol=1e-9)
 
 
-def test_six_robot_trajectory():
+@pytest.mark.parametrize("kernel", ["scalar", "numpy"])
+def test_six_robot_trajectory(kernel):
     sc = six_robot_scenario()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        bl, fz = build_formation(scenario=sc), build_fused(scenario=sc)
+        bl, fz = build_formation(scenario=sc), build_fused(scenario=sc, kernel=kernel)
     rb = simulate(bl, **TIGHT)
     rf = simulate(fz, **TIGHT)
     assert rb.complete and rf.complete
