@@ -4,7 +4,8 @@ Engines
 -------
 plain   benchmarks/baseline_numpy.py: a per-robot numpy loop under solve_ivp(LSODA)
 blocks  graphs.builder.build_formation + graphs.simulate.simulate (python-control blocks)
-fused   graphs.fused.build_fused + graphs.simulate.simulate (vectorised, sparse Jacobian)
+fused   graphs.fused.build_fused + graphs.simulate.simulate (one right-hand side over all
+        robots: the scalar kernel for few robots, vectorised numpy beyond; sparse Jacobian)
 
 Cases
 -----
@@ -117,6 +118,8 @@ def _run_case(spec):
         out.update(wall_s=r.wall_seconds, cpu_s=time.process_time() - c0, nfev=r.nfev,
                    complete=r.complete, method=r.method, njev=r.extra.get("njev"),
                    nsteps=r.nsteps, fault=str(r.fault) if r.fault else None)
+        if engine == "fused":
+            out["engine"] = f"fused ({sys_.kernel})"
     out["rss_imports_mb"] = rss0 / 1024
     out["rss_peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["us_per_eval"] = 1e6 * out["wall_s"] / max(1, out["nfev"])
@@ -191,7 +194,9 @@ def table(rows):
 
 def _find(rows, **kw):
     for r in rows:
-        if all(r.get(k) == v for k, v in kw.items()) and "error" not in r:
+        # "fused (scalar)" and "fused (numpy)" are the fused engine
+        if all((r.get(k) or "").split(" ")[0] == v if k == "engine" else r.get(k) == v
+               for k, v in kw.items()) and "error" not in r:
             return r
     return None
 
@@ -266,8 +271,14 @@ def main(argv=None):
         print(f"[N={spec['n']:5d} {spec['graph']:11s} obstacles={spec['obstacles']:2d} "
               f"{spec['engine']:6s}] " + (f"wall {r['wall_s']:8.2f} s nfev {r['nfev']}"
                                           if "error" not in r else r["error"]), flush=True)
+    from benchmarks.crossover import measure, table as crossover_table
+
+    print("[crossover of the fused engine's kernels]", flush=True)
+    cross = crossover_table(measure())
     total = time.perf_counter() - t0
     load1 = os.getloadavg()
+
+    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
 
     cmd = "make bench" if not args.quick else ".venv/bin/python benchmarks/run.py --quick"
     tab = table(rows)
@@ -298,6 +309,16 @@ Paper cases: fastest of {repeat} interleaved runs.
 ### Not run
 
 {skipped}
+
+### The fused engine's two kernels
+
+`benchmarks/crossover.py`, in the same run: µs per single-state right-hand side and per
+Jacobian at the grid scenarios (binary tree, start state), for the scalar kernel (Python
+floats, robot by robot) and the numpy one; numpy/scalar > 1 means the scalar one is faster.
+`kernel="auto"` (the default, shown as "fused (scalar)" or "fused (numpy)" above) takes the
+scalar right-hand side up to {SCALAR_MAX_ROBOTS} robots and its Jacobian up to {SCALAR_JAC_MAX_ROBOTS}.
+
+{cross}
 """
     Path(args.out).write_text(md)
     readme = HERE / "README.md"

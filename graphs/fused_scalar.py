@@ -54,7 +54,7 @@ __all__ = ["ScalarKernel", "SCALAR_MAX_ROBOTS", "SCALAR_JAC_MAX_ROBOTS"]
 
 #: Formations of at most this many robots use :meth:`ScalarKernel.rhs` for the
 #: fused engine's single-state right-hand side (``kernel="auto"``).
-SCALAR_MAX_ROBOTS = 12
+SCALAR_MAX_ROBOTS = 10
 #: ... and :meth:`ScalarKernel.jac` for its Jacobian up to this many: the
 #: column-by-column Jacobian grows with N where the batched one does not.
 SCALAR_JAC_MAX_ROBOTS = 4

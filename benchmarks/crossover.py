@@ -1,0 +1,78 @@
+"""Where the fused engine's scalar kernel stops paying (part of ``make bench``).
+
+The fused engine has two single-state kernels (:data:`graphs.fused.KERNELS`):
+``"scalar"`` (:class:`graphs.fused_scalar.ScalarKernel`, Python floats robot
+by robot) and ``"numpy"`` (vectorised over robots). The scalar one costs
+O(N) Python operations, the numpy one a roughly constant number of numpy
+calls, so the scalar one wins for few robots. This script times both, for
+the right-hand side and for the Jacobian handed to the solver, at the
+benchmark grid scenarios (binary tree, 0 and 20 obstacles, every robot at
+its start pose), and prints numpy/scalar ratios (> 1: the scalar kernel is
+faster). ``kernel="auto"`` switches at
+:data:`graphs.fused_scalar.SCALAR_MAX_ROBOTS` (right-hand side) and
+:data:`graphs.fused_scalar.SCALAR_JAC_MAX_ROBOTS` (Jacobian).
+
+Usage::
+
+    .venv/bin/python benchmarks/crossover.py     # about a minute
+"""
+
+import sys
+import timeit
+import warnings
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+SIZES = (2, 4, 6, 8, 12, 16, 24)
+
+
+def _best(fn, number):
+    return min(timeit.repeat(fn, number=number, repeat=5)) / number
+
+
+def measure(sizes=SIZES, obstacles=(0, 20)):
+    """Rows ``(obstacles, N, rhs scalar µs, rhs numpy µs, jac scalar µs, jac numpy µs)``."""
+    from benchmarks.cases import grid_scenario
+    from graphs.fused import build_fused
+
+    rows = []
+    for m in obstacles:
+        for n in sizes:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # Lemma 1 notes
+                G, sc = grid_scenario(n, "binary_tree", n_obstacles=m)
+                fs = build_fused(G, sc, kernel="scalar")
+                fv = build_fused(G, sc, kernel="numpy")
+            x = fs.x0.copy()
+            cost = []
+            for fz in (fs, fv):
+                cost.append(1e6 * _best(lambda: fz.rhs(1.0, x), 200))
+            for fz in (fs, fv):
+                jac = fz.jac_dense if fz.nstates <= 200 else fz.jac
+                cost.append(1e6 * _best(lambda: jac(1.0, x), 20))
+            rows.append((m, n, *cost))
+    return rows
+
+
+def table(rows):
+    head = ("obst.", "N", "rhs scalar (µs)", "rhs numpy (µs)", "numpy/scalar",
+            "Jacobian scalar (µs)", "Jacobian numpy (µs)", "numpy/scalar")
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m, n, rs, rv, js, jv in rows:
+        out.append(f"| {m} | {n} | {rs:,.1f} | {rv:,.1f} | {rv / rs:.2f} | {js:,.1f} | {jv:,.1f} "
+                   f"| {jv / js:.2f} |")
+    return "\n".join(out)
+
+
+def main():
+    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
+
+    print(table(measure()))
+    print(f"\nkernel='auto': scalar right-hand side for N <= {SCALAR_MAX_ROBOTS}, "
+          f"scalar Jacobian for N <= {SCALAR_JAC_MAX_ROBOTS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
