@@ -21,7 +21,8 @@ import warnings
 
 import numpy as np
 
-from .scenario import METHODS, ScenarioError, default_scenario, graph_section, load_scenario, read_toml
+from .scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario, graph_section,
+                       load_scenario, read_toml)
 
 __all__ = ["main"]
 
@@ -55,7 +56,7 @@ def _parser():
     r.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
     r.add_argument("--no-obstacles", action="store_true", help="switch the potential field off")
     r.add_argument("--engine", choices=("blocks", "fused"), default="blocks",
-                   help="blocks: the python-control block diagram (default); fused: one vectorised RHS")
+                   help="blocks: the python-control block diagram (default); fused: one RHS over all robots")
     r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
@@ -185,6 +186,10 @@ def _run(args):
         if not (math.isfinite(args.t_final) and args.t_final > 0):
             return _refuse(f"--t-final: must be a finite number > 0, got {args.t_final}")
         step = min(scenario.simulation.output_step, args.t_final)
+        if args.t_final / step > MAX_OUTPUT_SAMPLES:
+            return _refuse(f"--t-final: {args.t_final:g} s at {src}'s output_step {step:g} s gives "
+                           f"more than {MAX_OUTPUT_SAMPLES:.0e} output samples; raise "
+                           "[simulation].output_step")
         scenario = scenario.with_simulation(t_final=args.t_final, output_step=step)
     if args.method is not None:
         scenario = scenario.with_simulation(method=args.method)

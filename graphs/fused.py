@@ -39,8 +39,11 @@ the outputs. ``tests/test_fused.py`` compares every path with the blocks.
 Jacobian
 --------
 :attr:`FusedFormation.jac_sparsity` is the pattern of the Jacobian: robot
-i's derivatives depend on its own states and on the pose and zeta of the
-robots it receives from (through m_j), nothing else. :meth:`FusedFormation.jac`
+i's derivatives depend on its own pose and zeta and on those of the robots
+it receives from (through m_j); its pose rows also on its a_hat (the
+feed-forward rho_dot ⊙ a_hat); d_hat enters no derivative, only the outputs
+e_x, e_y, so its columns are empty. Nothing else (``tests/test_fused.py``
+checks the pattern against finite differences of the blocks). :meth:`FusedFormation.jac`
 fills that pattern by finite differences with column grouping (Curtis,
 Powell and Reid): robots that no robot hears together are perturbed in the
 same column, and all the perturbed columns are evaluated in *one* batched

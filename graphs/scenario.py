@@ -34,6 +34,7 @@ from blocks.obstacle_field import Obstacles
 from blocks.transformer import transverse_point
 
 __all__ = [
+    "MAX_OUTPUT_SAMPLES",
     "ScenarioError",
     "SimulationSpec",
     "ReferenceSpec",
@@ -75,6 +76,11 @@ class ScenarioError(ValueError):
     def __init__(self, source, key, reason):
         self.source, self.key, self.reason = str(source), str(key), str(reason)
         super().__init__(f"{self.source}: {self.key}: {self.reason}".replace("\n", " "))
+
+
+#: At most this many output samples per run (t_final / output_step): the
+#: output grid, the CSV and the plots are kept in memory.
+MAX_OUTPUT_SAMPLES = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -451,8 +457,9 @@ def parse_scenario(doc, source="<scenario>"):
     step = rd.number(sim_t, "output_step", "simulation", 0.05, lo=0.0)
     if step > t_final:
         rd.fail("simulation.output_step", f"must be <= t_final ({t_final:g}), got {step:g}")
-    if t_final / step > 1e6:
-        rd.fail("simulation.output_step", f"gives more than 1e6 output samples ({t_final / step:.3g})")
+    if t_final / step > MAX_OUTPUT_SAMPLES:
+        rd.fail("simulation.output_step",
+                f"gives more than {MAX_OUTPUT_SAMPLES:.0e} output samples ({t_final / step:.3g})")
     sim = SimulationSpec(
         t_final=t_final,
         output_step=step,

@@ -49,6 +49,7 @@ from control import TimeResponseData
 from blocks.controller import FAULTS
 
 from .builder import initial_state
+from .scenario import MAX_OUTPUT_SAMPLES
 
 __all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times"]
 
@@ -127,7 +128,17 @@ def output_times(t_final, step):
     [0.0, 0.25, 0.5, 0.75, 1.0]
     >>> output_times(1.0, 0.3).round(12).tolist()
     [0.0, 0.3, 0.6, 0.9, 1.0]
+    >>> output_times(1e300, 0.05)
+    Traceback (most recent call last):
+    ...
+    ValueError: output grid: t_final = 1e+300 s at output_step = 0.05 s gives more than 1e+06 samples; raise output_step
     """
+    if not (math.isfinite(t_final) and t_final >= 0 and math.isfinite(step) and step > 0):
+        raise ValueError(f"output grid: need a finite t_final >= 0 and output_step > 0, got "
+                         f"t_final = {t_final!r}, output_step = {step!r}")
+    if t_final / step > MAX_OUTPUT_SAMPLES:
+        raise ValueError(f"output grid: t_final = {t_final:g} s at output_step = {step:g} s gives "
+                         f"more than {MAX_OUTPUT_SAMPLES:.0e} samples; raise output_step")
     n = int(math.floor(t_final / step + 1e-9))
     t = np.arange(n + 1) * step
     if t_final - t[-1] > 1e-9 * max(1.0, t_final):
@@ -397,6 +408,7 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     sim = sys.formation.scenario.simulation
     t_final = float(sim.t_final if t_final is None else t_final)
     step = float(sim.output_step if output_step is None else output_step)
+    t_all = output_times(t_final, step)  # refuses a bad or oversized grid before any work
     eng = _engine(sys)
     extra = {}
     if method is None:
@@ -424,7 +436,6 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     fault = eng.check(0.0, X0)
     # Output times are filled step by step from each step's interpolant, which
     # is then dropped: memory O(outputs x states), not O(steps x states).
-    t_all = output_times(t_final, step)
     t_tol = 1e-12 * max(1.0, t_final)
     ts, chunks = [0.0], []  # chunks[k]: (lo, hi, X at t_all[lo:hi]) from step k
     pending = []  # accepted steps (t_prev, t, y) whose fault check is still due

@@ -118,3 +118,24 @@ def test_run_creates_nested_out_dir(tmp_path):
     out = tmp_path / "a" / "b" / "c"
     assert main(["run", "--out", str(out), "--t-final", "1", "--quiet"]) == 0
     assert (out / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("t_final", ["1e300", "1e7"])
+def test_t_final_with_too_many_samples_is_refused(tmp_path, capsys, t_final):
+    # 1e300 s (or 1e7 s) at the paper's 0.05 s output step: more samples than
+    # the grid may hold; refused in one line before any work, output untouched.
+    out = tmp_path / "out"
+    assert main(["run", "--out", str(out), "--t-final", t_final, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--t-final" in err and "output samples" in err
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_simulate_refuses_an_oversized_grid():
+    from graphs.builder import build_formation
+    from graphs.simulate import simulate
+
+    with pytest.raises(ValueError, match="more than 1e\\+06 samples"):
+        simulate(build_formation(), 1e300)
+    with pytest.raises(ValueError, match="output_step > 0"):
+        simulate(build_formation(), 1.0, output_step=0.0)
