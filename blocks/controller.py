@@ -46,6 +46,7 @@ from .reference import heading as _heading
 
 __all__ = [
     "FAULTS",
+    "actuation",
     "FOLD_TOL",
     "Q_TOL",
     "wrap_angle",
@@ -127,6 +128,34 @@ class ControllerGains:
         self.r, self.b, self.gamma = float(wheel_radius), float(half_axle), float(gamma)
         self.pinned = self.mu > 0
 
+
+
+def actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, det_q, dh3, r, b_over_r):
+    """The last step of (13): from s_bar_dot and W to the inputs of (1).
+
+    ``[v, zeta_dot] = Q^-1 (s_bar_dot - (dR/dtheta_bar) h12 W)`` with
+    ``Q = [[q11, q12], [q21, q22]]`` (MATH-NOTES §3), then ``u1 = v / r`` and
+    ``u2 = (b / r)(W + dh3 zeta_dot)``, so that ``theta_bar_dot = W``. Works
+    elementwise on Python floats or numpy arrays (the fused engine's kernels
+    call it too).
+
+    Returns
+    -------
+    (u1, u2, zeta_dot)
+        The wheel speeds are ``w_r = u1 + u2`` and ``w_l = u1 - u2``.
+
+    Examples
+    --------
+    >>> u1, u2, zd = actuation(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, -0.05, -0.05,
+    ...                        0.0, 0.25, 3.0)
+    >>> u1, u2, zd      # straight ahead at 1 m/s: v = 1, no turn
+    (4.0, 0.0, -0.0)
+    """
+    bx = sdx - dRh_x * W
+    by = sdy - dRh_y * W
+    v = (q22 * bx - q12 * by) / det_q
+    zeta_dot = (q11 * by - q21 * bx) / det_q
+    return v / r, b_over_r * (W + dh3 * zeta_dot), zeta_dot
 
 
 def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
@@ -214,13 +243,9 @@ def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
 
     sdx = (a22 * o0x - a12 * o0y) / det_ij
     sdy = (a11 * o0y - a21 * o0x) / det_ij
-    # subtract dR/dtheta_bar h12 * W;  dR/dtb = [[-s, -c], [c, -s]]
-    bx = sdx - (-s * h1 - c * h2) * W
-    by = sdy - (c * h1 - s * h2) * W
-    v = (q22 * bx - q12 * by) / det_q
-    zeta_dot = (q11 * by - q21 * bx) / det_q
-    u1 = v / g.r
-    u2 = g.b / g.r * (W + dh3 * zeta_dot)
+    # dR/dtheta_bar h12, with dR/dtb = [[-s, -c], [c, -s]]
+    u1, u2, zeta_dot = actuation(sdx, sdy, W, -s * h1 - c * h2, c * h1 - s * h2,
+                                 q11, q21, q12, q22, det_q, dh3, g.r, g.b / g.r)
     out = [u1 + u2, u1 - u2, zeta_dot]
     if not all(map(math.isfinite, out)):
         return np.array([0.0, 0.0, 0.0, zx, zy, mx, my, ex, ey, 4.0, det_ij, det_q])

@@ -71,7 +71,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from blocks.controller import FOLD_TOL, Q_TOL
+from blocks.controller import FOLD_TOL, Q_TOL, actuation
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.obstacle_field import _EXP_FLOOR, potential
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
@@ -438,12 +438,8 @@ class FusedFormation:
                 sdy = (a11 * o0y - a21 * o0x) / det_ij
             else:
                 sdx, sdy = o0x, o0y
-            bx = sdx - (-s * h1 - c * h2) * W
-            by = sdy - (c * h1 - s * h2) * W
-            v = (q22 * bx - q12 * by) / det_q
-            zd = (q11 * by - q21 * bx) / det_q
-            u1 = v / P(self._r)
-            u2 = P(self._b_over_r) * (W + dh3 * zd)
+            u1, u2, zd = actuation(sdx, sdy, W, -s * h1 - c * h2, c * h1 - s * h2, q11, q21,
+                                   q12, q22, det_q, dh3, P(self._r), P(self._b_over_r))
             return self._derivatives(X, th, u1 + u2, u1 - u2, zd, zx, zy, rx, ry, P)
 
         # Exact fault codes, in blocks.controller's order of checks.
@@ -472,13 +468,9 @@ class FusedFormation:
             sdy = (a11 * o0y - a21 * o0x) / dij
         else:
             sdx, sdy = o0x, o0y
-        bx = sdx - (-s * h1 - c * h2) * W
-        by = sdy - (c * h1 - s * h2) * W
-        dq = one(det_q)
-        v = np.where(bad, 0.0, (q22 * bx - q12 * by) / dq)
-        zd = np.where(bad, 0.0, (q11 * by - q21 * bx) / dq)
-        u1 = v / P(self._r)
-        u2 = np.where(bad, 0.0, P(self._b_over_r) * (W + dh3 * zd))
+        u1, u2, zd = actuation(sdx, sdy, W, -s * h1 - c * h2, c * h1 - s * h2, q11, q21,
+                               q12, q22, one(det_q), dh3, P(self._r), P(self._b_over_r))
+        u1, u2, zd = (np.where(bad, 0.0, v) for v in (u1, u2, zd))  # a faulty robot stops
         wr, wl = u1 + u2, u1 - u2
         if mode == "rhs":
             return self._derivatives(X, th, wr, wl, zd, zx, zy, rx, ry, P)
@@ -663,12 +655,8 @@ class FusedFormation:
             sdy = (a11 * o0y - a12 * o0x) / det_ij
         else:
             sdx, sdy = o0x, o0y
-        bx = sdx - (-sh1 - ch2) * W
-        by = sdy - (ch1 - sh2) * W
-        v = (q22 * bx - q12 * by) / det_q
-        zd = (cth * by - sth * bx) / det_q
-        u1 = v / self._r
-        u2 = self._b_over_r * (W + dh3 * zd)
+        u1, u2, zd = actuation(sdx, sdy, W, -sh1 - ch2, ch1 - sh2, cth, sth, q12, q22, det_q,
+                               dh3, self._r, self._b_over_r)
         wr, wl = u1 + u2, u1 - u2
         out = np.empty(self.nstates)
         D4 = np.empty((4, N))

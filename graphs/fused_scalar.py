@@ -15,7 +15,8 @@ module, for formations of at most :data:`SCALAR_MAX_ROBOTS` robots
 - ``m_i = s_bar_i + q_i - E_i`` and ``z_i = mu_i (m_i - s_r) + sum_j a_ij (m_i - m_j)``
   as :func:`blocks.controller.control_law` sums it;
 - the corrected control law (13) of :func:`blocks.controller.control_law`,
-  with the adaptive law (15) by :func:`blocks.estimator.adaptive_law`.
+  ending in :func:`blocks.controller.actuation` itself, with the adaptive
+  law (15) by :func:`blocks.estimator.adaptive_law`.
 
 It answers only when no robot can fault. Where a robot is at or inside an
 inner radius, where exp underflows near an outer radius, where
@@ -45,7 +46,7 @@ import math
 
 import numpy as np
 
-from blocks.controller import FOLD_TOL, Q_TOL
+from blocks.controller import FOLD_TOL, Q_TOL, actuation
 from blocks.estimator import adaptive_law
 from blocks.obstacle_field import _EXP_FLOOR
 from blocks.transformer import transverse_function
@@ -210,12 +211,8 @@ class ScalarKernel:
             sdy = (a11 * o0y - a12 * o0x) / det_ij
         else:
             sdx, sdy = o0x, o0y
-        bx = sdx - (-s * h1 - c * h2) * W
-        by = sdy - (c * h1 - s * h2) * W
-        v = (q22 * bx - q12 * by) / det_q
-        zd = (cth * by - sth * bx) / det_q
-        u1 = v / r
-        u2 = b_over_r * (W + dh3 * zd)
+        u1, u2, zd = actuation(sdx, sdy, W, -s * h1 - c * h2, c * h1 - s * h2,
+                               cth, sth, q12, q22, det_q, dh3, r, b_over_r)
         wr, wl = u1 + u2, u1 - u2
         vel = half_r * (wr + wl)
         out[o] = vel * cth
