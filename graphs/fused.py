@@ -170,6 +170,13 @@ def transverse_arrays(zeta, omega1, omega2):
     return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
 
 
+def _heading_arrays(vx, vy, ax, ay):
+    """:func:`blocks.reference.heading`, elementwise: atan2(vy, vx) and its rate (0 where v = 0)."""
+    v2 = vx * vx + vy * vy
+    moving = v2 > 1e-300
+    return np.arctan2(vy, vx), np.where(moving, (vx * ay - vy * ax) / np.where(moving, v2, 1.0), 0.0)
+
+
 def _wrap(a):
     """wrap_angle of blocks.controller (IEEE remainder by 2 pi), elementwise and exact."""
     r = np.fmod(a, _TWO_PI)
@@ -308,6 +315,9 @@ class FusedFormation:
         self._half_r = 0.5 * self._r                 # (r/2) of (2)
         self._half_r_over_b = 0.5 * self._r / self._b
         self._ref = (sc.reference.rho, sc.reference.a, sc.reference.d)
+        # MATH-NOTES §7: with heading = "estimated" a robot that is not pinned
+        # tracks atan2(rho_dot ⊙ a_hat) instead of the broadcast theta_r.
+        self._est_heading = sc.reference.heading == "estimated"
         self._ref_cache = {}
         # layouts and constants of the single-state fast path (_rhs1)
         self._nw2 = -self._w2
@@ -411,6 +421,12 @@ class FusedFormation:
         else:
             ffx, ffy = vr_x, vr_y
 
+        if self._est_heading and est.size:
+            th_r = np.array(np.broadcast_to(th_r, tb.shape))
+            thd_r = np.array(np.broadcast_to(thd_r, tb.shape))
+            rddx, rddy = ref[10], ref[11]
+            th_r[est], thd_r[est] = _heading_arrays(rdx * ahx, rdy * ahy, rddx * ahx + rdx * adx,
+                                                    rddy * ahy + rdy * ady)
         W = -self._k2 * _wrap(tb - th_r) + thd_r
         kP = P(self._kP)
         o0x = -kP * zx + ffx
@@ -639,7 +655,15 @@ class FusedFormation:
             rho2 = np.array([rx, ry])
             ad2 = self._ngam2 * rho2 * ze2      # (15), as blocks.estimator.adaptive_law
             dd2 = self._ngam2 * ze2
-            ff2[est] = np.array([rdx, rdy]) * x[self._Gah] + rho2 * ad2 + dd2
+            rd2 = np.array([rdx, rdy])
+            ah2 = x[self._Gah]
+            ff2[est] = rd2 * ah2 + rho2 * ad2 + dd2
+            if self._est_heading:
+                v2 = rd2 * ah2
+                a2 = np.array(ref[10:12]) * ah2 + rd2 * ad2
+                th_e, thd_e = _heading_arrays(v2[:, 0], v2[:, 1], a2[:, 0], a2[:, 1])
+                th_r, thd_r = np.full(N, th_r), np.full(N, thd_r)
+                th_r[est], thd_r[est] = th_e, thd_e
         d = np.fmod(tb - th_r, _TWO_PI)
         if np.abs(d).max() > math.pi:
             d = _wrap(d)
@@ -1016,9 +1040,6 @@ def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="form
     ((12, 12), 2, 'scalar')
     """
     sc = default_scenario() if scenario is None else scenario
-    if sc.reference.heading != "broadcast":
-        raise ValueError(f"reference.heading = {sc.reference.heading!r}: the fused engine "
-                         "implements the broadcast heading only; use the blocks engine")
     sc, topo, report, pvec = prepare(graph, sc, obstacles=obstacles, P=P)
     return FusedFormation(sc, topo, report, pvec, name=name, kernel=kernel)
 

@@ -48,6 +48,7 @@ import numpy as np
 
 from blocks.controller import FOLD_TOL, Q_TOL, actuation
 from blocks.estimator import adaptive_law
+from blocks.reference import heading
 from blocks.obstacle_field import _EXP_FLOOR
 from blocks.transformer import transverse_function
 
@@ -101,6 +102,7 @@ class ScalarKernel:
                                           fused._Z)
         )
         self.k2 = float(fused._k2)
+        self.est_heading = bool(fused._est_heading)
         self.n = N
         self.nstates = fused.nstates
         # Jacobian plan, one entry per non-empty column of the fused pattern:
@@ -195,9 +197,13 @@ class ScalarKernel:
         else:
             ie, gamma = est
             adx, ady, ddx, ddy = adaptive_law(rx, ry, zx, zy, gamma)
-            ffx = rdx * x[ie] + rx * adx + ddx
-            ffy = rdy * x[ie + 1] + ry * ady + ddy
+            ahx, ahy = x[ie], x[ie + 1]
+            ffx = rdx * ahx + rx * adx + ddx
+            ffy = rdy * ahy + ry * ady + ddy
             out[ie], out[ie + 1], out[ie + 2], out[ie + 3] = adx, ady, ddx, ddy
+            if self.est_heading:  # MATH-NOTES §7, as blocks.controller.control_law
+                th_r, thd_r = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
+                                      ref[11] * ahy + rdy * ady)
         W = -self.k2 * math.remainder(tb - th_r, _TWO_PI) + thd_r
         o0x = -kP * zx + ffx
         o0y = -kP * zy + ffy

@@ -7,6 +7,7 @@ an obstacle's field; six robots with cycles, weights, two pinned robots and
 four estimating ones), fault reports, and the benchmark baseline.
 """
 
+import dataclasses
 import importlib
 import math
 import sys
@@ -297,6 +298,49 @@ def test_d_hat_enters_no_derivative():
         xp[bl.find_state(s)] += 0.37
         np.testing.assert_array_equal(bl._rhs(2.0, xp, []), base)
         assert build_fused().jac_sparsity[:, [bl.find_state(s)]].nnz == 0
+
+
+def _estimated_heading(sc):
+    return sc.replace(reference=dataclasses.replace(sc.reference, heading="estimated"))
+
+
+@pytest.mark.parametrize("kernel", ["scalar", "numpy"])
+@pytest.mark.parametrize("which", ["paper", "six"])
+def test_estimated_heading_equals_blocks(which, kernel):
+    # MATH-NOTES §7's option: the robots that are not pinned track atan2(rho_dot ⊙ a_hat).
+    sc = _estimated_heading(default_scenario() if which == "paper" else six_robot_scenario())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bl = build_formation(scenario=sc)
+        fz = build_fused(scenario=sc, kernel=kernel)
+        fb = build_fused(scenario=sc.replace(reference=dataclasses.replace(
+            sc.reference, heading="broadcast")), kernel=kernel)
+    rng = np.random.default_rng(31)
+    pattern = fz.jac_sparsity.toarray() != 0
+    for k, (t, x) in enumerate(_random_states(bl, rng, 30)):
+        want = bl._rhs(t, x, [])
+        got = fz.rhs(t, x)
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
+        assert not np.allclose(fb.rhs(t, x), got)  # the broadcast heading is another loop
+        if k < 3:  # the Jacobian and its pattern, against finite differences of the blocks
+            Jd = np.empty((x.size, x.size))
+            for c in range(x.size):
+                h = 1e-7 * max(1.0, abs(x[c]))
+                xp = x.copy()
+                xp[c] += h
+                Jd[:, c] = (bl._rhs(t, xp, []) - want) / h
+            scale = 1e-6 * (1 + np.abs(Jd).max())
+            assert not np.any((np.abs(Jd) > scale) & ~pattern)
+            np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
+
+
+def test_estimated_heading_trajectory():
+    sc = _estimated_heading(default_scenario())
+    rb = simulate(build_formation(scenario=sc), 23.0, **TIGHT)
+    rf = simulate(build_fused(scenario=sc), 23.0, **TIGHT)
+    assert rb.complete and rf.complete
+    assert np.abs(rb.signal("r1_Ex")).max() > 0.5  # through obstacle 1's field
+    assert np.abs(rf.response.states - rb.response.states).max() < 1e-6
 
 
 # ----------------------------------------------------------------------------- trajectories

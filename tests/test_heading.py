@@ -38,14 +38,3 @@ def test_estimated_heading_obeys_14_against_the_estimated_reference():
     tb1 = np.unwrap(res.signal("r1_theta_bar"))
     r1 = (tb1[2:] - tb1[:-2]) / (2 * h) - (th_b[2:] - th_b[:-2]) / (2 * h) + k2 * _wrap(tb1[1:-1] - th_b[1:-1])
     assert np.abs(r1[10:]).max() < 1e-4 * max(1.0, np.abs(tb1).max())
-
-
-def test_fused_engine_refuses_the_estimated_heading():
-    import pytest
-
-    from graphs.fused import build_fused
-
-    sc = default_scenario()
-    sc = sc.replace(reference=dataclasses.replace(sc.reference, heading="estimated"))
-    with pytest.raises(ValueError, match="broadcast heading only"):
-        build_fused(None, sc)
