@@ -6,8 +6,9 @@ by robot) and ``"numpy"`` (vectorised over robots). The scalar one costs
 O(N) Python operations, the numpy one a roughly constant number of numpy
 calls, so the scalar one wins for few robots. This script times both, for
 the right-hand side and for the Jacobian handed to the solver, at the
-benchmark grid scenarios (binary tree, 0 and 20 obstacles, every robot at
-its start pose), and prints numpy/scalar ratios (> 1: the scalar kernel is
+benchmark grid scenarios (binary tree, 0 and 20 obstacles; with obstacles
+robot k stands 1 m from obstacle k, inside its field, for k < min(N, 20),
+the others at their start pose), and prints numpy/scalar ratios (> 1: the scalar kernel is
 faster). ``kernel="auto"`` switches at
 :data:`graphs.fused_scalar.SCALAR_MAX_ROBOTS` (right-hand side) and
 :data:`graphs.fused_scalar.SCALAR_JAC_MAX_ROBOTS` (Jacobian).
@@ -19,6 +20,8 @@ Usage::
 
 import sys
 import timeit
+
+import numpy as np
 import warnings
 from pathlib import Path
 
@@ -45,6 +48,19 @@ def measure(sizes=SIZES, obstacles=(0, 20)):
                 fs = build_fused(G, sc, kernel="scalar")
                 fv = build_fused(G, sc, kernel="numpy")
             x = fs.x0.copy()
+            # with obstacles, put robot k 1 m from obstacle k (inside its field,
+            # clear of the fold) for k < min(N, M), so the near-field branch is timed
+            centers = fs.obstacles.centers
+            for c, name in zip(centers, fs.formation.robots):
+                # of 16 points 1 m from c, the one farthest from the other obstacles
+                ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+                pts = c + np.stack([np.cos(ang), np.sin(ang)], axis=1)
+                others = centers[np.any(centers != c, axis=1)]
+                far = np.hypot(*(pts[:, None, :] - others[None]).transpose(2, 0, 1)).min(axis=1)
+                p = pts[int(np.argmax(far))]
+                x[fs.find_state(f"robot_{name}_x")], x[fs.find_state(f"robot_{name}_y")] = p
+            for f in (fs, fv):
+                assert f.quiet(1.0, x), "a timed state must be fault-free"
             cost = []
             for fz in (fs, fv):
                 cost.append(1e6 * _best(lambda: fz.rhs(1.0, x), 200))

@@ -313,7 +313,7 @@ Paper cases: fastest of {repeat} interleaved runs.
 ### The fused engine's two kernels
 
 `benchmarks/crossover.py`, in the same run: µs per single-state right-hand side and per
-Jacobian at the grid scenarios (binary tree, start state), for the scalar kernel (Python
+Jacobian at the grid scenarios (binary tree; with obstacles, robot k 1 m from obstacle k), for the scalar kernel (Python
 floats, robot by robot) and the numpy one; numpy/scalar > 1 means the scalar one is faster.
 `kernel="auto"` (the default, shown as "fused (scalar)" or "fused (numpy)" above) takes the
 scalar right-hand side up to {SCALAR_MAX_ROBOTS} robots and its Jacobian up to {SCALAR_JAC_MAX_ROBOTS}.

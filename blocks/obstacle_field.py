@@ -126,17 +126,24 @@ def potential(L, inner_radius, outer_radius, strength=1.0):
     E = np.zeros(L.shape)
     dE = np.zeros(L.shape)
     if np.any(ring):
-        Lr, rr, RR, zz = L[ring], r[ring], R[ring], z[ring]
-        den = Lr - RR  # < 0
-        xarg = zz * (Lr - rr) / den  # in (-inf, 0)
-        live = xarg > _EXP_FLOOR
-        B = np.exp(np.where(live, xarg, _EXP_FLOOR))
-        omb = -np.expm1(np.where(live, xarg, _EXP_FLOOR))  # 1 - B, no cancellation
-        e = np.where(live, B / omb, 0.0)
-        # dB/dL = B zt (r - R)/(L - R)^2 ;  dE/dL = dB/dL / (1 - B)^2
-        de = np.where(live, (B / omb) / omb * zz * (rr - RR) / (den * den), 0.0)
-        E[ring], dE[ring] = e, de
+        with np.errstate(over="ignore", divide="ignore"):
+            # E overflows to inf only for an absurdly small strength (B = 1 - 1e-308):
+            # inf is the answer (the controller reports a non-finite field, fault 4).
+            E[ring], dE[ring] = _ring(L[ring], r[ring], R[ring], z[ring])
     return E, dE, inside
+
+
+def _ring(Lr, rr, RR, zz):
+    """E and dE/dL of (8) where r_o < L < R_o."""
+    den = Lr - RR  # < 0
+    xarg = zz * (Lr - rr) / den  # in (-inf, 0)
+    live = xarg > _EXP_FLOOR
+    B = np.exp(np.where(live, xarg, _EXP_FLOOR))
+    omb = -np.expm1(np.where(live, xarg, _EXP_FLOOR))  # 1 - B, no cancellation
+    e = np.where(live, B / omb, 0.0)
+    # dB/dL = B zt (r - R)/(L - R)^2 ;  dE/dL = dB/dL / (1 - B)^2
+    de = np.where(live, (B / omb) / omb * zz * (rr - RR) / (den * den), 0.0)
+    return e, de
 
 
 def field_terms(px, py, obstacles):
@@ -165,13 +172,19 @@ def field_terms(px, py, obstacles):
     act = (e > 0) & ~ins
     n_inside = int(np.count_nonzero(ins))
     if np.any(act):
-        La = L[act]
-        nh = d[act] / La[:, None]
-        ea, dea = e[act], de[act]
+        E, J = _field_sum(d[act], L[act], e[act], de[act])
+    return E, J, n_inside
+
+
+def _field_sum(d, La, ea, dea):
+    """Sum E_n n and J_E over the active obstacles; inf/nan pass through silently
+    (an infinite field is a fault the controller reports, not a warning)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        nh = d / La[:, None]
         E = (ea[:, None] * nh).sum(axis=0)
         nn = nh[:, :, None] * nh[:, None, :]  # (k, 2, 2)
         J = (dea[:, None, None] * nn + (ea / La)[:, None, None] * (np.eye(2) - nn)).sum(axis=0)
-    return E, J, n_inside
+    return E, J
 
 
 def field_output(t, x, u, params):

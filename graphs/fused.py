@@ -78,7 +78,7 @@ from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
 from blocks.transformer import _SERIES_BELOW, check_amplitudes
 
 from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation, prepare
-from .fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS, ScalarKernel
+from .fused_scalar import FOLD_SLACK, SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS, ScalarKernel
 from .scenario import default_scenario
 
 __all__ = [
@@ -446,7 +446,13 @@ class FusedFormation:
             # Fast path: valid when no robot can fault (then the blocks' code is 0).
             ok = np.all(np.abs(det_q) > Q_TOL)
             if M:
-                ok = ok and not inside.any() and np.all((det_ij > FOLD_TOL) & np.isfinite(det_ij))
+                slack = FOLD_SLACK * (np.abs(a11 * a22) + a12 * a12)
+                ok = ok and not inside.any() and np.all((det_ij > FOLD_TOL + slack)
+                                                        & np.isfinite(det_ij))
+            if est.size and ok:  # e_x, e_y (the controller checks them)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    ok = (np.isfinite(mx[est] - (rx * ahx + dhx)).all()
+                          and np.isfinite(my[est] - (ry * ahy + dhy)).all())
             if not ok:
                 return None
             if M:
@@ -458,9 +464,19 @@ class FusedFormation:
                                    q12, q22, det_q, dh3, P(self._r), P(self._b_over_r))
             return self._derivatives(X, th, u1 + u2, u1 - u2, zd, zx, zy, rx, ry, P)
 
-        # Exact fault codes, in blocks.controller's order of checks.
+        # e = m - s_r, or m - (rho ⊙ a_hat + d_hat) for an estimating robot
+        ex, ey = mx - sr_x, my - sr_y
+        if est.size:
+            ex = np.array(np.broadcast_to(ex, mx.shape))
+            ey = np.array(np.broadcast_to(ey, my.shape))
+            ex[est] = mx[est] - (rx * ahx + dhx)
+            ey[est] = my[est] - (ry * ahy + dhy)
+
+        # Exact fault codes, in blocks.controller's order of checks: a non-finite
+        # input or intermediate (4), then inside (1), the fold (2), singular Q (3).
         finite = np.ones(det_q.shape, dtype=bool)
-        for v in (sx, sy, tb, th, h1, h2, dh1, dh2, dh3, ffx, ffy, zx, zy):
+        for v in (sx, sy, tb, th, h1, h2, dh1, dh2, dh3, ffx, ffy, zx, zy,
+                  W, o0x, o0y, mx, my, ex, ey, det_ij, det_q):
             finite &= np.isfinite(v)
         for v in (sr_x, sr_y, vr_x, vr_y, th_r, thd_r):
             finite &= np.isfinite(v)
@@ -492,12 +508,6 @@ class FusedFormation:
             return self._derivatives(X, th, wr, wl, zd, zx, zy, rx, ry, P)
 
         # outputs
-        ex, ey = mx - sr_x, my - sr_y
-        if est.size:
-            ex = np.array(np.broadcast_to(ex, mx.shape))
-            ey = np.array(np.broadcast_to(ey, my.shape))
-            ex[est] = mx[est] - (rx * ahx + dhx)
-            ey[est] = my[est] - (ry * ahy + dhy)
         zeros = np.zeros(sx.shape)
         sig = dict(x=xs, y=ys, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb,
                    w_r=wr, w_l=wl, zeta_dot=zd, z_x=zx, z_y=zy, m_x=mx, m_y=my,
@@ -605,6 +615,8 @@ class FusedFormation:
             return None
         B = np.exp(xarg)
         omb = -np.expm1(xarg)
+        if not omb.min() > 1e-150:  # E = B / (1 - B) and dE/dL could overflow: exact path
+            return None
         e = B / omb
         de = e / omb * self._Z[k] * self._RmR[k] / (den * den)
         nx_, ny_ = dx[i, k] / Ln, dy[i, k] / Ln
@@ -658,6 +670,11 @@ class FusedFormation:
             rd2 = np.array([rdx, rdy])
             ah2 = x[self._Gah]
             ff2[est] = rd2 * ah2 + rho2 * ad2 + dd2
+            # e = m - (rho ⊙ a_hat + d_hat): the controller checks it is finite
+            with np.errstate(over="ignore", invalid="ignore"):
+                e_ok = np.isfinite(mm[est] - (rho2 * ah2 + x[self._Gest[:, 2:]])).all()
+            if not e_ok:
+                return None
             if self._est_heading:
                 v2 = rd2 * ah2
                 a2 = np.array(ref[10:12]) * ah2 + rd2 * ad2
@@ -673,7 +690,7 @@ class FusedFormation:
         if field is not None:
             a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
             det_ij = a11 * a22 - a12 * a12
-            if not (det_ij > FOLD_TOL).all():
+            if not (det_ij > FOLD_TOL + FOLD_SLACK * (np.abs(a11 * a22) + a12 * a12)).all():
                 return None
             sdx = (a22 * o0x - a12 * o0y) / det_ij
             sdy = (a11 * o0y - a12 * o0x) / det_ij
@@ -716,6 +733,7 @@ class FusedFormation:
     def _reference(self, t):
         # A small cache: the solver repeats t (Jacobians, corrector iterations),
         # and the per-step fault check asks again at the accepted steps' times.
+        t = float(t)
         cache = self._ref_cache
         val = cache.get(t)
         if val is None:
@@ -732,11 +750,11 @@ class FusedFormation:
                 out = self._scalar.rhs(ref, xl)
                 if out is not None and math.isfinite(sum(out)):
                     return np.array(out)
-        elif mode == "rhs" and math.isfinite(X.sum()) and self._ref_ok(ref):
+        elif mode == "rhs" and np.isfinite(X).all() and self._ref_ok(ref):
             out = self._rhs1(ref, X) if X.ndim == 1 else self._core(ref, X, "rhs")
             # A non-finite z, ff or E always reaches dx/dt (IEEE arithmetic), so a
             # finite result here means the blocks' "non-finite input" check passes.
-            if out is not None and math.isfinite(out.sum()):
+            if out is not None and np.isfinite(out).all():
                 return out
         with np.errstate(all="ignore"):
             return self._core(ref, X, mode, safe=True)
@@ -840,9 +858,9 @@ class FusedFormation:
     def jac(self, t, x):
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
         if self._scalar_jac:
-            J = self._jac_scalar(t, x)
+            J = self._jac_scalar(t, x, dense=False)
             if J is not None:
-                return sp.csc_array(J)
+                return sp.csc_array(J, shape=(self.nstates,) * 2)
         return self._jac_batched(t, x)
 
     def jac_dense(self, t, x):
@@ -853,15 +871,15 @@ class FusedFormation:
                 return J
         return self._jac_batched(t, x).toarray()
 
-    def _jac_scalar(self, t, x):
+    def _jac_scalar(self, t, x, dense=True):
         x = np.asarray(x, dtype=float)
-        if not math.isfinite(x.sum()):
+        if not np.isfinite(x).all():
             return None
         ref = self._reference(t)
         if not self._ref_ok(ref):
             return None
         self.njev += 1
-        J = self._scalar.jac(t, ref, x)
+        J = self._scalar.jac(t, ref, x, dense=dense)
         if J is None:
             self.njev -= 1
         return J

@@ -5,7 +5,7 @@ vectorised right-hand side of :class:`graphs.fused.FusedFormation` spends
 its time entering and leaving numpy. :class:`ScalarKernel` is the same
 closed loop written robot by robot in Python floats and the ``math``
 module, for formations of at most :data:`SCALAR_MAX_ROBOTS` robots
-(``benchmarks/run.py`` measured the crossover; see the README):
+(``benchmarks/crossover.py`` measured the crossover; see the README):
 
 - the transverse function (3) by :func:`blocks.transformer.transverse_function`
   itself, and the coordinate change (5);
@@ -62,6 +62,13 @@ SCALAR_MAX_ROBOTS = 10
 SCALAR_JAC_MAX_ROBOTS = 4
 
 _TWO_PI = 2.0 * math.pi
+
+#: The fast paths decline within this relative distance of the fold threshold,
+#: ``det(I - J_E) <= FOLD_TOL + FOLD_SLACK (|a11 a22| + a12^2)``: math.hypot and
+#: math.exp may differ from numpy's by an ulp, so det(I - J_E) may too, and
+#: a state exactly at the threshold must go to the exact path, which uses the
+#: blocks' own arithmetic (``tests/test_fused.py`` scans the threshold).
+FOLD_SLACK = 1e-9
 
 
 class ScalarKernel:
@@ -128,7 +135,9 @@ class ScalarKernel:
                 continue
             k, is_pose = owner[c]
             again = [k] + [i for i in receivers[k] if i != k] if is_pose else [k]
-            self._jplan.append((c, k, is_pose, tuple(again), tuple(rows)))
+            self._jplan.append((c, k, is_pose, tuple(again), tuple(rows), int(pat.indptr[c])))
+        self._jindices = pat.indices.copy()
+        self._jindptr = pat.indptr.copy()
 
     # ------------------------------------------------------------------ f(t, x)
 
@@ -165,6 +174,8 @@ class ScalarKernel:
                     return None
                 B = math.exp(xarg)
                 omb = -math.expm1(xarg)
+                if not omb > 1e-150:  # E = B / (1 - B) and dE/dL could overflow: exact path
+                    return None
                 e = B / omb
                 de = e / omb * zz * r_m_R / (den * den)
                 nx, ny = dx / L, dy / L
@@ -201,6 +212,10 @@ class ScalarKernel:
             ffx = rdx * ahx + rx * adx + ddx
             ffy = rdy * ahy + ry * ady + ddy
             out[ie], out[ie + 1], out[ie + 2], out[ie + 3] = adx, ady, ddx, ddy
+            ex = mx - (rx * ahx + x[ie + 2])  # e_x, e_y: the controller checks them
+            ey = my - (ry * ahy + x[ie + 3])
+            if not (ex - ex == 0.0 and ey - ey == 0.0):
+                return False
             if self.est_heading:  # MATH-NOTES §7, as blocks.controller.control_law
                 th_r, thd_r = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
                                       ref[11] * ahy + rdy * ady)
@@ -211,7 +226,7 @@ class ScalarKernel:
             Jxx, Jxy, Jyy = J
             a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
             det_ij = a11 * a22 - a12 * a12
-            if not det_ij > FOLD_TOL:
+            if not det_ij > FOLD_TOL + FOLD_SLACK * (abs(a11 * a22) + a12 * a12):
                 return False
             sdx = (a22 * o0x - a12 * o0y) / det_ij
             sdy = (a11 * o0y - a12 * o0x) / det_ij
@@ -256,8 +271,12 @@ class ScalarKernel:
 
     # ------------------------------------------------------------------ Jacobian
 
-    def jac(self, t, ref, x):
-        """Dense forward-difference Jacobian on the fused pattern, or None.
+    def jac(self, t, ref, x, dense=True):
+        """Forward-difference Jacobian on the fused pattern, or None.
+
+        ``dense=True``: an (nstates, nstates) array (for LSODA, which takes
+        no other); ``dense=False``: ``(data, indices, indptr)`` of a CSC
+        matrix with the pattern's structure, O(nnz) memory.
 
         A perturbed pose of robot k changes only m_k, so only robot k's
         front and the control laws of k and of the robots that hear it are
@@ -274,10 +293,10 @@ class ScalarKernel:
         if f0 is None:
             return None
         n = self.nstates
-        J = np.zeros((n, n))
+        J = np.zeros((n, n)) if dense else np.zeros(self._jindices.size)
         eps = 1.4901161193847656e-08  # sqrt(machine epsilon)
         out = list(f0)
-        for c, k, is_pose, again, rows in self._jplan:
+        for c, k, is_pose, again, rows, lo in self._jplan:
             xc = xl[c]
             xp = xc + eps * max(1.0, abs(xc))
             h = xp - xc  # exactly representable
@@ -293,9 +312,12 @@ class ScalarKernel:
                 if not self._back(i, fr, ref, xl, out):
                     return None
             xl[c] = xc
-            for rw in rows:
-                J[rw, c] = (out[rw] - f0[rw]) / h
+            for p, rw in enumerate(rows):
+                if dense:
+                    J[rw, c] = (out[rw] - f0[rw]) / h
+                else:
+                    J[lo + p] = (out[rw] - f0[rw]) / h
                 out[rw] = f0[rw]
         if not np.isfinite(J).all():
             return None
-        return J
+        return J if dense else (J, self._jindices, self._jindptr)

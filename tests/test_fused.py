@@ -288,6 +288,124 @@ def test_scalar_kernel_equals_the_exact_path_and_declines_faults():
     assert declined > 20 and answered > 100
 
 
+def test_fast_paths_decline_at_the_fold_threshold():
+    # math.hypot / math.exp may differ from numpy's by an ulp, so near
+    # det(I - J_E) = FOLD_TOL the scalar kernel's det may fall on the other side
+    # of the threshold than the blocks'. Scan floats across the threshold on
+    # rays out of obstacle 1: wherever the blocks report a fault, both kernels
+    # must decline (fz.rhs then equals the blocks' zero command).
+    from blocks.controller import FOLD_TOL
+    from blocks.obstacle_field import field_terms
+
+    sc = default_scenario()
+    bl = build_formation(scenario=sc)
+    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    fs, fv = build_fused(scenario=sc, kernel="scalar"), build_fused(scenario=sc, kernel="numpy")
+    obs = fs.obstacles
+    cx, cy = obs.centers[0]
+
+    def det_blocks(px, py):
+        _, J, _ = field_terms(px, py, obs)
+        return (1 - J[0, 0]) * (1 - J[1, 1]) - J[0, 1] * J[1, 0]
+
+    x0 = fs.x0.copy()
+    x0[3] = 0.0  # zeta_1 = 0: r1's transformed point is its position
+    # the state a review found: the scalar det was 1.0000000037e-06, the blocks' 9.99999998e-07
+    states = [(17.901819460294224, 7.286743839589034)]
+    rng = np.random.default_rng(8)
+    for _ in range(40):
+        u = rng.normal(size=2)
+        u /= np.hypot(*u)
+        lo, hi = 0.51, 1.99
+        if not det_blocks(cx + lo * u[0], cy + lo * u[1]) <= FOLD_TOL < det_blocks(cx + hi * u[0], cy + hi * u[1]):
+            continue
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if det_blocks(cx + mid * u[0], cy + mid * u[1]) <= FOLD_TOL else (lo, mid)
+        px, py = cx + lo * u[0], cy + lo * u[1]
+        states += [(px + dk * 2.0 ** -48, py) for dk in range(-20, 21)]
+    faulty = 0
+    for px, py in states:
+        x = x0.copy()
+        x[0], x[1] = px, py
+        codes = bl._out(1.0, x, [])[kf]
+        if codes.any():
+            faulty += 1
+            assert fs._scalar.rhs(fs._reference(1.0), x.tolist()) is None
+            assert fv._rhs1(fv._reference(1.0), x) is None
+        for fz in (fs, fv):
+            np.testing.assert_array_equal(fz.fault_codes(1.0, x)[0], codes)
+            np.testing.assert_allclose(fz.rhs(1.0, x), bl._rhs(1.0, x, []), rtol=1e-9, atol=1e-6)
+    assert faulty > 100
+
+
+def test_extreme_estimates_and_strengths_are_faults_not_crashes():
+    from graphs.scenario import ObstacleSpec
+
+    # e_y = m_y - (rho_y a_hat_y + d_hat_y) overflows: the blocks report fault 4
+    sc = default_scenario()
+    bl = build_formation(scenario=sc)
+    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    x = initial_state(bl)
+    x[bl.find_state("estimator_r2_a_hat_y")] = 1e306
+    x[bl.find_state("estimator_r2_d_hat_y")] = 1.79e308
+    for kernel in ("scalar", "numpy"):
+        fz = build_fused(scenario=sc, kernel=kernel)
+        np.testing.assert_array_equal(fz.fault_codes(10.0, x)[0], bl._out(10.0, x, [])[kf])
+        assert fz.fault_codes(10.0, x)[0].tolist() == [0.0, 4.0]
+        np.testing.assert_allclose(fz.rhs(10.0, x), bl._rhs(10.0, x, []), rtol=1e-12)
+    # a strength so small that E = B / (1 - B) overflows: fault 4, no exception or warning
+    sc2 = sc.replace(obstacles=(ObstacleSpec((18.0, 6.2), 0.5, 2.0, 5e-324),))
+    b2 = build_formation(scenario=sc2)
+    x = initial_state(b2)
+    x[0], x[1] = 19.0, 6.2
+    for kernel in ("scalar", "numpy"):
+        f2 = build_fused(scenario=sc2, kernel=kernel)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            f2.rhs(1.0, x)
+        np.testing.assert_array_equal(f2.fault_codes(1.0, x)[0], b2._out(1.0, x, [])[kf])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_scalar_jacobian_on_random_digraphs(seed):
+    # cycles, several receivers per robot, weights, one or two pinned robots
+    from graphs.topology import random_rooted_digraph
+
+    G = random_rooted_digraph(4, p=0.6, seed=seed)
+    rng = np.random.default_rng(seed)
+    for u, v in G.edges:
+        G[u][v]["weight"] = float(rng.uniform(0.5, 2.0))
+    if seed % 2:
+        G.add_edge("leader", "r3", weight=0.7)
+    sc = six_robot_scenario()
+    robots = [r for r in sc.robots if r.name in G.nodes]
+    doc = sc.to_document()
+    doc["robots"] = [d for d in doc["robots"] if d["name"] in G.nodes]
+    doc["graph"] = {"leader": "leader", "edges": [[u, v, w] for u, v, w in G.edges(data="weight")]}
+    sc = parse_scenario(doc, source="<random 4>")
+    assert len(robots) == 4
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fz = build_fused(G, sc, kernel="scalar")
+    assert max(len(set(G.successors(r))) for r in fz.formation.robots) >= 2
+    for _ in range(3):
+        x = fz.x0 + rng.normal(0.0, 0.3, fz.nstates)
+        t = float(rng.uniform(0, 5))
+        Js = fz.jac(t, x)
+        assert sp.issparse(Js) and Js.nnz <= fz.jac_sparsity.nnz
+        Jb = fz._jac_batched(t, x).toarray()
+        np.testing.assert_allclose(Js.toarray(), Jb, rtol=1e-6, atol=1e-6 * (1 + np.abs(Jb).max()))
+        np.testing.assert_array_equal(Js.toarray(), fz.jac_dense(t, x))
+
+
+def test_rhs_accepts_numpy_scalars_for_t():
+    fz = build_fused()
+    want = fz.rhs(1.0, fz.x0)
+    np.testing.assert_array_equal(fz.rhs(np.float64(1.0), fz.x0), want)
+    np.testing.assert_array_equal(fz.rhs(np.array(1.0), fz.x0), want)
+
+
 def test_d_hat_enters_no_derivative():
     # The pattern leaves the d_hat columns empty: the blocks' rhs must not move at all.
     bl = build_formation()
