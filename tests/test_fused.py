@@ -193,21 +193,25 @@ def test_fault_codes_equal_blocks_inside_and_near_obstacles():
     assert {0.0, 1.0} <= seen
 
 
+def _check_jacobian_against_blocks(bl, fz, t, x):
+    """Forward differences of the blocks' rhs: zero outside fz's pattern, and ≈ fz.jac_dense."""
+    f0 = bl._rhs(t, x, [])
+    Jd = np.empty((x.size, x.size))
+    for c in range(x.size):
+        h = 1e-7 * max(1.0, abs(x[c]))
+        xp = x.copy()
+        xp[c] += h
+        Jd[:, c] = (bl._rhs(t, xp, []) - f0) / h
+    scale = 1e-6 * (1 + np.abs(Jd).max())
+    assert not np.any((np.abs(Jd) > scale) & ~(fz.jac_sparsity.toarray() != 0))
+    np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
+
+
 def test_jacobian_pattern_covers_finite_differences(pair):
     bl, fz = pair
     rng = np.random.default_rng(13)
-    pattern = fz.jac_sparsity.toarray() != 0
     for t, x in _random_states(bl, rng, 4):
-        f0 = bl._rhs(t, x, [])
-        Jd = np.empty((x.size, x.size))
-        for c in range(x.size):
-            h = 1e-7 * max(1.0, abs(x[c]))
-            xp = x.copy()
-            xp[c] += h
-            Jd[:, c] = (bl._rhs(t, xp, []) - f0) / h
-        scale = 1e-6 * (1 + np.abs(Jd).max())
-        assert not np.any((np.abs(Jd) > scale) & ~pattern)
-        np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
+        _check_jacobian_against_blocks(bl, fz, t, x)
 
 
 def test_jacobian_colouring_is_valid():
@@ -434,22 +438,13 @@ def test_estimated_heading_equals_blocks(which, kernel):
         fb = build_fused(scenario=sc.replace(reference=dataclasses.replace(
             sc.reference, heading="broadcast")), kernel=kernel)
     rng = np.random.default_rng(31)
-    pattern = fz.jac_sparsity.toarray() != 0
     for k, (t, x) in enumerate(_random_states(bl, rng, 30)):
         want = bl._rhs(t, x, [])
         got = fz.rhs(t, x)
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
         assert not np.allclose(fb.rhs(t, x), got)  # the broadcast heading is another loop
-        if k < 3:  # the Jacobian and its pattern, against finite differences of the blocks
-            Jd = np.empty((x.size, x.size))
-            for c in range(x.size):
-                h = 1e-7 * max(1.0, abs(x[c]))
-                xp = x.copy()
-                xp[c] += h
-                Jd[:, c] = (bl._rhs(t, xp, []) - want) / h
-            scale = 1e-6 * (1 + np.abs(Jd).max())
-            assert not np.any((np.abs(Jd) > scale) & ~pattern)
-            np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
+        if k < 3:
+            _check_jacobian_against_blocks(bl, fz, t, x)
 
 
 def test_estimated_heading_trajectory():
