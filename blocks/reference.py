@@ -24,7 +24,8 @@ import math
 import control as ct
 import numpy as np
 
-__all__ = ["basis", "heading", "reference_signals", "reference_tuple", "make_reference", "OUTPUTS"]
+__all__ = ["basis", "heading", "heading_arrays", "reference_signals", "reference_tuple",
+           "make_reference", "OUTPUTS"]
 
 OUTPUTS = [
     "sr_x", "sr_y", "vr_x", "vr_y", "theta_r", "theta_r_dot",
@@ -76,6 +77,21 @@ def heading(vx, vy, ax, ay):
     v2 = vx * vx + vy * vy
     thd = (vx * ay - vy * ax) / v2 if v2 > 1e-300 else 0.0
     return th, thd
+
+
+def heading_arrays(vx, vy, ax, ay):
+    """:func:`heading` elementwise on arrays (0 rate where the velocity is 0).
+
+    Examples
+    --------
+    >>> th, thd = heading_arrays(np.array([0.0, 0.0]), np.array([2.0, 0.0]),
+    ...                          np.array([-2.0, 1.0]), np.array([0.0, 0.0]))
+    >>> th.round(12).tolist(), thd.tolist()
+    ([1.570796326795, 0.0], [1.0, 0.0])
+    """
+    v2 = vx * vx + vy * vy
+    moving = v2 > 1e-300
+    return np.arctan2(vy, vx), np.where(moving, (vx * ay - vy * ax) / np.where(moving, v2, 1.0), 0.0)
 
 
 def reference_tuple(t, rho, a, d):

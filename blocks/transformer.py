@@ -34,7 +34,10 @@ import numpy as np
 __all__ = [
     "sinc1",
     "cosc1",
+    "sinc1_array",
+    "cosc1_array",
     "transverse_function",
+    "transverse_arrays",
     "transverse_point",
     "input_matrix",
     "printed_input_matrix",
@@ -56,6 +59,20 @@ OUTPUTS = ["sx", "sy", "theta_bar", "zeta", "h1", "h2", "h3", "dh1", "dh2", "dh3
 _SERIES_BELOW = 0.05
 
 
+def _sinc_series(u):
+    """Taylor series of sin(u)/u and its derivative (floats or arrays), for |u| < _SERIES_BELOW."""
+    u2 = u * u
+    return (1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)),
+            u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))))
+
+
+def _cosc_series(u):
+    """Taylor series of (1 - cos u)/u and its derivative (floats or arrays), for |u| < _SERIES_BELOW."""
+    u2 = u * u
+    return (u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))),
+            0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0)
+
+
 def sinc1(u):
     """Return ``(S, dS)`` with S(u) = sin(u)/u and its derivative, stable at 0.
 
@@ -69,10 +86,7 @@ def sinc1(u):
     True
     """
     if abs(u) < _SERIES_BELOW:
-        u2 = u * u
-        S = 1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0))
-        dS = u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0)))
-        return S, dS
+        return _sinc_series(u)
     s, c = math.sin(u), math.cos(u)
     return s / u, (u * c - s) / (u * u)
 
@@ -90,13 +104,50 @@ def cosc1(u):
     True
     """
     if abs(u) < _SERIES_BELOW:
-        u2 = u * u
-        C = u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0)))
-        dC = 0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0
-        return C, dC
+        return _cosc_series(u)
     s, c = math.sin(u), math.cos(u)
     omc = 2.0 * math.sin(0.5 * u) ** 2  # 1 - cos u without cancellation
     return omc / u, (u * s - omc) / (u * u)
+
+
+def sinc1_array(u):
+    """:func:`sinc1` elementwise on an array (the same series below ``_SERIES_BELOW``).
+
+    Examples
+    --------
+    >>> u = np.array([0.0, 0.01, 0.3, -2.0])
+    >>> bool(np.array_equal(np.array(sinc1_array(u)), np.array([sinc1(v) for v in u]).T))
+    True
+    """
+    small = np.abs(u) < _SERIES_BELOW
+    if not small.any():
+        s, c = np.sin(u), np.cos(u)
+        return s / u, (u * c - s) / (u * u)
+    us = np.where(small, 1.0, u)
+    s, c = np.sin(us), np.cos(us)
+    Ss, dSs = _sinc_series(u)
+    return np.where(small, Ss, s / us), np.where(small, dSs, (us * c - s) / (us * us))
+
+
+def cosc1_array(u):
+    """:func:`cosc1` elementwise on an array (the same series below ``_SERIES_BELOW``).
+
+    Examples
+    --------
+    >>> u = np.array([0.0, 0.01, 0.3, -2.0])
+    >>> bool(np.array_equal(np.array(cosc1_array(u)), np.array([cosc1(v) for v in u]).T))
+    True
+    """
+    small = np.abs(u) < _SERIES_BELOW
+    us = np.where(small, 1.0, u) if small.any() else u
+    s = np.sin(us)
+    omc = 2.0 * np.sin(0.5 * us) ** 2  # 1 - cos u without cancellation
+    C = omc / us
+    dC = (us * s - omc) / (us * us)
+    if small.any():
+        Cs, dCs = _cosc_series(u)
+        C, dC = np.where(small, Cs, C), np.where(small, dCs, dC)
+    return C, dC
 
 
 def check_amplitudes(omega1, omega2, who="transformer"):
@@ -116,6 +167,18 @@ def check_amplitudes(omega1, omega2, who="transformer"):
         raise ValueError(f"{who}: omega2 must satisfy 0 < omega2 < pi/2, got {omega2!r}")
 
 
+def _transverse(zeta, omega1, omega2, sin, cos, sinc, cosc):
+    """(3) and its zeta-derivative, written once for floats and for arrays."""
+    sz, cz = sin(zeta), cos(zeta)
+    h3 = omega2 * cz
+    dh3 = -omega2 * sz
+    S, dS = sinc(h3)
+    C, dC = cosc(h3)
+    a = omega1 * sz
+    da = omega1 * cz
+    return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
+
+
 def transverse_function(zeta, omega1, omega2):
     """Transverse function (3) and its zeta-derivative.
 
@@ -129,18 +192,24 @@ def transverse_function(zeta, omega1, omega2):
     >>> bool(abs(h1) < 0.1 and abs(h2) < 0.1)   # bounds (4)
     True
     """
-    sz, cz = math.sin(zeta), math.cos(zeta)
-    h3 = omega2 * cz
-    dh3 = -omega2 * sz
-    S, dS = sinc1(h3)
-    C, dC = cosc1(h3)
-    a = omega1 * sz
-    da = omega1 * cz
-    h1 = a * S
-    h2 = a * C
-    dh1 = da * S + a * dS * dh3
-    dh2 = da * C + a * dC * dh3
-    return h1, h2, h3, dh1, dh2, dh3
+    return _transverse(zeta, omega1, omega2, math.sin, math.cos, sinc1, cosc1)
+
+
+def transverse_arrays(zeta, omega1, omega2):
+    """:func:`transverse_function` elementwise over arrays (the fused engine's robots).
+
+    ``omega1`` and ``omega2`` broadcast against ``zeta``.
+
+    Examples
+    --------
+    >>> z = np.array([0.3, 1.5707963, 2.0])
+    >>> got = np.array(transverse_arrays(z, 0.1, 1.0))
+    >>> want = np.array([transverse_function(v, 0.1, 1.0) for v in z]).T
+    >>> bool(np.allclose(got, want, rtol=1e-14, atol=1e-16))
+    True
+    """
+    return _transverse(np.asarray(zeta, dtype=float), omega1, omega2, np.sin, np.cos,
+                       sinc1_array, cosc1_array)
 
 
 def transverse_point(x, y, theta, zeta, omega1, omega2):

@@ -74,8 +74,9 @@ import scipy.sparse as sp
 from blocks.controller import FOLD_TOL, Q_TOL, actuation
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.obstacle_field import _EXP_FLOOR, potential
-from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
-from blocks.transformer import _SERIES_BELOW, check_amplitudes
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, heading_arrays, reference_tuple
+from blocks.transformer import (_SERIES_BELOW, _sinc_series, check_amplitudes, cosc1_array,
+                                sinc1_array, transverse_arrays)
 
 from .builder import ROBOT_OUTPUTS, FormationInfo, build_formation, prepare
 from .fused_scalar import FOLD_SLACK, SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS, ScalarKernel
@@ -112,69 +113,6 @@ _REF_CACHE = 256  # reference values kept by FusedFormation._reference
 
 
 # --------------------------------------------------------------------------- vectorised pieces
-
-
-def _sinc1(u):
-    """sin(u)/u and its derivative, elementwise; the series of blocks.transformer.sinc1."""
-    small = np.abs(u) < _SERIES_BELOW
-    if not small.any():
-        s, c = np.sin(u), np.cos(u)
-        return s / u, (u * c - s) / (u * u)
-    us = np.where(small, 1.0, u)
-    s, c = np.sin(us), np.cos(us)
-    u2 = u * u
-    S = np.where(small, 1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)), s / us)
-    dS = np.where(small, u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))),
-                  (us * c - s) / (us * us))
-    return S, dS
-
-
-def _cosc1(u):
-    """(1 - cos u)/u and its derivative, elementwise; the series of blocks.transformer.cosc1."""
-    small = np.abs(u) < _SERIES_BELOW
-    us = np.where(small, 1.0, u) if small.any() else u
-    s = np.sin(us)
-    omc = 2.0 * np.sin(0.5 * us) ** 2  # 1 - cos u without cancellation
-    C = omc / us
-    dC = (us * s - omc) / (us * us)
-    if small.any():
-        u2 = u * u
-        C = np.where(small, u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))), C)
-        dC = np.where(small, 0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0, dC)
-    return C, dC
-
-
-def transverse_arrays(zeta, omega1, omega2):
-    """Transverse function (3) and its zeta-derivative, elementwise over robots.
-
-    The vectorised :func:`blocks.transformer.transverse_function`: returns
-    ``(h1, h2, h3, dh1, dh2, dh3)``, each of the broadcast shape.
-
-    Examples
-    --------
-    >>> from blocks.transformer import transverse_function
-    >>> z = np.array([0.3, 1.5707963, 2.0])
-    >>> got = np.array(transverse_arrays(z, 0.1, 1.0))
-    >>> want = np.array([transverse_function(v, 0.1, 1.0) for v in z]).T
-    >>> bool(np.allclose(got, want, rtol=1e-14, atol=1e-16))
-    True
-    """
-    zeta = np.asarray(zeta, dtype=float)
-    sz, cz = np.sin(zeta), np.cos(zeta)
-    h3 = omega2 * cz
-    dh3 = -omega2 * sz
-    S, dS = _sinc1(h3)
-    C, dC = _cosc1(h3)
-    a = omega1 * sz
-    da = omega1 * cz
-    return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
-
-
-def _heading_arrays(vx, vy, ax, ay):
-    """:func:`blocks.reference.heading`, elementwise: atan2(vy, vx) and its rate (0 where v = 0)."""
-    v2 = vx * vx + vy * vy
-    moving = v2 > 1e-300
-    return np.arctan2(vy, vx), np.where(moving, (vx * ay - vy * ax) / np.where(moving, v2, 1.0), 0.0)
 
 
 def _wrap(a):
@@ -425,7 +363,7 @@ class FusedFormation:
             th_r = np.array(np.broadcast_to(th_r, tb.shape))
             thd_r = np.array(np.broadcast_to(thd_r, tb.shape))
             rddx, rddy = ref[10], ref[11]
-            th_r[est], thd_r[est] = _heading_arrays(rdx * ahx, rdy * ahy, rddx * ahx + rdx * adx,
+            th_r[est], thd_r[est] = heading_arrays(rdx * ahx, rdy * ahy, rddx * ahx + rdx * adx,
                                                     rddy * ahy + rdy * ady)
         W = -self._k2 * _wrap(tb - th_r) + thd_r
         kP = P(self._kP)
@@ -571,8 +509,8 @@ class FusedFormation:
         h3sq = h3 * h3
         au = np.abs(h3)
         if not au.min() > 0.0:  # h3 = 0 exactly: the blocks' series everywhere
-            S, dS = _sinc1(h3)
-            C, dC = _cosc1(h3)
+            S, dS = sinc1_array(h3)
+            C, dC = cosc1_array(h3)
         else:
             S = s3 / h3
             dS = (h3 * c3 - s3) / h3sq
@@ -581,8 +519,7 @@ class FusedFormation:
             dC = (h3 * s3 - omc) / h3sq
             small = au < _SERIES_BELOW
             if small.any():
-                dS = np.where(small, h3 * (-1.0 / 3.0 + h3sq * (1.0 / 30.0 - h3sq * (
-                    1.0 / 840.0 - h3sq / 45360.0))), dS)
+                dS = np.where(small, _sinc_series(h3)[1], dS)
         a = self._w1 * sze
         da = self._w1 * cze
         h1, h2 = a * S, a * C
@@ -678,7 +615,7 @@ class FusedFormation:
             if self._est_heading:
                 v2 = rd2 * ah2
                 a2 = np.array(ref[10:12]) * ah2 + rd2 * ad2
-                th_e, thd_e = _heading_arrays(v2[:, 0], v2[:, 1], a2[:, 0], a2[:, 1])
+                th_e, thd_e = heading_arrays(v2[:, 0], v2[:, 1], a2[:, 0], a2[:, 1])
                 th_r, thd_r = np.full(N, th_r), np.full(N, thd_r)
                 th_r[est], thd_r[est] = th_e, thd_e
         d = np.fmod(tb - th_r, _TWO_PI)

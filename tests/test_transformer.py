@@ -13,10 +13,13 @@ import pytest
 from blocks.transformer import (
     _SERIES_BELOW,
     cosc1,
+    cosc1_array,
     input_matrix,
     make_transformer,
     printed_input_matrix,
     sinc1,
+    sinc1_array,
+    transverse_arrays,
     transverse_function,
     transverse_point,
 )
@@ -138,6 +141,20 @@ def test_sinc1_cosc1_against_exact_series(u):
     assert dC == pytest.approx(_series(u, "dC"), rel=5e-16, abs=0)
     assert dS == pytest.approx(_series(u, "dS"), rel=2e-13 if abs(u) >= _SERIES_BELOW else 5e-16,
                                abs=1e-300)
+
+
+def test_array_versions_equal_the_scalar_ones_bitwise():
+    # sinc1_array / cosc1_array / transverse_arrays (the fused engine's) against the
+    # scalar functions the blocks use, on both sides of the series switch
+    u = np.array(U_TEST + [-v for v in U_TEST[1:]])
+    for fa, fs in ((sinc1_array, sinc1), (cosc1_array, cosc1)):
+        got = np.array(fa(u))
+        want = np.array([fs(float(v)) for v in u]).T
+        np.testing.assert_array_equal(got, want)
+    zeta = np.linspace(-4.0, 4.0, 401)  # h3 = 1.2 cos zeta crosses +-0.05 many times
+    got = np.array(transverse_arrays(zeta, 0.15, 1.2))
+    want = np.array([transverse_function(float(z), 0.15, 1.2) for z in zeta]).T
+    np.testing.assert_array_equal(got, want)
 
 
 def test_closed_forms_away_from_zero():
