@@ -439,10 +439,18 @@ def _file_missing(tmp_path):
     return tmp_path / "nope.toml"
 
 
-def _file_empty(tmp_path):
-    p = tmp_path / "empty.toml"
-    p.write_text("")
-    return p
+def _writes(name, content):
+    """A case that writes ``content`` (str, or bytes written as they are) to ``name``."""
+
+    def make(tmp_path):
+        p = tmp_path / name
+        if isinstance(content, bytes):
+            p.write_bytes(content)
+        else:
+            p.write_text(content)
+        return p
+
+    return make
 
 
 def _file_directory(tmp_path):
@@ -451,48 +459,17 @@ def _file_directory(tmp_path):
     return p
 
 
-def _file_non_utf8(tmp_path):
-    p = tmp_path / "latin1.toml"
-    p.write_bytes(PAPER_TEXT.replace("Paper", "Caf\u00e9").encode("latin-1", errors="replace"))
-    return p
-
-
-def _file_not_toml(tmp_path):
-    p = tmp_path / "prose.toml"
-    p.write_text("This is not a scenario.\nIt is prose.\n")
-    return p
-
-
-def _file_binary(tmp_path):
-    p = tmp_path / "zeros.toml"
-    p.write_bytes(b"\x00" * 64)
-    return p
-
-
-def _file_bad_toml_value(tmp_path):
-    p = tmp_path / "badval.toml"
-    p.write_text(PAPER_TEXT.replace("k1 = 2.0", "k1 = 2.0.0"))
-    return p
-
-
-def _file_duplicate_table(tmp_path):
-    p = tmp_path / "dup.toml"
-    p.write_text(PAPER_TEXT + "\n[gains]\nk1 = 3.0\n")
-    return p
-
-
-def _file_too_many_digits(tmp_path):
-    # tomllib raises a plain ValueError (int-to-str digit limit) here, not TOMLDecodeError
-    p = tmp_path / "digits.toml"
-    p.write_text(PAPER_TEXT.replace("k1 = 2.0", "k1 = " + "9" * 5000))
-    return p
-
-
-def _file_too_deep(tmp_path):
-    # tomllib recurses per nesting level: RecursionError, not TOMLDecodeError
-    p = tmp_path / "deep.toml"
-    p.write_text("junk = " + "[" * 5000 + "]" * 5000 + "\n" + PAPER_TEXT)
-    return p
+_file_empty = _writes("empty.toml", "")
+_file_non_utf8 = _writes("latin1.toml", PAPER_TEXT.replace("Paper", "Caf\u00e9").encode(
+    "latin-1", errors="replace"))
+_file_not_toml = _writes("prose.toml", "This is not a scenario.\nIt is prose.\n")
+_file_binary = _writes("zeros.toml", b"\x00" * 64)
+_file_bad_toml_value = _writes("badval.toml", PAPER_TEXT.replace("k1 = 2.0", "k1 = 2.0.0"))
+_file_duplicate_table = _writes("dup.toml", PAPER_TEXT + "\n[gains]\nk1 = 3.0\n")
+# tomllib raises a plain ValueError (int-to-str digit limit) here, not TOMLDecodeError
+_file_too_many_digits = _writes("digits.toml", PAPER_TEXT.replace("k1 = 2.0", "k1 = " + "9" * 5000))
+# tomllib recurses per nesting level: RecursionError, not TOMLDecodeError
+_file_too_deep = _writes("deep.toml", "junk = " + "[" * 5000 + "]" * 5000 + "\n" + PAPER_TEXT)
 
 
 def _file_not_a_directory(tmp_path):
