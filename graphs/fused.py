@@ -815,10 +815,9 @@ class FusedFormation:
         ref = self._reference(t)
         if not self._ref_ok(ref):
             return None
-        self.njev += 1
         J = self._scalar.jac(t, ref, x, dense=dense)
-        if J is None:
-            self.njev -= 1
+        if J is not None:  # otherwise _jac_batched answers, and counts
+            self.njev += 1
         return J
 
     def _jac_batched(self, t, x):
