@@ -1,7 +1,7 @@
 """Where the fused engine's scalar kernel stops paying (part of ``make bench``).
 
-The fused engine has two single-state kernels (:data:`graphs.fused.KERNELS`):
-``"scalar"`` (:class:`graphs.fused_scalar.ScalarKernel`, Python floats robot
+The fused engine has two single-state kernels (:data:`formation.engines.fused.KERNELS`):
+``"scalar"`` (:class:`formation.engines.scalar.ScalarKernel`, Python floats robot
 by robot) and ``"numpy"`` (vectorised over robots). The scalar one costs
 O(N) Python operations, the numpy one a roughly constant number of numpy
 calls, so the scalar one wins for few robots. This script times both, for
@@ -10,8 +10,8 @@ benchmark grid scenarios (binary tree, 0 and 20 obstacles; with obstacles
 robot k stands 1 m from obstacle k, inside its field, for k < min(N, 20),
 the others at their start pose), and prints numpy/scalar ratios (> 1: the scalar kernel is
 faster). ``kernel="auto"`` switches at
-:data:`graphs.fused_scalar.SCALAR_MAX_ROBOTS` (right-hand side) and
-:data:`graphs.fused_scalar.SCALAR_JAC_MAX_ROBOTS` (Jacobian).
+:data:`formation.engines.scalar.SCALAR_MAX_ROBOTS` (right-hand side) and
+:data:`formation.engines.scalar.SCALAR_JAC_MAX_ROBOTS` (Jacobian).
 
 Usage::
 
@@ -37,7 +37,7 @@ def _best(fn, number):
 def measure(sizes=SIZES, obstacles=(0, 20)):
     """Rows ``(obstacles, N, rhs scalar µs, rhs numpy µs, jac scalar µs, jac numpy µs)``."""
     from benchmarks.cases import grid_scenario
-    from graphs.fused import build_fused
+    from formation.engines.fused import build_fused
 
     rows = []
     for m in obstacles:
@@ -82,7 +82,7 @@ def table(rows):
 
 
 def main():
-    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
+    from formation.engines.scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
 
     print(table(measure()))
     print(f"\nkernel='auto': scalar right-hand side for N <= {SCALAR_MAX_ROBOTS}, "

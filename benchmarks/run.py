@@ -3,8 +3,8 @@
 Engines
 -------
 plain   benchmarks/baseline_numpy.py: a per-robot numpy loop under solve_ivp(LSODA)
-blocks  graphs.builder.build_formation + graphs.simulate.simulate (python-control blocks)
-fused   graphs.fused.build_fused + graphs.simulate.simulate (one right-hand side over all
+blocks  graphs.builder.build_formation + formation.simulate.simulate (python-control blocks)
+fused   formation.engines.fused.build_fused + formation.simulate.simulate (one right-hand side over all
         robots: the scalar kernel for few robots, vectorised numpy beyond; sparse Jacobian)
 
 Cases
@@ -67,7 +67,7 @@ def _run_case(spec):
     """Build and integrate one case; return a dict of figures (runs in the child)."""
     import numpy as np
     import scipy.integrate  # noqa: F401
-    import graphs.simulate  # noqa: F401  (numpy, scipy, python-control, networkx)
+    import formation.simulate  # noqa: F401  (numpy, scipy, python-control, networkx)
 
     warnings.simplefilter("ignore")  # Lemma 1 notes on the large graphs
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -99,8 +99,8 @@ def _run_case(spec):
                    nfev=loop.nfev, complete=sol.status == 0, method="LSODA", njev=None,
                    nsteps=None)
     else:
-        from graphs.fused import build_system
-        from graphs.simulate import simulate
+        from formation.engines.fused import build_system
+        from formation.simulate import simulate
 
         b0 = time.perf_counter()
         sys_ = build_system(engine, graph, sc)
@@ -110,7 +110,7 @@ def _run_case(spec):
             # LSODA's dense finite-difference Jacobian would cost one evaluation per
             # state; BDF with the pattern groups columns (the fused engine's pattern:
             # the states are the same).
-            from graphs.fused import build_fused
+            from formation.engines.fused import build_fused
 
             kwargs = dict(method="BDF", jac_sparsity=build_fused(graph, sc).jac_sparsity)
         c0 = time.process_time()
@@ -278,7 +278,7 @@ def main(argv=None):
     total = time.perf_counter() - t0
     load1 = os.getloadavg()
 
-    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
+    from formation.engines.scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
 
     cmd = "make bench" if not args.quick else ".venv/bin/python benchmarks/run.py --quick"
     tab = table(rows)

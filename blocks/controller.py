@@ -1,4 +1,4 @@
-"""Formation controller, equation (13) as corrected in MATH-NOTES §4-§6 and §10.
+"""Formation controller, equation (13) as corrected in docs/departures.md §4-§6 and §10.
 
 For robot i with neighbours j (weights a_ij) and pinning gain mu_i:
 
@@ -17,17 +17,21 @@ Offsets are constant here, so ``q_i_dot = 0``. With this law the error
 ``e_i = m_i - s_hat_r,i`` obeys (14): ``e_i_dot = -k1 P_i z_i`` and
 ``d/dt theta_bar_i = W`` exactly, obstacles included.
 
+The law is written once, in :func:`control_law`, for one robot (Python
+floats) or for arrays over robots: this block calls it with floats, the
+fused engine with arrays, so every engine runs the same equations.
+
 Faults are outputs, not exceptions: python-control evaluates static blocks
 with all-zero (and then half-propagated) inputs before their inputs settle,
 so a block that raised on a singular matrix would raise on those passes
 too. Instead the ``fault`` output carries a code (see :data:`FAULTS`), the
-wheel commands fall back to 0, and ``graphs.simulate`` stops at the first
+wheel commands fall back to 0, and ``formation.simulate`` stops at the first
 step whose settled outputs carry a fault, naming the robot and the time.
 
 Signals
 -------
 inputs  : ``sx, sy, theta_bar, theta, h1, h2, dh1, dh2, dh3`` (transformer, robot),
-          ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside`` (field),
+          ``Ex, Ey, Jxx, Jxy, Jyy, inside`` (field),
           ``sr_x, sr_y, vr_x, vr_y, theta_r, theta_r_dot,
           rho_x, rho_y, rho_dot_x, rho_dot_y`` (reference),
           ``a_hat_x, a_hat_y, d_hat_x, d_hat_y`` (estimator; only if not pinned),
@@ -36,22 +40,29 @@ outputs : ``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y,
           fault, det_IJ, det_Q``
 """
 
+import enum
 import math
 
 import control as ct
 import numpy as np
 
 from .estimator import adaptive_law
-from .reference import heading as _heading
+from .numerics import FLOATS, namespace
+from .obstacle_field import exchanged_point
+from .reference import heading
+from .transformer import input_matrix_entries
 
 __all__ = [
+    "FaultCode",
     "FAULTS",
-    "actuation",
     "FOLD_TOL",
     "Q_TOL",
     "wrap_angle",
     "ControllerGains",
+    "consensus_error",
+    "actuation",
     "control_law",
+    "reported_signals",
     "controller_inputs",
     "make_controller",
     "OWN_INPUTS",
@@ -59,10 +70,11 @@ __all__ = [
     "REFERENCE_INPUTS",
     "ESTIMATE_INPUTS",
     "OUTPUTS",
+    "LAW_OUTPUTS",
 ]
 
 OWN_INPUTS = ["sx", "sy", "theta_bar", "theta", "h1", "h2", "dh1", "dh2", "dh3"]
-FIELD_INPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyx", "Jyy", "inside"]
+FIELD_INPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyy", "inside"]
 REFERENCE_INPUTS = [
     "sr_x", "sr_y", "vr_x", "vr_y", "theta_r", "theta_r_dot",
     "rho_x", "rho_y", "rho_dot_x", "rho_dot_y",
@@ -72,15 +84,46 @@ OUTPUTS = [
     "w_r", "w_l", "zeta_dot", "z_x", "z_y", "m_x", "m_y", "e_x", "e_y",
     "fault", "det_IJ", "det_Q",
 ]
+#: What :func:`control_law` returns, in order.
+LAW_OUTPUTS = ["w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y", "d_hat_dot_x",
+               "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q"]
 
-#: Fault codes of the ``fault`` output.
+
+class FaultCode(enum.IntEnum):
+    """Why the law cannot command a robot: the ``fault`` output of the controller.
+
+    The numbers are the block's output values; ``short`` is the stable name
+    written to metrics.json and used by every report.
+
+    Examples
+    --------
+    >>> FaultCode(2).short, FaultCode.SINGULAR_Q.value
+    ('fold', 3)
+    """
+
+    OK = 0
+    COLLISION = 1
+    FOLD = 2
+    SINGULAR_Q = 3
+    NON_FINITE = 4
+
+    @property
+    def short(self):
+        return self.name.lower()
+
+    @property
+    def description(self):
+        return FAULTS[int(self)]
+
+
+#: What each fault code means.
 FAULTS = {
     0: "ok",
-    1: "collision: the transformed point s_bar reached an obstacle's inner radius",
-    2: "potential-field fold: I - J_E is singular (E(L) = L; the target passed "
-       "through an obstacle's centre, MATH-NOTES §10)",
-    3: "transverse-function matrix Q is singular",
-    4: "non-finite value (an input, or an intermediate of the control law overflowed)",
+    1: "the transformed point s_bar reached an obstacle's inner radius",
+    2: "I - J_E is singular (E(L) = L: the target passed through an obstacle's centre, "
+       "the potential field's fold, docs/departures.md §10)",
+    3: "the transverse-function matrix Q is singular",
+    4: "a non-finite value (an input, or an intermediate of the control law overflowed)",
 }
 #: det(I - J_E) at or below this is a fold (it is 1 far from obstacles).
 FOLD_TOL = 1e-6
@@ -91,14 +134,14 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a):
-    """Wrap an angle to [-pi, pi].
+    """Wrap an angle to [-pi, pi] (IEEE remainder by 2 pi); floats or arrays.
 
     Examples
     --------
     >>> round(wrap_angle(3 * math.pi / 2), 12)
     -1.570796326795
     """
-    return math.remainder(a, _TWO_PI)
+    return namespace(a).wrap(a)
 
 
 class ControllerGains:
@@ -108,11 +151,15 @@ class ControllerGains:
     --------
     >>> g = ControllerGains(k1=2.0, k2=2.0, P=0.5, mu=0.0, offset=(3.0, -5.0),
     ...                     wheel_radius=0.25, half_axle=0.75, gamma=4.0)
-    >>> g.pinned
-    False
+    >>> g.pinned, g.k1P
+    (False, 1.0)
+    >>> G = ControllerGains.stack([g, g])
+    >>> G.k1P.tolist(), G.pinned.tolist()
+    ([1.0, 1.0], [False, False])
     """
 
-    __slots__ = ("k1", "k2", "P", "mu", "qx", "qy", "r", "b", "gamma", "pinned")
+    __slots__ = ("k1", "k2", "P", "mu", "qx", "qy", "r", "b", "gamma", "pinned", "k1P",
+                 "b_over_r")
 
     def __init__(self, k1, k2, P, mu, offset, wheel_radius, half_axle, gamma=1.0):
         vals = dict(k1=k1, k2=k2, P=P, wheel_radius=wheel_radius, half_axle=half_axle, gamma=gamma)
@@ -127,17 +174,59 @@ class ControllerGains:
         self.qx, self.qy = float(offset[0]), float(offset[1])
         self.r, self.b, self.gamma = float(wheel_radius), float(half_axle), float(gamma)
         self.pinned = self.mu > 0
+        self.k1P = self.k1 * self.P
+        self.b_over_r = self.b / self.r
 
+    @classmethod
+    def stack(cls, gains):
+        """The gains of several robots as one object whose attributes are (N,) arrays."""
+        out = object.__new__(cls)
+        for name in cls.__slots__:
+            setattr(out, name, np.array([getattr(g, name) for g in gains]))
+        return out
+
+
+def consensus_error(m_x, m_y, sr_x, sr_y, LU):
+    """The local consensus errors of (13): ``z = (L + U)(m - 1 s_r)``.
+
+    ``z_i = mu_i (m_i - s_r) + sum_j a_ij (m_i - m_j)``, written with the
+    rows of L + U (as L 1 = 0). Two forms of the same product:
+
+    - arrays: ``m_x, m_y`` of shape (N,) or (N, K) and ``LU`` anything with
+      ``@`` (a scipy.sparse or dense matrix, or one robot's row as a 1-D
+      array over ``(m_i, m_j1, m_j2, ...)``);
+    - floats: ``m_x, m_y`` lists over robots and ``LU`` its rows as
+      sequences of ``(j, (L + U)_ij)``; returns lists.
+
+    Examples
+    --------
+    >>> row = np.array([1.0 + 2.0, -2.0])      # mu = 1, one neighbour with weight 2
+    >>> zx, zy = consensus_error(np.array([1.0, 0.5]), np.array([0.0, 0.0]), 0.25, 0.0, row)
+    >>> float(zx) == 1.0 * (1.0 - 0.25) + 2.0 * (1.0 - 0.5), float(zy)
+    (True, 0.0)
+    >>> consensus_error([1.0, 0.5], [0.0, 0.0], 0.25, 0.0, [((0, 3.0), (1, -2.0))])
+    ([1.75], [0.0])
+    """
+    if namespace(m_x) is FLOATS:
+        zx, zy = [], []
+        for row in LU:
+            ax = ay = 0.0
+            for j, w in row:
+                ax += w * (m_x[j] - sr_x)
+                ay += w * (m_y[j] - sr_y)
+            zx.append(ax)
+            zy.append(ay)
+        return zx, zy
+    return LU @ (m_x - sr_x), LU @ (m_y - sr_y)
 
 
 def actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, det_q, dh3, r, b_over_r):
     """The last step of (13): from s_bar_dot and W to the inputs of (1).
 
     ``[v, zeta_dot] = Q^-1 (s_bar_dot - (dR/dtheta_bar) h12 W)`` with
-    ``Q = [[q11, q12], [q21, q22]]`` (MATH-NOTES §3), then ``u1 = v / r`` and
-    ``u2 = (b / r)(W + dh3 zeta_dot)``, so that ``theta_bar_dot = W``. Works
-    elementwise on Python floats or numpy arrays (the fused engine's kernels
-    call it too).
+    ``Q = [[q11, q12], [q21, q22]]`` (docs/departures.md §3), then ``u1 = v / r``
+    and ``u2 = (b / r)(W + dh3 zeta_dot)``, so that ``theta_bar_dot = W``.
+    Floats or arrays.
 
     Returns
     -------
@@ -158,98 +247,122 @@ def actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, det_q, dh3, r, b_ov
     return v / r, b_over_r * (W + dh3 * zeta_dot), zeta_dot
 
 
-def control_law(own, field, ref, est, neigh, g, rho_ddot=None):
-    """Evaluate the corrected (13) once.
+def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
+    """The controller's reported ``z, m, e, fault, det_IJ, det_Q``: all 0 but the code
+    where a non-finite value stopped the law (fault 4), so no NaN is ever reported
+    (and the estimator, which reads z, stops too). Floats or arrays."""
+    xp = namespace(code, z_x, m_x)
+    blank = code == 4.0
+    if xp is FLOATS and not blank:
+        return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
+    z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q = (
+        xp.where(blank, 0.0, v) for v in (z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q))
+    return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
+
+
+_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0)
+
+
+def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
+                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None):
+    """The corrected control law (13) with the adaptive law (15), for one robot or many.
 
     Parameters
     ----------
-    own : sequence
-        ``sx, sy, theta_bar, theta, h1, h2, dh1, dh2, dh3``.
-    field : sequence
-        ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside``.
+    theta, theta_bar, h1, h2, dh1, dh2, dh3
+        The robot's heading and the transformer's outputs, (3) and (5).
+    Jxx, Jxy, Jyy, inside
+        The field's Jacobian J_E (symmetric) and collision count, (7)-(8).
+    m_x, m_y, z_x, z_y
+        The robot's own m and its consensus error z (:func:`consensus_error`).
     ref : sequence
-        ``sr_x, sr_y, vr_x, vr_y, theta_r, theta_r_dot, rho_x, rho_y, rho_dot_x, rho_dot_y``.
+        The reference's 12 signals ``sr_x, sr_y, vr_x, vr_y, theta_r,
+        theta_r_dot, rho_x, rho_y, rho_dot_x, rho_dot_y, rho_ddot_x, rho_ddot_y``
+        (:func:`blocks.reference.reference_tuple`); the last two are read only
+        with ``estimated_heading``.
     est : sequence or None
-        ``a_hat_x, a_hat_y, d_hat_x, d_hat_y``; ignored when pinned.
-    neigh : sequence of (weight, m_x_j, m_y_j)
+        ``a_hat_x, a_hat_y, d_hat_x, d_hat_y``; None when every robot
+        evaluated is pinned. For arrays, pinned robots' entries are ignored.
     g : ControllerGains
-    rho_ddot : pair of float, optional
-        Given only with the *estimated* heading option for a robot that is
-        not pinned: theta_r and theta_r_dot are then computed from
-        ``rho_dot ⊙ a_hat`` and its derivative ``rho_ddot ⊙ a_hat +
-        rho_dot ⊙ a_hat_dot`` (MATH-NOTES §7) instead of the broadcast ones.
+        One robot's, or :meth:`ControllerGains.stack` of several.
+    estimated_heading : bool
+        A robot that is not pinned tracks the heading of its estimated
+        reference ``rho_dot ⊙ a_hat`` (docs/departures.md §7) instead of theta_r.
 
     Returns
     -------
-    numpy.ndarray
-        The outputs ``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y,
-        fault, det_IJ, det_Q``.
+    tuple
+        :data:`LAW_OUTPUTS`: ``w_r, w_l, zeta_dot`` (0 during a fault), the
+        estimator's rates (15) ``a_hat_dot_x, a_hat_dot_y, d_hat_dot_x,
+        d_hat_dot_y`` (0 for a pinned robot, and after a non-finite value), the error ``e = m - s_hat_r``,
+        the fault code (:class:`FaultCode`), ``det(I - J_E)`` and ``det Q``.
+
+    Notes
+    -----
+    ::
+
+        ff     = s_r_dot                                   pinned (mu_i > 0)
+               = rho_dot ⊙ a_hat + rho ⊙ a_hat_dot + d_hat_dot   otherwise (§5)
+        W      = -k2 wrap(theta_bar - theta_r) + theta_r_dot
+        Omega0 = -k1 P_i z_i + ff
+        s_bar_dot = (I - J_E)^-1 Omega0                    (§10)
+        then :func:`actuation`.
+
+    Faults are checked in this order: a non-finite value (4), s_bar inside
+    an inner radius (1), det(I - J_E) <= FOLD_TOL (2), |det Q| <= Q_TOL (3).
     """
-    sx, sy, tb, th, h1, h2, dh1, dh2, dh3 = own
-    Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside = field
-    sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref
-    if not (all(map(math.isfinite, own)) and all(map(math.isfinite, field))
-            and all(map(math.isfinite, ref)) and (est is None or all(map(math.isfinite, est)))
-            and all(math.isfinite(m) for _, mx_, my_ in neigh for m in (mx_, my_))
-            and (rho_ddot is None or all(map(math.isfinite, rho_ddot)))):
-        return np.array([0.0] * 9 + [4.0, 0.0, 0.0])
-
-    mx = sx + g.qx - Ex
-    my = sy + g.qy - Ey
-    zx = g.mu * (mx - sr_x)
-    zy = g.mu * (my - sr_y)
-    for a, mjx, mjy in neigh:
-        zx += a * (mx - mjx)
-        zy += a * (my - mjy)
-
-    if g.pinned:
+    xp = xp or namespace(theta, z_x, m_x, Jxx)
+    sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
+    if xp is FLOATS and not xp.finite(theta, theta_bar, th_r):
+        return _FAULT_FLOATS  # math.cos(inf) raises; any other non-finite input reaches a check
+    pinned = g.pinned
+    if est is None:
         ffx, ffy = vr_x, vr_y
-        ex, ey = mx - sr_x, my - sr_y
+        ex, ey = m_x - sr_x, m_y - sr_y
+        adx = ady = ddx = ddy = 0.0 * z_x
     else:
         ahx, ahy, dhx, dhy = est
-        adx, ady, ddx, ddy = adaptive_law(rx, ry, zx, zy, g.gamma)
-        ffx = rdx * ahx + rx * adx + ddx
-        ffy = rdy * ahy + ry * ady + ddy
-        ex, ey = mx - (rx * ahx + dhx), my - (ry * ahy + dhy)
-        if rho_ddot is not None:
-            th_r, thd_r = _heading(rdx * ahx, rdy * ahy,
-                                   rho_ddot[0] * ahx + rdx * adx, rho_ddot[1] * ahy + rdy * ady)
+        adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma)
+        ffx = xp.where(pinned, vr_x, rdx * ahx + rx * adx + ddx)
+        ffy = xp.where(pinned, vr_y, rdy * ahy + ry * ady + ddy)
+        ex = m_x - xp.where(pinned, sr_x, rx * ahx + dhx)
+        ey = m_y - xp.where(pinned, sr_y, ry * ahy + dhy)
+        if estimated_heading:
+            th_e, thd_e = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
+                                  ref[11] * ahy + rdy * ady, xp)
+            th_r = xp.where(pinned, th_r, th_e)
+            thd_r = xp.where(pinned, thd_r, thd_e)
+        if xp is not FLOATS or pinned:
+            adx, ady = xp.where(pinned, 0.0, adx), xp.where(pinned, 0.0, ady)
+            ddx, ddy = xp.where(pinned, 0.0, ddx), xp.where(pinned, 0.0, ddy)
 
-    W = -g.k2 * wrap_angle(tb - th_r) + thd_r
-    o0x = -g.k1 * g.P * zx + ffx
-    o0y = -g.k1 * g.P * zy + ffy
-
-    # (I - J_E) s_bar_dot = Omega0   (MATH-NOTES §10)
-    a11, a12, a21, a22 = 1.0 - Jxx, -Jxy, -Jyx, 1.0 - Jyy
-    det_ij = a11 * a22 - a12 * a21
-
-    c, s = math.cos(tb), math.sin(tb)
-    q12 = c * dh1 - s * dh2
-    q22 = s * dh1 + c * dh2
-    q11, q21 = math.cos(th), math.sin(th)
-    det_q = q11 * q22 - q12 * q21
-
-    fault = 0
-    if not all(map(math.isfinite, (o0x, o0y, W, zx, zy, mx, my, ex, ey, det_ij, det_q))):
-        fault = 4  # finite inputs, but an intermediate overflowed
-    elif inside > 0:
-        fault = 1
-    elif det_ij <= FOLD_TOL:
-        fault = 2
-    elif abs(det_q) <= Q_TOL:
-        fault = 3
-    if fault:
-        return np.array([0.0, 0.0, 0.0, zx, zy, mx, my, ex, ey, float(fault), det_ij, det_q])
-
-    sdx = (a22 * o0x - a12 * o0y) / det_ij
-    sdy = (a11 * o0y - a21 * o0x) / det_ij
-    # dR/dtheta_bar h12, with dR/dtb = [[-s, -c], [c, -s]]
-    u1, u2, zeta_dot = actuation(sdx, sdy, W, -s * h1 - c * h2, c * h1 - s * h2,
-                                 q11, q21, q12, q22, det_q, dh3, g.r, g.b / g.r)
-    out = [u1 + u2, u1 - u2, zeta_dot]
-    if not all(map(math.isfinite, out)):
-        return np.array([0.0, 0.0, 0.0, zx, zy, mx, my, ex, ey, 4.0, det_ij, det_q])
-    return np.array(out + [zx, zy, mx, my, ex, ey, 0.0, det_ij, det_q])
+    W = -g.k2 * xp.wrap(theta_bar - th_r) + thd_r
+    o0x = -g.k1P * z_x + ffx
+    o0y = -g.k1P * z_y + ffy
+    # (I - J_E) s_bar_dot = Omega0   (§10)
+    a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
+    det_ij = a11 * a22 - a12 * a12
+    q11, q21, q12, q22, det_q, dRh_x, dRh_y = input_matrix_entries(theta, theta_bar, h1, h2,
+                                                                   dh1, dh2, xp)
+    # every input reaches one of these (or w_r, w_l, zeta_dot below)
+    finite = xp.finite(o0x, o0y, W, ex, ey, det_ij, det_q)
+    code = xp.where(finite, xp.where(inside > 0, 1.0, xp.where(
+        det_ij <= FOLD_TOL, 2.0, xp.where(xp.abs(det_q) <= Q_TOL, 3.0, 0.0))), 4.0)
+    ok = code == 0.0
+    dij = xp.where(ok, det_ij, 1.0)
+    sdx = (a22 * o0x - a12 * o0y) / dij
+    sdy = (a11 * o0y - a12 * o0x) / dij
+    u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22,
+                           xp.where(ok, det_q, 1.0), dh3, g.r, g.b_over_r)
+    wr, wl = u1 + u2, u1 - u2
+    code = xp.where(xp.where(xp.finite(wr, wl, zd), False, ok), 4.0, code)  # overflowed late
+    if xp is not FLOATS or code:  # a faulty robot stops; after a non-finite value, its estimator too
+        ok = code == 0.0
+        wr, wl, zd = xp.where(ok, wr, 0.0), xp.where(ok, wl, 0.0), xp.where(ok, zd, 0.0)
+        live = code != 4.0
+        adx, ady = xp.where(live, adx, 0.0), xp.where(live, ady, 0.0)
+        ddx, ddy = xp.where(live, ddx, 0.0), xp.where(live, ddy, 0.0)
+    return wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q
 
 
 def controller_inputs(neighbors, pinned, heading="broadcast"):
@@ -302,8 +415,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
     >>> g = ControllerGains(2.0, 2.0, 1.0, 1.0, (2.0, 3.0), 0.25, 0.75)
     >>> ctrl = make_controller("controller_r1", g)
     >>> ctrl.ninputs, ctrl.noutputs
-    (26, 12)
-    >>> u = np.zeros(26)
+    (25, 12)
+    >>> u = np.zeros(25)
     >>> float(ctrl.output(0.0, [], u)[9])    # zero inputs (python-control's first pass): a flag, no NaN
     3.0
     """
@@ -321,15 +434,23 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
     i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS)) + (2 if estimated else 0)
     weights = [w for _, w in neighbors]
 
+    row = np.array([sum(weights) + gains.mu] + [-w for w in weights])  # row i of L + U
+    i_m = i_nb  # neighbours' m_x_j, m_y_j from here, in pairs
+
     def output(t, x, u, params):
-        # Python floats: faster scalar arithmetic, and an overflow gives inf, not a warning
         u = u.tolist() if isinstance(u, np.ndarray) else [float(v) for v in u]
-        own = u[: len(OWN_INPUTS)]
-        field = u[len(OWN_INPUTS) : i_ref]
-        ref = u[i_ref:n_fixed]
-        est = None if gains.pinned else u[i_est : i_est + 4]
-        rdd = u[i_est + 4 : i_est + 6] if estimated else None
-        neigh = [(w, u[i_nb + 2 * k], u[i_nb + 2 * k + 1]) for k, w in enumerate(weights)]
-        return control_law(own, field, ref, est, neigh, gains, rdd)
+        sx, sy, tb, th, h1, h2, dh1, dh2, dh3 = u[: len(OWN_INPUTS)]
+        Ex, Ey, Jxx, Jxy, Jyy, inside = u[len(OWN_INPUTS):i_ref]
+        ref = u[i_ref:n_fixed] + (u[i_est + 4:i_est + 6] if estimated else [0.0, 0.0])
+        est = None if gains.pinned else u[i_est:i_est + 4]
+        mx, my = exchanged_point(sx, sy, gains.qx, gains.qy, Ex, Ey)
+        zx, zy = consensus_error(np.array([mx] + u[i_m::2]), np.array([my] + u[i_m + 1::2]),
+                                 ref[0], ref[1], row)
+        zx, zy = float(zx), float(zy)
+        law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx, zy,
+                          ref, est, gains, estimated)
+        wr, wl, zd, *_, ex, ey, code, det_ij, det_q = law
+        return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
+                                                        det_q)])
 
     return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name)

@@ -75,5 +75,5 @@ def make_estimator(name, gamma):
         return estimator_update(t, x, u, local)
 
     sys = ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name)
-    sys.feedthrough_inputs = []  # outputs are the states (graphs.ordered)
+    sys.feedthrough_inputs = []  # outputs are the states (formation.engines.ordered)
     return sys

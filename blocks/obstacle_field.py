@@ -14,13 +14,13 @@ the paper's undefined E_ix, E_iy chosen in MATH-NOTES §10). Its Jacobian is
 
 ``L <= r_o`` is a collision, not a number: the block then outputs a finite
 placeholder (E = J = 0) and counts the obstacle in its ``inside`` output;
-the controller turns that into a fault flag, and ``graphs.simulate`` stops
+the controller turns that into a fault flag, and ``formation.simulate`` stops
 with the robot, the time and the cause.
 
 Signals
 -------
 inputs  : ``px``, ``py`` (the point where the field is evaluated, s_bar)
-outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyx``, ``Jyy``, ``inside``,
+outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyy`` (J_E is symmetric), ``inside``,
           ``m_x``, ``m_y``
 
 ``m = p + q - E`` is what the robot's neighbours receive (the terms
@@ -30,12 +30,19 @@ chain of static blocks stays robot -> transformer -> field -> controller
 whatever the number of robots (STYLE.md, "Wiring for speed").
 """
 
+import math
+
 import control as ct
 import numpy as np
 
+from .numerics import ARRAYS, FLOATS, namespace
+
 __all__ = [
     "potential",
+    "obstacle_terms",
+    "field_sums",
     "field_terms",
+    "exchanged_point",
     "Obstacles",
     "field_output",
     "make_obstacle_field",
@@ -44,7 +51,7 @@ __all__ = [
 ]
 
 INPUTS = ["px", "py"]
-OUTPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyx", "Jyy", "inside", "m_x", "m_y"]
+OUTPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyy", "inside", "m_x", "m_y"]
 
 # exp(x) underflows to 0 below about -745; below this B is treated as exactly 0.
 _EXP_FLOOR = -700.0
@@ -67,7 +74,7 @@ class Obstacles:
     0
     """
 
-    __slots__ = ("centers", "inner_radius", "outer_radius", "strength")
+    __slots__ = ("centers", "inner_radius", "outer_radius", "strength", "rows")
 
     def __init__(self, centers, inner_radius, outer_radius, strength=1.0):
         c = np.asarray(centers, dtype=float).reshape(-1, 2)
@@ -86,6 +93,9 @@ class Obstacles:
         for a in (c, r, R, z):
             a.setflags(write=False)
         self.centers, self.inner_radius, self.outer_radius, self.strength = c, r, R, z
+        #: One tuple ``(cx, cy, r_o, R_o, strength)`` of Python floats per obstacle.
+        self.rows = tuple(zip(c[:, 0].tolist(), c[:, 1].tolist(), r.tolist(), R.tolist(),
+                              z.tolist()))
 
     @classmethod
     def none(cls):
@@ -99,11 +109,12 @@ class Obstacles:
         return f"Obstacles(n={len(self)})"
 
 
-def potential(L, inner_radius, outer_radius, strength=1.0):
-    """E(L) of (8) and dE/dL, elementwise; ``nan``-free.
+def potential(L, inner_radius, outer_radius, strength=1.0, xp=None):
+    """E(L) of (8) and dE/dL; floats or arrays (elementwise, broadcast), never NaN.
 
     Returns ``(E, dE, inside)`` where ``inside`` is True where ``L <= r_o``
     (there E and dE are set to 0: a collision is a flag, not a number).
+    E is exactly 0 at and beyond R_o, and where exp underflows next to it.
 
     Examples
     --------
@@ -115,42 +126,111 @@ def potential(L, inner_radius, outer_radius, strength=1.0):
     >>> B = np.exp((1.0 - 0.5) / (1.0 - 2.0))
     >>> bool(np.isclose(E[1], B / (1 - B)))
     True
+    >>> potential(1.0, 0.5, 2.0, 1.0)[0] == float(E[1])    # a float gives floats
+    True
     """
-    L = np.asarray(L, dtype=float)
-    r = np.asarray(inner_radius, dtype=float)
-    R = np.asarray(outer_radius, dtype=float)
-    z = np.asarray(strength, dtype=float)
-    L, r, R, z = np.broadcast_arrays(L, r, R, z)
+    xp = xp or namespace(L, inner_radius, outer_radius, strength)
+    r, R, z = inner_radius, outer_radius, strength
     inside = L <= r
     ring = (L > r) & (L < R)
-    E = np.zeros(L.shape)
-    dE = np.zeros(L.shape)
-    if np.any(ring):
-        with np.errstate(over="ignore", divide="ignore"):
-            # E overflows to inf only for an absurdly small strength (B = 1 - 1e-308):
-            # inf is the answer (the controller reports a non-finite field, fault 4).
-            E[ring], dE[ring] = _ring(L[ring], r[ring], R[ring], z[ring])
-    return E, dE, inside
-
-
-def _ring(Lr, rr, RR, zz):
-    """E and dE/dL of (8) where r_o < L < R_o."""
-    den = Lr - RR  # < 0
-    xarg = zz * (Lr - rr) / den  # in (-inf, 0)
-    live = xarg > _EXP_FLOOR
-    B = np.exp(np.where(live, xarg, _EXP_FLOOR))
-    omb = -np.expm1(np.where(live, xarg, _EXP_FLOOR))  # 1 - B, no cancellation
-    e = np.where(live, B / omb, 0.0)
+    if xp is FLOATS and not ring:
+        return 0.0, 0.0, inside
+    den = xp.where(ring, L - R, -1.0)  # < 0 in the ring
+    xarg = z * (L - r) / den  # in (-inf, 0) in the ring
+    live = ring & (xarg > _EXP_FLOOR)
+    xa = xp.where(live, xarg, _EXP_FLOOR)
+    B = xp.exp(xa)
+    omb = -xp.expm1(xa)  # 1 - B without cancellation
+    pos = omb > 0.0  # omb = 0 only where xarg rounds to 0 at L = r_o+: E = inf
+    ombs = xp.where(pos, omb, 1.0)
+    e = xp.where(pos, B / ombs, math.inf)
     # dB/dL = B zt (r - R)/(L - R)^2 ;  dE/dL = dB/dL / (1 - B)^2
-    de = np.where(live, (B / omb) / omb * zz * (rr - RR) / (den * den), 0.0)
-    return e, de
+    de = xp.where(pos, e / ombs * z * (r - R) / (den * den), math.inf)
+    return xp.where(live, e, 0.0), xp.where(live, de, 0.0), inside
+
+
+def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
+    """One obstacle's share of the field and its Jacobian at ``p = c + (dx, dy)``.
+
+    Returns ``(ex, ey, jxx, jxy, jyy, inside)``: the vector ``E(L) n`` with
+    ``n = (p - c)/L`` pointing away from the obstacle, the entries of
+    ``E'(L) n n^T + (E/L)(I - n n^T)`` (symmetric: jyx = jxy) and whether
+    ``L <= r_o``. Floats or arrays (one entry per robot-obstacle pair).
+
+    Examples
+    --------
+    >>> ex, ey, jxx, jxy, jyy, inside = obstacle_terms(0.0, 1.0, 0.5, 2.0, 1.0)
+    >>> ex == 0.0 and ey > 0 and jxy == 0.0 and not inside
+    True
+    """
+    xp = xp or namespace(dx, dy, inner_radius)
+    L = xp.hypot(dx, dy)
+    e, de, inside = potential(L, inner_radius, outer_radius, strength, xp)
+    if xp is FLOATS and e == 0.0 and de == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, inside
+    Ls = xp.where(L > 0.0, L, 1.0)
+    nx, ny = dx / Ls, dy / Ls
+    eL = e / Ls
+    nxx, nxy, nyy = nx * nx, nx * ny, ny * ny
+    return (e * nx, e * ny, de * nxx + eL * (1.0 - nxx), de * nxy + eL * (0.0 - nxy),
+            de * nyy + eL * (1.0 - nyy), inside)
+
+
+def field_sums(px, py, obstacles):
+    """The field (7)-(8) at s_bar: ``(Ex, Ey, Jxx, Jxy, Jyy, inside)``, summed over obstacles.
+
+    ``px, py`` are one point (floats) or points of any array shape; the
+    results have the same shape. ``inside`` counts the obstacles whose inner
+    radius contains the point. For arrays only the (point, obstacle) pairs
+    closer than the outer radius are evaluated: elsewhere every term is
+    exactly 0.
+
+    Examples
+    --------
+    >>> obs = Obstacles([[0.0, 0.0], [3.0, 0.0]], 0.5, 2.0, 1.0)
+    >>> one = field_sums(1.0, 0.5, obs)
+    >>> many = field_sums(np.array([1.0, 9.0]), np.array([0.5, 0.0]), obs)
+    >>> [float(v[0]) for v in many] == [float(v) for v in one], float(many[0][1])
+    (True, 0.0)
+    """
+    if namespace(px, py) is FLOATS:
+        Ex = Ey = Jxx = Jxy = Jyy = 0.0
+        inside = 0
+        for cx, cy, r, R, z in obstacles.rows:
+            dx, dy = px - cx, py - cy
+            if dx * dx + dy * dy >= R * R:  # beyond R_o every term is exactly 0, (7)
+                continue
+            ex, ey, jxx, jxy, jyy, ins = obstacle_terms(dx, dy, r, R, z, FLOATS)
+            Ex += ex
+            Ey += ey
+            Jxx += jxx
+            Jxy += jxy
+            Jyy += jyy
+            inside += ins
+        return Ex, Ey, Jxx, Jxy, Jyy, inside
+    px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+    shape, n, M = px.shape, px.size, len(obstacles)
+    zero = np.zeros(shape)
+    if M == 0:
+        return zero, zero, zero, zero, zero, zero
+    c = obstacles.centers
+    dx = px.reshape(-1, 1) - c[:, 0]
+    dy = py.reshape(-1, 1) - c[:, 1]
+    near = dx * dx + dy * dy < obstacles.outer_radius ** 2
+    if not near.any():
+        return zero, zero, zero, zero, zero, zero
+    cell, ob = np.nonzero(near)
+    terms = obstacle_terms(dx[cell, ob], dy[cell, ob], obstacles.inner_radius[ob],
+                           obstacles.outer_radius[ob], obstacles.strength[ob], ARRAYS)
+    return tuple(np.bincount(cell, weights=np.asarray(w, dtype=float), minlength=n).reshape(shape)
+                 for w in terms)
 
 
 def field_terms(px, py, obstacles):
-    """Field vector, Jacobian and collision count at one point.
+    """Field vector, Jacobian matrix and collision count at one point.
 
-    Returns ``(E, J, inside)`` with ``E`` of shape (2,), ``J`` of shape (2, 2)
-    and ``inside`` the number of obstacles whose inner radius contains the point.
+    :func:`field_sums` arranged as ``(E, J, inside)`` with ``E`` of shape (2,)
+    and ``J`` of shape (2, 2).
 
     Examples
     --------
@@ -162,37 +242,27 @@ def field_terms(px, py, obstacles):
     >>> E.tolist(), J.tolist(), inside
     ([0.0, 0.0], [[0.0, 0.0], [0.0, 0.0]], 0)
     """
-    E = np.zeros(2)
-    J = np.zeros((2, 2))
-    if len(obstacles) == 0:
-        return E, J, 0
-    d = np.array([px, py]) - obstacles.centers  # (n, 2)
-    L = np.hypot(d[:, 0], d[:, 1])
-    e, de, ins = potential(L, obstacles.inner_radius, obstacles.outer_radius, obstacles.strength)
-    act = (e > 0) & ~ins
-    n_inside = int(np.count_nonzero(ins))
-    if np.any(act):
-        E, J = _field_sum(d[act], L[act], e[act], de[act])
-    return E, J, n_inside
+    Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(float(px), float(py), obstacles)
+    return np.array([Ex, Ey]), np.array([[Jxx, Jxy], [Jxy, Jyy]]), int(inside)
 
 
-def _field_sum(d, La, ea, dea):
-    """Sum E_n n and J_E over the active obstacles; inf/nan pass through silently
-    (an infinite field is a fault the controller reports, not a warning)."""
-    with np.errstate(over="ignore", invalid="ignore"):
-        nh = d / La[:, None]
-        E = (ea[:, None] * nh).sum(axis=0)
-        nn = nh[:, :, None] * nh[:, None, :]  # (k, 2, 2)
-        J = (dea[:, None, None] * nn + (ea / La)[:, None, None] * (np.eye(2) - nn)).sum(axis=0)
-    return E, J
+def exchanged_point(sx, sy, qx, qy, Ex, Ey):
+    """``m = s_bar + q - E``: what a robot's neighbours receive (the terms of z in (13)).
+
+    Examples
+    --------
+    >>> exchanged_point(1.0, 2.0, 3.0, -5.0, 0.5, 0.0)
+    (3.5, -3.0)
+    """
+    return sx + qx - Ex, sy + qy - Ey
 
 
 def field_output(t, x, u, params):
-    """Outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside, m_x, m_y`` at the input point."""
-    E, J, inside = field_terms(u[0], u[1], params["obstacles"])
-    qx, qy = params["offset"]
-    return np.array([E[0], E[1], J[0, 0], J[0, 1], J[1, 0], J[1, 1], float(inside),
-                     u[0] + qx - E[0], u[1] + qy - E[1]])
+    """Outputs ``Ex, Ey, Jxx, Jxy, Jyy, inside, m_x, m_y`` at the input point."""
+    px, py = float(u[0]), float(u[1])
+    Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(px, py, params["obstacles"])
+    mx, my = exchanged_point(px, py, *params["offset"], Ex, Ey)
+    return np.array([Ex, Ey, Jxx, Jxy, Jyy, float(inside), mx, my])
 
 
 def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0)):
@@ -210,15 +280,15 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0)):
     Returns
     -------
     control.NonlinearIOSystem
-        Inputs ``px, py``; outputs ``Ex, Ey, Jxx, Jxy, Jyx, Jyy, inside, m_x, m_y``.
+        Inputs ``px, py``; outputs ``Ex, Ey, Jxx, Jxy, Jyy, inside, m_x, m_y``.
 
     Examples
     --------
     >>> field = make_obstacle_field("field_r1", Obstacles([[0.0, 0.0]], 0.5, 2.0, 1.0))
     >>> y = field.output(0.0, [], [0.0, 1.0])
-    >>> bool(y[1] > 0), float(y[6])
+    >>> bool(y[1] > 0), float(y[5])
     (True, 0.0)
-    >>> float(field.output(0.0, [], [0.1, 0.0])[6])    # inside r_o: flagged, no NaN
+    >>> float(field.output(0.0, [], [0.1, 0.0])[5])    # inside r_o: flagged, no NaN
     1.0
     """
     obs = Obstacles.none() if obstacles is None else obstacles

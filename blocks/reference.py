@@ -24,7 +24,9 @@ import math
 import control as ct
 import numpy as np
 
-__all__ = ["basis", "heading", "heading_arrays", "reference_signals", "reference_tuple",
+from .numerics import namespace
+
+__all__ = ["basis", "heading", "reference_signals", "reference_tuple",
            "make_reference", "OUTPUTS"]
 
 OUTPUTS = [
@@ -62,8 +64,11 @@ class basis:
         return f"basis({self.text!r})"
 
 
-def heading(vx, vy, ax, ay):
-    """Heading reference and its rate from velocity and acceleration (MATH-NOTES §7).
+def heading(vx, vy, ax, ay, xp=None):
+    """Heading reference and its rate from velocity and acceleration (docs/departures.md §7).
+
+    ``theta_r = atan2(vy, vx)`` and ``theta_r_dot = (vx ay - vy ax)/(vx^2 + vy^2)``,
+    0 where the velocity is 0. Floats or arrays.
 
     Examples
     --------
@@ -72,33 +77,22 @@ def heading(vx, vy, ax, ay):
     (1.570796326795, 1.0)
     >>> heading(0.0, 0.0, 1.0, 0.0)                 # standing still: no division
     (0.0, 0.0)
-    """
-    th = math.atan2(vy, vx)
-    v2 = vx * vx + vy * vy
-    thd = (vx * ay - vy * ax) / v2 if v2 > 1e-300 else 0.0
-    return th, thd
-
-
-def heading_arrays(vx, vy, ax, ay):
-    """:func:`heading` elementwise on arrays (0 rate where the velocity is 0).
-
-    Examples
-    --------
-    >>> th, thd = heading_arrays(np.array([0.0, 0.0]), np.array([2.0, 0.0]),
-    ...                          np.array([-2.0, 1.0]), np.array([0.0, 0.0]))
+    >>> th, thd = heading(np.array([0.0, 0.0]), np.array([2.0, 0.0]),
+    ...                   np.array([-2.0, 1.0]), np.array([0.0, 0.0]))
     >>> th.round(12).tolist(), thd.tolist()
     ([1.570796326795, 0.0], [1.0, 0.0])
     """
+    xp = xp or namespace(vx, vy, ax, ay)
     v2 = vx * vx + vy * vy
     moving = v2 > 1e-300
-    return np.arctan2(vy, vx), np.where(moving, (vx * ay - vy * ax) / np.where(moving, v2, 1.0), 0.0)
+    return xp.atan2(vy, vx), xp.where(moving, (vx * ay - vy * ax) / xp.where(moving, v2, 1.0), 0.0)
 
 
 def reference_tuple(t, rho, a, d):
     """All outputs of the reference block at time ``t`` as a tuple of Python floats.
 
     What :func:`reference_signals` returns, without the array (the scalar
-    right-hand side of :mod:`graphs.fused_scalar` reads it).
+    right-hand side of the fused engine reads it).
 
     Examples
     --------

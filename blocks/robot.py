@@ -18,10 +18,25 @@ import math
 import control as ct
 import numpy as np
 
-__all__ = ["robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
+from .numerics import namespace
+
+__all__ = ["unicycle_rates", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
 
 STATES = ["x", "y", "theta"]
 INPUTS = ["w_r", "w_l"]
+
+
+def unicycle_rates(theta, w_r, w_l, r, b, xp=None):
+    """(2): ``(x_dot, y_dot, theta_dot)`` from the wheel speeds; floats or arrays.
+
+    Examples
+    --------
+    >>> unicycle_rates(0.0, 2.0, 2.0, 0.25, 0.75)
+    (0.5, 0.0, 0.0)
+    """
+    xp = xp or namespace(theta, w_r)
+    v = 0.5 * r * (w_r + w_l)
+    return v * xp.cos(theta), v * xp.sin(theta), 0.5 * r / b * (w_r - w_l)
 
 
 def robot_update(t, x, u, params):
@@ -32,10 +47,7 @@ def robot_update(t, x, u, params):
     >>> robot_update(0.0, [0.0, 0.0, 0.0], [2.0, 2.0], {"r": 0.25, "b": 0.75})
     array([0.5, 0. , 0. ])
     """
-    r, b = params["r"], params["b"]
-    v = 0.5 * r * (u[0] + u[1])
-    th = x[2]
-    return np.array([v * math.cos(th), v * math.sin(th), 0.5 * r / b * (u[0] - u[1])])
+    return np.array(unicycle_rates(float(x[2]), float(u[0]), float(u[1]), params["r"], params["b"]))
 
 
 def robot_output(t, x, u, params):
@@ -90,5 +102,5 @@ def make_robot(name, wheel_radius, half_axle):
     sys = ct.nlsys(
         update, robot_output, inputs=INPUTS, outputs=STATES, states=STATES, name=name
     )
-    sys.feedthrough_inputs = []  # outputs are the states (graphs.ordered)
+    sys.feedthrough_inputs = []  # outputs are the states (formation.engines.ordered)
     return sys

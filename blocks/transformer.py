@@ -31,13 +31,15 @@ import math
 import control as ct
 import numpy as np
 
+from .numerics import namespace
+
 __all__ = [
+    "sinc_cosc",
     "sinc1",
     "cosc1",
-    "sinc1_array",
-    "cosc1_array",
     "transverse_function",
-    "transverse_arrays",
+    "transformed_pose",
+    "input_matrix_entries",
     "transverse_point",
     "input_matrix",
     "printed_input_matrix",
@@ -59,95 +61,64 @@ OUTPUTS = ["sx", "sy", "theta_bar", "zeta", "h1", "h2", "h3", "dh1", "dh2", "dh3
 _SERIES_BELOW = 0.05
 
 
-def _sinc_series(u):
-    """Taylor series of sin(u)/u and its derivative (floats or arrays), for |u| < _SERIES_BELOW."""
-    u2 = u * u
-    return (1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)),
-            u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))))
+def sinc_cosc(u, xp=None):
+    """``(S, dS, C, dC)``: S(u) = sin(u)/u, C(u) = (1 - cos u)/u and their derivatives.
 
-
-def _cosc_series(u):
-    """Taylor series of (1 - cos u)/u and its derivative (floats or arrays), for |u| < _SERIES_BELOW."""
-    u2 = u * u
-    return (u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))),
-            0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0)
-
-
-def sinc1(u):
-    """Return ``(S, dS)`` with S(u) = sin(u)/u and its derivative, stable at 0.
+    Stable at 0: below ``|u| = 0.05`` the Taylor series (to u**7) replace
+    the closed forms, which cancel there. A float gives floats, an array
+    gives arrays (elementwise); ``xp`` is the namespace
+    (:mod:`blocks.numerics`) when the caller knows it.
 
     Examples
     --------
-    >>> S, dS = sinc1(0.0)
-    >>> float(S), float(dS)
-    (1.0, -0.0)
+    >>> S, dS, C, dC = sinc_cosc(0.0)
+    >>> float(S), float(dS), float(C), float(dC)
+    (1.0, -0.0, 0.0, 0.5)
+    >>> S, dS, C, dC = sinc_cosc(1.2)
+    >>> abs(S - math.sin(1.2) / 1.2) < 1e-15 and abs(C - (1 - math.cos(1.2)) / 1.2) < 1e-15
+    True
+    >>> u = np.array([0.0, 0.01, 0.3, -2.0])
+    >>> bool(np.array_equal(np.array(sinc_cosc(u)), np.array([sinc_cosc(float(v)) for v in u]).T))
+    True
+    """
+    xp = xp or namespace(u)
+    small = xp.abs(u) < _SERIES_BELOW
+    us = xp.where(small, 1.0, u)  # no division by 0 in the branch not taken
+    s, c, half = xp.sin(us), xp.cos(us), xp.sin(0.5 * us)
+    omc = 2.0 * half * half  # 1 - cos u without cancellation
+    u2 = u * u
+    uu = us * us
+    w = xp.where
+    return (w(small, 1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)), s / us),
+            w(small, u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))),
+              (us * c - s) / uu),
+            w(small, u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))), omc / us),
+            w(small, 0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0,
+              (us * s - omc) / uu))
+
+
+def sinc1(u):
+    """``(S, dS)`` of :func:`sinc_cosc`: S(u) = sin(u)/u and its derivative.
+
+    Examples
+    --------
     >>> S, dS = sinc1(1.0)
     >>> round(float(S), 12) == round(math.sin(1.0), 12)
     True
     """
-    if abs(u) < _SERIES_BELOW:
-        return _sinc_series(u)
-    s, c = math.sin(u), math.cos(u)
-    return s / u, (u * c - s) / (u * u)
+    return sinc_cosc(u)[:2]
 
 
 def cosc1(u):
-    """Return ``(C, dC)`` with C(u) = (1 - cos u)/u and its derivative, stable at 0.
+    """``(C, dC)`` of :func:`sinc_cosc`: C(u) = (1 - cos u)/u and its derivative.
 
     Examples
     --------
     >>> C, dC = cosc1(0.0)
     >>> float(C), float(dC)
     (0.0, 0.5)
-    >>> C, dC = cosc1(1.2)
-    >>> abs(C - (1 - math.cos(1.2)) / 1.2) < 1e-15
-    True
     """
-    if abs(u) < _SERIES_BELOW:
-        return _cosc_series(u)
-    s, c = math.sin(u), math.cos(u)
-    omc = 2.0 * math.sin(0.5 * u) ** 2  # 1 - cos u without cancellation
-    return omc / u, (u * s - omc) / (u * u)
-
-
-def sinc1_array(u):
-    """:func:`sinc1` elementwise on an array (the same series below ``_SERIES_BELOW``).
-
-    Examples
-    --------
-    >>> u = np.array([0.0, 0.01, 0.3, -2.0])
-    >>> bool(np.array_equal(np.array(sinc1_array(u)), np.array([sinc1(v) for v in u]).T))
-    True
-    """
-    small = np.abs(u) < _SERIES_BELOW
-    if not small.any():
-        s, c = np.sin(u), np.cos(u)
-        return s / u, (u * c - s) / (u * u)
-    us = np.where(small, 1.0, u)
-    s, c = np.sin(us), np.cos(us)
-    Ss, dSs = _sinc_series(u)
-    return np.where(small, Ss, s / us), np.where(small, dSs, (us * c - s) / (us * us))
-
-
-def cosc1_array(u):
-    """:func:`cosc1` elementwise on an array (the same series below ``_SERIES_BELOW``).
-
-    Examples
-    --------
-    >>> u = np.array([0.0, 0.01, 0.3, -2.0])
-    >>> bool(np.array_equal(np.array(cosc1_array(u)), np.array([cosc1(v) for v in u]).T))
-    True
-    """
-    small = np.abs(u) < _SERIES_BELOW
-    us = np.where(small, 1.0, u) if small.any() else u
-    s = np.sin(us)
-    omc = 2.0 * np.sin(0.5 * us) ** 2  # 1 - cos u without cancellation
-    C = omc / us
-    dC = (us * s - omc) / (us * us)
-    if small.any():
-        Cs, dCs = _cosc_series(u)
-        C, dC = np.where(small, Cs, C), np.where(small, dCs, dC)
-    return C, dC
+    return sinc_cosc(u)[2:]
 
 
 def check_amplitudes(omega1, omega2, who="transformer"):
@@ -167,22 +138,13 @@ def check_amplitudes(omega1, omega2, who="transformer"):
         raise ValueError(f"{who}: omega2 must satisfy 0 < omega2 < pi/2, got {omega2!r}")
 
 
-def _transverse(zeta, omega1, omega2, sin, cos, sinc, cosc):
-    """(3) and its zeta-derivative, written once for floats and for arrays."""
-    sz, cz = sin(zeta), cos(zeta)
-    h3 = omega2 * cz
-    dh3 = -omega2 * sz
-    S, dS = sinc(h3)
-    C, dC = cosc(h3)
-    a = omega1 * sz
-    da = omega1 * cz
-    return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
-
-
-def transverse_function(zeta, omega1, omega2):
+def transverse_function(zeta, omega1, omega2, xp=None):
     """Transverse function (3) and its zeta-derivative.
 
     Returns ``(h1, h2, h3, dh1, dh2, dh3)`` where ``dhk = d hk / d zeta``.
+    ``zeta`` is a float (one robot) or an array (robots); ``omega1`` and
+    ``omega2`` broadcast against it. ``xp`` (:mod:`blocks.numerics`) may be
+    given when the caller knows it, here and in every equation of :mod:`blocks`.
 
     Examples
     --------
@@ -191,29 +153,67 @@ def transverse_function(zeta, omega1, omega2):
     True
     >>> bool(abs(h1) < 0.1 and abs(h2) < 0.1)   # bounds (4)
     True
+    >>> z = np.array([0.3, 1.5707963, 2.0])
+    >>> got = np.array(transverse_function(z, 0.1, 1.0))
+    >>> want = np.array([transverse_function(float(v), 0.1, 1.0) for v in z]).T
+    >>> bool(np.array_equal(got, want))
+    True
     """
-    return _transverse(zeta, omega1, omega2, math.sin, math.cos, sinc1, cosc1)
+    xp = xp or namespace(zeta)
+    sz, cz = xp.sin(zeta), xp.cos(zeta)
+    h3 = omega2 * cz
+    dh3 = -omega2 * sz
+    S, dS, C, dC = sinc_cosc(h3, xp)
+    a = omega1 * sz
+    da = omega1 * cz
+    return a * S, a * C, h3, da * S + a * dS * dh3, da * C + a * dC * dh3, dh3
 
 
-def transverse_arrays(zeta, omega1, omega2):
-    """:func:`transverse_function` elementwise over arrays (the fused engine's robots).
+def transformed_pose(x, y, theta, h1, h2, h3, xp=None):
+    """Coordinate change (5): ``(sx, sy, theta_bar)`` from the pose and (3).
 
-    ``omega1`` and ``omega2`` broadcast against ``zeta``.
+    ``s_bar = s + R(theta_bar) h12`` and ``theta_bar = theta - h3``; floats or arrays.
 
     Examples
     --------
-    >>> z = np.array([0.3, 1.5707963, 2.0])
-    >>> got = np.array(transverse_arrays(z, 0.1, 1.0))
-    >>> want = np.array([transverse_function(v, 0.1, 1.0) for v in z]).T
-    >>> bool(np.allclose(got, want, rtol=1e-14, atol=1e-16))
+    >>> transformed_pose(1.0, 2.0, 0.5, 0.0, 0.0, 1.0)   # h12 = 0: s_bar = s
+    (1.0, 2.0, -0.5)
+    """
+    xp = xp or namespace(x, theta, h1)
+    tb = theta - h3
+    c, s = xp.cos(tb), xp.sin(tb)
+    return x + c * h1 - s * h2, y + s * h1 + c * h2, tb
+
+
+def input_matrix_entries(theta, theta_bar, h1, h2, dh1, dh2, xp=None):
+    """The two matrices of (6): the exact Q and ``dR/dtheta_bar h12``.
+
+    Returns ``(q11, q21, q12, q22, det_q, dRh_x, dRh_y)`` with
+    ``Q = [(cos theta, sin theta)^T, R(theta_bar) dh12/dzeta]`` (the first
+    column is the robot's heading theta, not theta_bar as printed;
+    docs/departures.md §3) and ``(dRh_x, dRh_y) = dR/dtheta_bar h12``, so that
+    ``d s_bar/dt = Q [v, zeta_dot] + dR/dtheta_bar h12 theta_bar_dot``.
+    Floats or arrays.
+
+    Examples
+    --------
+    >>> q11, q21, q12, q22, det_q, _, _ = input_matrix_entries(0.7, 0.2, 0.01, 0.02, 0.05, -0.03)
+    >>> (q11, q21) == (math.cos(0.7), math.sin(0.7))
+    True
+    >>> abs(det_q - (q11 * q22 - q12 * q21)) < 1e-18
     True
     """
-    return _transverse(np.asarray(zeta, dtype=float), omega1, omega2, np.sin, np.cos,
-                       sinc1_array, cosc1_array)
+    xp = xp or namespace(theta, theta_bar, dh1)
+    c, s = xp.cos(theta_bar), xp.sin(theta_bar)
+    q12 = c * dh1 - s * dh2
+    q22 = s * dh1 + c * dh2
+    q11, q21 = xp.cos(theta), xp.sin(theta)
+    # dR/dtheta_bar = [[-s, -c], [c, -s]]
+    return q11, q21, q12, q22, q11 * q22 - q12 * q21, -s * h1 - c * h2, c * h1 - s * h2
 
 
 def transverse_point(x, y, theta, zeta, omega1, omega2):
-    """Coordinate change (5): return ``(sx, sy, theta_bar)``.
+    """Coordinate change (5) from the pose and zeta: return ``(sx, sy, theta_bar)``.
 
     Examples
     --------
@@ -224,13 +224,11 @@ def transverse_point(x, y, theta, zeta, omega1, omega2):
     True
     """
     h1, h2, h3, *_ = transverse_function(zeta, omega1, omega2)
-    tb = theta - h3
-    c, s = math.cos(tb), math.sin(tb)
-    return x + c * h1 - s * h2, y + s * h1 + c * h2, tb
+    return transformed_pose(x, y, theta, h1, h2, h3)
 
 
 def input_matrix(theta, theta_bar, dh1, dh2):
-    """Exact input matrix Q of (6), MATH-NOTES §3.
+    """Exact input matrix Q of (6) as a 2 x 2 array (docs/departures.md §3).
 
     ``Q @ [v, zeta_dot] + dR/dtheta_bar h12 * theta_bar_dot`` is ``d s_bar/dt``.
     Its first column is the heading ``(cos theta, sin theta)``.
@@ -243,13 +241,8 @@ def input_matrix(theta, theta_bar, dh1, dh2):
     >>> bool(np.allclose(Q[:, 0], [math.cos(0.7), math.sin(0.7)]))
     True
     """
-    c, s = math.cos(theta_bar), math.sin(theta_bar)
-    return np.array(
-        [
-            [math.cos(theta), c * dh1 - s * dh2],
-            [math.sin(theta), s * dh1 + c * dh2],
-        ]
-    )
+    q11, q21, q12, q22, *_ = input_matrix_entries(theta, theta_bar, 0.0, 0.0, dh1, dh2)
+    return np.array([[q11, q12], [q21, q22]])
 
 
 def printed_input_matrix(theta_bar, dh1, dh2):
@@ -269,14 +262,10 @@ def transformer_update(t, x, u, params):
 
 def transformer_output(t, x, u, params):
     """Outputs ``sx, sy, theta_bar, zeta, h1, h2, h3, dh1, dh2, dh3`` from (3) and (5)."""
-    zeta = x[0]
-    w1, w2 = params["omega1"], params["omega2"]
-    h1, h2, h3, dh1, dh2, dh3 = transverse_function(zeta, w1, w2)
-    tb = u[2] - h3
-    c, s = math.cos(tb), math.sin(tb)
-    return np.array(
-        [u[0] + c * h1 - s * h2, u[1] + s * h1 + c * h2, tb, zeta, h1, h2, h3, dh1, dh2, dh3]
-    )
+    zeta = float(x[0])
+    h1, h2, h3, dh1, dh2, dh3 = transverse_function(zeta, params["omega1"], params["omega2"])
+    sx, sy, tb = transformed_pose(float(u[0]), float(u[1]), float(u[2]), h1, h2, h3)
+    return np.array([sx, sy, tb, zeta, h1, h2, h3, dh1, dh2, dh3])
 
 
 def make_transformer(name, omega1, omega2):
@@ -320,5 +309,5 @@ def make_transformer(name, omega1, omega2):
         return transformer_output(t, x, u, local)
 
     sys = ct.nlsys(update, output, inputs=INPUTS, outputs=OUTPUTS, states=STATES, name=name)
-    sys.feedthrough_inputs = ["x", "y", "theta"]  # not zeta_dot (graphs.ordered)
+    sys.feedthrough_inputs = ["x", "y", "theta"]  # not zeta_dot (formation.engines.ordered)
     return sys

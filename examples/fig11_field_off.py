@@ -14,9 +14,10 @@ from _common import out_path
 
 import matplotlib.pyplot as plt
 
-from graphs import build_formation, default_scenario, simulate
-from graphs.metrics import run_metrics
-from graphs.plotting import plot_trajectories
+from formation import simulate
+from graphs import build_formation, default_scenario
+from formation.metrics import run_metrics
+from formation.plots import plot_trajectories
 
 
 def main(out_dir="out/examples", t_final=None):

@@ -6,17 +6,11 @@ topology   digraph -> followers, A, Delta, L, U; Assumption 2 checks; graph cons
 lemma1     Lemma 1 (q_bar, P, Q, holds) and the always-valid P (MATH-NOTES §11)
 scenario   strict TOML scenario reader and the paper's default scenario
 builder    build_formation: the one builder of the closed loop (control.interconnect)
-ordered    OrderedInterconnectedSystem: one topological pass over static blocks
-simulate   simulate: stiff solver, fault reports, partial results
-metrics    formation errors, clearances, wheel speeds; metrics.json
-plotting   paths and error plots (Figures 7-11)
-cli        the formation-sim command
 """
 
 from .builder import FormationInfo, build_formation, initial_state, robot_signals
 from .lemma1 import Lemma1Report, Lemma1Warning, choose_P, lemma1_report
 from .scenario import Scenario, ScenarioError, default_scenario, load_scenario, parse_scenario
-from .simulate import Fault, SimulationFault, SimulationResult, simulate
 from .topology import (
     Topology,
     TopologyError,
@@ -38,7 +32,6 @@ __all__ = [
     "FormationInfo", "build_formation", "initial_state", "robot_signals",
     "Lemma1Report", "Lemma1Warning", "choose_P", "lemma1_report",
     "Scenario", "ScenarioError", "default_scenario", "load_scenario", "parse_scenario",
-    "Fault", "SimulationFault", "SimulationResult", "simulate",
     "Topology", "TopologyError", "adjacency", "binary_tree", "chain", "check_topology",
     "directed_cycle", "followers", "in_degrees", "laplacian", "pinned_laplacian", "pinning",
     "random_rooted_digraph", "topology",

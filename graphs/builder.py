@@ -47,13 +47,12 @@ from blocks.controller import (
     make_controller,
 )
 from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
-from blocks.obstacle_field import OUTPUTS as FIELD_OUTPUTS, make_obstacle_field
+from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.transformer import make_transformer
 
 from .lemma1 import lemma1_report
-from .ordered import ordered
 from .scenario import Scenario, default_scenario
 from .topology import topology as make_topology
 
@@ -131,8 +130,7 @@ def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
     return sc, topo, report, _p_vector(report)
 
 
-def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",
-                    fast=True):
+def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):
     """Build the closed loop as one ``control.InterconnectedSystem``.
 
     Parameters
@@ -149,11 +147,6 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         Which Lemma 1 P the controllers use; defaults to the scenario's choice.
     name : str
         Name of the interconnected system.
-    fast : bool
-        True (default) returns a :class:`graphs.ordered.OrderedInterconnectedSystem`,
-        which evaluates each static block once per call in topological order;
-        False returns python-control's plain ``InterconnectedSystem`` (same
-        trajectory, about 4x slower).
 
     Returns
     -------
@@ -235,8 +228,6 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         name=name,
         check_unused=False,
     )
-    if fast:
-        sys = ordered(sys)
     missing = set(sys.state_labels) - set(x0)
     if missing:  # every state must have been set by name above
         raise RuntimeError(f"initial state not assembled for: {sorted(missing)}")

@@ -8,8 +8,9 @@ import sys
 import numpy as np
 import pytest
 
-from graphs import build_formation, default_scenario, simulate
-from graphs.cli import main
+from formation import simulate
+from graphs import build_formation, default_scenario
+from formation.cli import main
 
 PAPER_GRAPH = """
 [graph]
@@ -60,7 +61,7 @@ def test_graph_unrooted_exits_2_naming_robots(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    proc = subprocess.run([sys.executable, "-m", "graphs.cli", "run", "--out", str(out),
+    proc = subprocess.run([sys.executable, "-m", "formation.cli", "run", "--out", str(out),
                            "--t-final", "25", "--quiet"], capture_output=True, text=True)
     return out, proc
 
@@ -133,7 +134,7 @@ def test_t_final_with_too_many_samples_is_refused(tmp_path, capsys, t_final):
 
 def test_simulate_refuses_an_oversized_grid():
     from graphs.builder import build_formation
-    from graphs.simulate import simulate
+    from formation.simulate import simulate
 
     with pytest.raises(ValueError, match="more than 1e\\+06 samples"):
         simulate(build_formation(), 1e300)

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from conftest import robot, scenario
-from graphs import build_formation, default_scenario, simulate
-from graphs.metrics import formation_errors, run_metrics
+from formation import simulate
+from graphs import build_formation, default_scenario
+from formation.metrics import formation_errors, run_metrics
 
 
 @pytest.fixture(scope="module")

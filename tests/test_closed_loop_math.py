@@ -1,7 +1,7 @@
 """The closed loop against (14), the definition of e_i, the Lyapunov function (16)/(19)
 and the paper's Section 4 result (MATH-NOTES §4, §5, §9, §10).
 
-Everything is computed from logged signals of ``graphs.simulate.simulate``;
+Everything is computed from logged signals of ``formation.simulate.simulate``;
 derivatives are central finite differences of those signals. The comparison
 tolerance is tied to the two error sources:
 
@@ -28,7 +28,7 @@ import pytest
 from graphs.builder import build_formation
 from graphs.lemma1 import Lemma1Warning
 from graphs.scenario import default_scenario, parse_scenario
-from graphs.simulate import simulate
+from formation.simulate import simulate
 
 STEP = 0.01
 TIGHT = dict(rtol=1e-10, atol=1e-12)

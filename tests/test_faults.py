@@ -24,6 +24,8 @@ import control as ct
 import numpy as np
 import pytest
 
+from formation.engines.ordered import ordered
+
 from blocks.controller import ControllerGains, controller_inputs, make_controller
 from blocks.estimator import make_estimator
 from blocks.expressions import parse_expression
@@ -32,9 +34,9 @@ from blocks.reference import basis, make_reference
 from blocks.robot import make_robot
 from blocks.transformer import make_transformer
 from graphs.builder import build_formation, initial_state
-from graphs.cli import main
+from formation.cli import main
 from graphs.scenario import default_scenario, parse_scenario
-from graphs.simulate import SimulationFault, simulate
+from formation.simulate import SimulationFault, simulate
 from test_scenario_refusals import toml_dumps
 
 ROBOT = dict(zeta=0.1, wheel_radius=0.25, half_axle=0.75, omega1=0.1, omega2=1.0)
@@ -86,7 +88,7 @@ def test_trap_is_reported(trap):
     sc, res = trap
     assert res.complete is False
     f = res.fault
-    assert f.robot == "r2" and f.cause == "potential-field fold"
+    assert f.robot == "r2" and f.cause == "fold"
     assert T_TRAP - 0.3 < f.t <= T_TRAP + 0.3  # when the target reaches the centre
     assert "robot r2" in f.message and f"t = {f.t:.6g} s" in f.message and "fold" in f.message
     assert "\n" not in f.message
@@ -162,7 +164,7 @@ def test_cli_trap_exits_3_with_partial_outputs(t_final, tmp_path, capsys):
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False
     f = m["fault"]
-    assert f["robot"] == "r2" and f["cause"] == "potential-field fold"
+    assert f["robot"] == "r2" and f["cause"] == "fold"
     assert T_TRAP - 0.3 < f["t"] <= T_TRAP + 0.3
     assert m["t_reached"] <= f["t"] and m["t_final"] == t_final
     if t_final == 20.0:
@@ -238,9 +240,9 @@ def test_block_breaking_is_reported_with_the_time(how):
     assert 0.9 < f.t <= 1.0 + 0.05, f
     assert f"{f.t:.6g}" in f.message
     if how == "raise":
-        assert f.cause == "solver error" and "ZeroDivisionError" in f.message
+        assert f.cause == "solver_error" and "ZeroDivisionError" in f.message
     else:
-        assert f.cause in ("non-finite input", "non-finite state", "non-finite output")
+        assert f.cause in ("non_finite", "non_finite_state", "non_finite_output")
     _assert_finite(res.response)
     assert 0.8 < res.response.time[-1] <= f.t
 
@@ -261,8 +263,8 @@ def test_finite_time_blow_up_is_a_solver_failure_not_nan():
     assert 1.0 < res.fault.t <= 1.5 + 1e-9, res.fault
     # With scipy 1.17 LSODA stalls first (zero-length steps); with scipy 1.11 it steps on
     # and the first non-finite value is caught in the outputs. Either is reported.
-    assert ((res.fault.cause == "solver failure" and "stalled" in res.fault.message)
-            or res.fault.cause in ("non-finite output", "non-finite state")), res.fault
+    assert ((res.fault.cause == "solver_failure" and "stalled" in res.fault.message)
+            or res.fault.cause in ("non_finite_output", "non_finite_state")), res.fault
     assert f"t = {res.fault.t:.6g} s" in res.fault.message
     _assert_finite(res.response)
     assert res.response.time[-1] <= res.fault.t
@@ -353,7 +355,9 @@ def _four_robot_scenario():
 @pytest.mark.parametrize("which", ["paper", "four-robots-obstacle-at-origin"])
 def test_whole_system_zero_state_pass_is_finite(fast, which):
     sc = default_scenario() if which == "paper" else _four_robot_scenario()
-    sys_ = build_formation(None, sc, fast=fast)
+    sys_ = build_formation(None, sc)
+    if fast:
+        sys_ = ordered(sys_)
     sys_._update_params(None)
     with warnings.catch_warnings(), np.errstate(all="raise"):
         warnings.simplefilter("error")
@@ -369,7 +373,7 @@ def test_whole_system_zero_state_pass_is_finite(fast, which):
 @pytest.mark.parametrize("which", ["paper", "four-robots-obstacle-at-origin"])
 def test_input_output_response_on_plain_system(which):
     sc = default_scenario() if which == "paper" else _four_robot_scenario()
-    sys_ = build_formation(None, sc, fast=False)
+    sys_ = build_formation(None, sc)
     assert type(sys_) is ct.InterconnectedSystem
     T = np.linspace(0.0, 0.1, 5)
     with warnings.catch_warnings(record=True) as caught:
@@ -377,7 +381,7 @@ def test_input_output_response_on_plain_system(which):
         resp = ct.input_output_response(sys_, T, X0=initial_state(sys_), solve_ivp_method="LSODA",
                                         solve_ivp_kwargs=dict(rtol=1e-6, atol=1e-8))
     assert not [w for w in caught if "algebraic loop" in str(w.message)]
-    assert resp.success if hasattr(resp, "success") else True
+    assert resp.success is True
     assert np.all(np.isfinite(resp.outputs)) and resp.outputs.shape[1] == T.size
     # and the same trajectory as simulate() on the ordered system
     res = simulate(build_formation(None, sc), 0.1, output_step=0.025, rtol=1e-6, atol=1e-8)

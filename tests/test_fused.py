@@ -1,4 +1,4 @@
-"""graphs.fused: the vectorised engine reproduces the block diagram.
+"""formation.engines.fused: the fused engine reproduces the block diagram.
 
 Labels first, then the right-hand side and outputs at random states
 (including collisions and near-folds), the Jacobian pattern against finite
@@ -18,10 +18,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from formation.engines import BlocksEngine, build_system
+from formation.engines.fused import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS, build_fused
+from formation.simulate import simulate
 from graphs.builder import build_formation, initial_state
-from graphs.fused import FusedFormation, build_fused, build_system
 from graphs.scenario import ObstacleSpec, default_scenario, parse_scenario
-from graphs.simulate import simulate
+
+
+def build_blocks(graph=None, scenario=None):
+    return BlocksEngine(build_formation(graph, scenario))
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.baseline_numpy import PlainLoop, run_plain  # noqa: E402
@@ -80,8 +85,8 @@ def pair(request):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Lemma 1 notes
         fz = build_fused(scenario=sc, kernel=kernel)
-        assert fz.kernel == kernel and (fz._scalar is not None) == (kernel == "scalar")
-        return build_formation(scenario=sc), fz
+        assert fz.kernel == kernel
+        return build_blocks(scenario=sc), fz
 
 
 def _random_states(bl, rng, k, near_obstacles=True):
@@ -115,7 +120,7 @@ def test_labels_and_x0_match(pair):
 
 def test_build_system_engines():
     assert build_system("fused").engine == "fused"
-    assert isinstance(build_system("blocks", obstacles=False).formation.scenario.obstacles, tuple)
+    assert build_system("blocks", obstacles=False).formation.scenario.obstacles == ()
     with pytest.raises(ValueError, match="engine must be one of"):
         build_system("numba")
 
@@ -156,7 +161,7 @@ def test_rhs_equals_blocks_at_random_states(pair):
     bl, fz = pair
     rng = np.random.default_rng(11)
     for t, x in _random_states(bl, rng, 60):
-        want = bl._rhs(t, x, [])
+        want = bl.rhs(t, x)
         got = fz.rhs(t, x)
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
 
@@ -169,39 +174,41 @@ def test_outputs_equal_blocks_at_random_states(pair):
     X = np.column_stack([s[1] for s in states])
     Y = fz.outputs(t, X)
     for k, (tk, xk) in enumerate(states):
-        want = bl._out(tk, xk, [])
+        want = bl.output(tk, xk)
         np.testing.assert_allclose(Y[:, k], want, rtol=1e-10, atol=1e-10)
 
 
 def test_fault_codes_equal_blocks_inside_and_near_obstacles():
-    bl, fz = build_formation(), build_fused()
+    bl = build_blocks()
     x0 = initial_state(bl)
     obs = default_scenario().obstacle_set()
     rng = np.random.default_rng(5)
-    seen = set()
-    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    cols = []
     for j in range(200):
         x = x0 + rng.normal(0.0, 0.3, x0.size)
         # put robot 1's transformed point at a random distance 0..2.2 from obstacle 1
         ang, L = rng.uniform(0, 2 * math.pi), rng.uniform(0.0, 2.2)
         x[0:2] = obs.centers[0] + L * np.array([math.cos(ang), math.sin(ang)])
-        y = bl._out(3.0, x, [])
-        codes, det = fz.fault_codes(3.0, x)
-        np.testing.assert_array_equal(codes, y[kf])
-        assert fz.quiet(3.0, x) <= (not codes.any())  # quiet never hides a fault
-        seen.update(codes.tolist())
-    assert {0.0, 1.0} <= seen
+        cols.append(x)
+    X = np.column_stack(cols)
+    t = np.full(X.shape[1], 3.0)
+    want, det_b = bl.fault_codes(t, X)
+    for kernel in ("scalar", "numpy"):
+        codes, det = build_fused(kernel=kernel).fault_codes(t, X)
+        np.testing.assert_array_equal(codes, want)
+        np.testing.assert_allclose(det, det_b, rtol=1e-12)
+    assert {0.0, 1.0, 2.0} <= set(want.ravel().tolist())
 
 
 def _check_jacobian_against_blocks(bl, fz, t, x):
     """Forward differences of the blocks' rhs: zero outside fz's pattern, and ≈ fz.jac_dense."""
-    f0 = bl._rhs(t, x, [])
+    f0 = bl.rhs(t, x)
     Jd = np.empty((x.size, x.size))
     for c in range(x.size):
         h = 1e-7 * max(1.0, abs(x[c]))
         xp = x.copy()
         xp[c] += h
-        Jd[:, c] = (bl._rhs(t, xp, []) - f0) / h
+        Jd[:, c] = (bl.rhs(t, xp) - f0) / h
     scale = 1e-6 * (1 + np.abs(Jd).max())
     assert not np.any((np.abs(Jd) > scale) & ~(fz.jac_sparsity.toarray() != 0))
     np.testing.assert_allclose(fz.jac_dense(t, x), Jd, rtol=1e-3, atol=1e-3 * scale / 1e-6)
@@ -225,85 +232,69 @@ def test_jacobian_colouring_is_valid():
             fz = build_fused(G, sc)
         S = fz.jac_sparsity.tocsr()
         for r in range(S.shape[0]):
-            groups = fz._group[S.indices[S.indptr[r]:S.indptr[r + 1]]]
+            groups = fz.jac_groups[S.indices[S.indptr[r]:S.indptr[r + 1]]]
             assert groups.size == np.unique(groups).size
 
 
 def test_kernels_pick_by_size_and_refuse_unknown():
-    from graphs.fused_scalar import SCALAR_JAC_MAX_ROBOTS, SCALAR_MAX_ROBOTS
     from benchmarks.cases import grid_scenario
 
     fz = build_fused()
-    assert fz.kernel == "scalar" and fz._scalar_jac  # 2 robots
+    assert (fz.kernel, fz.jac_kernel) == ("scalar", "scalar")  # 2 robots
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mid = build_fused(*grid_scenario(SCALAR_JAC_MAX_ROBOTS + 1, "chain"))
         big = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS + 1, "chain"))
-    assert mid.kernel == "scalar" and not mid._scalar_jac
-    assert big.kernel == "numpy" and big._scalar is None
+    assert (mid.kernel, mid.jac_kernel) == ("scalar", "batched")
+    assert (big.kernel, big.jac_kernel) == ("numpy", "batched")
     with pytest.raises(ValueError, match="kernel must be one of auto, scalar, numpy; got 'fast'"):
         build_fused(kernel="fast")
 
 
-def test_scalar_kernel_equals_the_exact_path_and_declines_faults():
-    # ScalarKernel.rhs against the exact vectorised path (_core, safe) at states
-    # with robot 1 anywhere from inside obstacle 1 to outside its field: equal
-    # to rounding where no robot faults, None wherever one does (then rhs()
-    # falls back to the exact path, which the blocks comparison covers).
-    fz = build_fused(kernel="scalar")
-    k = fz._scalar
+def test_kernels_agree_everywhere_including_faults():
+    # The scalar and numpy kernels evaluate the same equations of blocks/ on floats
+    # and on arrays: equal right-hand sides and Jacobians at states with robot 1
+    # anywhere from inside obstacle 1 to outside its field, faults included
+    # (a faulty robot's command is 0 in both), and a Jacobian equal to central
+    # differences of the blocks' own right-hand side where no robot is near a fold.
+    fs, fv, bl = build_fused(kernel="scalar"), build_fused(kernel="numpy"), build_blocks()
     obs = default_scenario().obstacle_set()
     rng = np.random.default_rng(21)
-    declined = answered = 0
+    faulty = checked = 0
     for _ in range(300):
-        x = fz.x0 + rng.normal(0.0, 0.3, fz.nstates)
+        x = fs.x0 + rng.normal(0.0, 0.3, fs.nstates)
         ang, L = rng.uniform(0, 2 * math.pi), rng.uniform(0.0, 2.2)
         x[0:2] = obs.centers[0] + L * np.array([math.cos(ang), math.sin(ang)])
         t = float(rng.uniform(0, 50))
-        ref = fz._reference(t)
-        got = k.rhs(ref, x.tolist())
-        codes, _ = fz.fault_codes(t, x)
-        if got is None:
-            declined += 1
-            continue
-        answered += 1
-        assert not codes.any()
-        want = fz._core(ref, x, "rhs", safe=True)
+        got, want = fs.rhs(t, x), fv.rhs(t, x)
         np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * (1 + np.abs(want).max()))
-        # its Jacobian: the batched forward differences (the same scheme) always,
-        # and central differences of the exact path where no robot is near a
-        # fold (there the second derivatives are huge and forward differences
-        # lose digits, whichever kernel takes them)
-        J = k.jac(t, ref, x)
-        if J is not None:
-            Jb = fz._jac_batched(t, x).toarray()
-            np.testing.assert_allclose(J, Jb, rtol=1e-6, atol=1e-6 * (1 + np.abs(want).max()))
-        _, det_ij = fz.fault_codes(t, x)
-        if J is not None and det_ij.min() > 0.2:
-            Jc = np.empty_like(J)
+        codes, det_ij = fv.fault_codes([t], x[:, None])
+        faulty += bool(codes.any())
+        if codes.any():
+            continue
+        Js, Jv = fs.jac_dense(t, x), fv.jac_dense(t, x)
+        np.testing.assert_allclose(Js, Jv, rtol=1e-6, atol=1e-6 * (1 + np.abs(want).max()))
+        if det_ij.min() > 0.2 and checked < 40:
+            checked += 1
+            Jc = np.empty_like(Js)
             for c in range(x.size):
                 h = 1e-6 * max(1.0, abs(x[c]))
                 xp, xm = x.copy(), x.copy()
                 xp[c] += h
                 xm[c] -= h
-                Jc[:, c] = (fz._core(ref, xp, "rhs", safe=True)
-                            - fz._core(ref, xm, "rhs", safe=True)) / (2 * h)
-            np.testing.assert_allclose(J, Jc, rtol=1e-4, atol=1e-5 * (1 + np.abs(Jc).max()))
-    assert declined > 20 and answered > 100
+                Jc[:, c] = (bl.rhs(t, xp) - bl.rhs(t, xm)) / (2 * h)
+            np.testing.assert_allclose(Js, Jc, rtol=1e-4, atol=1e-5 * (1 + np.abs(Jc).max()))
+    assert faulty > 20 and checked == 40
 
 
-def test_fast_paths_decline_at_the_fold_threshold():
-    # math.hypot / math.exp may differ from numpy's by an ulp, so near
-    # det(I - J_E) = FOLD_TOL the scalar kernel's det may fall on the other side
-    # of the threshold than the blocks'. Scan floats across the threshold on
-    # rays out of obstacle 1: wherever the blocks report a fault, both kernels
-    # must decline (fz.rhs then equals the blocks' zero command).
+def test_kernels_agree_with_the_blocks_at_the_fold_threshold():
+    # Scan floats across det(I - J_E) = FOLD_TOL on rays out of obstacle 1: the
+    # fault codes of both kernels equal the blocks', and so do the commands.
     from blocks.controller import FOLD_TOL
     from blocks.obstacle_field import field_terms
 
     sc = default_scenario()
-    bl = build_formation(scenario=sc)
-    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    bl = build_blocks(scenario=sc)
     fs, fv = build_fused(scenario=sc, kernel="scalar"), build_fused(scenario=sc, kernel="numpy")
     obs = fs.obstacles
     cx, cy = obs.centers[0]
@@ -314,7 +305,6 @@ def test_fast_paths_decline_at_the_fold_threshold():
 
     x0 = fs.x0.copy()
     x0[3] = 0.0  # zeta_1 = 0: r1's transformed point is its position
-    # the state a review found: the scalar det was 1.0000000037e-06, the blocks' 9.99999998e-07
     states = [(17.901819460294224, 7.286743839589034)]
     rng = np.random.default_rng(8)
     for _ in range(40):
@@ -328,19 +318,25 @@ def test_fast_paths_decline_at_the_fold_threshold():
             lo, hi = (mid, hi) if det_blocks(cx + mid * u[0], cy + mid * u[1]) <= FOLD_TOL else (lo, mid)
         px, py = cx + lo * u[0], cy + lo * u[1]
         states += [(px + dk * 2.0 ** -48, py) for dk in range(-20, 21)]
-    faulty = 0
-    for px, py in states:
-        x = x0.copy()
-        x[0], x[1] = px, py
-        codes = bl._out(1.0, x, [])[kf]
-        if codes.any():
-            faulty += 1
-            assert fs._scalar.rhs(fs._reference(1.0), x.tolist()) is None
-            assert fv._rhs1(fv._reference(1.0), x) is None
-        for fz in (fs, fv):
-            np.testing.assert_array_equal(fz.fault_codes(1.0, x)[0], codes)
-            np.testing.assert_allclose(fz.rhs(1.0, x), bl._rhs(1.0, x, []), rtol=1e-9, atol=1e-6)
-    assert faulty > 100
+    X = np.column_stack([np.r_[px, py, x0[2:]] for px, py in states])
+    t = np.ones(X.shape[1])
+    codes, det = bl.fault_codes(t, X)
+    assert 100 < int(codes.any(axis=0).sum()) < X.shape[1] - 100  # both sides of the threshold
+    # the scalar kernel runs the blocks' float arithmetic: equal to the last ulp
+    np.testing.assert_array_equal(fs.fault_codes(t, X)[0], codes)
+    # numpy's exp and hypot may differ from math's by an ulp, hence det(I - J_E)
+    # too: within a few ulp of the threshold the numpy kernel may decide either way
+    far = np.abs(det[0] - FOLD_TOL) > 1e-13  # det is a difference of O(1) terms
+    assert far.sum() > 100 and (~far).sum() > 0
+    cv, dv = fv.fault_codes(t, X)
+    np.testing.assert_array_equal(cv[:, far], codes[:, far])
+    np.testing.assert_allclose(dv, det, rtol=1e-12, atol=1e-14)
+    for fz, c in ((fs, codes), (fv, cv)):
+        for k in range(X.shape[1]):  # each engine's command agrees with its own fault code
+            got = fz.rhs(1.0, X[:, k])
+            assert (got[:4] == 0).all() == bool(c[0, k]), k
+            if c[0, k] == codes[0, k]:  # s_bar_dot ~ 1/det: rounding grows by 1/FOLD_TOL here
+                np.testing.assert_allclose(got, bl.rhs(1.0, X[:, k]), rtol=1e-6, atol=1e-6)
 
 
 def test_extreme_estimates_and_strengths_are_faults_not_crashes():
@@ -348,27 +344,29 @@ def test_extreme_estimates_and_strengths_are_faults_not_crashes():
 
     # e_y = m_y - (rho_y a_hat_y + d_hat_y) overflows: the blocks report fault 4
     sc = default_scenario()
-    bl = build_formation(scenario=sc)
-    kf = [bl.find_output(f"{r}_fault") for r in bl.formation.robots]
+    bl = build_blocks(scenario=sc)
     x = initial_state(bl)
     x[bl.find_state("estimator_r2_a_hat_y")] = 1e306
     x[bl.find_state("estimator_r2_d_hat_y")] = 1.79e308
     for kernel in ("scalar", "numpy"):
         fz = build_fused(scenario=sc, kernel=kernel)
-        np.testing.assert_array_equal(fz.fault_codes(10.0, x)[0], bl._out(10.0, x, [])[kf])
-        assert fz.fault_codes(10.0, x)[0].tolist() == [0.0, 4.0]
-        np.testing.assert_allclose(fz.rhs(10.0, x), bl._rhs(10.0, x, []), rtol=1e-12)
+        codes = fz.fault_codes([10.0], x[:, None])[0]
+        np.testing.assert_array_equal(codes, bl.fault_codes([10.0], x[:, None])[0])
+        assert codes[:, 0].tolist() == [0.0, 4.0]
+        np.testing.assert_allclose(fz.rhs(10.0, x), bl.rhs(10.0, x), rtol=1e-12)
     # a strength so small that E = B / (1 - B) overflows: fault 4, no exception or warning
     sc2 = sc.replace(obstacles=(ObstacleSpec((18.0, 6.2), 0.5, 2.0, 5e-324),))
-    b2 = build_formation(scenario=sc2)
+    b2 = build_blocks(scenario=sc2)
     x = initial_state(b2)
     x[0], x[1] = 19.0, 6.2
+    want = b2.fault_codes([1.0], x[:, None])[0]
+    assert want[:, 0].tolist() == [4.0, 4.0]  # r2 hears r1's non-finite m
     for kernel in ("scalar", "numpy"):
         f2 = build_fused(scenario=sc2, kernel=kernel)
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             f2.rhs(1.0, x)
-        np.testing.assert_array_equal(f2.fault_codes(1.0, x)[0], b2._out(1.0, x, [])[kf])
+        np.testing.assert_array_equal(f2.fault_codes([1.0], x[:, None])[0], want)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
@@ -392,15 +390,17 @@ def test_scalar_jacobian_on_random_digraphs(seed):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fz = build_fused(G, sc, kernel="scalar")
+        fv = build_fused(G, sc, kernel="numpy")
+    assert fz.jac_kernel == "scalar" and fv.jac_kernel == "batched"
     assert max(len(set(G.successors(r))) for r in fz.formation.robots) >= 2
     for _ in range(3):
         x = fz.x0 + rng.normal(0.0, 0.3, fz.nstates)
         t = float(rng.uniform(0, 5))
         Js = fz.jac(t, x)
         assert sp.issparse(Js) and Js.nnz <= fz.jac_sparsity.nnz
-        Jb = fz._jac_batched(t, x).toarray()
+        Jb = fv.jac(t, x).toarray()  # the batched differences of the numpy kernel
         np.testing.assert_allclose(Js.toarray(), Jb, rtol=1e-6, atol=1e-6 * (1 + np.abs(Jb).max()))
-        np.testing.assert_array_equal(Js.toarray(), fz.jac_dense(t, x))
+        assert np.abs(Jb).max() > 0 and np.count_nonzero(Jb) > 2 * fz.nstates
 
 
 def test_rhs_accepts_numpy_scalars_for_t():
@@ -412,13 +412,14 @@ def test_rhs_accepts_numpy_scalars_for_t():
 
 def test_d_hat_enters_no_derivative():
     # The pattern leaves the d_hat columns empty: the blocks' rhs must not move at all.
-    bl = build_formation()
+    bl = build_blocks()
     x = initial_state(bl) + 0.1
-    base = bl._rhs(2.0, x, [])
+    base = bl.rhs(2.0, x)
     for s in ("estimator_r2_d_hat_x", "estimator_r2_d_hat_y"):
         xp = x.copy()
         xp[bl.find_state(s)] += 0.37
-        np.testing.assert_array_equal(bl._rhs(2.0, xp, []), base)
+        np.testing.assert_array_equal(bl.rhs(2.0, xp), base)
+        assert not np.array_equal(bl.output(2.0, xp), bl.output(2.0, x))  # it moves e_x, e_y
         assert build_fused().jac_sparsity[:, [bl.find_state(s)]].nnz == 0
 
 
@@ -433,13 +434,13 @@ def test_estimated_heading_equals_blocks(which, kernel):
     sc = _estimated_heading(default_scenario() if which == "paper" else six_robot_scenario())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        bl = build_formation(scenario=sc)
+        bl = build_blocks(scenario=sc)
         fz = build_fused(scenario=sc, kernel=kernel)
         fb = build_fused(scenario=sc.replace(reference=dataclasses.replace(
             sc.reference, heading="broadcast")), kernel=kernel)
     rng = np.random.default_rng(31)
     for k, (t, x) in enumerate(_random_states(bl, rng, 30)):
-        want = bl._rhs(t, x, [])
+        want = bl.rhs(t, x)
         got = fz.rhs(t, x)
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11 * (1 + np.abs(want).max()))
         assert not np.allclose(fb.rhs(t, x), got)  # the broadcast heading is another loop
@@ -485,10 +486,10 @@ def test_baseline_rhs_equals_blocks():
     sc = six_robot_scenario()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        bl, loop = build_formation(scenario=sc), PlainLoop(scenario=sc)
+        bl, loop = build_blocks(scenario=sc), PlainLoop(scenario=sc)
     rng = np.random.default_rng(14)
     for t, x in _random_states(bl, rng, 20, near_obstacles=False):
-        np.testing.assert_allclose(loop.rhs(t, x), bl._rhs(t, x, []), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(loop.rhs(t, x), bl.rhs(t, x), rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("kernel", ["scalar", "numpy"])
@@ -517,7 +518,7 @@ def test_fold_reported_alike():
         assert not r.complete
         res[r.engine] = r
     fb, ff = res["blocks"].fault, res["fused"].fault
-    assert (fb.robot, fb.cause) == (ff.robot, ff.cause) == ("r1", "potential-field fold")
+    assert (fb.robot, fb.cause) == (ff.robot, ff.cause) == ("r1", "fold")
     assert abs(fb.t - ff.t) < 1e-3
     assert res["blocks"].t[-1] == res["fused"].t[-1]
 
@@ -525,7 +526,7 @@ def test_fold_reported_alike():
 def test_batched_checks_equal_per_step_checks(monkeypatch):
     sc = fold_scenario(8.0)
     a = simulate(build_fused(scenario=sc), 9.0, raise_on_fault=False)
-    monkeypatch.setattr(importlib.import_module("graphs.simulate"), "_CHECK_BATCH", 1)
+    monkeypatch.setattr(importlib.import_module("formation.simulate"), "_CHECK_BATCH", 1)
     b = simulate(build_fused(scenario=sc), 9.0, raise_on_fault=False)
     assert a.fault.message == b.fault.message
     np.testing.assert_array_equal(a.response.states, b.response.states)
@@ -539,7 +540,8 @@ def test_collision_at_start_and_nonfinite_state(engine):
                                 "transformer_r2_zeta": 0.0}, raise_on_fault=False)
     assert (r.fault.robot, r.fault.cause, r.fault.t) == ("r2", "collision", 0.0)
     r = simulate(sys_, 1.0, x0={"robot_r1_y": float("nan")}, raise_on_fault=False)
-    assert r.fault.cause.startswith("non-finite") and not r.complete
+    assert r.fault.cause == "non_finite_state" and not r.complete
+    assert r.fault.robot is None and "robot_r1_y" in r.fault.message
 
 
 def test_fused_engine_simulate_result():
@@ -547,4 +549,4 @@ def test_fused_engine_simulate_result():
     assert r.complete and r.engine == "fused" and r.method == "LSODA"
     assert r.response.time.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
     assert r.response.outputs.shape == (len(r.response.output_labels), 5)
-    assert isinstance(build_fused(), FusedFormation)
+    assert r.extra["kernel"] == "scalar" and r.nfev > 0

@@ -4,7 +4,8 @@ import dataclasses
 
 import numpy as np
 
-from graphs import build_formation, default_scenario, simulate
+from formation import simulate
+from graphs import build_formation, default_scenario
 
 
 def _wrap(a):

@@ -186,19 +186,20 @@ def test_block_outputs_and_no_warnings():
             y = blk.output(0.0, [], list(p))
             assert np.all(np.isfinite(y))
             E, J, n_in = field_terms(p[0], p[1], obstacles())
-            np.testing.assert_array_equal(y[:6], [*E, *J.ravel()])
-            assert y[6] == n_in
-            np.testing.assert_allclose(y[7:9], [p[0] + q[0] - E[0], p[1] + q[1] - E[1]],
+            assert J[0, 1] == J[1, 0]  # J_E is symmetric: the block outputs Jxy once
+            np.testing.assert_array_equal(y[:5], [*E, J[0, 0], J[0, 1], J[1, 1]])
+            assert y[5] == n_in
+            np.testing.assert_allclose(y[6:8], [p[0] + q[0] - E[0], p[1] + q[1] - E[1]],
                                        rtol=1e-15, atol=1e-15)
     # the zero input of python-control's first pass, with an obstacle at the origin
     y = blk.output(0.0, [], [0.0, 0.0])
-    assert np.all(np.isfinite(y)) and y[6] == 1.0
+    assert np.all(np.isfinite(y)) and y[5] == 1.0
 
 
 def test_no_obstacles():
     blk = make_obstacle_field("field_none", None, (1.0, 2.0))
     y = blk.output(0.0, [], [3.0, 4.0])
-    np.testing.assert_array_equal(y, [0, 0, 0, 0, 0, 0, 0, 4.0, 6.0])
+    np.testing.assert_array_equal(y, [0, 0, 0, 0, 0, 0, 4.0, 6.0])
 
 
 @pytest.mark.parametrize("kw", [dict(inner_radius=0.0), dict(inner_radius=-1.0),

@@ -6,7 +6,7 @@ import pytest
 
 from conftest import robot, scenario
 from graphs import build_formation, initial_state
-from graphs.ordered import OrderedInterconnectedSystem, ordered
+from formation.engines.ordered import OrderedInterconnectedSystem, check_python_control, ordered
 
 
 def _cases():
@@ -22,8 +22,8 @@ def _cases():
 @pytest.mark.filterwarnings("ignore::graphs.lemma1.Lemma1Warning")  # the cycle case fails Lemma 1
 @pytest.mark.parametrize("name,sc", list(_cases()), ids=lambda v: v if isinstance(v, str) else "")
 def test_same_rhs_and_outputs_as_plain_iteration(name, sc):
-    fast = build_formation(None, sc)
-    plain = build_formation(None, sc, fast=False)
+    plain = build_formation(None, sc)
+    fast = ordered(plain)
     assert isinstance(fast, OrderedInterconnectedSystem) and isinstance(fast, ct.InterconnectedSystem)
     assert type(plain) is ct.InterconnectedSystem
     assert fast.order is not None
@@ -37,7 +37,7 @@ def test_same_rhs_and_outputs_as_plain_iteration(name, sc):
 
 
 def test_evaluates_each_block_once():
-    sys_ = build_formation()
+    sys_ = ordered(build_formation())
     calls = {}
     for s in sys_.syslist:
         orig = s._out
@@ -66,3 +66,16 @@ def test_cycle_through_feedthrough_falls_back_to_iteration():
     fast = ordered(loop)
     assert fast.order is None  # a <-> b is a feed-through cycle
     np.testing.assert_allclose(fast.dynamics(0.0, [1.0], []), loop.dynamics(0.0, [1.0], []))
+
+
+def test_python_control_private_interface_is_checked(monkeypatch):
+    # ordered() overrides private methods of control.InterconnectedSystem: a release
+    # that changes them must fail loudly, naming what changed, not compute garbage
+    check_python_control(build_formation())
+    monkeypatch.setattr(ct.InterconnectedSystem, "_compute_static_io",
+                        lambda self, t, x: None, raising=True)
+    with pytest.raises(RuntimeError, match=r"_compute_static_io\(t, x\) no longer takes \(t, x, u\)"):
+        ordered(build_formation())
+    monkeypatch.delattr(ct.InterconnectedSystem, "_compute_static_io")
+    with pytest.raises(RuntimeError, match="_compute_static_io is gone"):
+        check_python_control()

@@ -159,7 +159,7 @@ def test_each_field_uses_its_own_offset(sys3):
     for n, spec in ROBOTS.items():
         y = block(sys3, f"field_{n}").output(0.0, [], p)
         np.testing.assert_allclose(y[:2], E, rtol=1e-12)
-        np.testing.assert_allclose(y[7:9], np.array(p) + spec["offset"] - E, rtol=1e-13)
+        np.testing.assert_allclose(y[6:8], np.array(p) + spec["offset"] - E, rtol=1e-13)
 
 
 def controller_input_values(ctrl, spec, zeta, seed):
@@ -169,10 +169,10 @@ def controller_input_values(ctrl, spec, zeta, seed):
     th = 0.6
     h1, h2, h3 = h_ref(zeta, w1, w2)
     dh1, dh2, dh3 = dh_ref(zeta, w1, w2)
-    J = np.array([[0.21, -0.07], [0.05, 0.13]])  # deliberately not symmetric
+    J = np.array([[0.21, -0.07], [-0.07, 0.13]])  # symmetric, as every J_E (a Hessian-like sum)
     t = 3.3
     vals = dict(sx=10.4, sy=4.1, theta_bar=th - h3, theta=th, h1=h1, h2=h2, dh1=dh1, dh2=dh2,
-                dh3=dh3, Ex=0.31, Ey=-0.12, Jxx=J[0, 0], Jxy=J[0, 1], Jyx=J[1, 0], Jyy=J[1, 1],
+                dh3=dh3, Ex=0.31, Ey=-0.12, Jxx=J[0, 0], Jxy=J[0, 1], Jyy=J[1, 1],
                 inside=0.0, sr_x=t, sr_y=10 * math.sin(0.1 * t), vr_x=1.0,
                 vr_y=math.cos(0.1 * t), theta_r=math.atan2(math.cos(0.1 * t), 1.0) + 2.9,
                 theta_r_dot=-0.07, rho_x=t, rho_y=math.sin(0.1 * t), rho_dot_x=1.0,
@@ -223,7 +223,7 @@ def test_each_controller_uses_its_own_constants(sys3):
         y = dict(zip(ctrl.output_labels, ctrl.output(0.0, [], u)))
         assert y["fault"] == 0.0
         neigh = [(names[k], A[i, k]) for k in range(3) if A[i, k] > 0]
-        J = np.array([[vals["Jxx"], vals["Jxy"]], [vals["Jyx"], vals["Jyy"]]])
+        J = np.array([[vals["Jxx"], vals["Jxy"]], [vals["Jxy"], vals["Jyy"]]])
         m, z, e, W, Omega0 = expected_controller(vals, spec, Pd[n], mu[i], neigh, J)
         np.testing.assert_allclose([y["m_x"], y["m_y"]], m, rtol=1e-14)
         np.testing.assert_allclose([y["z_x"], y["z_y"]], z, rtol=1e-13)

@@ -57,9 +57,9 @@ from hypothesis import HealthCheck, Phase, event, given, settings
 from hypothesis import strategies as st
 
 from graphs.builder import build_formation
-from graphs.metrics import formation_errors
+from formation.metrics import formation_errors
 from graphs.scenario import Scenario, ScenarioError, graph_section, load_scenario, parse_scenario
-from graphs.simulate import simulate
+from formation.simulate import simulate
 from graphs.topology import random_rooted_digraph
 from test_scenario_refusals import BASE, toml_dumps
 

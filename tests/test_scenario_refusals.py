@@ -7,7 +7,7 @@ serializer below, and checks three doors:
 (a) the Python API: ``load_scenario(path)`` raises :class:`ScenarioError`
     whose ``str()`` is one line naming the file, the exact key and the reason;
 (b) the CLI, ``formation-sim run FILE --out DIR`` (in-process through
-    :func:`graphs.cli.main`, and for a few cases in a subprocess to see that
+    :func:`formation.cli.main`, and for a few cases in a subprocess to see that
     no ``Traceback`` ever reaches stderr): exit code 2, the same line;
 (c) ``--out DIR`` that already exists and holds a sentinel file is left
     exactly as it was.
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from graphs.cli import main
+from formation.cli import main
 from graphs.scenario import RobotSpec, Scenario, ScenarioError, load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -305,7 +305,7 @@ CASES = [
     ("rho-attribute", _set(("reference", "rho"), ["t", "().__class__.__bases__"]), "reference.rho[1]",
      ["not allowed"]),
     ("rho-syntax", _set(("reference", "rho"), ["sin(t", "t"]), "reference.rho[0]", []),
-    ("rho-unknown-function", _set(("reference", "rho"), ["t", "tan(t)"]), "reference.rho[1]", ["'tan'"]),
+    ("rho-unknown-function", _set(("reference", "rho"), ["t", "sec(t)"]), "reference.rho[1]", ["'sec'"]),
     ("rho-not-finite", _set(("reference", "rho"), ["1/t", "t"]), "reference.rho[0]", ["not finite"]),
     ("rho-overflow-on-horizon", _set(("reference", "rho"), ["t", "exp(10*t)"]), "reference.rho[1]",
      ["not finite"]),
@@ -540,7 +540,7 @@ def test_unreadable_file_chmod_000(tmp_path, capsys):
 
 def _cli(args, cwd):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, "-m", "graphs.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "formation.cli", *args], capture_output=True, text=True,
                           cwd=cwd, env=env, timeout=120)
 
 

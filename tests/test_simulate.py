@@ -4,13 +4,17 @@ import control as ct
 import numpy as np
 import pytest
 
-from graphs import build_formation, initial_state, simulate
-from graphs.simulate import output_times
+from formation import simulate
+from graphs import build_formation, initial_state
+from formation.engines.ordered import ordered
+from formation.simulate import output_times
 
 
-@pytest.mark.parametrize("fast", [True, False])
-def test_simulate_equals_input_output_response(fast):
-    sys_ = build_formation(fast=fast)
+@pytest.mark.parametrize("ordered_", [True, False])
+def test_simulate_equals_input_output_response(ordered_):
+    sys_ = build_formation()
+    if ordered_:
+        sys_ = ordered(sys_)  # what the blocks engine evaluates
     T = output_times(8.0, 0.1)
     ref = ct.input_output_response(sys_, T, X0=initial_state(sys_), solve_ivp_method="LSODA",
                                    solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-12))

@@ -13,13 +13,10 @@ import pytest
 from blocks.transformer import (
     _SERIES_BELOW,
     cosc1,
-    cosc1_array,
     input_matrix,
     make_transformer,
     printed_input_matrix,
     sinc1,
-    sinc1_array,
-    transverse_arrays,
     transverse_function,
     transverse_point,
 )
@@ -78,6 +75,7 @@ def test_values_match_equation_3(w1, w2):
 def test_derivatives_match_central_differences(w1, w2):
     delta = 1e-4  # truncation ~ delta^2/6 |h'''| ~ 2e-9 w; rounding ~ eps w / delta ~ 1e-12 w
     worst = 0.0
+    assert len(zeta_grid(w2)) > 10  # the comparison below runs on a real grid
     for z in zeta_grid(w2):
         _, _, _, dh1, dh2, dh3 = transverse_function(float(z), w1, w2)
         hp = np.array(h_ref(z + delta, w1, w2))
@@ -87,7 +85,6 @@ def test_derivatives_match_central_differences(w1, w2):
         err = np.abs(np.array([dh1, dh2, dh3]) - fd) / (np.abs(fd) + 1e-3 * scale)
         worst = max(worst, err.max())
         assert np.all(err < 1e-6), (z, [dh1, dh2, dh3], fd)
-    assert worst > 0.0  # the comparison did something
 
 
 @pytest.mark.parametrize("w1,w2", OMEGAS)
@@ -143,16 +140,16 @@ def test_sinc1_cosc1_against_exact_series(u):
                                abs=1e-300)
 
 
-def test_array_versions_equal_the_scalar_ones_bitwise():
-    # sinc1_array / cosc1_array / transverse_arrays (the fused engine's) against the
-    # scalar functions the blocks use, on both sides of the series switch
+def test_arrays_equal_floats_bitwise():
+    # the same functions on an array (the fused engine) and on floats (the blocks),
+    # on both sides of the series switch
     u = np.array(U_TEST + [-v for v in U_TEST[1:]])
-    for fa, fs in ((sinc1_array, sinc1), (cosc1_array, cosc1)):
-        got = np.array(fa(u))
+    for fs in (sinc1, cosc1):
+        got = np.array(fs(u))
         want = np.array([fs(float(v)) for v in u]).T
         np.testing.assert_array_equal(got, want)
     zeta = np.linspace(-4.0, 4.0, 401)  # h3 = 1.2 cos zeta crosses +-0.05 many times
-    got = np.array(transverse_arrays(zeta, 0.15, 1.2))
+    got = np.array(transverse_function(zeta, 0.15, 1.2))
     want = np.array([transverse_function(float(z), 0.15, 1.2) for z in zeta]).T
     np.testing.assert_array_equal(got, want)
 

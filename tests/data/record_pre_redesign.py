@@ -1,8 +1,9 @@
 """Record trajectories of the code before the redesign (commit 452c71c)."""
 import json, subprocess
 import numpy as np
-from graphs import default_scenario, simulate
-from graphs.fused import build_system
+from formation import simulate
+from graphs import default_scenario
+from formation.engines import build_system
 from tests.conftest import robot, scenario
 
 def rec(engine, sc, obstacles=True, t_final=100.0, step=1.0):

@@ -22,7 +22,7 @@ def formation_errors(response, scenario):
     Examples
     --------
     >>> from graphs.builder import build_formation
-    >>> from graphs.simulate import simulate
+    >>> from formation.simulate import simulate
     >>> sys = build_formation()
     >>> res = simulate(sys, 1.0, output_step=0.5)
     >>> err = formation_errors(res.response, sys.formation.scenario)
@@ -46,7 +46,7 @@ def run_metrics(result, scenario, lemma1=None):
 
     Parameters
     ----------
-    result : graphs.simulate.SimulationResult
+    result : formation.simulate.SimulationResult
     scenario : graphs.scenario.Scenario
     lemma1 : graphs.lemma1.Lemma1Report, optional
     """

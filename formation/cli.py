@@ -21,7 +21,7 @@ import warnings
 
 import numpy as np
 
-from .scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario, graph_section,
+from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario, graph_section,
                        load_scenario, read_toml)
 
 __all__ = ["main"]
@@ -67,8 +67,8 @@ def _parser():
 
 
 def _graph_report(args):
-    from .lemma1 import Lemma1Warning, lemma1_report
-    from .topology import TopologyError, topology
+    from graphs.lemma1 import Lemma1Warning, lemma1_report
+    from graphs.topology import TopologyError, topology
 
     import networkx as nx
 
@@ -115,7 +115,7 @@ def _graph_report(args):
 
 def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
     from .metrics import run_metrics, trajectory_columns
-    from .plotting import plot_errors, plot_trajectories
+    from .plots import plot_errors, plot_trajectories
 
     import matplotlib
 
@@ -172,10 +172,10 @@ def _summary(metrics, out_dir):
 
 
 def _run(args):
-    from .builder import build_formation
-    from .lemma1 import Lemma1Warning
+    from graphs.builder import build_formation
+    from graphs.lemma1 import Lemma1Warning
     from .simulate import simulate
-    from .topology import TopologyError
+    from graphs.topology import TopologyError
 
     try:
         scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)

@@ -31,11 +31,46 @@ same numbers as python-control's:
 """
 
 import graphlib
+import inspect
 
 import control as ct
 import numpy as np
 
-__all__ = ["OrderedInterconnectedSystem", "ordered"]
+__all__ = ["OrderedInterconnectedSystem", "ordered", "check_python_control"]
+
+#: The private parts of ``control.InterconnectedSystem`` this module relies on:
+#: the methods it overrides (with their arguments) and the attributes it reads.
+PRIVATE_METHODS = {"_compute_static_io": ["t", "x", "u"], "_rhs": ["t", "x", "u"],
+                   "_out": ["t", "x", "u"], "_update_params": ["params"]}
+PRIVATE_ATTRIBUTES = ("connect_map", "input_map", "output_map", "syslist", "state_offset",
+                      "input_offset", "output_offset")
+
+
+def check_python_control(sys=None):
+    """Fail loudly if python-control's private interface is not the one overridden here.
+
+    pyproject caps ``control`` below its next minor version for this reason;
+    this check names what changed if a release moves it anyway.
+
+    Examples
+    --------
+    >>> check_python_control()
+    """
+    for name, args in PRIVATE_METHODS.items():
+        meth = getattr(ct.InterconnectedSystem, name, None)
+        if meth is None:
+            raise RuntimeError(f"control {ct.__version__}: InterconnectedSystem.{name} is gone; "
+                               f"formation.engines.ordered overrides it (tested with control 0.10)")
+        got = [p for p in inspect.signature(meth).parameters if p != "self"]
+        if got[:len(args)] != args:
+            raise RuntimeError(f"control {ct.__version__}: InterconnectedSystem.{name}"
+                               f"({', '.join(got)}) no longer takes ({', '.join(args)}); "
+                               f"formation.engines.ordered overrides it (tested with control 0.10)")
+    if sys is not None:
+        missing = [a for a in PRIVATE_ATTRIBUTES if not hasattr(sys, a)]
+        if missing:
+            raise RuntimeError(f"control {ct.__version__}: InterconnectedSystem has no "
+                               f"{', '.join(missing)}; formation.engines.ordered reads them")
 
 
 def _feedthrough_mask(sys):
@@ -159,12 +194,13 @@ def ordered(sys):
     --------
     >>> import control as ct
     >>> from graphs.builder import build_formation
-    >>> sys = ordered(build_formation(fast=False))
+    >>> sys = ordered(build_formation())
     >>> isinstance(sys, ct.InterconnectedSystem), sys.order[:2]
     (True, ['reference', 'robot_r1'])
     """
     if not isinstance(sys, ct.InterconnectedSystem):
         raise TypeError(f"expected a control.InterconnectedSystem, got {type(sys).__name__}")
+    check_python_control(sys)
     new = OrderedInterconnectedSystem.__new__(OrderedInterconnectedSystem)
     new.__dict__.update(sys.__dict__)
     new._prepare_order()

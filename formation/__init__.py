@@ -1,0 +1,15 @@
+"""formation: running the closed loop built by :mod:`graphs` from the equations in :mod:`blocks`.
+
+Modules
+-------
+engines    the two engines: ``blocks`` (the python-control block diagram) and ``fused``
+simulate   simulate: stiff solver, fault reports, partial results
+faults     fault causes (an enum with stable short names) and fault records
+metrics    formation errors, clearances, wheel speeds; metrics.json
+plots      paths and error plots (Figures 7-11)
+cli        the formation-sim command
+"""
+
+from .simulate import Fault, SimulationFault, SimulationResult, simulate
+
+__all__ = ["Fault", "SimulationFault", "SimulationResult", "simulate"]

@@ -1,0 +1,409 @@
+"""The fused engine: the whole closed loop as one right-hand side over all robots.
+
+:func:`graphs.builder.build_formation` wires one set of blocks per robot,
+and python-control evaluates them one by one. :func:`build_fused` builds
+the *same* closed loop from the same scenario, graph and Lemma 1 P as one
+object that evaluates the same equations of :mod:`blocks` on arrays of
+shape (N,) over all robots at once (or (N, K) for K states together):
+
+    transverse_function -> transformed_pose -> field_sums -> exchanged_point
+    -> consensus_error (L + U as scipy.sparse CSR) -> control_law -> unicycle_rates
+
+No formula is written here; this module only lays the robots out in one
+state vector and calls the blocks' functions. States and outputs carry the
+block diagram's names in its order, so a state vector or a
+``TimeResponseData`` of one engine is valid for the other.
+
+Kernels
+-------
+One state is evaluated by one of two kernels (``kernel=``):
+
+- ``"numpy"``: the functions above on (N,) arrays;
+- ``"scalar"``: the same functions on Python floats, robot by robot
+  (:class:`formation.engines.scalar.ScalarKernel`): with a few robots a numpy
+  call costs more than the arithmetic in it.
+
+``"auto"`` takes the scalar kernel up to :data:`SCALAR_MAX_ROBOTS` robots
+(and its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`), numpy beyond;
+``benchmarks/crossover.py`` measures the crossover.
+
+Jacobian
+--------
+:attr:`FusedFormation.jac_sparsity` is the exact pattern
+(:mod:`formation.engines.jacobian`), filled by finite differences with
+column grouping: all perturbed columns are evaluated in one call on an
+(N, K) array, so a Jacobian costs a few right-hand sides whatever N is.
+Memory is O(N + edges): no dense N x N array is built.
+
+Examples
+--------
+>>> fz = build_fused()
+>>> fz.engine, fz.nstates, fz.state_labels[:2]
+('fused', 12, ['robot_r1_x', 'robot_r1_y'])
+>>> fz.rhs(0.0, fz.x0).shape
+(12,)
+"""
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+
+from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
+from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
+from blocks.robot import unicycle_rates
+from blocks.transformer import check_amplitudes, transformed_pose, transverse_function
+from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
+from graphs.scenario import default_scenario
+
+from .jacobian import JacobianPlan
+from .scalar import ScalarKernel
+
+__all__ = ["FusedFormation", "build_fused", "KERNELS", "LSODA_MAX_STATES",
+           "SCALAR_MAX_ROBOTS", "SCALAR_JAC_MAX_ROBOTS"]
+
+#: Single-state kernels: ``"auto"``, ``"scalar"`` or ``"numpy"`` (module docstring).
+KERNELS = ("auto", "scalar", "numpy")
+#: ``kernel="auto"`` evaluates one state robot by robot in floats up to this many robots ...
+SCALAR_MAX_ROBOTS = 10
+#: ... and its Jacobian column by column up to this many.
+SCALAR_JAC_MAX_ROBOTS = 4
+#: Above this many states, :func:`formation.simulate.simulate` runs the fused
+#: engine with BDF and the sparse Jacobian when no method is asked for
+#: (scipy's LSODA only takes a dense Jacobian).
+LSODA_MAX_STATES = 200
+
+_OUTPUT_BLOCK = 1 << 15  # robots x output times evaluated at once by outputs()
+_REF_CACHE = 256  # reference values kept by FusedFormation.reference
+
+
+class FusedFormation:
+    """The closed loop of :func:`graphs.builder.build_formation` as one system over arrays.
+
+    Build one with :func:`build_fused`. It offers what every engine offers
+    (:mod:`formation.engines`): ``rhs``, ``fault_codes``, ``outputs``,
+    ``solver_options``, the labels and ``formation``; and ``jac`` /
+    ``jac_dense`` (sparse CSC / dense Jacobian) and ``kernel``.
+    """
+
+    engine = "fused"
+    ninputs = 0
+
+    def __init__(self, scenario, topo, report, pvec, name="formation", kernel="auto"):
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
+        sc = scenario
+        self.name = name
+        robots = [sc.robot(r) for r in topo.followers]
+        N = self.n = len(robots)
+        for spec in robots:
+            check_amplitudes(spec.omega1, spec.omega2, who=f"transformer_{spec.name}")
+        self._layout(robots, topo)
+        self.formation = FormationInfo(
+            scenario=sc, topology=topo, lemma1=report,
+            P={r: float(pvec[topo.index[r]]) for r in topo.followers},
+            robots=tuple(topo.followers), estimating=tuple(self._est_names), x0=self._x0,
+        )
+        # per-robot constants, as the builder gives them to the blocks
+        gains = [ControllerGains(k1=sc.k1, k2=sc.k2, P=float(pvec[k]), mu=float(topo.mu[k]),
+                                 offset=spec.offset, wheel_radius=spec.wheel_radius,
+                                 half_axle=spec.half_axle, gamma=spec.gamma)
+                 for k, spec in enumerate(robots)]
+        self.gains = gains
+        self._G = ControllerGains.stack(gains)            # (N,) arrays
+        self._G2 = ControllerGains.stack(gains)           # (N, 1): against (N, K) states
+        for attr in ControllerGains.__slots__:
+            setattr(self._G2, attr, getattr(self._G, attr)[:, None])
+        col = lambda attr: np.array([float(getattr(s, attr)) for s in robots])  # noqa: E731
+        self._w1, self._w2 = col("omega1"), col("omega2")
+        self._est_heading = sc.reference.heading == "estimated"
+        self._ref_args = (sc.reference.rho, sc.reference.a, sc.reference.d)
+        self._ref_cache = {}
+        self.obstacles = sc.obstacle_set()
+
+        # L + U as sparse CSR, O(N + edges); edges as (receiver, sender, weight)
+        rows, cols, vals = [], [], []
+        for rname in topo.followers:
+            for j, w in topo.neighbors[rname]:
+                rows.append(topo.index[rname]), cols.append(topo.index[j]), vals.append(float(w))
+        rows, cols = np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
+        vals = np.asarray(vals, dtype=float)
+        deg = np.bincount(rows, weights=vals, minlength=N) if rows.size else np.zeros(N)
+        d = np.arange(N)
+        self.LU = sp.csr_array((np.concatenate([deg + self._G.mu, -vals]),
+                                (np.concatenate([d, rows]), np.concatenate([d, cols]))),
+                               shape=(N, N))
+        self.edges = (rows, cols, vals)
+        self._plan = JacobianPlan(self)
+        self.jac_sparsity = self._plan.pattern
+        self.ncolours = self._plan.ncolours
+        use = kernel if kernel != "auto" else ("scalar" if N <= SCALAR_MAX_ROBOTS else "numpy")
+        self.kernel = use
+        self._scalar = ScalarKernel(self) if use == "scalar" else None
+        self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
+        #: How the Jacobian is filled: ``"scalar"`` (column by column on floats) or
+        #: ``"batched"`` (all column groups in one call on an (N, K) array).
+        self.jac_kernel = "scalar" if self._scalar_jac else "batched"
+        #: The column group of each state in the batched Jacobian (-1: an empty column).
+        self.jac_groups = self._plan.group
+        self.nfev = 0
+        self.njev = 0
+
+    def _layout(self, robots, topo):
+        """State and output labels, exactly as :func:`graphs.builder.build_formation` orders them."""
+        labels, x0, est = [], {}, []
+        idx = {k: [] for k in ("x", "y", "theta", "zeta", "a_hat_x", "a_hat_y", "d_hat_x",
+                               "d_hat_y")}
+        olabels = []
+        for k, spec in enumerate(robots):
+            rb, tf, es = f"robot_{spec.name}", f"transformer_{spec.name}", f"estimator_{spec.name}"
+            for s, v in zip(("x", "y", "theta"), spec.pose):
+                idx[s].append(len(labels))
+                labels.append(f"{rb}_{s}")
+                x0[f"{rb}_{s}"] = v
+            idx["zeta"].append(len(labels))
+            labels.append(f"{tf}_zeta")
+            x0[f"{tf}_zeta"] = spec.zeta
+            olabels += [f"{spec.name}_{s}" for s in ROBOT_OUTPUTS]
+            if not topo.mu[k] > 0:
+                est.append(k)
+                for s, v in zip(ESTIMATOR_STATES, tuple(spec.a_hat) + tuple(spec.d_hat)):
+                    idx[s].append(len(labels))
+                    labels.append(f"{es}_{s}")
+                    x0[f"{es}_{s}"] = v
+                olabels += [f"{spec.name}_{s}" for s in ESTIMATOR_STATES]
+        olabels += [f"ref_{s}" for s in REFERENCE_OUTPUTS]
+        self._idx = {k: np.asarray(v, dtype=np.intp) for k, v in idx.items()}
+        self._pose = np.array([idx["x"], idx["y"], idx["theta"], idx["zeta"]],
+                              dtype=np.intp).reshape(4, -1)
+        self._est = np.asarray(est, dtype=np.intp)
+        self._est_names = [robots[k].name for k in est]
+        self._x0 = x0
+        self.state_labels = labels
+        self.nstates = len(labels)
+        self.x0 = np.array([x0[s] for s in labels], dtype=float)
+        self.output_labels = olabels
+        self.noutputs = len(olabels)
+        index = {lbl: k for k, lbl in enumerate(olabels)}
+        names = [s.name for s in robots]
+        self._out_rows = {s: np.array([index[f"{r}_{s}"] for r in names], dtype=np.intp)
+                          for s in ROBOT_OUTPUTS}
+        for s in ESTIMATOR_STATES:
+            self._out_rows[s] = np.array([index[f"{r}_{s}"] for r in self._est_names],
+                                         dtype=np.intp)
+        self._out_rows["ref"] = np.array([index[f"ref_{s}"] for s in REFERENCE_OUTPUTS],
+                                         dtype=np.intp)
+
+    def __repr__(self):
+        return (f"FusedFormation(robots={self.n}, estimating={self._est.size}, "
+                f"obstacles={len(self.obstacles)}, states={self.nstates}, kernel={self.kernel!r})")
+
+    # ------------------------------------------------------------------ the loop on arrays
+
+    def reference(self, t):
+        """The reference block's 12 outputs at ``t`` (Python floats), cached.
+
+        The solver asks again at the same t (Jacobians, corrector iterations).
+        """
+        t = float(t)
+        val = self._ref_cache.get(t)
+        if val is None:
+            if len(self._ref_cache) >= _REF_CACHE:
+                self._ref_cache.clear()
+            val = self._ref_cache[t] = reference_tuple(t, *self._ref_args)
+        return val
+
+    def signals(self, ref, X):
+        """Every signal of the closed loop at states ``X``, shape (nstates,) or (nstates, K).
+
+        ``ref`` holds the 12 reference signals: floats, or arrays of shape (K,)
+        (one time per column). Returns a dict of (N,) or (N, K) arrays: the
+        robot's pose, the transformer's and the field's outputs, the law's
+        outputs (:data:`blocks.controller.LAW_OUTPUTS`), ``z``, ``m`` and the
+        state derivatives ``x_dot, y_dot, theta_dot``.
+        """
+        two = X.ndim == 2
+        col = (lambda v: v[:, None]) if two else (lambda v: v)  # noqa: E731
+        G = self._G2 if two else self._G
+        ix = self._idx
+        with np.errstate(all="ignore"):  # a non-finite value is a fault code, not a warning
+            x, y, th, ze = X[ix["x"]], X[ix["y"]], X[ix["theta"]], X[ix["zeta"]]
+            h1, h2, h3, dh1, dh2, dh3 = transverse_function(ze, col(self._w1), col(self._w2))
+            sx, sy, tb = transformed_pose(x, y, th, h1, h2, h3)
+            Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles)
+            mx, my = exchanged_point(sx, sy, G.qx, G.qy, Ex, Ey)
+            zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
+            est = None
+            if self._est.size:
+                est = []
+                for s in ESTIMATOR_STATES:
+                    full = np.zeros(x.shape)
+                    full[self._est] = X[ix[s]]
+                    est.append(full)
+            law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
+                              zy, ref, est, G, self._est_heading)
+            wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q = law
+            xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
+        return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
+                    inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
+                    a_hat_dot_x=adx, a_hat_dot_y=ady, d_hat_dot_x=ddx, d_hat_dot_y=ddy,
+                    e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q,
+                    x_dot=xd, y_dot=yd, theta_dot=thd)
+
+    def _derivatives(self, sig, shape):
+        out = np.empty(shape)
+        ix = self._idx
+        for s, d in (("x", "x_dot"), ("y", "y_dot"), ("theta", "theta_dot"), ("zeta", "zeta_dot")):
+            out[ix[s]] = sig[d]
+        if self._est.size:
+            for s in ESTIMATOR_STATES:
+                out[ix[s]] = sig[s.replace("_hat_", "_hat_dot_")][self._est]
+        return out
+
+    # ------------------------------------------------------------------ engine interface
+
+    def rhs(self, t, x):
+        """dx/dt of the closed loop at (t, x); x in :attr:`state_labels` order.
+
+        Examples
+        --------
+        >>> from formation.engines.blocks import build_blocks
+        >>> fz, bl = build_fused(), build_blocks()
+        >>> bool(np.allclose(fz.rhs(1.0, fz.x0), bl.rhs(1.0, fz.x0), rtol=1e-12, atol=1e-12))
+        True
+        """
+        self.nfev += 1
+        ref = self.reference(t)
+        if self._scalar is not None:
+            xl = np.asarray(x, dtype=float).tolist()
+            if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
+                return np.array(self._scalar.rhs(ref, xl))
+        X = np.asarray(x, dtype=float)
+        return self._derivatives(self.signals(ref, X), X.shape)
+
+    def rhs_many(self, t, X):
+        """dx/dt at the columns of ``X`` (nstates, K), all at time ``t``."""
+        X = np.asarray(X, dtype=float)
+        return self._derivatives(self.signals(self.reference(t), X), X.shape)
+
+    def fault_codes(self, t, X):
+        """``(codes, det_IJ)``, each (robots, len(t)): fault codes and det(I - J_E) per column.
+
+        Examples
+        --------
+        >>> fz = build_fused()
+        >>> codes, det = fz.fault_codes([0.0], fz.x0[:, None])
+        >>> codes.tolist(), det.tolist()
+        ([[0.0], [0.0]], [[1.0], [1.0]])
+        """
+        t, X = self._columns(t, X)
+        if self._scalar is not None and np.isfinite(X).all():
+            # the kernel that computes rhs decides faults, to the last ulp
+            cols = [self._scalar.fault_codes(self.reference(tk), X[:, k].tolist())
+                    for k, tk in enumerate(t.tolist())]
+            return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
+                    np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
+        sig = self.signals(self._references(t), X)
+        shape = (self.n, t.size)
+        return (np.broadcast_to(sig["fault"], shape).copy(),
+                np.broadcast_to(sig["det_IJ"], shape).copy())
+
+    def _columns(self, t, X):
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        return t, np.asarray(X, dtype=float).reshape(self.nstates, t.size)
+
+    def _references(self, t):
+        return tuple(np.array([self.reference(tk) for tk in t.tolist()]).T)
+
+    def jac(self, t, x):
+        """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
+        self.njev += 1
+        if self._scalar_jac:
+            J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
+            if J is not None:
+                return sp.csc_array(J, shape=(self.nstates,) * 2)
+        return self._plan.batched(self, t, np.asarray(x, dtype=float))
+
+    def jac_dense(self, t, x):
+        """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
+        self.njev += 1
+        if self._scalar_jac:
+            J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
+            if J is not None:
+                return J
+        return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()
+
+    def solver_options(self, method, jac_sparsity=None):
+        """The Jacobian handed to the solver: dense for LSODA, sparse for BDF and Radau."""
+        if method == "LSODA":
+            return {"jac": self.jac_dense}
+        if method in ("BDF", "Radau"):
+            return {"jac": self.jac}
+        return {}
+
+    def outputs(self, t, X):
+        """The closed loop's outputs (:attr:`output_labels`) at times ``t`` (T,) and states ``X``.
+
+        Returns an array of shape (noutputs, T).
+        """
+        t, X = self._columns(t, X)
+        Y = np.empty((self.noutputs, t.size))
+        block = max(1, _OUTPUT_BLOCK // max(1, self.n))  # bounded temporaries
+        for lo in range(0, t.size, block):
+            hi = min(t.size, lo + block)
+            R = self._references(t[lo:hi])
+            sig = self.signals(R, X[:, lo:hi])
+            rep = reported_signals(*(sig[k] for k in ("fault", "z_x", "z_y", "m_x", "m_y", "e_x",
+                                                       "e_y", "det_IJ", "det_Q")))
+            sig.update(zip(("z_x", "z_y", "m_x", "m_y", "e_x", "e_y", "fault", "det_IJ",
+                            "det_Q"), rep))
+            for s in ROBOT_OUTPUTS:
+                Y[self._out_rows[s], lo:hi] = np.broadcast_to(sig[s], (self.n, hi - lo))
+            for s in ESTIMATOR_STATES:
+                Y[self._out_rows[s], lo:hi] = X[self._idx[s], lo:hi]
+            Y[self._out_rows["ref"], lo:hi] = np.array(R)
+        return Y
+
+    def output(self, t, x):
+        """The outputs at one (t, x), shape (noutputs,)."""
+        return self.outputs([t], np.asarray(x, dtype=float)[:, None])[:, 0]
+
+    def find_state(self, name):
+        """Index of a state by name, as ``control.InterconnectedSystem.find_state``.
+
+        Examples
+        --------
+        >>> build_fused().find_state("estimator_r2_a_hat_y")
+        9
+        """
+        return self.state_labels.index(name) if name in self.state_labels else None
+
+    def find_output(self, name):
+        """Index of an output by name, as ``control.InterconnectedSystem.find_output``."""
+        return self.output_labels.index(name) if name in self.output_labels else None
+
+    def extra(self):
+        return {"jac_groups": self._plan.ngroups, "kernel": self.kernel}
+
+
+def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",
+                kernel="auto"):
+    """Build the closed loop as one :class:`FusedFormation` (engine ``"fused"``).
+
+    Same arguments and checks as :func:`graphs.builder.build_formation`; the
+    same scenario, graph and P give the same states, outputs and trajectory.
+    ``kernel`` (:data:`KERNELS`) picks the single-state evaluation.
+
+    Examples
+    --------
+    >>> fz = build_fused()
+    >>> fz.formation.robots, fz.formation.estimating, fz.formation.P
+    (('r1', 'r2'), ('r2',), {'r1': 1.0, 'r2': 0.5})
+    >>> fz.jac_sparsity.shape, fz.ncolours, fz.kernel
+    ((12, 12), 2, 'scalar')
+    """
+    sc = default_scenario() if scenario is None else scenario
+    sc, topo, report, pvec = prepare(graph, sc, obstacles=obstacles, P=P)
+    return FusedFormation(sc, topo, report, pvec, name=name, kernel=kernel)

@@ -1,0 +1,96 @@
+"""Why a run stopped: causes with stable short names, and the fault record.
+
+The control law reports a :class:`blocks.controller.FaultCode` per robot;
+the driver adds what only it can see (the solver failed or raised, a state
+or an output became non-finite). Every cause has a stable short name, the
+``cause`` written to metrics.json. Nothing here parses a message: the
+driver builds the message from the cause, never the other way round.
+
+Examples
+--------
+>>> Cause.from_code(2), Cause.FOLD == "fold"
+(<Cause.FOLD: 'fold'>, True)
+>>> f = first_fault([0.5, 1.0], [[0, 0], [0, 3]], ["r1", "r2"])
+>>> f[0], f[1].robot, f[1].cause.value
+(1, 'r2', 'singular_q')
+"""
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from blocks.controller import FAULTS, FaultCode
+
+__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD"]
+
+#: det(I - J_E) below this (it is 1 away from obstacles) is "close to the fold".
+NEAR_FOLD = 1e-3
+
+
+class Cause(str, enum.Enum):
+    """Why a run stopped early; the value is the stable short name."""
+
+    COLLISION = "collision"
+    FOLD = "fold"
+    SINGULAR_Q = "singular_q"
+    NON_FINITE = "non_finite"
+    NON_FINITE_STATE = "non_finite_state"
+    NON_FINITE_OUTPUT = "non_finite_output"
+    SOLVER_FAILURE = "solver_failure"
+    SOLVER_ERROR = "solver_error"
+
+    @classmethod
+    def from_code(cls, code):
+        """The cause of a controller fault code (1-4)."""
+        return cls(FaultCode(int(code)).short)
+
+    def __str__(self):
+        return self.value
+
+
+@dataclass(frozen=True)
+class Fault:
+    """Why a run stopped early: ``t`` (s), ``robot`` (a name, or None), ``cause``, ``message``."""
+
+    t: float
+    robot: object
+    cause: Cause
+    message: str
+
+    def __str__(self):
+        return self.message
+
+    def to_dict(self):
+        """The record written to metrics.json."""
+        return {"t": self.t, "robot": self.robot, "cause": self.cause.value,
+                "message": self.message}
+
+
+def first_fault(ts, codes, robots):
+    """The first column of ``codes`` (robots x times) with a fault, as ``(index, Fault)``.
+
+    Within one time, robots are taken in graph order. ``(None, None)`` when
+    there is none.
+    """
+    codes = np.asarray(codes)
+    if codes.size == 0:
+        return None, None
+    bad = np.flatnonzero((codes != 0).any(axis=0))
+    if bad.size == 0:
+        return None, None
+    j = int(bad[0])
+    k = int(np.flatnonzero(codes[:, j] != 0)[0])
+    t, code = float(ts[j]), int(round(float(codes[k, j])))
+    robot = robots[k]
+    return j, Fault(t, robot, Cause.from_code(code),
+                    f"robot {robot} at t = {t:.6g} s: {FAULTS[code]}")
+
+
+def nearest_fold(det_ij, robots):
+    """``(det, robot)`` of the robot closest to the fold, or None if all are far from it."""
+    det_ij = np.asarray(det_ij, dtype=float).ravel()
+    if det_ij.size == 0 or not np.isfinite(det_ij).any():
+        return None
+    k = int(np.nanargmin(det_ij))
+    return (float(det_ij[k]), robots[k]) if det_ij[k] < 0.1 else None
