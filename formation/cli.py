@@ -21,6 +21,7 @@ import warnings
 
 import numpy as np
 
+from formation.engines import ENGINES
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario, graph_section,
                        load_scenario, read_toml)
 
@@ -55,7 +56,7 @@ def _parser():
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: built-in paper scenario)")
     r.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
     r.add_argument("--no-obstacles", action="store_true", help="switch the potential field off")
-    r.add_argument("--engine", choices=("blocks", "fused"), default="blocks",
+    r.add_argument("--engine", choices=ENGINES, default="blocks",
                    help="blocks: the python-control block diagram (default); fused: one RHS over all robots")
     r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
@@ -164,16 +165,18 @@ def _summary(metrics, out_dir):
              f"{metrics['wall_seconds']:.2f} s; t reached {metrics['t_reached']:g} s"]
     for name, m in metrics["robots"].items():
         clear = ", ".join(f"{c['min_distance_to_center']:.3f}" for c in m["min_clearance_to_obstacles"])
-        lines.append(f"  {name}: final |s - s_r + q| = {m['final_error']:.4f} "
-                     f"(Theorem 1 bound {m['theorem1_bound']:.4f}), max over 2nd half "
-                     f"{m['max_error_second_half']:.4f}" + (f", min distance to obstacles {clear}" if clear else ""))
+        lines.append(f"  {name}: |s - s_r + q| final {m['final_error']:.4f} m, max over the 2nd half "
+                     f"{m['max_error_second_half']:.4f} m (the robot stays within "
+                     f"{m['offset_bound']:.4f} m of its transformed point)"
+                     + (f"; min distance to obstacle centres {clear} m" if clear else ""))
     lines.append(f"wrote {out_dir}/trajectory.csv, metrics.json, trajectories.png, errors.png")
     return "\n".join(lines) + "\n"
 
 
 def _run(args):
-    from graphs.builder import build_formation
     from graphs.lemma1 import Lemma1Warning
+
+    from .engines import build_system
     from .simulate import simulate
     from graphs.topology import TopologyError
 
@@ -208,12 +211,7 @@ def _run(args):
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", Lemma1Warning)
-            if args.engine == "fused":
-                from .fused import build_fused
-
-                system = build_fused(None, scenario)
-            else:
-                system = build_formation(None, scenario)
+            system = build_system(args.engine, None, scenario)
     except (TopologyError, ValueError) as exc:
         return _refuse(f"{src}: {exc}")
     for w in caught:

@@ -1,8 +1,11 @@
 """What a run is judged by: formation errors, clearances, wheel speeds.
 
 All errors here are of the *actual* robot position ``s_i`` (not the
-transformed point), ``|s_i - s_r + q_i|``, against Theorem 1's bound
-``sqrt(2) omega1`` (MATH-NOTES §9 for the paper's measured values).
+transformed point), ``|s_i - s_r + q_i|`` (docs/departures.md §9 for the
+paper's measured values). Theorem 1 drives the *transformed* point's error to
+zero; the robot itself stays within ``offset_bound = sqrt(2) omega1`` of its
+transformed point ((21): ``|s - s_bar| <= sqrt(2) omega1``), so its error
+settles at an offset of that order, not below it.
 """
 
 import math
@@ -76,7 +79,7 @@ def run_metrics(result, scenario, lemma1=None):
             "rms_error": _rms(e),
             "rms_error_second_half": _rms(e[half]),
             "max_error_second_half": float(e[half].max()) if np.any(half) else float("nan"),
-            "theorem1_bound": math.sqrt(2.0) * r.omega1,
+            "offset_bound": math.sqrt(2.0) * r.omega1,  # |s - s_bar| <= sqrt(2) omega1, (21)
             "min_clearance_to_obstacles": clear,
             "min_distance_to_other_robots": float(min(o.min() for o in others)) if others else None,
             "max_abs_w_r": float(np.abs(wr).max()),
@@ -92,9 +95,7 @@ def run_metrics(result, scenario, lemma1=None):
         "t_final": result.t_final,
         "t_reached": float(t[-1]) if t.size else 0.0,
         "complete": bool(result.complete),
-        "fault": None if fault is None else {
-            "t": fault.t, "robot": fault.robot, "cause": fault.cause, "message": fault.message,
-        },
+        "fault": None if fault is None else fault.to_dict(),
         "wall_seconds": result.wall_seconds,
         "nfev": int(result.nfev),
         "steps": int(result.nsteps),

@@ -62,7 +62,7 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
 def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None):
     """Formation errors ``s_i - s_r + q_i`` in x and y over time (Figures 8, 10).
 
-    With ``bound`` the Theorem 1 bound ``±sqrt(2) omega1`` is drawn; the
+    With ``bound`` the offset bound ``±sqrt(2) omega1`` of (21) is drawn; the
     start-up transient is metres, so pass e.g. ``ylim=(-0.5, 0.5)`` to see it.
     Returns the array of two Axes.
     """
@@ -79,7 +79,7 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None
     if bound and scenario.robots:
         b = max(math.sqrt(2) * r.omega1 for r in scenario.robots)
         for ax in axes:
-            ax.axhline(b, color="grey", ls=":", lw=1, label=r"Theorem 1: $\pm\sqrt{2}\,\omega_1$")
+            ax.axhline(b, color="grey", ls=":", lw=1, label=r"offset bound $\pm\sqrt{2}\,\omega_1$ of (21)")
             ax.axhline(-b, color="grey", ls=":", lw=1)
     if ylim is not None:
         for ax in axes:

@@ -386,3 +386,48 @@ def test_input_output_response_on_plain_system(which):
     # and the same trajectory as simulate() on the ordered system
     res = simulate(build_formation(None, sc), 0.1, output_step=0.025, rtol=1e-6, atol=1e-8)
     np.testing.assert_allclose(res.response.states, resp.states, atol=1e-4)
+
+
+# --------------------------------------------------------------------------- 6. robot names with "_"
+
+
+def _underscore_names():
+    """Robots named ``wing_left`` and ``wing_right``: the scenario reader allows
+    ``_``, and no report may cut a name at it (both would read ``wing``)."""
+    doc = trap_doc(2.0)
+    doc["graph"]["edges"] = [["leader", "wing_left"], ["wing_left", "wing_right"]]
+    doc["robots"][0]["name"], doc["robots"][1]["name"] = "wing_left", "wing_right"
+    return parse_scenario(doc, source="names")
+
+
+@pytest.mark.parametrize("engine", ["blocks", "fused"])
+def test_faults_name_robots_with_underscores(engine):
+    from formation.engines import build_system
+
+    sc = _underscore_names()
+    sys_ = build_system(engine, scenario=sc)
+    c = sc.obstacles[0].center
+    res = simulate(sys_, 1.0, x0={"robot_wing_right_x": c[0], "robot_wing_right_y": c[1],
+                                  "transformer_wing_right_zeta": 0.0}, raise_on_fault=False)
+    assert (res.fault.robot, res.fault.cause) == ("wing_right", "collision")
+
+
+def test_non_finite_output_names_the_robot_with_underscores():
+    # an engine (the driver's public protocol) whose output wing_right_x turns NaN at t >= 1
+    from formation.engines import build_system
+
+    inner = build_system("fused", scenario=_underscore_names())
+
+    class Breaking:
+        def __getattr__(self, name):
+            return getattr(inner, name)
+
+        def outputs(self, t, X):
+            Y = inner.outputs(t, X)
+            Y[inner.output_labels.index("wing_right_x"), np.asarray(t) >= 1.0] = np.nan
+            return Y
+
+    res = simulate(Breaking(), 2.0, output_step=0.5, raise_on_fault=False)
+    f = res.fault
+    assert (f.robot, f.cause, f.t) == ("wing_right", "non_finite_output", 1.0)
+    assert "wing_right_x" in f.message and res.t.tolist() == [0.0, 0.5]
