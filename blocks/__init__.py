@@ -1,33 +1,43 @@
-"""blocks: the paper's system as python-control NonlinearIOSystem blocks.
+"""blocks: the paper's equations, each written once, and its python-control blocks.
 
-One block per module, each with a ``make_<block>`` factory and pure,
-module-level update/output functions:
+Every equation is a pure function that works on one robot (Python floats)
+or on arrays over robots (:mod:`blocks.numerics` picks ``math`` or numpy).
+The python-control blocks wrap them for one robot; the fused engine of
+:mod:`formation.engines` applies them to arrays. One block per module, each
+with a ``make_<block>`` factory:
 
-=====================  ===============  =====================================
-module                 paper equations  factory
-=====================  ===============  =====================================
-``robot``              (1)-(2)          :func:`make_robot`
-``transformer``        (3)-(6)          :func:`make_transformer`
-``obstacle_field``     (7)-(8)          :func:`make_obstacle_field`
-``reference``          (9)              :func:`make_reference`
-``controller``         (13), (14)       :func:`make_controller`
-``estimator``          (15)             :func:`make_estimator`
+=====================  ===============  ======================  ==========================
+module                 paper equations  factory                 the equations
+=====================  ===============  ======================  ==========================
+``robot``              (1)-(2)          :func:`make_robot`      ``unicycle_rates``
+``transformer``        (3)-(6)          :func:`make_transformer`  ``transverse_function``,
+                                                                ``transformed_pose``,
+                                                                ``input_matrix_entries``
+``obstacle_field``     (7)-(8)          :func:`make_obstacle_field`  ``potential``,
+                                                                ``field_sums``
+``reference``          (9)              :func:`make_reference`  ``reference_tuple``,
+                                                                ``heading``
+``controller``         (13), (14)       :func:`make_controller`  ``consensus_error``,
+                                                                ``control_law``,
+                                                                ``actuation``
+``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``
 ``expressions``        rho(t) of (9)    :func:`parse_expression`
-=====================  ===============  =====================================
+=====================  ===============  ======================  ==========================
 
-MATH-NOTES (shared/MATH-NOTES.md) is followed where it corrects the paper.
+docs/departures.md records where the paper is corrected and why.
 """
 
-from .controller import ControllerGains, make_controller
-from .estimator import make_estimator
+from .controller import ControllerGains, FaultCode, control_law, make_controller
+from .estimator import adaptive_law, make_estimator
 from .expressions import ExpressionError, parse_expression
-from .obstacle_field import Obstacles, make_obstacle_field
+from .obstacle_field import Obstacles, field_sums, make_obstacle_field
 from .reference import basis, make_reference
-from .robot import make_robot
-from .transformer import make_transformer
+from .robot import make_robot, unicycle_rates
+from .transformer import make_transformer, transverse_function
 
 __all__ = [
-    "ControllerGains", "make_controller", "make_estimator", "ExpressionError",
-    "parse_expression", "Obstacles", "make_obstacle_field", "basis", "make_reference",
-    "make_robot", "make_transformer",
+    "ControllerGains", "FaultCode", "control_law", "make_controller", "adaptive_law",
+    "make_estimator", "ExpressionError", "parse_expression", "Obstacles", "field_sums",
+    "make_obstacle_field", "basis", "make_reference", "make_robot", "unicycle_rates",
+    "make_transformer", "transverse_function",
 ]

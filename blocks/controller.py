@@ -312,8 +312,10 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     an inner radius (1), det(I - J_E) <= FOLD_TOL (2), |det Q| <= Q_TOL (3).
     """
     xp = xp or namespace(theta, z_x, m_x, Jxx)
+    where = xp.where
     sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
-    if xp is FLOATS and not xp.finite(theta, theta_bar, th_r):
+    floats = xp is FLOATS
+    if floats and not xp.finite(theta, theta_bar, th_r):
         return _FAULT_FLOATS  # math.cos(inf) raises; any other non-finite input reaches a check
     pinned = g.pinned
     if est is None:
@@ -323,22 +325,23 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     else:
         ahx, ahy, dhx, dhy = est
         adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma)
-        ffx = xp.where(pinned, vr_x, rdx * ahx + rx * adx + ddx)
-        ffy = xp.where(pinned, vr_y, rdy * ahy + ry * ady + ddy)
-        ex = m_x - xp.where(pinned, sr_x, rx * ahx + dhx)
-        ey = m_y - xp.where(pinned, sr_y, ry * ahy + dhy)
+        ffx = where(pinned, vr_x, rdx * ahx + rx * adx + ddx)
+        ffy = where(pinned, vr_y, rdy * ahy + ry * ady + ddy)
+        ex = m_x - where(pinned, sr_x, rx * ahx + dhx)
+        ey = m_y - where(pinned, sr_y, ry * ahy + dhy)
         if estimated_heading:
             th_e, thd_e = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
                                   ref[11] * ahy + rdy * ady, xp)
-            th_r = xp.where(pinned, th_r, th_e)
-            thd_r = xp.where(pinned, thd_r, thd_e)
-        if xp is not FLOATS or pinned:
-            adx, ady = xp.where(pinned, 0.0, adx), xp.where(pinned, 0.0, ady)
-            ddx, ddy = xp.where(pinned, 0.0, ddx), xp.where(pinned, 0.0, ddy)
+            th_r = where(pinned, th_r, th_e)
+            thd_r = where(pinned, thd_r, thd_e)
+        if not floats or pinned:
+            adx, ady = where(pinned, 0.0, adx), where(pinned, 0.0, ady)
+            ddx, ddy = where(pinned, 0.0, ddx), where(pinned, 0.0, ddy)
 
     W = -g.k2 * xp.wrap(theta_bar - th_r) + thd_r
-    o0x = -g.k1P * z_x + ffx
-    o0y = -g.k1P * z_y + ffy
+    k1P = g.k1P
+    o0x = -k1P * z_x + ffx
+    o0y = -k1P * z_y + ffy
     # (I - J_E) s_bar_dot = Omega0   (§10)
     a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
     det_ij = a11 * a22 - a12 * a12
@@ -346,22 +349,24 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
                                                                    dh1, dh2, xp)
     # every input reaches one of these (or w_r, w_l, zeta_dot below)
     finite = xp.finite(o0x, o0y, W, ex, ey, det_ij, det_q)
-    code = xp.where(finite, xp.where(inside > 0, 1.0, xp.where(
-        det_ij <= FOLD_TOL, 2.0, xp.where(xp.abs(det_q) <= Q_TOL, 3.0, 0.0))), 4.0)
+    code = where(finite, where(inside > 0, 1.0, where(
+        det_ij <= FOLD_TOL, 2.0, where(xp.abs(det_q) <= Q_TOL, 3.0, 0.0))), 4.0)
     ok = code == 0.0
-    dij = xp.where(ok, det_ij, 1.0)
+    dij, dq = det_ij, det_q
+    if not floats or not ok:  # a zero det would divide: 1 in its place, the result is discarded
+        dij, dq = where(ok, det_ij, 1.0), where(ok, det_q, 1.0)
     sdx = (a22 * o0x - a12 * o0y) / dij
     sdy = (a11 * o0y - a12 * o0x) / dij
-    u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22,
-                           xp.where(ok, det_q, 1.0), dh3, g.r, g.b_over_r)
+    u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, g.r,
+                           g.b_over_r)
     wr, wl = u1 + u2, u1 - u2
-    code = xp.where(xp.where(xp.finite(wr, wl, zd), False, ok), 4.0, code)  # overflowed late
-    if xp is not FLOATS or code:  # a faulty robot stops; after a non-finite value, its estimator too
+    code = where(where(xp.finite(wr, wl, zd), False, ok), 4.0, code)  # overflowed late
+    if not floats or code:  # a faulty robot stops; after a non-finite value, its estimator too
         ok = code == 0.0
-        wr, wl, zd = xp.where(ok, wr, 0.0), xp.where(ok, wl, 0.0), xp.where(ok, zd, 0.0)
+        wr, wl, zd = where(ok, wr, 0.0), where(ok, wl, 0.0), where(ok, zd, 0.0)
         live = code != 4.0
-        adx, ady = xp.where(live, adx, 0.0), xp.where(live, ady, 0.0)
-        ddx, ddy = xp.where(live, ddx, 0.0), xp.where(live, ddy, 0.0)
+        adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
+        ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
     return wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q
 
 
@@ -401,7 +406,7 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
     heading : {"broadcast", "estimated"}
         ``broadcast`` (the paper's Assumption 3): theta_r, theta_r_dot come
         from the reference. ``estimated``: a robot that is not pinned uses
-        the heading of its own estimated reference (MATH-NOTES §7); pinned
+        the heading of its own estimated reference (docs/departures.md §7); pinned
         robots always use the broadcast one.
 
     Returns

@@ -1,4 +1,4 @@
-"""Reference trajectory generator, equation (9) and MATH-NOTES §7.
+"""Reference trajectory generator, equation (9) and docs/departures.md §7.
 
     s_r(t) = a ⊙ rho(t) + d                                  (9)
     theta_r = atan2(s_r_dot_y, s_r_dot_x)
@@ -60,6 +60,10 @@ class basis:
     def d2(self, t):
         return self._d2(t)
 
+    def jet(self, t):
+        """``(f(t), f'(t), f''(t))``."""
+        return self._f(t), self._d1(t), self._d2(t)
+
     def __repr__(self):
         return f"basis({self.text!r})"
 
@@ -88,6 +92,16 @@ def heading(vx, vy, ax, ay, xp=None):
     return xp.atan2(vy, vx), xp.where(moving, (vx * ay - vy * ax) / xp.where(moving, v2, 1.0), 0.0)
 
 
+def _jet(f, t):
+    """(value, d/dt, d2/dt2) of a basis function at t, as Python floats."""
+    jet = getattr(f, "jet", None)
+    if jet is not None:
+        v, d1, d2 = jet(t)
+    else:
+        v, d1, d2 = f(t), f.d1(t), f.d2(t)
+    return float(v), float(d1), float(d2)
+
+
 def reference_tuple(t, rho, a, d):
     """All outputs of the reference block at time ``t`` as a tuple of Python floats.
 
@@ -103,9 +117,8 @@ def reference_tuple(t, rho, a, d):
     (12, True)
     """
     rx, ry = rho
-    px, py = float(rx(t)), float(ry(t))
-    pdx, pdy = float(rx.d1(t)), float(ry.d1(t))
-    pddx, pddy = float(rx.d2(t)), float(ry.d2(t))
+    px, pdx, pddx = _jet(rx, t)
+    py, pdy, pddy = _jet(ry, t)
     ax_, ay_ = a
     vx, vy = ax_ * pdx, ay_ * pdy
     th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy)

@@ -1,4 +1,4 @@
-"""blocks.expressions: values, exact derivatives, refusals, and fuzzing."""
+"""blocks.expressions: values, exact derivatives (second-order jets), refusals, and fuzzing."""
 
 import math
 import os
@@ -11,9 +11,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from blocks.expressions import MAX_DEPTH, MAX_LENGTH, Expression, ExpressionError, parse_expression
+from blocks.expressions import FUNCTIONS, MAX_DEPTH, MAX_LENGTH, Expression, ExpressionError, parse_expression
 
 TS = np.array([0.3, 1.7, 4.2, 12.5, 31.0])
+ALLOWED = "sin, cos, exp, sqrt, tan, tanh, atan, log, abs"
 
 # text -> numpy reference
 REFERENCE = {
@@ -78,8 +79,6 @@ def test_text_repr_and_pickle():
     assert Expression("sin(0.1*t)")(3.0) == rho(3.0)
     back = pickle.loads(pickle.dumps(rho))
     assert back.text == rho.text and back(3.0) == rho(3.0) and back.d2(3.0) == rho.d2(3.0)
-    d = pickle.loads(pickle.dumps(parse_expression("2**t").derivative()))
-    assert d(1.0) == pytest.approx(2 * math.log(2))
     err = pickle.loads(pickle.dumps(_refusal("sin(foo)")))
     assert (err.reason, err.text, err.column) == ("unsupported name 'foo'", "sin(foo)", 4)
 
@@ -130,21 +129,185 @@ def test_derivatives_match_hand_formulas(text, d1, d2):
     np.testing.assert_allclose(rho.d2(TS), d2(TS), rtol=1e-12)
 
 
-def test_derivative_expression():
-    rho = parse_expression("10*cos(2*pi*t/50) + t**2")
-    d = rho.derivative()
-    assert isinstance(d, Expression) and d is rho.derivative()  # cached
-    assert "sin" in d.text and "log" not in d.text
-    np.testing.assert_allclose(d(TS), rho.d1(TS), rtol=0)
-    np.testing.assert_allclose(d.d1(TS), rho.d2(TS), rtol=0)
-    # its text is valid input again, with the same values
-    np.testing.assert_allclose(parse_expression(d.text)(TS), rho.d1(TS), rtol=1e-14)
-    # third derivative
-    np.testing.assert_allclose(d.d2(TS), 10 * (2 * np.pi / 50) ** 3 * np.sin(2 * np.pi * TS / 50), rtol=1e-12)
-    assert parse_expression("t**3").derivative().text == "3*t**2"
-    assert parse_expression("sin(0.1*t)").derivative().text == "0.1*cos(0.1*t)"
-    assert parse_expression("7").derivative().text == "0"
-    assert "log" in parse_expression("t**t").derivative().text
+# --------------------------------------------------------------------------
+# The jet rules of each function, against math
+# --------------------------------------------------------------------------
+
+# name -> (value, closed-form d/dt, closed-form d2/dt2) of name(t), from math only, and where it is defined
+FUNCTION_MATH = {
+    "sin": (math.sin, math.cos, lambda t: -math.sin(t)),
+    "cos": (math.cos, lambda t: -math.sin(t), lambda t: -math.cos(t)),
+    "exp": (math.exp, math.exp, math.exp),
+    "sqrt": (math.sqrt, lambda t: 0.5 / math.sqrt(t), lambda t: -0.25 * t**-1.5),
+    "tan": (math.tan, lambda t: 1 / math.cos(t) ** 2, lambda t: 2 * math.sin(t) / math.cos(t) ** 3),
+    "tanh": (math.tanh, lambda t: 1 / math.cosh(t) ** 2, lambda t: -2 * math.sinh(t) / math.cosh(t) ** 3),
+    "atan": (math.atan, lambda t: 1 / (1 + t * t), lambda t: -2 * t / (1 + t * t) ** 2),
+    "log": (math.log, lambda t: 1 / t, lambda t: -1 / t**2),
+    "abs": (abs, lambda t: math.copysign(1.0, t), lambda t: 0.0),
+}
+FUNCTION_TS = {name: [0.37, 1.3, 2.9] if name in ("sqrt", "log") else [0.37, 1.3, -2.1] for name in FUNCTION_MATH}
+
+
+def fd5(f, t, h):
+    """Fourth-order central differences (d1, d2) of a plain math function: error O(h^4), rounding ~eps/h^2."""
+    m2, m1, z, p1, p2 = (f(t + k * h) for k in (-2, -1, 0, 1, 2))
+    return (m2 - 8 * m1 + 8 * p1 - p2) / (12 * h), (-m2 + 16 * m1 - 30 * z + 16 * p1 - p2) / (12 * h * h)
+
+
+def test_function_table_is_the_grammar():
+    assert set(FUNCTION_MATH) == set(FUNCTIONS) and len(FUNCTIONS) == 9
+
+
+@pytest.mark.parametrize("name, t", [(n, t) for n, ts in FUNCTION_TS.items() for t in ts])
+def test_function_jets_match_finite_differences_and_closed_forms(name, t):
+    value, d1, d2 = FUNCTION_MATH[name]
+    fd1_, fd2_ = fd5(value, t, 1e-3)
+    rho = parse_expression(f"{name}(t)")
+    jet = rho.jet(t)
+    assert all(type(v) is float for v in jet)
+    assert jet[0] == pytest.approx(value(t), rel=1e-15, abs=1e-300)
+    assert jet[1] == pytest.approx(fd1_, rel=1e-8, abs=1e-10)
+    assert jet[2] == pytest.approx(fd2_, rel=1e-6, abs=1e-6)
+    assert jet[1] == pytest.approx(d1(t), rel=1e-14, abs=1e-300)
+    assert jet[2] == pytest.approx(d2(t), rel=1e-13, abs=1e-300)
+    assert jet == (rho(t), rho.d1(t), rho.d2(t))
+
+
+@pytest.mark.parametrize("name", list(FUNCTION_MATH))
+def test_function_jets_through_the_chain_rule(name):
+    # name(u) with u = 0.8*t + 0.1*t**2 (+1 where the domain needs it): u' = 0.8 + 0.2 t, u'' = 0.2
+    shift = 1.0 if name in ("sqrt", "log") else 0.0
+    value = FUNCTION_MATH[name][0]
+    ref = lambda t: value(0.8 * t + 0.1 * t**2 + shift)  # noqa: E731
+    rho = parse_expression(f"{name}(0.8*t + 0.1*t**2 + {shift})")
+    for t in [0.37, 1.3, 2.2] if shift else [0.37, 1.3, -2.1]:
+        fd1_, fd2_ = fd5(ref, t, 1e-3)
+        v, d1, d2 = rho.jet(t)
+        assert v == pytest.approx(ref(t), rel=1e-14)
+        assert d1 == pytest.approx(fd1_, rel=1e-8, abs=1e-9), (name, t)
+        assert d2 == pytest.approx(fd2_, rel=1e-6, abs=1e-6), (name, t)
+        u, du, ddu = 0.8 * t + 0.1 * t**2 + shift, 0.8 + 0.2 * t, 0.2
+        f1, f2 = FUNCTION_MATH[name][1](u), FUNCTION_MATH[name][2](u)
+        assert d1 == pytest.approx(f1 * du, rel=1e-13)  # chain rule: f'(u) u'
+        assert d2 == pytest.approx(f2 * du * du + f1 * ddu, rel=1e-12)  # f''(u) u'^2 + f'(u) u''
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(sorted(FUNCTION_MATH)), st.floats(-3.0, 3.0))
+def test_fuzz_function_jets_match_finite_differences(name, t):
+    if name in ("sqrt", "log"):
+        t = abs(t) + 0.2
+    if name == "tan":
+        assume(abs(math.cos(t)) > 0.2)  # away from the poles, where fd5 is well conditioned
+    if name == "abs":
+        assume(abs(t) > 0.01)  # the stencil must not straddle the kink
+    value = FUNCTION_MATH[name][0]
+    fd1_, fd2_ = fd5(value, t, 1e-3)
+    _, d1, d2 = parse_expression(f"{name}(t)").jet(t)
+    assert d1 == pytest.approx(fd1_, rel=1e-8, abs=1e-9)
+    assert d2 == pytest.approx(fd2_, rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "text, d1, d2",
+    [
+        (  # worked by hand: T = tan(0.3t), S = 1 + T^2, T' = 0.3 S, S' = 0.6 T S
+            "tan(0.3*t)*exp(-t)",
+            lambda t: (0.3 * (1 + np.tan(0.3 * t) ** 2) - np.tan(0.3 * t)) * np.exp(-t),
+            lambda t: (0.18 * np.tan(0.3 * t) * (1 + np.tan(0.3 * t) ** 2) - 0.6 * (1 + np.tan(0.3 * t) ** 2)
+                       + np.tan(0.3 * t)) * np.exp(-t),
+        ),
+        ("log(1 + t**2)", lambda t: 2 * t / (1 + t**2), lambda t: (2 - 2 * t**2) / (1 + t**2) ** 2),
+        (
+            "t*atan(2*t)",
+            lambda t: np.arctan(2 * t) + 2 * t / (1 + 4 * t**2),
+            lambda t: 2 / (1 + 4 * t**2) + (2 - 8 * t**2) / (1 + 4 * t**2) ** 2,
+        ),
+        (
+            "tanh(t)**2",
+            lambda t: 2 * np.tanh(t) / np.cosh(t) ** 2,
+            lambda t: 2 / np.cosh(t) ** 4 - 4 * np.tanh(t) ** 2 / np.cosh(t) ** 2,
+        ),
+        ("abs(t - 1)*t", lambda t: np.where(t > 1, 2 * t - 1, 1 - 2 * t), lambda t: np.where(t > 1, 2.0, -2.0)),
+        ("sqrt(log(t + 2))", lambda t: 0.5 / ((t + 2) * np.sqrt(np.log(t + 2))),
+         lambda t: -(2 * np.log(t + 2) + 1) / (4 * (t + 2) ** 2 * np.log(t + 2) ** 1.5)),
+    ],
+)
+def test_new_functions_in_compounds_match_hand_formulas(text, d1, d2):
+    ts = np.array([0.37, 1.3, -0.9, 2.6])
+    rho = parse_expression(text)
+    np.testing.assert_allclose(rho.d1(ts), d1(ts), rtol=1e-12)
+    np.testing.assert_allclose(rho.d2(ts), d2(ts), rtol=1e-12)
+    values = rho(ts)
+    for i, t in enumerate(ts):  # the scalar (math) path agrees with the array (numpy) path and the formulas
+        np.testing.assert_allclose(rho.jet(float(t)), [values[i], d1(t), d2(t)], rtol=1e-12)
+
+
+@pytest.mark.parametrize("text", ["tan(0.3*t)*exp(-t)", "abs(sin(t)) + log(t*t + 1)", "atan(t)/tanh(t + 5)", "t"])
+def test_jet_of_arrays_is_elementwise(text):
+    rho = parse_expression(text)
+    ts = np.array([[0.37, 1.3, -2.1], [4.0, -0.5, 2.5]])
+    jet = rho.jet(ts)
+    assert len(jet) == 3 and all(type(j) is np.ndarray and j.shape == ts.shape for j in jet)
+    for k, fn in enumerate((rho, rho.d1, rho.d2)):
+        scalars = np.array([[fn(float(t)) for t in row] for row in ts])
+        np.testing.assert_allclose(jet[k], scalars, rtol=1e-12, atol=1e-15)  # math and numpy differ by ulps
+        np.testing.assert_array_equal(fn(ts), jet[k])
+    assert rho.jet(np.array(1.3))[0].shape == ()
+    assert parse_expression("2.5").jet(ts)[2].shape == ts.shape
+
+
+def test_abs_kink_and_sign():
+    rho = parse_expression("abs(t)")
+    assert rho.jet(0.0) == (0.0, 0.0, 0.0)  # sign(0) = 0
+    assert rho.jet(-2.1) == (2.1, -1.0, 0.0) and rho.jet(1.3) == (1.3, 1.0, 0.0)
+    np.testing.assert_array_equal(rho.d1(np.array([-1.0, 0.0, 2.0])), [-1.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    "text, t, which, needle",
+    [
+        ("log(t)", 0.0, "value", "not finite at t=0.0"),
+        ("log(t)", -1.0, "value", "not finite at t=-1.0"),
+        ("log(t)", 0.0, "d1", "first derivative not finite at t=0.0"),
+        ("log(t - 5)", 0.0, "jet", "not finite at t=0.0"),
+        ("log(t)", np.array([1.0, 0.5, -2.0, 3.0]), "value", "not finite at t=-2.0"),
+        ("log(0)", 1.0, "value", "not finite at t=1.0"),
+        ("log(-1)", 1.0, "jet", "not finite at t=1.0"),
+        ("tan(t)", math.pi / 2, "value", f"not finite at t={math.pi / 2!r}"),
+        ("tan(t)", -math.pi / 2, "d1", "first derivative not finite"),
+        ("tan(t)", 3 * math.pi / 2, "d2", "second derivative not finite"),
+        ("tan(2*t)", math.pi / 4, "jet", f"not finite at t={math.pi / 4!r}"),
+        ("tan(t)", np.array([0.0, 1.0, math.pi / 2]), "value", f"not finite at t={math.pi / 2!r}"),
+        ("tan(pi/2)", 0.0, "value", "not finite at t=0.0"),
+        ("tanh(t)*exp(t)", 1000.0, "value", "not finite at t=1000.0"),
+        ("atan(t)/t", 0.0, "value", "not finite at t=0.0"),
+        ("abs(t)**0.5", 0.0, "d1", "first derivative not finite"),
+    ],
+)
+def test_new_functions_refuse_bad_domains_without_warnings(text, t, which, needle):
+    rho = parse_expression(text)  # parsing is fine: the domain is a property of t
+    fn = {"value": rho, "d1": rho.d1, "d2": rho.d2, "jet": rho.jet}[which]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ExpressionError) as info:
+            fn(t)
+    assert needle in str(info.value) and info.value.text == text and info.value.column is None
+
+
+def test_tan_near_a_pole_is_finite():
+    # only floats within an ulp of a pole are refused; a millionth away, tan is just large
+    for t in (math.pi / 2 - 1e-6, math.pi / 2 + 1e-6, math.nextafter(math.pi / 2, 0.0) - 1e-12):
+        v, d1, d2 = parse_expression("tan(t)").jet(t)
+        assert v == pytest.approx(math.tan(t), rel=1e-9) and d1 == pytest.approx(1 + math.tan(t) ** 2, rel=1e-9)
+        assert np.isfinite(d2)
+    np.testing.assert_allclose(parse_expression("tan(t)")(np.array([1.0, 1.5])), np.tan([1.0, 1.5]), rtol=1e-15)
+
+
+def test_long_products_are_accepted():
+    # the symbolic engine refused this ("too complex": its d2 tree was too big); jets cost one pass per node
+    rho = parse_expression("*".join(["t"] * 40))
+    assert rho.jet(1.1) == pytest.approx((1.1**40, 40 * 1.1**39, 40 * 39 * 1.1**38), rel=1e-13)
 
 
 # --------------------------------------------------------------------------
@@ -212,8 +375,10 @@ REFUSED = [
     ("sin()", 0, "exactly one argument (0 given)"),
     ("sin(x=t)", 4, "keyword arguments"),
     ("sin(*t)", 4, "starred"),
-    ("log(t)", 0, "function 'log' is not allowed (allowed: sin, cos, exp, sqrt)"),
-    ("abs(t)", 0, "function 'abs' is not allowed"),
+    ("erf(t)", 0, f"function 'erf' is not allowed (allowed: {ALLOWED})"),
+    ("max(t, 1)", 0, "function 'max' is not allowed"),
+    ("log", 0, "'log' must be called"),
+    ("tan(t, 1)", 0, "function 'tan' takes exactly one argument (2 given)"),
     ("foo", 0, "unsupported name 'foo'"),
     ("e", 0, "unsupported name 'e'"),
     ("2*x + t", 2, "unsupported name 'x'"),
@@ -261,7 +426,6 @@ REFUSED = [
     ("é + foo", 0, "unsupported name 'é'"),
     ("t + (é * foo)", 5, "unsupported name 'é'"),
     ("t + yield", None, "syntax error"),
-    ("t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t*t", None, "too complex"),
 ]
 
 
@@ -282,8 +446,9 @@ def test_refused(text, column, needle):
 
 def test_exact_messages():
     assert str(_refusal("sin(foo)")) == "unsupported name 'foo' at column 4 in 'sin(foo)'"
-    assert str(_refusal("log(t)")) == (
-        "function 'log' is not allowed (allowed: sin, cos, exp, sqrt) at column 0 in 'log(t)'"
+    assert str(_refusal("erf(t)")) == (
+        "function 'erf' is not allowed (allowed: sin, cos, exp, sqrt, tan, tanh, atan, log, abs)"
+        " at column 0 in 'erf(t)'"
     )
     assert str(_refusal("sin(0.1*")) == "syntax error: '(' was never closed at column 3 in 'sin(0.1*'"
     assert str(_refusal("t\nimport os")) == r"syntax error: invalid syntax at column 2 in 't\nimport os'"
@@ -301,7 +466,7 @@ def test_columns_are_character_offsets(text, name):
 
 
 def test_recursion_error_never_escapes():
-    rho = parse_expression("(t*" * 30 + "t" + ")" * 30)  # accepted; its d2 tree is ~90 levels deep
+    rho = parse_expression("(t*" * 90 + "t" + ")" * 90)  # accepted; its jet closures are ~90 calls deep
     depth, frame = 0, sys._getframe()
     while frame is not None:
         depth, frame = depth + 1, frame.f_back
@@ -312,7 +477,7 @@ def test_recursion_error_never_escapes():
             rho.d2(0.5)
     finally:
         sys.setrecursionlimit(old)
-    assert rho.d2(0.5) == pytest.approx(31 * 30 * 0.5**29)
+    assert rho.d2(0.5) == pytest.approx(91 * 90 * 0.5**89)
 
 
 def test_huge_int_t():
@@ -363,7 +528,7 @@ def test_import_injection_has_no_side_effect(monkeypatch, tmp_path):
 # Fuzzing
 # --------------------------------------------------------------------------
 
-GRAMMAR_CHARS = "t pi sin cos exp sqrt ()+-*/.0123456789e_jx[],=:'\n"
+GRAMMAR_CHARS = "t pi sin cos exp sqrt tan tanh atan log abs ()+-*/.0123456789e_jx[],=:'\n"
 
 
 def _parse_or_refuse(text):
@@ -416,7 +581,7 @@ def _extend(children):
     return st.one_of(
         st.tuples(children, st.sampled_from(["+", "-", "*", "/", "**", " + ", " * "]), children, st.booleans(), st.booleans()).map(_join),
         children.map(lambda a: f"-({a})"),
-        st.tuples(st.sampled_from(["sin", "cos", "exp", "sqrt"]), children).map(lambda p: f"{p[0]}({p[1]})"),
+        st.tuples(st.sampled_from(FUNCTIONS), children).map(lambda p: f"{p[0]}({p[1]})"),
     )
 
 
@@ -433,12 +598,9 @@ def test_fuzz_grammar_parses_and_evaluates(text, t):
         _eval_or_refuse(fn, t)
         value = _eval_or_refuse(fn, ts)
         assert value is None or value.shape == ts.shape
-    d = rho.derivative()
-    if "log" not in d.text:
-        again = parse_expression(d.text)
-        v, w = _eval_or_refuse(d, t), _eval_or_refuse(again, t)
-        if v is not None and w is not None:
-            assert w == pytest.approx(v, rel=1e-12, abs=1e-300)
+    jet = _eval_or_refuse(rho.jet, t)  # one pass gives exactly what the three separate calls give
+    if jet is not None:
+        assert jet == (rho(t), rho.d1(t), rho.d2(t)) and all(type(v) is float for v in jet)
 
 
 def _fd_checked(f, t):
