@@ -2,7 +2,7 @@
 
 This is what one would write without python-control and without
 vectorising: a right-hand side that walks over the robots one at a time,
-writes each equation as it reads in MATH-NOTES (2-vectors and 2x2 matrices
+writes each equation as it reads in docs/departures.md (2-vectors and 2x2 matrices
 as small numpy arrays, ``np.linalg.solve`` for Q^-1 and (I - J_E)^-1, a loop
 over the obstacles), and hands it to ``scipy.integrate.solve_ivp`` with
 LSODA and the scenario's tolerances. No Jacobian is supplied, so LSODA
@@ -13,7 +13,7 @@ only the scenario, the graph and the Lemma 1 P), so that reproducing the
 block diagram's trajectory (``tests/test_fused.py``) is an independent check
 as well as an honest comparison.
 
-Per robot i (MATH-NOTES §1-§7, §10):
+Per robot i (docs/departures.md §1-§7, §10):
 
     h = transverse function (3),  theta_bar = theta - h3,
     s_bar = s + R(theta_bar) h12                                   (5)
@@ -89,7 +89,7 @@ class PlainLoop:
 
     def rhs(self, t, x):
         self.nfev += 1
-        # reference (9) and heading (MATH-NOTES §7)
+        # reference (9) and heading (docs/departures.md §7)
         rho = np.array([self.rho[0](t), self.rho[1](t)])
         rho_d = np.array([self.rho[0].d1(t), self.rho[1].d1(t)])
         rho_dd = np.array([self.rho[0].d2(t), self.rho[1].d2(t)])

@@ -9,7 +9,7 @@ formation instead of gathering one from scratch.
 Obstacles are placed where they matter but cannot trap anybody: each one
 lies within its outer radius of some robot's target path (so the field is
 used), at least 1 m from every target path (the potential-field fold of
-MATH-NOTES §10 is at about 0.8 m for these radii), away from every start
+docs/departures.md §10 is at about 0.8 m for these radii), away from every start
 point and from each other (no two fields overlap by more than half). Inside the grid every point is within 1 m of
 some robot's sweep, so they end up on the flanks of the swept band. The
 choice is random but reproducible (``seed``).

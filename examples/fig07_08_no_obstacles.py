@@ -4,7 +4,7 @@ States   : per robot x, y, theta (robot), zeta (transformer); robot r2 also
            a_hat_x, a_hat_y, d_hat_x, d_hat_y (it does not hear the leader).
 Inputs   : none (the reference generator drives the loop).
 Outputs  : paths (Figure 7) and the formation errors s_i - s_r + q_i (Figure 8).
-Params   : MATH-NOTES §9 (k1 = k2 = 2, omega1 = 0.1, omega2 = 1, gamma = 4, ...).
+Params   : docs/departures.md §9 (k1 = k2 = 2, omega1 = 0.1, omega2 = 1, gamma = 4, ...).
 
     leader --> r1 --> r2        (edge u -> v: v receives u's data)
 

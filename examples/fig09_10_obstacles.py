@@ -1,6 +1,6 @@
 """Figures 9 and 10: the paper's Section 4 with two obstacles.
 
-The paper gives no obstacle data; the default scenario puts two (MATH-NOTES
+The paper gives no obstacle data; the default scenario puts two (docs/departures.md
 §10) on the robots' paths: centres (18, 6.2) and (37, -2.4), r_o = 0.5,
 R_o = 2, strength 1. Each obstacle acts through (7)-(8) on the transformed
 point s_bar, and d/dt E enters the control law through (I - J_E)^{-1}.

@@ -1,7 +1,7 @@
 """Figure 11: the same controller with the potential field switched off.
 
 The paper compares with an unspecified method [24] that "cannot avoid the
-obstacles". The honest reproduction (MATH-NOTES §12) is this library's own
+obstacles". The honest reproduction (docs/departures.md §12) is this library's own
 controller with E = 0: it keeps the formation and drives straight through
 the obstacles drawn at their places.
 

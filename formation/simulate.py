@@ -231,7 +231,7 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     method : str, optional
         Any ``scipy.integrate`` solver (``"LSODA"``, ``"BDF"``, ...). The
         default comes from the scenario (LSODA; RK45 is hopeless on the
-        paper's stiff example, MATH-NOTES §8). The fused engine hands the
+        paper's stiff example, docs/departures.md §8). The fused engine hands the
         solver its Jacobian (dense to LSODA, sparse to BDF and Radau); when
         the method is left to the scenario and the fused system has more than
         :data:`formation.engines.fused.LSODA_MAX_STATES` states, it uses BDF instead of

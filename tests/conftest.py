@@ -9,11 +9,31 @@ from hypothesis import settings  # noqa: E402
 from graphs.scenario import parse_scenario  # noqa: E402
 
 # CI runs the same examples every time (a red CI must be reproducible);
-# local runs explore new ones. Failures found locally are replayed from
-# the .hypothesis database either way.
-settings.register_profile("ci", derandomize=True, print_blob=True)
-settings.register_profile("dev", print_blob=True)
-settings.load_profile("ci" if os.environ.get("CI") else "dev")
+# local runs explore new ones, and replay earlier local failures from the
+# .hypothesis database.
+#
+# The "ci" profile (derandomized) is loaded only when the environment variable
+# CI is "true" or "1" (any case, surrounding blanks ignored), which is what CI
+# services set (GitHub Actions, GitLab CI, ...: CI=true). Anything else (CI
+# unset, empty, "false", "0", ...) loads "dev", which explores.
+#
+# Both profiles are built on Hypothesis' own profiles, not on the current default:
+# Hypothesis itself loads its derandomized "ci" profile whenever CI is set at all,
+# so a "dev" profile derived from the current default would inherit that.
+CI_TRUE = ("true", "1")
+
+
+def hypothesis_profile(environ=None):
+    """The Hypothesis profile for ``environ`` (default os.environ): "ci" iff CI is true/1."""
+    environ = os.environ if environ is None else environ
+    return "ci" if environ.get("CI", "").strip().lower() in CI_TRUE else "dev"
+
+
+_HYPOTHESIS_CI = settings.get_profile("ci")            # derandomize, no deadline, no database
+_HYPOTHESIS_DEFAULT = settings.get_profile("default")  # random, 200 ms deadline, database
+settings.register_profile("ci", _HYPOTHESIS_CI, derandomize=True, print_blob=True)
+settings.register_profile("dev", _HYPOTHESIS_DEFAULT, derandomize=False, print_blob=True)
+settings.load_profile(hypothesis_profile())
 
 
 def robot(name, pose, offset, **kw):

@@ -1,16 +1,19 @@
-"""formation-sim: graph report, run outputs, equality with the builder."""
+"""formation-sim: graph report; run outputs checked against the published figures, against
+metrics computed here from the CSV, and against the other engine."""
 
 import csv
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from formation import simulate
-from graphs import build_formation, default_scenario
 from formation.cli import main
+from formation.engines import build_system
+from graphs import default_scenario
 
 PAPER_GRAPH = """
 [graph]
@@ -60,45 +63,119 @@ def test_graph_unrooted_exits_2_naming_robots(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
+    """``formation-sim run`` on the default scenario, full length (100 s, blocks engine)."""
     out = tmp_path_factory.mktemp("run")
+    t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "formation.cli", "run", "--out", str(out),
-                           "--t-final", "25", "--quiet"], capture_output=True, text=True)
-    return out, proc
+                           "--quiet"], capture_output=True, text=True)
+    return out, proc, time.monotonic() - t0
+
+
+def _csv(out):
+    with open(out / "trajectory.csv") as fh:
+        header = next(csv.reader(fh))
+    data = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
+    return {name: data[:, k] for k, name in enumerate(header)}, header
 
 
 def test_run_writes_everything(cli_run):
-    out, proc = cli_run
+    out, proc, elapsed = cli_run
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout == "" and proc.stderr == ""  # --quiet, and no progress bar off a terminal
     for f in ("trajectory.csv", "metrics.json", "trajectories.png", "errors.png"):
         assert (out / f).stat().st_size > 0
     m = json.loads((out / "metrics.json").read_text())
-    assert m["engine"] == "blocks" and m["method"] == "LSODA" and m["nfev"] > 0
-    assert m["wall_seconds"] > 0 and m["complete"] is True and m["lemma1"]["holds"] is True
+    assert m["engine"] == "blocks" and m["method"] == "LSODA"
+    assert (m["rtol"], m["atol"], m["t_final"], m["t_reached"]) == (1e-8, 1e-10, 100.0, 100.0)
+    assert m["complete"] is True and m["fault"] is None and m["obstacles"] == 2
+    assert m["lemma1"]["holds"] is True and np.allclose(m["lemma1"]["P_used"], [[1, 0], [0, 0.5]])
+    # LSODA takes at least one RHS evaluation per step, and the run is timed in seconds
+    assert m["nfev"] >= m["steps"] >= 100
+    assert 0 < m["wall_seconds"] < elapsed
     r2 = m["robots"]["r2"]
-    for key in ("final_error", "rms_error", "theorem1_bound", "min_clearance_to_obstacles",
+    for key in ("final_error", "rms_error", "offset_bound", "min_clearance_to_obstacles",
                 "min_distance_to_other_robots", "max_abs_w_r", "max_abs_w_l"):
         assert key in r2
-    assert r2["theorem1_bound"] == pytest.approx(2 ** 0.5 * 0.1)
+    assert r2["offset_bound"] == pytest.approx(2 ** 0.5 * 0.1)  # (21): sqrt(2) omega1
     assert len(r2["min_clearance_to_obstacles"]) == 2
-    with open(out / "trajectory.csv") as fh:
-        header = next(csv.reader(fh))
+    _, header = _csv(out)
     assert header[:7] == ["t", "r1.x", "r1.y", "r1.theta", "r1.zeta", "r1.w_r", "r1.w_l"]
     assert "r2.a_hat_x" in header and "r1.a_hat_x" not in header  # only estimating robots
 
 
-def test_run_trajectory_equals_builder(cli_run):
-    out, _ = cli_run
-    data = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
-    with open(out / "trajectory.csv") as fh:
-        header = next(csv.reader(fh))
-    res = simulate(build_formation(None, default_scenario()), 25.0)
-    np.testing.assert_allclose(data[:, 0], res.t, atol=1e-9)
-    assert data[-1, 0] == pytest.approx(25.0)
-    for k, col in enumerate(header[1:], start=1):
+# The paper's data, written out here rather than read from the library (README, "Results").
+OFFSETS = {"r1": (2.0, 3.0), "r2": (3.0, -5.0)}
+CENTRES = [(18.0, 6.2), (37.0, -2.4)]
+
+
+def _errors(cols):
+    """|s_i - s_r + q_i| from the CSV, with s_r(t) = (t, 10 sin 0.1 t) computed here."""
+    t = cols["t"]
+    sr = (t, 10.0 * np.sin(0.1 * t))
+    return {n: np.hypot(cols[f"{n}.x"] - sr[0] + q[0], cols[f"{n}.y"] - sr[1] + q[1])
+            for n, q in OFFSETS.items()}
+
+
+def test_run_csv_gives_the_published_figures(cli_run):
+    """The CLI's trajectory.csv, evaluated here, gives README's figures (to 1e-3)."""
+    out, _, _ = cli_run
+    cols, _ = _csv(out)
+    t = cols["t"]
+    np.testing.assert_allclose(t, np.arange(2001) * 0.05, atol=1e-9)
+    dist = {(n, k): np.hypot(cols[f"{n}.x"] - c[0], cols[f"{n}.y"] - c[1]).min()
+            for n in OFFSETS for k, c in enumerate(CENTRES)}
+    assert dist["r1", 0] == pytest.approx(1.092, abs=1e-3)
+    assert dist["r2", 1] == pytest.approx(1.088, abs=1e-3)
+    assert min(dist.values()) > 0.5  # nobody inside an inner radius
+    # the obstacles are behind both robots by t = 50 s: the late error is the
+    # obstacle-free run's (README: 0.1000 and 0.2529)
+    late = t >= 50.0
+    errs = _errors(cols)
+    assert errs["r1"][late].max() == pytest.approx(0.1000, abs=1e-3)
+    assert errs["r2"][late].max() == pytest.approx(0.2529, abs=1e-3)
+
+
+def test_run_metrics_agree_with_the_csv(cli_run):
+    """metrics.json against the same quantities computed here from trajectory.csv."""
+    out, _, _ = cli_run
+    cols, _ = _csv(out)
+    m = json.loads((out / "metrics.json").read_text())
+    t, errs = cols["t"], _errors(cols)
+    half = t >= 50.0
+    rel = dict(rel=1e-7, abs=1e-8)  # the CSV keeps 10 significant digits
+    for n in OFFSETS:
+        r = m["robots"][n]
+        assert r["final_error"] == pytest.approx(errs[n][-1], **rel)
+        assert r["max_error_second_half"] == pytest.approx(errs[n][half].max(), **rel)
+        assert r["rms_error"] == pytest.approx(np.sqrt(np.mean(errs[n] ** 2)), **rel)
+        assert r["max_abs_w_r"] == pytest.approx(np.abs(cols[f"{n}.w_r"]).max(), **rel)
+        assert r["max_abs_w_l"] == pytest.approx(np.abs(cols[f"{n}.w_l"]).max(), **rel)
+        for k, c in enumerate(CENTRES):
+            d = np.hypot(cols[f"{n}.x"] - c[0], cols[f"{n}.y"] - c[1])
+            got = r["min_clearance_to_obstacles"][k]
+            assert got["obstacle"] == k
+            assert got["min_distance_to_center"] == pytest.approx(d.min(), **rel)
+            assert got["t_at_min"] == pytest.approx(t[np.argmin(d)], abs=1e-9)
+    other = np.hypot(cols["r1.x"] - cols["r2.x"], cols["r1.y"] - cols["r2.y"]).min()
+    for n in OFFSETS:
+        assert m["robots"][n]["min_distance_to_other_robots"] == pytest.approx(other, **rel)
+
+
+def test_run_trajectory_matches_the_fused_engine(cli_run):
+    """Every CSV column (blocks engine, through the CLI) against the same signal of the
+    other engine, run here through ``simulate``: catches a column written under the
+    wrong name or from the wrong run. The engines agree to ~1e-5 of each signal's
+    scale at these tolerances (wheel speeds reach ~1e3 rad/s in the first seconds)."""
+    out, _, _ = cli_run
+    cols, header = _csv(out)
+    res = simulate(build_system("fused", scenario=default_scenario()), 100.0)
+    assert res.complete and res.engine == "fused"
+    np.testing.assert_allclose(cols["t"], res.t, atol=1e-9)
+    for col in header[1:]:
         name, sig = col.split(".")
-        # CSV has 10 significant digits; wheel speeds are large early on
-        np.testing.assert_allclose(data[:, k], res.signal(f"{name}_{sig}"), rtol=1e-8, atol=1e-8)
+        ref = res.signal(f"{name}_{sig}")
+        scale = max(1.0, float(np.abs(ref).max()))
+        np.testing.assert_allclose(cols[col], ref, rtol=0, atol=3e-5 * scale, err_msg=col)
 
 
 def test_run_no_obstacles_flag(tmp_path):

@@ -37,7 +37,7 @@ def test_default_obstacles_clearance_and_recovery(paper_with_obstacles):
     last = max(o.center[0] for o in sc.obstacles) + 3.0 + 10.0
     late = t >= last
     assert errs["r1"][late].max() <= 0.15
-    assert errs["r2"][late].max() <= 0.3
+    assert errs["r2"][late].max() <= 0.26  # README: 0.2529 (the obstacle-free value)
 
 
 def test_obstacles_change_the_path(paper_with_obstacles):

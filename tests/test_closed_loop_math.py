@@ -254,7 +254,7 @@ def test_lyapunov_derivative_19(which, request):
 # ---------------------------------------------------------------- the paper's Section 4
 
 def test_paper_formation_error_without_obstacles(paper_long):
-    """|s_i - s_r + q_i| over t in [50, 100]: <= 0.15 for r1, <= 0.3 for r2
+    """|s_i - s_r + q_i| over t in [50, 100]: <= 0.15 for r1, <= 0.26 for r2
     (an independent implementation measured 0.100 and 0.243, MATH-NOTES §9)."""
     run = paper_long
     assert run.sc.robots[0].offset == (2.0, 3.0) and run.sc.robots[1].offset == (3.0, -5.0)
@@ -267,7 +267,7 @@ def test_paper_formation_error_without_obstacles(paper_long):
         worst[n] = float(err[w].max())
     print(f"max |s_i - s_r + q_i| on [50, 100]: r1 {worst['r1']:.4f}, r2 {worst['r2']:.4f}")
     assert worst["r1"] <= 0.15
-    assert worst["r2"] <= 0.3
+    assert worst["r2"] <= 0.26  # README: 0.2529 (tests/test_published_figures.py pins it)
     # bound (21): the real robot stays within omega1 of s_bar, so r1's error is omega1-sized
     assert worst["r1"] >= 0.05
 

@@ -32,10 +32,10 @@ def test_example_runs(name, figs, t_final, tmp_path):
     for f in figs:
         assert (tmp_path / f).stat().st_size > 10_000
     if name == "fig07_08_no_obstacles":
-        # Figures 7/8 acceptance: t in [50, 100], |s_i - s_r + q_i| <= 0.15 (r1), 0.3 (r2)
+        # Figures 7/8 acceptance: t in [50, 100], |s_i - s_r + q_i| <= 0.15 (r1), 0.26 (r2)
         late = res.t >= 50
         assert extra["r1"][late].max() <= 0.15
-        assert extra["r2"][late].max() <= 0.3
+        assert extra["r2"][late].max() <= 0.26
     if name == "fig11_field_off":
         # with the field off, robot 1 drives right through obstacle 0 (inside R_o, near r_o)
         assert extra["robots"]["r1"]["min_clearance_to_obstacles"][0]["min_distance_to_center"] < 0.5

@@ -430,7 +430,7 @@ def _estimated_heading(sc):
 @pytest.mark.parametrize("kernel", ["scalar", "numpy"])
 @pytest.mark.parametrize("which", ["paper", "six"])
 def test_estimated_heading_equals_blocks(which, kernel):
-    # MATH-NOTES §7's option: the robots that are not pinned track atan2(rho_dot ⊙ a_hat).
+    # docs/departures.md §7's option: the robots that are not pinned track atan2(rho_dot ⊙ a_hat).
     sc = _estimated_heading(default_scenario() if which == "paper" else six_robot_scenario())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -4,6 +4,11 @@ Each notebook is executed headless with nbclient (the ``python3`` kernel, which
 jupyter_client starts with this interpreter, ``sys.executable``; checked), with its own
 directory as the working directory, so relative paths in a notebook resolve
 against ``notebooks/``. A cell that raises fails the test.
+
+Every number a notebook states (in its markdown or its prints: a residual, a
+distance, a count, a Lemma 1 verdict) is asserted in the code cell that computes
+it, so a notebook that runs but tells a different story fails here too;
+``test_notebook_asserts_its_numbers`` keeps that convention from eroding.
 """
 
 import pathlib
@@ -38,6 +43,24 @@ def test_notebook_is_stripped(path):
         assert cell.get("outputs") == [], f"{path.name}: cell {k} has stored outputs"
         assert cell.get("execution_count") is None, f"{path.name}: cell {k} has an execution count"
         assert "execution" not in cell.get("metadata", {}), f"{path.name}: cell {k} has timing metadata"
+
+
+#: At least this many ``assert`` statements per notebook (each states more numbers than this).
+MIN_ASSERTS = 8
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_asserts_its_numbers(path):
+    import ast
+
+    nb = nbformat.read(str(path), as_version=4)
+    n = 0
+    for cell in nb.cells:
+        if cell.cell_type != "code":
+            continue
+        code = "\n".join(line for line in cell.source.splitlines() if not line.startswith("%"))
+        n += sum(isinstance(node, ast.Assert) for node in ast.walk(ast.parse(code)))
+    assert n >= MIN_ASSERTS, f"{path.name}: only {n} assert statements"
 
 
 @pytest.mark.slow

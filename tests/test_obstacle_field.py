@@ -1,4 +1,4 @@
-"""blocks.obstacle_field against (7)-(8) and MATH-NOTES §10, and finite differences."""
+"""blocks.obstacle_field against (7)-(8) and docs/departures.md §10, and finite differences."""
 
 import math
 import warnings
@@ -22,7 +22,7 @@ def obstacles():
 def E_ref(L, r, R, zt):
     """(7)-(8) written directly: B = exp(zt (L - r)/(L - R)) in the ring, 0 beyond R.
 
-    1 - B as -expm1 (MATH-NOTES §10): near r_o the plain 1 - B loses digits."""
+    1 - B as -expm1 (docs/departures.md §10): near r_o the plain 1 - B loses digits."""
     if L >= R:
         return 0.0
     x = zt * (L - r) / (L - R)
@@ -30,7 +30,7 @@ def E_ref(L, r, R, zt):
 
 
 def field_ref(p, centers=CENTERS, r=R_IN, R=R_OUT, zt=STRENGTH):
-    """MATH-NOTES §10: sum over obstacles of E_n(L_n) (p - c_n)/L_n."""
+    """docs/departures.md §10: sum over obstacles of E_n(L_n) (p - c_n)/L_n."""
     out = np.zeros(2)
     for c, ri, Ri, zi in zip(centers, r, R, zt):
         d = np.asarray(p, dtype=float) - c

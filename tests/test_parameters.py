@@ -5,7 +5,7 @@ one dict, last one wins. Three robots with different omega1, omega2, wheel
 radius, half axle, gamma, offset, pinning and P are built into one closed
 loop; every block inside it, and the closed loop itself, must behave with
 that robot's own values. The expectations are written here from (2), (3),
-(5), (15) and the corrected (13) (MATH-NOTES §3-§5, §10).
+(5), (15) and the corrected (13) (docs/departures.md §3-§5, §10).
 """
 
 import math
@@ -92,7 +92,7 @@ def wrap(a):
 
 
 def P_alternative():
-    """p = (L + U)^-T 1 (MATH-NOTES §11) from the edge list."""
+    """p = (L + U)^-T 1 (docs/departures.md §11) from the edge list."""
     names = list(ROBOTS)
     A = np.zeros((3, 3))
     mu = np.zeros(3)
@@ -291,7 +291,7 @@ def test_closed_loop_evaluates_each_robot_with_its_own_values(sys3):
         sr = np.array([y["ref_sr_x"], y["ref_sr_y"]])
         z = mu[i] * (m_all[n] - sr) + sum(A[i, k] * (m_all[n] - m_all[names[k]]) for k in range(3))
         np.testing.assert_allclose([y[f"{n}_z_x"], y[f"{n}_z_y"]], z, rtol=1e-12)
-        # (I - J_E) s_bar_dot = Omega0 with this robot's P_i, gamma_i (MATH-NOTES §10)
+        # (I - J_E) s_bar_dot = Omega0 with this robot's P_i, gamma_i (docs/departures.md §10)
         s_bar = np.array([y[f"{n}_sx"], y[f"{n}_sy"]])
         hh = 1e-6
         J = np.column_stack([(field_ref(s_bar + hh * e) - field_ref(s_bar - hh * e)) / (2 * hh)

@@ -27,12 +27,12 @@ properties a fair expectation:
   fair claim there on a 10-14 s horizon. The obstacle test uses all three;
 * obstacles are placed away from the robots' starts, from the straight line
   start -> target, and from every target path s_r(t) - q_i (by R_o + 1),
-  so the fold trap of MATH-NOTES §10 is unlikely; a fault is still allowed,
+  so the fold trap of docs/departures.md §10 is unlikely; a fault is still allowed,
   provided it is reported (robot, time, cause) and the outputs are finite.
 
 Asserted for every example: finite outputs and states; the actual robot
 position keeps |s - c| > r_o - sqrt(2) omega1 from every obstacle (s_bar
-stays outside r_o and |s - s_bar| <= sqrt(2) omega1, MATH-NOTES §10); and with
+stays outside r_o and |s - s_bar| <= sqrt(2) omega1, docs/departures.md §10); and with
 no obstacles, the run completes and each robot's mean formation error
 |s_i - s_r + q_i| over the last quarter is below that over the first.
 
@@ -187,7 +187,7 @@ def _check_run(sc):
     return res
 
 
-# Lemma 1 fails on ~22% of random rooted digraphs (MATH-NOTES §11); the builder then
+# Lemma 1 fails on ~22% of random rooted digraphs (docs/departures.md §11); the builder then
 # warns and uses the P that always works. Expected here, so not shown.
 @pytest.mark.filterwarnings("ignore::graphs.lemma1.Lemma1Warning")
 @SIM_SETTINGS

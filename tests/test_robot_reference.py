@@ -1,4 +1,4 @@
-"""blocks.robot (1)-(2), blocks.reference (9) + MATH-NOTES §7, blocks.estimator (15)."""
+"""blocks.robot (1)-(2), blocks.reference (9) + docs/departures.md §7, blocks.estimator (15)."""
 
 import math
 

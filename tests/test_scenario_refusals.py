@@ -27,7 +27,8 @@ from pathlib import Path
 import pytest
 
 from formation.cli import main
-from graphs.scenario import RobotSpec, Scenario, ScenarioError, load_scenario, parse_scenario
+from graphs.scenario import (RobotSpec, ScenarioError, default_scenario, load_scenario,
+                             parse_scenario)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TEXT = importlib.resources.files("graphs").joinpath("scenarios", "paper.toml").read_text()
@@ -517,20 +518,51 @@ def test_file_refused(case_id, make, key, fragments, tmp_path, capsys):
         _cli_refuses(["graph", str(path)], capsys, msg)
 
 
-def test_unreadable_file_chmod_000(tmp_path, capsys):
+def test_unreadable_file_permission_denied(tmp_path, capsys, monkeypatch):
+    """A scenario file this user may not read (EACCES): one line, exit 2, nothing written.
+
+    The file is chmod 000. That stops every user but root, and CI runs as root; so
+    when the mode does not stop this process, the ``open`` that
+    ``graphs.scenario.read_toml`` calls is made to fail for this one path exactly
+    as the kernel fails it for anyone else, ``PermissionError(EACCES)``. Either
+    way the reader's own handling of the error is what is tested; no skip.
+    """
+    import errno
+
+    import graphs.scenario as scenario_module
+
     path = tmp_path / "locked.toml"
     path.write_text(PAPER_TEXT)
     path.chmod(0)
+    denied = []
+    if os.access(path, os.R_OK):  # root: chmod 000 does not stop reading
+        real_open = open
+
+        def open_denied(file, *args, **kwargs):
+            if isinstance(file, (str, os.PathLike)) and os.fspath(file) == str(path):
+                denied.append(os.fspath(file))
+                raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), os.fspath(file))
+            return real_open(file, *args, **kwargs)
+
+        # read_toml looks ``open`` up in its module's globals first
+        monkeypatch.setattr(scenario_module, "open", open_denied, raising=False)
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
     try:
-        if os.access(path, os.R_OK):
-            pytest.skip("running as root: chmod 000 does not stop reading (the EIO and ENOTDIR "
-                        "cases in test_file_refused cover the unreadable-file branch)")
         with pytest.raises(ScenarioError) as exc:
             load_scenario(path)
-        _assert_one_line(str(exc.value), path, "(file)", ["cannot be read", "ermission"])
+        msg = str(exc.value)
+        _assert_one_line(msg, path, "(file)", ["cannot be read", "Permission denied"])
+        assert exc.value.key == "(file)" and exc.value.source == str(path)
         out = _sentinel_out(tmp_path)
-        _cli_refuses(["run", str(path), "--out", str(out)], capsys, str(exc.value))
+        _cli_refuses(["run", str(path), "--out", str(out)], capsys, msg)
         _assert_untouched(out)
+        _cli_refuses(["run", str(path)], capsys, msg)  # no default out/<stem> either
+        _cli_refuses(["graph", str(path)], capsys, msg)
+        assert os.listdir(cwd) == []
+        if denied:  # the patched open really was the reader's, and was asked for this file
+            assert set(denied) == {str(path)} and len(denied) == 4
     finally:
         path.chmod(0o644)
 
@@ -621,4 +653,7 @@ def test_base_document_is_valid(tmp_path):
     path = tmp_path / "ok.toml"
     path.write_text(toml_dumps(BASE))
     sc = load_scenario(path)
-    assert isinstance(sc, Scenario) and [r.name for r in sc.robots] == ["r1", "r2"]
+    assert [r.name for r in sc.robots] == ["r1", "r2"]
+    # and it is the built-in default scenario, value for value (not merely "a Scenario")
+    assert sc.to_document() == default_scenario().to_document()
+    assert sc.source == str(path)

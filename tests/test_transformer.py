@@ -1,4 +1,4 @@
-"""blocks.transformer against (3)-(6), MATH-NOTES §1 and §3, and finite differences.
+"""blocks.transformer against (3)-(6), docs/departures.md §1 and §3, and finite differences.
 
 Every expectation is written here from the equations with numpy; the
 functions under test are only called to produce the values being checked.
@@ -233,7 +233,7 @@ def test_Q_columns_are_the_equation():
 @pytest.mark.parametrize("w1,w2", OMEGAS)
 def test_det_Q_bounded_away_from_zero(w1, w2):
     """det Q = cos h3 dh2 - sin h3 dh1 = -w1 w2 (1 - cos h3)/h3^2, in
-    [-w1 w2 / 2, -w1 (1 - cos w2)/w2] (derived from (3); MATH-NOTES §3)."""
+    [-w1 w2 / 2, -w1 (1 - cos w2)/w2] (derived from (3); docs/departures.md §3)."""
     theta = 2.1  # det does not depend on theta, only on theta - theta_bar = h3
     dets = []
     for z in zeta_grid(w2):
@@ -251,7 +251,7 @@ def test_det_Q_bounded_away_from_zero(w1, w2):
 
 
 def test_det_Q_paper_values():
-    """At (0.1, 1): MATH-NOTES §3 gives [-0.0500, -0.0460]. The exact range is
+    """At (0.1, 1): docs/departures.md §3 gives [-0.0500, -0.0460]. The exact range is
     [-0.05, -0.1 (1 - cos 1)] = [-0.05, -0.045970]: the upper end -0.0460 in
     the notes is rounded the wrong way (reported; not a code issue)."""
     w1, w2 = 0.1, 1.0
@@ -276,7 +276,7 @@ def test_printed_Q_is_singular_on_the_grid(w1, w2):
     dets = np.array(dets)
     n_roots = np.count_nonzero(np.diff(np.sign(dets)) != 0)
     assert np.abs(dets).min() < 1e-5 or n_roots > 0
-    assert n_roots == 4  # four zeros of dh2 per turn of zeta (MATH-NOTES §3)
+    assert n_roots == 4  # four zeros of dh2 per turn of zeta (docs/departures.md §3)
 
 
 # ---------------------------------------------------------------- bounds (4) and (21)
