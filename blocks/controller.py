@@ -60,6 +60,7 @@ __all__ = [
     "wrap_angle",
     "ControllerGains",
     "consensus_error",
+    "wheel_scaling",
     "actuation",
     "control_law",
     "reported_signals",
@@ -82,11 +83,11 @@ REFERENCE_INPUTS = [
 ESTIMATE_INPUTS = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
 OUTPUTS = [
     "w_r", "w_l", "zeta_dot", "z_x", "z_y", "m_x", "m_y", "e_x", "e_y",
-    "fault", "det_IJ", "det_Q",
+    "fault", "det_IJ", "det_Q", "scale",
 ]
 #: What :func:`control_law` returns, in order.
 LAW_OUTPUTS = ["w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y", "d_hat_dot_x",
-               "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q"]
+               "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q", "scale"]
 
 
 class FaultCode(enum.IntEnum):
@@ -159,9 +160,10 @@ class ControllerGains:
     """
 
     __slots__ = ("k1", "k2", "P", "mu", "qx", "qy", "r", "b", "gamma", "pinned", "k1P",
-                 "b_over_r")
+                 "b_over_r", "w_max", "zeta_dot_max", "limited", "normalized")
 
-    def __init__(self, k1, k2, P, mu, offset, wheel_radius, half_axle, gamma=1.0):
+    def __init__(self, k1, k2, P, mu, offset, wheel_radius, half_axle, gamma=1.0,
+                 max_wheel_speed=math.inf, zeta_dot_max=math.inf, normalized=False):
         vals = dict(k1=k1, k2=k2, P=P, wheel_radius=wheel_radius, half_axle=half_axle, gamma=gamma)
         for key, val in vals.items():
             if not (np.isfinite(val) and val > 0):
@@ -176,6 +178,12 @@ class ControllerGains:
         self.pinned = self.mu > 0
         self.k1P = self.k1 * self.P
         self.b_over_r = self.b / self.r
+        for key, val in (("max_wheel_speed", max_wheel_speed), ("zeta_dot_max", zeta_dot_max)):
+            if not val > 0:  # inf: no limit
+                raise ValueError(f"{key} must be > 0 (inf for no limit), got {val!r}")
+        self.w_max, self.zeta_dot_max = float(max_wheel_speed), float(zeta_dot_max)
+        self.limited = math.isfinite(self.w_max) or math.isfinite(self.zeta_dot_max)
+        self.normalized = bool(normalized)
 
     @classmethod
     def stack(cls, gains):
@@ -220,6 +228,30 @@ def consensus_error(m_x, m_y, sr_x, sr_y, LU):
     return LU @ (m_x - sr_x), LU @ (m_y - sr_y)
 
 
+def wheel_scaling(w_r, w_l, zeta_dot, w_max, zeta_dot_max, xp=None):
+    """The factor c of docs/departures.md §13: scale, never clip.
+
+    ``c = min(1, w_max / max(|w_r|, |w_l|), zeta_dot_max / |zeta_dot|)``.
+    Multiplying ``(u1, u2, zeta_dot)`` (so ``w_r``, ``w_l``, ``v``, ``omega``)
+    by c moves the transformed point along the same direction ``(Omega, W)``,
+    slower: (s_bar_dot, theta_bar_dot) is linear in them. Clipping each wheel
+    on its own would turn the robot. ``inf`` means no limit. Floats or arrays.
+
+    Examples
+    --------
+    >>> wheel_scaling(30.0, -10.0, 2.0, 20.0, float("inf"))    # the faster wheel at its limit
+    0.6666666666666666
+    >>> wheel_scaling(3.0, 1.0, 40.0, 20.0, 15.0)              # zeta_dot at its limit
+    0.375
+    """
+    xp = xp or namespace(w_r, zeta_dot)
+    peak = xp.maximum(xp.abs(w_r), xp.abs(w_l))
+    spin = xp.abs(zeta_dot)
+    c_w = xp.where(peak > w_max, w_max / xp.where(peak > 0.0, peak, 1.0), 1.0)
+    c_z = xp.where(spin > zeta_dot_max, zeta_dot_max / xp.where(spin > 0.0, spin, 1.0), 1.0)
+    return xp.minimum(c_w, c_z)
+
+
 def actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, det_q, dh3, r, b_over_r):
     """The last step of (13): from s_bar_dot and W to the inputs of (1).
 
@@ -260,7 +292,7 @@ def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
     return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
 
 
-_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0)
+_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0)
 
 
 def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
@@ -295,7 +327,9 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         :data:`LAW_OUTPUTS`: ``w_r, w_l, zeta_dot`` (0 during a fault), the
         estimator's rates (15) ``a_hat_dot_x, a_hat_dot_y, d_hat_dot_x,
         d_hat_dot_y`` (0 for a pinned robot, and after a non-finite value), the error ``e = m - s_hat_r``,
-        the fault code (:class:`FaultCode`), ``det(I - J_E)`` and ``det Q``.
+        the fault code (:class:`FaultCode`), ``det(I - J_E)``, ``det Q``, and
+        the factor ``scale`` of :func:`wheel_scaling` already applied to the
+        wheel speeds and zeta_dot (1 without limits).
 
     Notes
     -----
@@ -324,7 +358,7 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         adx = ady = ddx = ddy = 0.0 * z_x
     else:
         ahx, ahy, dhx, dhy = est
-        adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma)
+        adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma, g.normalized)
         ffx = where(pinned, vr_x, rdx * ahx + rx * adx + ddx)
         ffy = where(pinned, vr_y, rdy * ahy + ry * ady + ddy)
         ex = m_x - where(pinned, sr_x, rx * ahx + dhx)
@@ -361,13 +395,18 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
                            g.b_over_r)
     wr, wl = u1 + u2, u1 - u2
     code = where(where(xp.finite(wr, wl, zd), False, ok), 4.0, code)  # overflowed late
+    scale = 1.0
+    if not floats or g.limited:  # §13: the same direction, slower
+        scale = wheel_scaling(wr, wl, zd, g.w_max, g.zeta_dot_max, xp)
+        scale = where(code == 0.0, scale, 1.0)
+        wr, wl, zd = scale * wr, scale * wl, scale * zd
     if not floats or code:  # a faulty robot stops; after a non-finite value, its estimator too
         ok = code == 0.0
         wr, wl, zd = where(ok, wr, 0.0), where(ok, wl, 0.0), where(ok, zd, 0.0)
         live = code != 4.0
         adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
-    return wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q
+    return wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale
 
 
 def controller_inputs(neighbors, pinned, heading="broadcast"):
@@ -420,7 +459,7 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
     >>> g = ControllerGains(2.0, 2.0, 1.0, 1.0, (2.0, 3.0), 0.25, 0.75)
     >>> ctrl = make_controller("controller_r1", g)
     >>> ctrl.ninputs, ctrl.noutputs
-    (25, 12)
+    (25, 13)
     >>> u = np.zeros(25)
     >>> float(ctrl.output(0.0, [], u)[9])    # zero inputs (python-control's first pass): a flag, no NaN
     3.0
@@ -454,8 +493,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
         zx, zy = float(zx), float(zy)
         law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx, zy,
                           ref, est, gains, estimated)
-        wr, wl, zd, *_, ex, ey, code, det_ij, det_q = law
+        wr, wl, zd, *_, ex, ey, code, det_ij, det_q, scale = law
         return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
-                                                        det_q)])
+                                                        det_q), scale])
 
     return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name)

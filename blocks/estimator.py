@@ -1,7 +1,7 @@
 """Adaptive estimator of the reference parameters, equation (15).
 
 For a robot that does not hear the leader (mu_i = 0) the estimated reference
-is ``rho ⊙ a_hat + d_hat`` (MATH-NOTES §5, plus sign) and the estimates follow
+is ``rho ⊙ a_hat + d_hat`` (docs/departures.md §5, plus sign) and the estimates follow
 
     a_hat_dot = -gamma rho ⊙ z,      d_hat_dot = -gamma z                  (15)
 
@@ -16,36 +16,49 @@ inputs          : ``z_x, z_y, rho_x, rho_y``
 import control as ct
 import numpy as np
 
+from .numerics import namespace
+from .transformer import _period
+
 __all__ = ["adaptive_law", "estimator_update", "make_estimator", "STATES", "INPUTS"]
 
 STATES = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
 INPUTS = ["z_x", "z_y", "rho_x", "rho_y"]
 
 
-def adaptive_law(rho_x, rho_y, z_x, z_y, gamma):
+def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False):
     """Right-hand side of (15): ``(a_hat_dot_x, a_hat_dot_y, d_hat_dot_x, d_hat_dot_y)``.
 
     The controller calls this same function for its feed-forward term, so the
-    law is written once.
+    law is written once. ``normalized`` divides the gain by ``1 + |rho|^2``
+    (docs/departures.md §15): the effective gain stays bounded when rho grows,
+    which a sampled loop needs; (16)'s exact cancellation is then lost.
+    Floats or arrays (``normalized`` may be a boolean array over robots).
 
     Examples
     --------
     >>> adaptive_law(2.0, 0.5, 0.1, -0.2, 4.0)
     (-0.8, 0.4, -0.4, 0.8)
+    >>> [round(v, 12) for v in adaptive_law(2.0, 0.5, 0.1, -0.2, 4.0, normalized=True)]
+    [-0.152380952381, 0.07619047619, -0.07619047619, 0.152380952381]
     """
+    if normalized is not False:
+        n = 1.0 + rho_x * rho_x + rho_y * rho_y
+        gamma = gamma / (n if normalized is True else namespace(n, normalized).where(
+            normalized, n, 1.0))
     return (-gamma * rho_x * z_x, -gamma * rho_y * z_y, -gamma * z_x, -gamma * z_y)
 
 
 def estimator_update(t, x, u, params):
-    """State equation (15) with ``params = {"gamma": ...}``."""
-    return np.array(adaptive_law(u[2], u[3], u[0], u[1], params["gamma"]))
+    """State equation (15) with ``params = {"gamma": ..., "normalized": ...}``."""
+    return np.array(adaptive_law(float(u[2]), float(u[3]), float(u[0]), float(u[1]),
+                                 params["gamma"], params.get("normalized", False)))
 
 
 def _output(t, x, u, params):
     return np.array(x[:4], dtype=float)
 
 
-def make_estimator(name, gamma):
+def make_estimator(name, gamma, dt=None, normalized=False):
     """Adaptive estimator block, (15).
 
     Parameters
@@ -54,6 +67,11 @@ def make_estimator(name, gamma):
         System name, e.g. ``"estimator_r2"``.
     gamma : float
         Adaptation gain gamma_i > 0.
+    dt : float, optional
+        Sampling period T: a discrete-time block, ``a_hat+ = a_hat + T a_hat_dot``
+        (forward Euler, docs/departures.md §14).
+    normalized : bool
+        The normalized law of docs/departures.md §15.
 
     Returns
     -------
@@ -69,11 +87,14 @@ def make_estimator(name, gamma):
     """
     if not (np.isfinite(gamma) and gamma > 0):
         raise ValueError(f"{name}: gamma must be a finite number > 0, got {gamma!r}")
-    local = {"gamma": float(gamma)}
+    local = {"gamma": float(gamma), "normalized": bool(normalized)}
+    T = None if dt is None else _period(dt, name)
 
     def update(t, x, u, params):
-        return estimator_update(t, x, u, local)
+        rates = estimator_update(t, x, u, local)
+        return rates if T is None else np.asarray(x, dtype=float)[:4] + T * rates
 
-    sys = ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name)
+    sys = ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name,
+                   dt=0 if T is None else T)
     sys.feedthrough_inputs = []  # outputs are the states (formation.engines.ordered)
     return sys

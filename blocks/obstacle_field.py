@@ -1,4 +1,4 @@
-"""Repulsive obstacle field, equations (7)-(8) and MATH-NOTES §10.
+"""Repulsive obstacle field, equations (7)-(8) and docs/departures.md §10.
 
 For one obstacle with centre c, inner radius r_o, outer radius R_o and
 strength zt (the paper's zeta tilde), at distance L = |p - c|:
@@ -8,7 +8,7 @@ strength zt (the paper's zeta tilde), at distance L = |p - c|:
 
 The field at a point is the vector sum over obstacles of ``E_n(L_n) n_n``
 with ``n_n = (p - c_n)/L_n`` pointing away from the obstacle (the reading of
-the paper's undefined E_ix, E_iy chosen in MATH-NOTES §10). Its Jacobian is
+the paper's undefined E_ix, E_iy chosen in docs/departures.md §10). Its Jacobian is
 
     J_E = sum_n [ E_n'(L) n n^T + (E_n/L)(I - n n^T) ].
 

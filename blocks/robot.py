@@ -5,7 +5,7 @@
     theta_dot = (r/(2b)) (w_r - w_l)
 
 so ``v = r u1`` and ``omega = r u2 / b`` with ``u1 = (w_r + w_l)/2`` and
-``u2 = (w_r - w_l)/2`` (MATH-NOTES §4).
+``u2 = (w_r - w_l)/2`` (docs/departures.md §4).
 
 Signals
 -------
@@ -18,9 +18,10 @@ import math
 import control as ct
 import numpy as np
 
-from .numerics import namespace
+from .numerics import FLOATS, namespace
+from .transformer import _period as check_period, sinc_cosc
 
-__all__ = ["unicycle_rates", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
+__all__ = ["unicycle_rates", "exact_arc", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
 
 STATES = ["x", "y", "theta"]
 INPUTS = ["w_r", "w_l"]
@@ -37,6 +38,37 @@ def unicycle_rates(theta, w_r, w_l, r, b, xp=None):
     xp = xp or namespace(theta, w_r)
     v = 0.5 * r * (w_r + w_l)
     return v * xp.cos(theta), v * xp.sin(theta), 0.5 * r / b * (w_r - w_l)
+
+
+def exact_arc(x, y, theta, w_r, w_l, r, b, T, xp=None):
+    """The pose after T seconds of constant wheel speeds: the exact arc of (2).
+
+    With ``v = r (w_r + w_l)/2`` and ``omega = r (w_r - w_l)/(2 b)`` held
+    (docs/departures.md §14)::
+
+        theta+ = theta + omega T
+        s+     = s + v T sinc(omega T / 2) (cos, sin)(theta + omega T / 2)
+
+    which is ``x + (v/omega)(sin theta+ - sin theta)``, ``y - (v/omega)(cos
+    theta+ - cos theta)`` written without the division, so straight motion
+    (omega = 0) needs no special case. Floats or arrays.
+
+    Examples
+    --------
+    >>> x, y, th = exact_arc(0.0, 0.0, 0.0, 4.0, 4.0, 0.25, 0.75, 2.0)   # straight at 1 m/s
+    >>> (x, y, th)
+    (2.0, 0.0, 0.0)
+    >>> x, y, th = exact_arc(0.0, 0.0, 0.0, 1.0, -1.0, 0.5, 0.5, math.pi / 2)  # spin in place
+    >>> round(x, 15), round(y, 15), round(th, 12)
+    (0.0, 0.0, 1.570796326795)
+    """
+    xp = xp or namespace(x, theta, w_r)
+    v = 0.5 * r * (w_r + w_l)
+    half = 0.25 * r / b * (w_r - w_l) * T  # omega T / 2
+    S = sinc_cosc(half, xp)[0]
+    mid = theta + half
+    step = v * T * S
+    return x + step * xp.cos(mid), y + step * xp.sin(mid), theta + 2.0 * half
 
 
 def robot_update(t, x, u, params):
@@ -66,8 +98,8 @@ def wheel_speeds(u1, u2):
     return u1 + u2, u1 - u2
 
 
-def make_robot(name, wheel_radius, half_axle):
-    """Unicycle robot block, (1)-(2).
+def make_robot(name, wheel_radius, half_axle, dt=None):
+    """Unicycle robot block, (1)-(2); with ``dt``, its exact sampled-data version.
 
     Parameters
     ----------
@@ -77,6 +109,10 @@ def make_robot(name, wheel_radius, half_axle):
         Wheel radius r > 0 (m).
     half_axle : float
         Half the distance between the wheels, b > 0 (m).
+    dt : float, optional
+        Sampling period T (s). Given, the block is discrete-time
+        (``dt = T``): the wheel speeds are held over each period and the pose
+        moves by :func:`exact_arc`. Absent, it is the continuous-time (2).
 
     Returns
     -------
@@ -90,17 +126,28 @@ def make_robot(name, wheel_radius, half_axle):
     (['x', 'y', 'theta'], ['w_r', 'w_l'])
     >>> robot.dynamics(0.0, [0.0, 0.0, 0.0], [1.0, -1.0])   # spin in place
     array([0.        , 0.        , 0.33333333])
+    >>> sampled = make_robot("robot_r1", 0.25, 0.75, dt=0.5)
+    >>> sampled.dt, sampled.dynamics(0.0, [0.0, 0.0, 0.0], [4.0, 4.0]).tolist()  # x+ after 0.5 s
+    (0.5, [0.5, 0.0, 0.0])
     """
     for key, val in (("wheel_radius", wheel_radius), ("half_axle", half_axle)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name}: {key} must be a finite number > 0, got {val!r}")
     local = {"r": float(wheel_radius), "b": float(half_axle)}
 
-    def update(t, x, u, params):
-        return robot_update(t, x, u, local)
+    if dt is None:
+        def update(t, x, u, params):
+            return robot_update(t, x, u, local)
+    else:
+        T = check_period(dt, name)
+
+        def update(t, x, u, params):
+            return np.array(exact_arc(float(x[0]), float(x[1]), float(x[2]), float(u[0]),
+                                      float(u[1]), local["r"], local["b"], T, FLOATS))
 
     sys = ct.nlsys(
-        update, robot_output, inputs=INPUTS, outputs=STATES, states=STATES, name=name
+        update, robot_output, inputs=INPUTS, outputs=STATES, states=STATES, name=name,
+        dt=0 if dt is None else T,
     )
     sys.feedthrough_inputs = []  # outputs are the states (formation.engines.ordered)
     return sys

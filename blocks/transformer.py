@@ -5,13 +5,13 @@ The block turns the under-actuated unicycle into a fully actuated point
 
     s_bar = s + R(theta_bar) h12(zeta),   theta_bar = theta - h3(zeta),
 
-with the Morin-Samson transverse function (3) (MATH-NOTES §1)
+with the Morin-Samson transverse function (3) (docs/departures.md §1)
 
     h3 = w2 cos(zeta)
     h1 = w1 sin(zeta) * sin(h3)/h3
     h2 = w1 sin(zeta) * (1 - cos(h3))/h3
 
-and the *exact* input matrix of (6) (MATH-NOTES §3)
+and the *exact* input matrix of (6) (docs/departures.md §3)
 
     Q = [ (cos theta, sin theta)^T ,  R(theta_bar) dh12/dzeta ].
 
@@ -121,8 +121,14 @@ def cosc1(u):
     return sinc_cosc(u)[2:]
 
 
+def _period(dt, who):
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"{who}: the sampling period dt must be a finite number > 0, got {dt!r}")
+    return float(dt)
+
+
 def check_amplitudes(omega1, omega2, who="transformer"):
-    """Refuse amplitudes outside ``omega1 > 0`` and ``0 < omega2 < pi/2`` (MATH-NOTES §1).
+    """Refuse amplitudes outside ``omega1 > 0`` and ``0 < omega2 < pi/2`` (docs/departures.md §1).
 
     Examples
     --------
@@ -248,7 +254,7 @@ def input_matrix(theta, theta_bar, dh1, dh2):
 def printed_input_matrix(theta_bar, dh1, dh2):
     """Q exactly as printed in the paper (first column ``(cos theta_bar, sin theta_bar)``).
 
-    Kept only so that a test can show why it is wrong (MATH-NOTES §3): its
+    Kept only so that a test can show why it is wrong (docs/departures.md §3): its
     determinant is ``dh2``, which vanishes four times per turn of zeta.
     """
     c, s = math.cos(theta_bar), math.sin(theta_bar)
@@ -268,7 +274,7 @@ def transformer_output(t, x, u, params):
     return np.array([sx, sy, tb, zeta, h1, h2, h3, dh1, dh2, dh3])
 
 
-def make_transformer(name, omega1, omega2):
+def make_transformer(name, omega1, omega2, dt=None):
     """Transverse-function transformer block, (3)-(6).
 
     Parameters
@@ -277,6 +283,9 @@ def make_transformer(name, omega1, omega2):
         System name, e.g. ``"transformer_r1"``.
     omega1, omega2 : float
         Amplitudes of (3); ``omega1 > 0`` and ``0 < omega2 < pi/2``.
+    dt : float, optional
+        Sampling period T: a discrete-time block whose zeta advances exactly
+        under the hold, ``zeta+ = zeta + T zeta_dot`` (docs/departures.md §14).
 
     Returns
     -------
@@ -298,16 +307,22 @@ def make_transformer(name, omega1, omega2):
     >>> y = tf.output(0.0, [0.1], [1.0, 1.0, 1.0, 0.0])
     >>> bool(abs(y[2] - (1.0 - math.cos(0.1))) < 1e-12)   # theta_bar
     True
+    >>> make_transformer("transformer_r1", 0.1, 1.0, dt=0.02).dynamics(0.0, [0.1], [0, 0, 0, 5.0])
+    array([0.2])
     """
     check_amplitudes(omega1, omega2, who=name)
     local = {"omega1": float(omega1), "omega2": float(omega2)}
+    T = None if dt is None else _period(dt, name)
 
     def update(t, x, u, params):
-        return transformer_update(t, x, u, local)
+        if T is None:
+            return transformer_update(t, x, u, local)
+        return np.array([x[0] + T * u[3]])  # exact under the zero-order hold
 
     def output(t, x, u, params):
         return transformer_output(t, x, u, local)
 
-    sys = ct.nlsys(update, output, inputs=INPUTS, outputs=OUTPUTS, states=STATES, name=name)
+    sys = ct.nlsys(update, output, inputs=INPUTS, outputs=OUTPUTS, states=STATES, name=name,
+                   dt=0 if T is None else T)
     sys.feedthrough_inputs = ["x", "y", "theta"]  # not zeta_dot (formation.engines.ordered)
     return sys

@@ -244,12 +244,12 @@ class FusedFormation:
                     est.append(full)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
                               zy, ref, est, G, self._est_heading)
-            wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q = law
+            wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale = law
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
         return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
                     inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
                     a_hat_dot_x=adx, a_hat_dot_y=ady, d_hat_dot_x=ddx, d_hat_dot_y=ddy,
-                    e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q,
+                    e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q, scale=scale,
                     x_dot=xd, y_dot=yd, theta_dot=thd)
 
     def _derivatives(self, sig, shape):
