@@ -32,6 +32,7 @@ The per-robot constants live in each block's closure, so python-control's
 merged ``params`` namespace cannot mix robots up.
 """
 
+import math
 from dataclasses import dataclass
 
 import control as ct
@@ -50,6 +51,8 @@ from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
 from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
+from blocks.delay import make_delay
+from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
 
 from .lemma1 import lemma1_report
@@ -62,6 +65,7 @@ __all__ = [
     "initial_state",
     "robot_signals",
     "prepare",
+    "controller_gains",
     "ROBOT_OUTPUTS",
 ]
 
@@ -104,6 +108,38 @@ class FormationInfo:
 def _p_vector(report):
     P = np.asarray(report.P_used, dtype=float)
     return np.diag(P) if P.ndim == 2 else P
+
+
+def _uses_field(scenario):
+    """Whether the potential field (7)-(8) acts: ``[safety] avoidance`` "field" or "field+cbf"."""
+    safety = getattr(scenario, "safety", None)
+    return safety is None or getattr(safety, "field", True)
+
+
+def controller_gains(scenario, spec, P_i, mu_i):
+    """Robot ``spec``'s constants of (13), as every engine gives them to the law.
+
+    The gains k1, k2 and P_i, the pinning mu_i, the offset, the wheels, gamma,
+    the wheel-speed limit and, in sampled time, the zeta step limit
+    ``zeta_step * rate`` (docs/departures.md §13-§14) and the adaptation (§15).
+
+    Examples
+    --------
+    >>> sc = default_scenario()
+    >>> g = controller_gains(sc, sc.robots[1], 0.5, 0.0)
+    >>> g.k1P, g.pinned, g.w_max, g.normalized
+    (1.0, False, inf, False)
+    """
+    ctl = getattr(scenario, "control", None)
+    sampled = ctl is not None and ctl.rate is not None
+    zd_max = math.inf
+    if sampled and ctl.zeta_step is not None:
+        zd_max = ctl.zeta_step * ctl.rate
+    return ControllerGains(
+        k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset,
+        wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
+        max_wheel_speed=getattr(spec, "max_wheel_speed", math.inf), zeta_dot_max=zd_max,
+        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized")
 
 
 def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
@@ -164,9 +200,15 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     ['r1_x', 'r1_y', 'r1_theta']
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
-    obs = sc.obstacle_set()
+    obs = sc.obstacle_set() if _uses_field(sc) else sc.without_obstacles().obstacle_set()
+    ctl_spec = getattr(sc, "control", None)
+    T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)
+    delay = 0 if T is None else int(ctl_spec.delay_samples)
+    noise = None if T is None else NoiseTable(sc.noise.seed, sc.noise.pose_std, len(topo.followers))
 
-    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d)]
+    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
+                              dt=T)]
+    delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
     connections = []  # (destination input, source output)
     outputs = []  # (closed-loop label, source output)
     x0 = {}
@@ -176,38 +218,53 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         i = topo.index[rname]
         mu = float(topo.mu[i])
         nbrs = tuple(topo.neighbors[rname])
-        gains = ControllerGains(
-            k1=sc.k1, k2=sc.k2, P=float(pvec[i]), mu=mu, offset=spec.offset,
-            wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
-        )
-        rb, tf, fd, ctl, est = (f"{k}_{rname}" for k in
-                                ("robot", "transformer", "field", "controller", "estimator"))
-        syslist += [
-            make_robot(rb, spec.wheel_radius, spec.half_axle),
-            make_transformer(tf, spec.omega1, spec.omega2),
-            make_obstacle_field(fd, obs, spec.offset),
-            make_controller(ctl, gains, nbrs, heading=sc.reference.heading),
+        gains = controller_gains(sc, spec, pvec[i], mu)
+        rb, tf, fd, ctl, est, sn = (f"{k}_{rname}" for k in ("robot", "transformer", "field",
+                                                              "controller", "estimator", "sensor"))
+        blocks = [
+            make_robot(rb, spec.wheel_radius, spec.half_axle, dt=T),
+            make_transformer(tf, spec.omega1, spec.omega2, dt=T),
+            make_obstacle_field(fd, obs, spec.offset, dt=T),
+            make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T),
         ]
+        syslist += blocks
         x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
                    f"{rb}_theta": spec.pose[2], f"{tf}_zeta": spec.zeta})
+        # what the controller reads of the pose: the robot itself, or its sensor (sampled)
+        pose_src = rb
+        if T is not None:
+            syslist.append(make_sensor(sn, noise, i, T))
+            connections += [(f"{sn}.{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
+            pose_src = sn
+        if delay:
+            # the first message, m at sample 0 from the measured pose: the blocks' own outputs
+            pose0 = np.asarray(spec.pose, dtype=float) + noise[0][i]
+            y_tf = blocks[1].output(0.0, [spec.zeta], [*pose0, 0.0])
+            m0 = blocks[2].output(0.0, [], y_tf[:2])[-2:]
+            dl = make_delay(f"delay_{rname}", ["m_x", "m_y"], delay, T, m0)
+            delays.append(dl)
+            x0.update({f"delay_{rname}_{lbl}": v for lbl, v in zip(dl.state_labels,
+                                                                     dl.initial_state)})
+            connections += [(f"delay_{rname}.{s}", f"{fd}.{s}") for s in ("m_x", "m_y")]
         connections += [(f"{rb}.{s}", f"{ctl}.{s}") for s in ("w_r", "w_l")]
-        connections += [(f"{tf}.{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
+        connections += [(f"{tf}.{s}", f"{pose_src}.{s}") for s in ("x", "y", "theta")]
         connections += [(f"{tf}.zeta_dot", f"{ctl}.zeta_dot")]
         connections += [(f"{fd}.px", f"{tf}.sx"), (f"{fd}.py", f"{tf}.sy")]
-        connections += [(f"{ctl}.theta", f"{rb}.theta")]
+        connections += [(f"{ctl}.theta", f"{pose_src}.theta")]
         connections += [(f"{ctl}.{s}", f"{tf}.{s}") for s in OWN_INPUTS if s != "theta"]
         connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in FIELD_INPUTS]
         connections += [(f"{ctl}.{s}", f"reference.{s}") for s in REFERENCE_INPUTS]
+        sender = "delay" if delay else "field"
         for j, _w in nbrs:
-            connections += [(f"{ctl}.m_x_{j}", f"field_{j}.m_x"),
-                            (f"{ctl}.m_y_{j}", f"field_{j}.m_y")]
+            connections += [(f"{ctl}.m_x_{j}", f"{sender}_{j}.m_x"),
+                            (f"{ctl}.m_y_{j}", f"{sender}_{j}.m_y")]
         outputs += [(f"{rname}_{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
         outputs += [(f"{rname}_{s}", f"{tf}.{s}") for s in ("zeta", "sx", "sy", "theta_bar")]
         outputs += [(f"{rname}_{s}", f"{ctl}.{s}") for s in CONTROLLER_OUTPUTS]
         outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
         if not gains.pinned:
             estimating.append(rname)
-            syslist.append(make_estimator(est, spec.gamma))
+            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized))
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
             connections += [(f"{est}.{s}", f"{ctl}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]
@@ -217,6 +274,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             x0.update({f"{est}_a_hat_x": spec.a_hat[0], f"{est}_a_hat_y": spec.a_hat[1],
                        f"{est}_d_hat_x": spec.d_hat[0], f"{est}_d_hat_y": spec.d_hat[1]})
     outputs += [(f"ref_{s}", f"reference.{s}") for s in REFERENCE_OUTPUTS]
+    syslist += delays
 
     sys = ct.interconnect(
         syslist,

@@ -1,0 +1,240 @@
+"""Sampled-data control with a zero-order hold: the fused engine at a control rate.
+
+At each sample ``t_k = k T`` (docs/departures.md §14) the controller reads
+the pose through its sensor (the true pose plus :func:`blocks.sensor.noise_table`
+noise), its neighbours' m_j as sent ``delay_samples`` samples earlier
+(the first message before that), and evaluates the law of
+:mod:`blocks.controller` once. The wheel speeds are held over the period:
+
+    pose+  = exact_arc(pose, w_r, w_l, T)         (blocks.robot, exact under the hold)
+    zeta+  = zeta + T zeta_dot                     (exact under the hold)
+    a_hat+ = a_hat + T a_hat_dot,  d_hat+ = d_hat + T d_hat_dot   (forward Euler)
+
+The equations are the blocks' own functions; :class:`SampledFormation`
+composes them once in :func:`controller_sample`, which runs on one robot's
+floats (a few robots: a numpy call costs more than the arithmetic in it) or
+on arrays over all robots. The block diagram of
+:func:`graphs.builder.build_formation` for a sampled scenario is the same
+loop as discrete-time python-control blocks; ``tests/test_sampled.py``
+checks that both give the same trajectory to 1e-9.
+
+Examples
+--------
+>>> from graphs.scenario import default_scenario, parse_scenario
+>>> doc = default_scenario().to_document()
+>>> doc["control"] = {"rate": 50.0}
+>>> sf = build_sampled(scenario=parse_scenario(doc, source="50 Hz"))
+>>> sf.period, sf.engine, sf.sampled
+(0.02, 'fused', True)
+"""
+
+import collections
+
+import numpy as np
+
+from blocks.controller import consensus_error, control_law
+from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.numerics import ARRAYS, FLOATS
+from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.robot import exact_arc
+from blocks.sensor import NoiseTable
+from blocks.transformer import transformed_pose, transverse_function
+from graphs.builder import controller_gains
+
+from .fused import build_fused
+
+__all__ = ["SampledFormation", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
+
+#: What :func:`controller_sample` returns per robot, in order.
+SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
+                  "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q",
+                  "scale", "z_x", "z_y")
+
+
+def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
+    """The transformer (3), (5) and the field (7)-(8) at the measured pose: m and the pieces."""
+    h1, h2, h3, dh1, dh2, dh3 = transverse_function(zeta, w1, w2, xp)
+    sx, sy, tb = transformed_pose(x, y, theta, h1, h2, h3, xp)
+    Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obstacles)
+    mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
+    return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside)
+
+
+def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp):
+    """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS."""
+    mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside) = front
+    law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
+                      ref, est, g, estimated_heading, xp)
+    return (mx, my) + tuple(law) + (z_x, z_y)
+
+
+class SampledFormation:
+    """The closed loop of a sampled scenario, stepped sample by sample.
+
+    Build one with :func:`build_sampled`. ``run(n)`` returns the true state
+    at samples 0..n and every robot's :data:`SAMPLE_SIGNALS` at samples
+    0..n-1 (what was held over each period).
+    """
+
+    engine = "fused"
+    sampled = True
+
+    def __init__(self, fused, scenario):
+        ctl = scenario.control
+        self.fused = fused
+        self.formation = fused.formation
+        self.period = float(ctl.period)
+        self.delay = int(ctl.delay_samples)
+        self.state_labels, self.output_labels = fused.state_labels, fused.output_labels
+        self.nstates, self.noutputs, self.name = fused.nstates, fused.noutputs, fused.name
+        self.x0 = fused.x0
+        topo = fused.formation.topology
+        robots = [scenario.robot(r) for r in topo.followers]
+        self.gains = [controller_gains(scenario, spec, fused.formation.P[spec.name],
+                                       topo.mu[k]) for k, spec in enumerate(robots)]
+        from blocks.controller import ControllerGains
+
+        self._G = ControllerGains.stack(self.gains)
+        self._w1, self._w2 = fused._w1, fused._w2
+        self._est_heading = fused._est_heading
+        self.obstacles = fused.obstacles
+        self.LU = fused.LU
+        self._diag = fused.LU.diagonal()
+        LU = fused.LU.tocsr()
+        self._rows = [tuple(zip(LU.indices[LU.indptr[i]:LU.indptr[i + 1]].tolist(),
+                                LU.data[LU.indptr[i]:LU.indptr[i + 1]].tolist()))
+                      for i in range(fused.n)]
+        self.n = fused.n
+        self.floats = fused.kernel == "scalar"
+        self.kernel = fused.kernel
+        self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, fused.n)
+        self._idx = fused._idx
+        self._est = fused._est
+        self.reference = fused.reference
+
+    def noise(self, n_samples):
+        """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""
+        return self.noise_table.rows(n_samples)
+
+    # ------------------------------------------------------------------ one sample
+
+    def _consensus(self, mx, my, hx, hy, sr_x, sr_y, xp):
+        """z with the neighbours' m as heard (hx, hy) and the robot's own m now (§14).
+
+        ``(L + U)(heard - s_r) + diag(L + U)(m - heard)``: row i is
+        ``mu_i (m_i - s_r) + sum_j a_ij (m_i - heard_j)``.
+        """
+        if xp is FLOATS:
+            zx, zy = consensus_error(hx, hy, sr_x, sr_y, self._rows)
+            for i, row in enumerate(self._rows):
+                dii = sum(w for j, w in row if j == i)
+                zx[i] += dii * (mx[i] - hx[i])
+                zy[i] += dii * (my[i] - hy[i])
+            return zx, zy
+        zx, zy = consensus_error(hx, hy, sr_x, sr_y, self.LU)
+        return zx + self._diag * (mx - hx), zy + self._diag * (my - hy)
+
+    def sample(self, t, X, noise_k, heard):
+        """The controller at sample time t: ``(signals, m)``.
+
+        ``X`` is the true state (nstates,), ``noise_k`` (robots, 3), ``heard``
+        the neighbours' (m_x, m_y) as received, or None (no delay: this
+        sample's). ``signals`` is a (len(SAMPLE_SIGNALS), robots) array.
+        """
+        ref = self.reference(t)
+        ix = self._idx
+        pose = np.stack([X[ix["x"]], X[ix["y"]], X[ix["theta"]]], axis=1) + noise_k
+        zeta = X[ix["zeta"]]
+        est_full = None
+        if self._est.size:
+            est_full = np.zeros((4, self.n))
+            for r, s in enumerate(ESTIMATOR_STATES):
+                est_full[r, self._est] = X[ix[s]]
+        if self.floats:
+            P = pose.tolist()
+            Z = zeta.tolist()
+            fronts = [controller_front(P[k][0], P[k][1], P[k][2], Z[k], float(self._w1[k]),
+                                       float(self._w2[k]), g, self.obstacles, FLOATS)
+                      for k, g in enumerate(self.gains)]
+            mx = [f[0] for f in fronts]
+            my = [f[1] for f in fronts]
+            hx, hy = (mx, my) if heard is None else (list(heard[0]), list(heard[1]))
+            zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
+            estl = None if est_full is None else est_full.T.tolist()
+            out = [controller_sample(fronts[k], zx[k], zy[k], ref,
+                                     None if (estl is None or g.pinned) else estl[k], g,
+                                     self._est_heading, FLOATS)
+                   for k, g in enumerate(self.gains)]
+            sig = np.array(out, dtype=float).T
+            return sig, (np.array(mx), np.array(my))
+        with np.errstate(all="ignore"):
+            front = controller_front(pose[:, 0], pose[:, 1], pose[:, 2], zeta, self._w1,
+                                     self._w2, self._G, self.obstacles, ARRAYS)
+            mx, my = front[0], front[1]
+            hx, hy = (mx, my) if heard is None else heard
+            zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], ARRAYS)
+            est = None if est_full is None else tuple(est_full)
+            out = controller_sample(front, zx, zy, ref, est, self._G, self._est_heading, ARRAYS)
+        sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
+        return sig, (mx, my)
+
+    def advance(self, X, sig, T):
+        """The true state T seconds after a sample whose held signals are ``sig``."""
+        ix, S = self._idx, SAMPLE_SIGNALS
+        wr, wl, zd = sig[S.index("w_r")], sig[S.index("w_l")], sig[S.index("zeta_dot")]
+        out = X.copy()
+        G = self._G
+        x, y, th = exact_arc(X[ix["x"]], X[ix["y"]], X[ix["theta"]], wr, wl, G.r, G.b, T, ARRAYS)
+        out[ix["x"]], out[ix["y"]], out[ix["theta"]] = x, y, th
+        out[ix["zeta"]] = X[ix["zeta"]] + T * zd
+        if self._est.size:
+            for s in ESTIMATOR_STATES:
+                rate = sig[S.index(s.replace("_hat_", "_hat_dot_"))][self._est]
+                out[ix[s]] = X[ix[s]] + T * rate
+        return out
+
+    def run(self, n_samples, X0=None, stop_on_fault=True):
+        """Samples 0..n_samples-1: ``(X, signals, fault_index)``.
+
+        ``X`` has shape (nstates, k + 1): the true state at samples 0..k;
+        ``signals`` (len(SAMPLE_SIGNALS), robots, k) what each sample held;
+        ``fault_index`` the first sample with a fault code, or None (with
+        ``stop_on_fault`` the run ends there: its signals are kept and the
+        state after it is not computed).
+        """
+        X = np.array(self.x0 if X0 is None else X0, dtype=float)
+        noise = self.noise(n_samples)
+        T, d = self.period, self.delay
+        states, sigs, fault = [X], [], None
+        sent = collections.deque(maxlen=max(1, d))  # m of samples k-d .. k-1
+        first = None  # m of sample 0: what is heard before sample d
+        for k in range(n_samples):
+            heard = None  # no delay: this sample's m
+            if d and k:
+                heard = sent[0] if k >= d else first
+            sig, m = self.sample(k * T, X, noise[k], heard)
+            if d:
+                first = m if k == 0 else first
+                sent.append(m)
+            sigs.append(sig)
+            if sig[SAMPLE_SIGNALS.index("fault")].any():
+                fault = k
+                if stop_on_fault:
+                    break
+            X = self.advance(X, sig, T)
+            states.append(X)
+        S = np.stack(sigs, axis=2) if sigs else np.zeros((len(SAMPLE_SIGNALS), self.n, 0))
+        return np.column_stack(states), S, fault
+
+
+def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):
+    """The sampled loop of a scenario with ``[control] rate`` (engine ``"fused"``).
+
+    ``kernel`` as for :func:`formation.engines.fused.build_fused`: ``"scalar"``
+    evaluates each sample on floats robot by robot, ``"numpy"`` on arrays.
+    """
+    fz = build_fused(graph, scenario, obstacles=obstacles, P=P, kernel=kernel)
+    sc = fz.formation.scenario
+    if sc.control.rate is None:
+        raise ValueError("build_sampled needs a scenario with [control] rate")
+    return SampledFormation(fz, sc)
