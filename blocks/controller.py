@@ -430,7 +430,7 @@ def controller_inputs(neighbors, pinned, heading="broadcast"):
     return names
 
 
-def make_controller(name, gains, neighbors=(), heading="broadcast"):
+def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -497,4 +497,5 @@ def make_controller(name, gains, neighbors=(), heading="broadcast"):
         return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
                                                         det_q), scale])
 
-    return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name)
+    return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name,
+                    dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -265,7 +265,7 @@ def field_output(t, x, u, params):
     return np.array([Ex, Ey, Jxx, Jxy, Jyy, float(inside), mx, my])
 
 
-def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0)):
+def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None):
     """Static obstacle-field block, (7)-(8).
 
     Parameters
@@ -298,4 +298,5 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0)):
     def output(t, x, u, params):
         return field_output(t, x, u, local)
 
-    return ct.nlsys(None, output, inputs=INPUTS, outputs=OUTPUTS, name=name)
+    return ct.nlsys(None, output, inputs=INPUTS, outputs=OUTPUTS, name=name,
+                    dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -140,7 +140,7 @@ def reference_signals(t, rho, a, d):
     return np.array(reference_tuple(t, rho, a, d))
 
 
-def make_reference(name, rho, a, d=(0.0, 0.0)):
+def make_reference(name, rho, a, d=(0.0, 0.0), dt=None):
     """Reference generator block, (9).
 
     Parameters
@@ -180,4 +180,5 @@ def make_reference(name, rho, a, d=(0.0, 0.0)):
     def output(t, x, u, params):
         return reference_signals(t, rho, a, d)
 
-    return ct.nlsys(None, output, inputs=[], outputs=OUTPUTS, name=name)
+    return ct.nlsys(None, output, inputs=[], outputs=OUTPUTS, name=name,
+                    dt=0 if dt is None else dt)  # dt: a static block of a sampled loop
