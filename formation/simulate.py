@@ -31,6 +31,7 @@ import numpy as np
 import scipy.integrate
 from control import TimeResponseData
 
+from blocks.robot import exact_arc
 from graphs.builder import initial_state
 from graphs.scenario import MAX_OUTPUT_SAMPLES
 
@@ -216,6 +217,55 @@ def _output_robot(label, robots):
     return best
 
 
+def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
+    """A sampled-data run: the engine steps sample by sample; rows come from the exact arcs.
+
+    Row t (on the output grid) reports the state at t: from the last sample
+    t_k <= t, the pose moves along the exact arc of the held wheel speeds
+    for t - t_k, zeta by t - t_k times the held zeta_dot, and every other
+    signal (what the controller computed at t_k, the estimates) is held.
+    """
+    T = eng.period
+    t_all = output_times(t_final, step)
+    n = int(math.floor(t_final / T + 1e-9)) + 1  # samples 0 .. n-1, the last at or before t_final
+    t0 = time.perf_counter()
+    X, Y, kf = eng.run(n, X0)
+    fault = None
+    if kf is not None:
+        codes = Y[[eng.output_labels.index(f"{r}_fault") for r in eng.formation.robots]][:, [kf]]
+        _, fault = first_fault([kf * T], codes, eng.formation.robots)
+        t_all = t_all[t_all <= kf * T * (1 + 1e-12) + 1e-12]
+    k_of = np.minimum(np.floor(t_all / T + 1e-9).astype(int), Y.shape[1] - 1)
+    tau = t_all - k_of * T
+    Yo, Xo = Y[:, k_of].copy(), X[:, k_of].copy()
+    out, st = eng.output_labels.index, eng.state_labels.index
+    for spec in (eng.formation.scenario.robot(r) for r in eng.formation.robots):
+        n_ = spec.name
+        o = [out(f"{n_}_{s}") for s in ("x", "y", "theta", "zeta", "w_r", "w_l", "zeta_dot")]
+        pose = exact_arc(Yo[o[0]], Yo[o[1]], Yo[o[2]], Yo[o[4]], Yo[o[5]], spec.wheel_radius,
+                         spec.half_axle, tau)
+        zeta = Yo[o[3]] + tau * Yo[o[6]]
+        for row, val in zip(o[:4], (*pose, zeta)):
+            Yo[row] = val
+        for s_, val in zip((f"robot_{n_}_x", f"robot_{n_}_y", f"robot_{n_}_theta",
+                            f"transformer_{n_}_zeta"), (*pose, zeta)):
+            Xo[st(s_)] = val
+    wall = time.perf_counter() - t0
+    resp = TimeResponseData(
+        t_all, Yo, Xo, np.zeros((0, t_all.size)), output_labels=eng.output_labels,
+        state_labels=eng.state_labels, input_labels=[], title=f"Formation response ({1 / T:g} Hz)",
+        sysname=eng.name, return_x=True, issiso=False)
+    res = SimulationResult(
+        response=resp, complete=fault is None, fault=fault, nfev=int(Y.shape[1]),
+        wall_seconds=wall, method=f"sampled at {1 / T:g} Hz", rtol=math.nan, atol=math.nan,
+        t_final=t_final, nsteps=int(Y.shape[1]), engine=eng.engine,
+        extra={"rate": 1 / T, "samples": int(Y.shape[1]),
+               "sample_times": np.arange(Y.shape[1]) * T, "sample_outputs": Y})
+    if fault is not None and raise_on_fault:
+        raise SimulationFault(res)
+    return res
+
+
 def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, atol=None,
              x0=None, progress=False, raise_on_fault=True, jac_sparsity=None):
     """Integrate a built formation.
@@ -265,6 +315,9 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     step = float(sim.output_step if output_step is None else output_step)
     t_all = output_times(t_final, step)  # refuses a bad or oversized grid before any work
     eng = as_engine(sys)
+    if getattr(eng, "sampled", False):
+        X0 = initial_state(eng, x0) if isinstance(x0, dict) or x0 is None else np.asarray(x0, float)
+        return _simulate_sampled(eng, t_final, step, X0, raise_on_fault)
     extra = {}
     if method is None:
         method = sim.method

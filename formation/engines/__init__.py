@@ -23,8 +23,10 @@ Every engine has ``engine`` (its name), ``name``, ``formation``
 
 from .blocks import BlocksEngine, build_blocks
 from .fused import FusedFormation, build_fused
+from .sampled import SampledFormation, build_sampled
 
-__all__ = ["ENGINES", "BlocksEngine", "FusedFormation", "build_blocks", "build_fused",
+__all__ = ["ENGINES", "BlocksEngine", "FusedFormation", "SampledFormation", "build_blocks",
+           "build_fused", "build_sampled",
            "build_system", "as_engine"]
 
 #: Engine names accepted by :func:`build_system` (and ``formation-sim run --engine``).
@@ -49,14 +51,21 @@ def build_system(engine="blocks", graph=None, scenario=None, *, obstacles=True, 
     if engine == "blocks":
         return build_blocks(graph, scenario, obstacles=obstacles, P=P, **options)
     if engine == "fused":
-        return build_fused(graph, scenario, obstacles=obstacles, P=P, **options)
+        sc = scenario
+        if sc is None:
+            from graphs.scenario import default_scenario
+
+            sc = default_scenario()
+        if getattr(sc, "control", None) is not None and sc.control.rate is not None:
+            return build_sampled(graph, sc, obstacles=obstacles, P=P, **options)
+        return build_fused(graph, sc, obstacles=obstacles, P=P, **options)
     raise ValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
 
 
 def as_engine(sys):
     """An engine for ``sys``: itself if it is one, a :class:`BlocksEngine` for a
     ``control.InterconnectedSystem`` from :func:`graphs.builder.build_formation`."""
-    if hasattr(sys, "fault_codes") and hasattr(sys, "engine"):
+    if hasattr(sys, "engine") and (hasattr(sys, "fault_codes") or getattr(sys, "sampled", False)):
         return sys
     if hasattr(sys, "formation"):
         return BlocksEngine(sys)

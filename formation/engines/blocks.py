@@ -54,6 +54,9 @@ class BlocksEngine:
         self._det_rows = np.array([sys.find_output(f"{r}_det_IJ") for r in robots], dtype=int)
         fast._update_params(None)  # once, as input_output_response does
         self.nfev = 0
+        #: A sampled scenario's diagram is discrete-time throughout (dt = T).
+        self.sampled = bool(sys.dt) and sys.dt is not True
+        self.period = float(sys.dt) if self.sampled else None
 
     def rhs(self, t, x):
         """dx/dt of the diagram at (t, x)."""
@@ -77,6 +80,29 @@ class BlocksEngine:
         """``(codes, det_IJ)``, each (robots, len(t)): the controllers' fault outputs."""
         Y = self.outputs(t, X)
         return Y[self._fault_rows], Y[self._det_rows]
+
+    def run(self, n_samples, X0=None, stop_on_fault=True):
+        """Step a sampled diagram: ``(X, Y, fault_index)`` as
+        :meth:`formation.engines.sampled.SampledFormation.run`.
+
+        Each sample evaluates the diagram's outputs once and its discrete
+        update once (what ``control.input_output_response`` does).
+        """
+        x = np.array(self.x0 if X0 is None else X0, dtype=float)
+        T = self.period
+        states, outs, fault = [x], [], None
+        for k in range(n_samples):
+            t = k * T
+            y = self.output(t, x)
+            outs.append(y)
+            if y[self._fault_rows].any():
+                fault = k
+                if stop_on_fault:
+                    break
+            x = np.asarray(self.system._rhs(t, x, self._u0), dtype=float)
+            states.append(x)
+        Y = np.column_stack(outs) if outs else np.zeros((self.noutputs, 0))
+        return np.column_stack(states), Y, fault
 
     def solver_options(self, method, jac_sparsity=None):
         """What the solver is given: the Jacobian's sparsity, if known, for BDF/Radau."""

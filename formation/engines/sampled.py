@@ -32,14 +32,14 @@ import collections
 
 import numpy as np
 
-from blocks.controller import consensus_error, control_law
+from blocks.controller import consensus_error, control_law, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.numerics import ARRAYS, FLOATS
 from blocks.obstacle_field import exchanged_point, field_sums
 from blocks.robot import exact_arc
 from blocks.sensor import NoiseTable
 from blocks.transformer import transformed_pose, transverse_function
-from graphs.builder import controller_gains
+from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
 from .fused import build_fused
 
@@ -48,7 +48,7 @@ __all__ = ["SampledFormation", "build_sampled", "controller_sample", "SAMPLE_SIG
 #: What :func:`controller_sample` returns per robot, in order.
 SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
                   "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q",
-                  "scale", "z_x", "z_y")
+                  "scale", "z_x", "z_y", "sx", "sy", "theta_bar", "Ex", "Ey", "inside")
 
 
 def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
@@ -57,15 +57,15 @@ def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
     sx, sy, tb = transformed_pose(x, y, theta, h1, h2, h3, xp)
     Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obstacles)
     mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
-    return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside)
+    return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey)
 
 
 def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp):
     """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS."""
-    mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside) = front
+    mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey) = front
     law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
                       ref, est, g, estimated_heading, xp)
-    return (mx, my) + tuple(law) + (z_x, z_y)
+    return (mx, my) + tuple(law) + (z_x, z_y, sx, sy, tb, Ex, Ey, inside)
 
 
 class SampledFormation:
@@ -193,14 +193,32 @@ class SampledFormation:
                 out[ix[s]] = X[ix[s]] + T * rate
         return out
 
+    def outputs_at_sample(self, t, X, sig):
+        """The closed loop's outputs at a sample (``output_labels`` order), from its signals."""
+        S = SAMPLE_SIGNALS
+        get = {name: sig[k] for k, name in enumerate(S)}
+        rep = reported_signals(*(get[k] for k in ("fault", "z_x", "z_y", "m_x", "m_y", "e_x",
+                                                   "e_y", "det_IJ", "det_Q")))
+        get.update(zip(("z_x", "z_y", "m_x", "m_y", "e_x", "e_y", "fault", "det_IJ", "det_Q"), rep))
+        ix = self._idx
+        get.update(x=X[ix["x"]], y=X[ix["y"]], theta=X[ix["theta"]], zeta=X[ix["zeta"]])
+        y = np.empty(self.noutputs)
+        rows = self.fused._out_rows
+        for name in ROBOT_OUTPUTS:
+            y[rows[name]] = get[name]
+        for s in ESTIMATOR_STATES:
+            y[rows[s]] = X[ix[s]]
+        y[rows["ref"]] = self.reference(t)
+        return y
+
     def run(self, n_samples, X0=None, stop_on_fault=True):
-        """Samples 0..n_samples-1: ``(X, signals, fault_index)``.
+        """Samples 0..n_samples-1: ``(X, Y, fault_index)``.
 
         ``X`` has shape (nstates, k + 1): the true state at samples 0..k;
-        ``signals`` (len(SAMPLE_SIGNALS), robots, k) what each sample held;
-        ``fault_index`` the first sample with a fault code, or None (with
-        ``stop_on_fault`` the run ends there: its signals are kept and the
-        state after it is not computed).
+        ``Y`` (noutputs, k) the outputs at samples 0..k-1 (the wheel speeds
+        are what each sample held); ``fault_index`` the first sample with a
+        fault code, or None (with ``stop_on_fault`` the run ends there: its
+        outputs are kept and the state after it is not computed).
         """
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
         noise = self.noise(n_samples)
@@ -216,15 +234,15 @@ class SampledFormation:
             if d:
                 first = m if k == 0 else first
                 sent.append(m)
-            sigs.append(sig)
+            sigs.append(self.outputs_at_sample(k * T, X, sig))
             if sig[SAMPLE_SIGNALS.index("fault")].any():
                 fault = k
                 if stop_on_fault:
                     break
             X = self.advance(X, sig, T)
             states.append(X)
-        S = np.stack(sigs, axis=2) if sigs else np.zeros((len(SAMPLE_SIGNALS), self.n, 0))
-        return np.column_stack(states), S, fault
+        Y = np.column_stack(sigs) if sigs else np.zeros((self.noutputs, 0))
+        return np.column_stack(states), Y, fault
 
 
 def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):
