@@ -169,6 +169,7 @@ def _summary(metrics, out_dir):
                      f"{m['max_error_second_half']:.4f} m (the robot stays within "
                      f"{m['offset_bound']:.4f} m of its transformed point)"
                      + (f"; min distance to obstacle centres {clear} m" if clear else ""))
+    lines.insert(1, f"  control: {metrics['control']}")
     lines.append(f"wrote {out_dir}/trajectory.csv, metrics.json, trajectories.png, errors.png")
     return "\n".join(lines) + "\n"
 
@@ -226,6 +227,9 @@ def _run(args):
     metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
     if not args.quiet:
         sys.stdout.write(_summary(metrics, out_dir))
+    for c in metrics["collisions"]:  # never silent, even with --quiet
+        sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
+                         f"t = {c['t']:.6g} s (docs/departures.md §17)\n")
     if not result.complete:
         sys.stderr.write(f"{PROG}: run incomplete: {result.fault.message}; partial results in {out_dir}\n")
         return 3

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-__all__ = ["formation_errors", "run_metrics", "trajectory_columns"]
+__all__ = ["formation_errors", "collisions", "run_metrics", "trajectory_columns"]
 
 
 def _sig(resp, label):
@@ -38,6 +38,48 @@ def formation_errors(response, scenario):
         x, y = _sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y")
         out[r.name] = np.hypot(x - srx + r.offset[0], y - sry + r.offset[1])
     return out
+
+
+def _onsets(t, inside):
+    """Times at which ``inside`` becomes True (a contact episode starts)."""
+    inside = np.asarray(inside, dtype=bool)
+    start = inside & ~np.concatenate([[False], inside[:-1]])
+    return [float(v) for v in np.asarray(t)[start]]
+
+
+def collisions(response, scenario):
+    """Contacts judged on the real positions s (docs/departures.md §17).
+
+    Robot i hits obstacle k while ``|s_i - c_k| < r_o,k + body_radius_i``,
+    and robot j while ``|s_i - s_j| < body_radius_i + body_radius_j``. One
+    entry ``{t, robot, with}`` per contact episode, at its first row of the
+    output grid; a pair of robots is listed once (``robot`` first in
+    scenario order). ``with`` is ``"obstacle <k>"`` or the other robot's name.
+
+    Examples
+    --------
+    >>> from formation.simulate import simulate
+    >>> from graphs.builder import build_formation
+    >>> res = simulate(build_formation(), 1.0, output_step=0.5)
+    >>> collisions(res.response, build_formation().formation.scenario)
+    []
+    """
+    t = np.asarray(response.time)
+    pos = {r.name: (_sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y"))
+           for r in scenario.robots}
+    out = []
+    robots = list(scenario.robots)
+    for i, r in enumerate(robots):
+        x, y = pos[r.name]
+        for k, o in enumerate(scenario.obstacles):
+            d = np.hypot(x - o.center[0], y - o.center[1])
+            out += [{"t": tk, "robot": r.name, "with": f"obstacle {k}"}
+                    for tk in _onsets(t, d < o.inner_radius + r.body_radius)]
+        for q in robots[i + 1:]:
+            d = np.hypot(x - pos[q.name][0], y - pos[q.name][1])
+            out += [{"t": tk, "robot": r.name, "with": q.name}
+                    for tk in _onsets(t, d < r.body_radius + q.body_radius)]
+    return sorted(out, key=lambda c: (c["t"], c["robot"], c["with"]))
 
 
 def _rms(a):
@@ -74,6 +116,11 @@ def run_metrics(result, scenario, lemma1=None):
             })
         others = [np.hypot(x - pos[o][0], y - pos[o][1]) for o in pos if o != r.name]
         wr, wl = _sig(resp, f"{r.name}_w_r"), _sig(resp, f"{r.name}_w_l")
+        scale = _sig(resp, f"{r.name}_scale")
+        zd_max = _zeta_dot_max(scenario)
+        at_limit = (np.abs(_sig(resp, f"{r.name}_zeta_dot")) >= zd_max * (1.0 - 1e-9)
+                    if math.isfinite(zd_max) else np.zeros(t.size, dtype=bool))
+        dt = np.diff(t)  # each row holds until the next one
         robots[r.name] = {
             "final_error": float(e[-1]),
             "rms_error": _rms(e),
@@ -84,6 +131,10 @@ def run_metrics(result, scenario, lemma1=None):
             "min_distance_to_other_robots": float(min(o.min() for o in others)) if others else None,
             "max_abs_w_r": float(np.abs(wr).max()),
             "max_abs_w_l": float(np.abs(wl).max()),
+            "max_wheel_speed": r.max_wheel_speed if math.isfinite(r.max_wheel_speed) else None,
+            "body_radius": r.body_radius,
+            "saturated_fraction": float(np.mean(scale < 1.0)) if t.size else 0.0,
+            "zeta_dot_at_limit_seconds": float(dt[at_limit[:-1]].sum()) if t.size > 1 else 0.0,
         }
     fault = result.fault
     doc = {
@@ -96,6 +147,9 @@ def run_metrics(result, scenario, lemma1=None):
         "t_reached": float(t[-1]) if t.size else 0.0,
         "complete": bool(result.complete),
         "fault": None if fault is None else fault.to_dict(),
+        "control": scenario.describe_control(),
+        "plant": "exact",
+        "collisions": collisions(resp, scenario),
         "wall_seconds": result.wall_seconds,
         "nfev": int(result.nfev),
         "steps": int(result.nsteps),
@@ -107,12 +161,19 @@ def run_metrics(result, scenario, lemma1=None):
     return doc
 
 
+def _zeta_dot_max(scenario):
+    ctl = scenario.control
+    if ctl.rate is None or ctl.zeta_step is None:
+        return math.inf
+    return ctl.zeta_step * ctl.rate
+
+
 def trajectory_columns(response, scenario, estimating):
     """Column names and data of ``trajectory.csv`` (README, "Outputs")."""
     names = ["t"]
     cols = [np.asarray(response.time)]
     for r in scenario.robots:
-        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l"]
+        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l", "scale"]
         if r.name in estimating:
             sigs += ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
         for s in sigs:
