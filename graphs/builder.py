@@ -66,6 +66,7 @@ __all__ = [
     "robot_signals",
     "prepare",
     "controller_gains",
+    "uses_field",
     "ROBOT_OUTPUTS",
 ]
 
@@ -110,7 +111,7 @@ def _p_vector(report):
     return np.diag(P) if P.ndim == 2 else P
 
 
-def _uses_field(scenario):
+def uses_field(scenario):
     """Whether the potential field (7)-(8) acts: ``[safety] avoidance`` "field" or "field+cbf"."""
     safety = getattr(scenario, "safety", None)
     return safety is None or getattr(safety, "field", True)
@@ -200,7 +201,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     ['r1_x', 'r1_y', 'r1_theta']
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
-    obs = sc.obstacle_set() if _uses_field(sc) else sc.without_obstacles().obstacle_set()
+    obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)
     delay = 0 if T is None else int(ctl_spec.delay_samples)

@@ -8,6 +8,22 @@ file, the key (``robots[1].omega2``) and the reason. Nothing in a file is
 ever executed: the basis functions are parsed by
 :func:`blocks.expressions.parse_expression`, an ``ast`` whitelist.
 
+Optional tables describe a real robot rather than the paper's ideal one:
+``[control]`` (sampled-data control: ``rate``, ``adaptation``,
+``zeta_step``, ``delay_samples``), ``[noise]`` (what a sampled controller
+reads: ``pose_std``, ``seed``), ``[safety]`` (``avoidance``, ``alpha``,
+``sensing_range``) and, per robot, ``max_wheel_speed`` and ``body_radius``.
+Without them a scenario is exactly the paper's continuous-time one, and
+:meth:`Scenario.to_document` leaves them out. Decisions of the reader:
+
+- ``[noise]``, ``control.zeta_step`` and ``control.delay_samples > 0`` need
+  ``control.rate``; any ``[noise]`` table is refused without a rate, even an
+  all-zero one (``delay_samples = 0`` is the default and always accepted).
+- "unlimited" is spelt by omitting the key: an explicit ``inf`` for
+  ``max_wheel_speed``, ``zeta_step`` or ``sensing_range`` is refused.
+- ``delay_samples`` and ``seed`` are integers: ``2.0`` is refused.
+- a control period longer than ``simulation.output_step`` is accepted.
+
 Examples
 --------
 >>> sc = default_scenario()
@@ -17,6 +33,17 @@ Examples
 Traceback (most recent call last):
 ...
 graphs.scenario.ScenarioError: inline: gains.k2: must be > 0, got -2
+>>> sc.control.sampled, sc.safety.avoidance, sc.robots[0].max_wheel_speed
+(False, 'field', inf)
+>>> doc = sc.to_document()
+>>> doc["control"] = {"rate": 50.0, "adaptation": "normalized", "delay_samples": 2}
+>>> parse_scenario(doc, source="inline").describe_control()
+'sampled at 50 Hz, normalized adaptation, delay 2 samples'
+>>> del doc["control"]["rate"]
+>>> parse_scenario(doc, source="inline")
+Traceback (most recent call last):
+...
+graphs.scenario.ScenarioError: inline: control.delay_samples: needs control.rate (sampled-data control), got 2
 """
 
 import dataclasses
@@ -37,6 +64,9 @@ __all__ = [
     "MAX_OUTPUT_SAMPLES",
     "ScenarioError",
     "SimulationSpec",
+    "ControlSpec",
+    "NoiseSpec",
+    "SafetySpec",
     "ReferenceSpec",
     "RobotSpec",
     "ObstacleSpec",
@@ -49,10 +79,17 @@ __all__ = [
     "DEFAULT_SCENARIO",
     "P_CHOICES",
     "METHODS",
+    "ADAPTATIONS",
+    "AVOIDANCES",
 ]
 
 P_CHOICES = ("auto", "paper", "alternative")
 METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
+#: ``control.adaptation``: the paper's adaptive law, or its normalized variant.
+ADAPTATIONS = ("paper", "normalized")
+#: ``safety.avoidance``: the potential field (the paper), a control barrier
+#: function, both, or nothing.
+AVOIDANCES = ("field", "cbf", "field+cbf", "none")
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 
 #: File name of the built-in default (the paper's Section 4 with two obstacles).
@@ -95,6 +132,84 @@ class SimulationSpec:
 
 
 @dataclass(frozen=True)
+class ControlSpec:
+    """How the controller runs (``[control]``); the default is the paper's continuous time.
+
+    ``rate`` (Hz) None: continuous time. Otherwise sampled-data control with a
+    zero-order hold: the inputs are recomputed every ``period`` s and held.
+    ``zeta_step`` (sampled only): ``|zeta_dot| <= zeta_step * rate``, None for
+    no limit. ``delay_samples`` (sampled only): neighbours' data arrive that
+    many samples late.
+
+    Examples
+    --------
+    >>> ControlSpec().sampled, ControlSpec(rate=50.0).period
+    (False, 0.02)
+    """
+
+    rate: float | None = None
+    adaptation: str = "paper"
+    zeta_step: float | None = None
+    delay_samples: int = 0
+
+    @property
+    def sampled(self):
+        """True for sampled-data control (``rate`` is given)."""
+        return self.rate is not None
+
+    @property
+    def period(self):
+        """The sampling period ``1 / rate`` (s), or None in continuous time."""
+        return None if self.rate is None else 1.0 / self.rate
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Measurement noise on what a sampled controller reads (``[noise]``).
+
+    ``pose_std``: standard deviations of x, y (m) and theta (rad); ``seed``
+    for the generator (an integer >= 0).
+    """
+
+    pose_std: tuple = (0.0, 0.0, 0.0)
+    seed: int = 0
+
+    @property
+    def active(self):
+        """True when some standard deviation is > 0."""
+        return any(s > 0 for s in self.pose_std)
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """Collision avoidance (``[safety]``); the default is the paper's potential field.
+
+    ``avoidance`` is one of :data:`AVOIDANCES`; ``alpha`` (1/s) is the class-K
+    gain of the barrier condition; robots farther apart than
+    ``sensing_range`` (m, default unlimited) ignore each other.
+
+    Examples
+    --------
+    >>> SafetySpec().field, SafetySpec().cbf, SafetySpec("field+cbf").cbf
+    (True, False, True)
+    """
+
+    avoidance: str = "field"
+    alpha: float = 10.0
+    sensing_range: float = math.inf
+
+    @property
+    def field(self):
+        """True when the potential field (7) is used."""
+        return self.avoidance in ("field", "field+cbf")
+
+    @property
+    def cbf(self):
+        """True when the control barrier function filter is used."""
+        return self.avoidance in ("cbf", "field+cbf")
+
+
+@dataclass(frozen=True)
 class ReferenceSpec:
     """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``)."""
 
@@ -106,6 +221,19 @@ class ReferenceSpec:
     @property
     def rho_text(self):
         return tuple(getattr(f, "text", repr(f)) for f in self.rho)
+
+    # An Expression compares by identity; two references are the same when
+    # their texts are (so that parse_scenario(sc.to_document()) == sc).
+    def _key(self):
+        return (self.rho_text, self.a, self.d, self.heading)
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
 
 
 @dataclass(frozen=True)
@@ -123,6 +251,10 @@ class RobotSpec:
     gamma: float = 1.0
     a_hat: tuple = (0.0, 0.0)
     d_hat: tuple = (0.0, 0.0)
+    #: rad/s; ``inf`` (key omitted): unlimited.
+    max_wheel_speed: float = math.inf
+    #: m; the robot is a disc of this radius around (x, y).
+    body_radius: float = 0.0
 
     def s_bar0(self):
         """The transformed point (5) at the initial state."""
@@ -147,7 +279,9 @@ class Scenario:
 
     Build one with :func:`load_scenario`, :func:`parse_scenario` or
     :func:`default_scenario`; derive variants with :meth:`replace`,
-    :meth:`without_obstacles` or :meth:`with_graph`.
+    :meth:`without_obstacles` or :meth:`with_graph`. ``control``, ``noise``
+    and ``safety`` default to the absent tables (the paper's continuous-time
+    run with the potential field); :meth:`describe_control` sums them up.
     """
 
     simulation: SimulationSpec
@@ -161,6 +295,9 @@ class Scenario:
     P: str = "auto"
     source: str = "<scenario>"
     extra: dict = field(default_factory=dict, compare=False)
+    control: ControlSpec = ControlSpec()
+    noise: NoiseSpec = NoiseSpec()
+    safety: SafetySpec = SafetySpec()
 
     def graph(self):
         """The communication digraph (edge u -> v: v receives u's data)."""
@@ -219,8 +356,45 @@ class Scenario:
                            "outer_radius": o.outer_radius, "strength": o.strength}
                           for o in self.obstacles],
         }
+        if self.control != ControlSpec():
+            c = self.control
+            doc["control"] = {**({} if c.rate is None else {"rate": c.rate}),
+                              "adaptation": c.adaptation,
+                              **({} if c.zeta_step is None else {"zeta_step": c.zeta_step}),
+                              "delay_samples": c.delay_samples}
+        if self.noise != NoiseSpec():
+            doc["noise"] = {"pose_std": list(self.noise.pose_std), "seed": self.noise.seed}
+        if self.safety != SafetySpec():
+            s = self.safety
+            doc["safety"] = {"avoidance": s.avoidance, "alpha": s.alpha,
+                             **({"sensing_range": s.sensing_range}
+                                if math.isfinite(s.sensing_range) else {})}
         doc.update(self.extra)
         return doc
+
+    def describe_control(self):
+        """A one-line summary of ``[control]`` and ``[noise]`` (for CLI output).
+
+        Examples
+        --------
+        >>> default_scenario().describe_control()
+        'continuous time'
+        >>> sc = default_scenario().replace(control=ControlSpec(rate=50.0, adaptation="normalized",
+        ...     zeta_step=0.3, delay_samples=1), noise=NoiseSpec((0.01, 0.01, 0.005)))
+        >>> sc.describe_control()
+        'sampled at 50 Hz, normalized adaptation, |zeta step| <= 0.3, delay 1 sample, pose noise (0.01, 0.01, 0.005)'
+        """
+        c = self.control
+        parts = [f"sampled at {c.rate:g} Hz" if c.sampled else "continuous time"]
+        if c.adaptation != "paper":
+            parts.append(f"{c.adaptation} adaptation")
+        if c.zeta_step is not None:
+            parts.append(f"|zeta step| <= {c.zeta_step:g}")
+        if c.delay_samples:
+            parts.append(f"delay {c.delay_samples} sample{'s' if c.delay_samples != 1 else ''}")
+        if self.noise.active:
+            parts.append("pose noise (" + ", ".join(f"{s:g}" for s in self.noise.pose_std) + ")")
+        return ", ".join(parts)
 
     def with_graph(self, graph, robots=None, leader=None):
         """A validated copy on another digraph, optionally with other robots.
@@ -266,9 +440,14 @@ class Scenario:
 
 
 def _robot_doc(r):
-    return {"name": r.name, "pose": list(r.pose), "zeta": r.zeta, "offset": list(r.offset),
-            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
-            "omega2": r.omega2, "gamma": r.gamma, "a_hat": list(r.a_hat), "d_hat": list(r.d_hat)}
+    doc = {"name": r.name, "pose": list(r.pose), "zeta": r.zeta, "offset": list(r.offset),
+           "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
+           "omega2": r.omega2, "gamma": r.gamma, "a_hat": list(r.a_hat), "d_hat": list(r.d_hat)}
+    if math.isfinite(r.max_wheel_speed):  # unlimited is spelt by omitting the key
+        doc["max_wheel_speed"] = r.max_wheel_speed
+    if r.body_radius != 0.0:
+        doc["body_radius"] = r.body_radius
+    return doc
 
 
 # --------------------------------------------------------------------------- reading
@@ -324,7 +503,33 @@ class _Reader:
             self.fail(p, f"must be {'<' if hi_open else '<='} {hi:g}, got {v:g}")
         return v
 
-    def vector(self, tbl, key, path, n, default=None):
+    def limit(self, tbl, key, path, lo=0.0, lo_open=True, unlimited="unlimited"):
+        """An optional finite number > lo; None when the key is absent (``unlimited``).
+
+        An explicit ``inf`` is refused: the key is omitted for no limit.
+        """
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            return None
+        v = tbl[key]
+        if isinstance(v, float) and math.isinf(v):
+            self.fail(p, f"must be finite, got {v} (omit the key for {unlimited})")
+        return self.check_number(v, p, lo=lo, lo_open=lo_open)
+
+    def integer(self, tbl, key, path, default, lo=0):
+        """An optional integer >= lo (booleans and floats such as 2.0 are refused)."""
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            return default
+        v = tbl[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            got = _short(v) if isinstance(v, float) else _tname(v)
+            self.fail(p, f"must be an integer >= {lo}, got {got}")
+        if v < lo:
+            self.fail(p, f"must be an integer >= {lo}, got {_short(v)}")
+        return v
+
+    def vector(self, tbl, key, path, n, default=None, lo=None, lo_open=True):
         p = f"{path}.{key}" if path else key
         if key not in tbl:
             if default is None:
@@ -333,7 +538,7 @@ class _Reader:
         v = tbl[key]
         if not isinstance(v, list) or len(v) != n:
             self.fail(p, f"must be a list of {n} numbers, got {_short(v)}")
-        return tuple(self.check_number(x, f"{p}[{i}]") for i, x in enumerate(v))
+        return tuple(self.check_number(x, f"{p}[{i}]", lo=lo, lo_open=lo_open) for i, x in enumerate(v))
 
     def string(self, tbl, key, path, default=None, choices=None):
         p = f"{path}.{key}" if path else key
@@ -360,14 +565,61 @@ def _short(v):
     return s if len(s) <= 60 else s[:57] + "..."
 
 
-_TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles"}
+_TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
+        "control", "noise", "safety"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
 _REF = {"rho", "a", "d", "heading"}
 _GRAPH = {"leader", "edges"}
 _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1", "omega2",
-          "gamma", "a_hat", "d_hat"}
+          "gamma", "a_hat", "d_hat", "max_wheel_speed", "body_radius"}
 _OBST = {"center", "inner_radius", "outer_radius", "strength"}
+_CONTROL = {"rate", "adaptation", "zeta_step", "delay_samples"}
+_NOISE = {"pose_std", "seed"}
+_SAFETY = {"avoidance", "alpha", "sensing_range"}
+_NEEDS_RATE = "needs control.rate (sampled-data control)"
+
+
+def _parse_control(rd, doc):
+    """``[control]`` and ``[noise]``: ``(ControlSpec, NoiseSpec)``; absent tables give the defaults.
+
+    Values are checked first, then whether they need a rate.
+    """
+    ct = rd.table(doc, "control", "control", _CONTROL, required=False) or {}
+    rate = rd.check_number(ct["rate"], "control.rate", lo=0.0) if "rate" in ct else None
+    control = ControlSpec(
+        rate=rate,
+        adaptation=rd.string(ct, "adaptation", "control", "paper", choices=ADAPTATIONS),
+        zeta_step=rd.limit(ct, "zeta_step", "control", unlimited="no limit"),
+        delay_samples=rd.integer(ct, "delay_samples", "control", 0),
+    )
+    if not control.sampled:
+        if control.zeta_step is not None:
+            rd.fail("control.zeta_step", f"{_NEEDS_RATE}, got {control.zeta_step:g}")
+        if control.delay_samples > 0:
+            rd.fail("control.delay_samples", f"{_NEEDS_RATE}, got {_short(control.delay_samples)}")
+
+    nt = rd.table(doc, "noise", "noise", _NOISE, required=False)
+    if nt is None:
+        return control, NoiseSpec()
+    noise = NoiseSpec(
+        pose_std=rd.vector(nt, "pose_std", "noise", 3, default=(0.0, 0.0, 0.0), lo=0.0, lo_open=False),
+        seed=rd.integer(nt, "seed", "noise", 0),
+    )
+    if not control.sampled:  # any [noise] table, even an all-zero one
+        rd.fail("noise", f"{_NEEDS_RATE}; remove [noise] for continuous time")
+    return control, noise
+
+
+def _parse_safety(rd, doc):
+    """``[safety]``: a :class:`SafetySpec`; an absent table gives the default (the field)."""
+    st = rd.table(doc, "safety", "safety", _SAFETY, required=False) or {}
+    sensing = rd.limit(st, "sensing_range", "safety")
+    return SafetySpec(
+        avoidance=rd.string(st, "avoidance", "safety", "field", choices=AVOIDANCES),
+        alpha=rd.number(st, "alpha", "safety", 10.0, lo=0.0),
+        sensing_range=math.inf if sensing is None else sensing,
+    )
 
 
 def _robot_tables(rd, doc):
@@ -526,6 +778,8 @@ def parse_scenario(doc, source="<scenario>"):
                 gamma=rd.number(rt, "gamma", p, 1.0, lo=0.0),
                 a_hat=rd.vector(rt, "a_hat", p, 2, default=(0.0, 0.0)),
                 d_hat=rd.vector(rt, "d_hat", p, 2, default=(0.0, 0.0)),
+                max_wheel_speed=_or_inf(rd.limit(rt, "max_wheel_speed", p)),
+                body_radius=rd.number(rt, "body_radius", p, 0.0, lo=0.0, lo_open=False),
             )
         )
 
@@ -554,11 +808,19 @@ def parse_scenario(doc, source="<scenario>"):
                 rd.fail(f"robots[{i}].pose", f"transformed start point ({sx:.4g}, {sy:.4g}) is inside "
                         f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
 
+    control, noise = _parse_control(rd, doc)
+    safety = _parse_safety(rd, doc)
+
     return Scenario(
         simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
+        control=control, noise=noise, safety=safety,
     )
+
+
+def _or_inf(v):
+    return math.inf if v is None else v
 
 
 def graph_section(doc, source="<scenario>"):
@@ -619,9 +881,9 @@ def load_scenario(path):
 
 
 def default_scenario():
-    """The built-in default: the paper's Section 4 (MATH-NOTES §9) with two obstacles.
+    """The built-in default: the paper's Section 4 (docs/departures.md §9) with two obstacles.
 
-    The paper gives no obstacle data; the two obstacles of MATH-NOTES §10 sit on
+    The paper gives no obstacle data; the two obstacles of docs/departures.md §10 sit on
     robot 1's and robot 2's paths at (18, 6.2) and (37, -2.4).
     """
     text = importlib.resources.files("graphs").joinpath("scenarios", DEFAULT_SCENARIO).read_text()

@@ -57,3 +57,6 @@ def scenario(robots, edges, rho=("t", "sin(0.1*t)"), a=(1.0, 10.0), d=(0.0, 0.0)
         "robots": list(robots),
         "obstacles": list(obstacles),
     }, source="test-scenario")
+
+# tests/data/record_pre_redesign.py records reference data with the old code; never import it
+collect_ignore = ["data"]

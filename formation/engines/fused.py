@@ -55,7 +55,7 @@ from blocks.obstacle_field import exchanged_point, field_sums
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
 from blocks.robot import unicycle_rates
 from blocks.transformer import check_amplitudes, transformed_pose, transverse_function
-from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
+from graphs.builder import ROBOT_OUTPUTS, FormationInfo, controller_gains, prepare, uses_field
 from graphs.scenario import default_scenario
 
 from .jacobian import JacobianPlan
@@ -107,10 +107,7 @@ class FusedFormation:
             robots=tuple(topo.followers), estimating=tuple(self._est_names), x0=self._x0,
         )
         # per-robot constants, as the builder gives them to the blocks
-        gains = [ControllerGains(k1=sc.k1, k2=sc.k2, P=float(pvec[k]), mu=float(topo.mu[k]),
-                                 offset=spec.offset, wheel_radius=spec.wheel_radius,
-                                 half_axle=spec.half_axle, gamma=spec.gamma)
-                 for k, spec in enumerate(robots)]
+        gains = [controller_gains(sc, spec, pvec[k], topo.mu[k]) for k, spec in enumerate(robots)]
         self.gains = gains
         self._G = ControllerGains.stack(gains)            # (N,) arrays
         self._G2 = ControllerGains.stack(gains)           # (N, 1): against (N, K) states
@@ -121,7 +118,8 @@ class FusedFormation:
         self._est_heading = sc.reference.heading == "estimated"
         self._ref_args = (sc.reference.rho, sc.reference.a, sc.reference.d)
         self._ref_cache = {}
-        self.obstacles = sc.obstacle_set()
+        # the potential field acts unless [safety] avoidance leaves it out
+        self.obstacles = (sc if uses_field(sc) else sc.without_obstacles()).obstacle_set()
 
         # L + U as sparse CSR, O(N + edges); edges as (receiver, sender, weight)
         rows, cols, vals = [], [], []
