@@ -52,6 +52,7 @@ from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
+from blocks.safety import margin, obstacle_barriers, robot_barriers
 from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
 
@@ -67,6 +68,7 @@ __all__ = [
     "prepare",
     "controller_gains",
     "uses_field",
+    "check_safe_start",
     "ROBOT_OUTPUTS",
 ]
 
@@ -163,8 +165,51 @@ def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
             "graph followers and scenario robots differ: "
             f"in the graph only: {missing or '-'}; in the scenario only: {extra or '-'}"
         )
+    check_safe_start(sc)
     report = lemma1_report(topo, which=P or sc.P)
     return sc, topo, report, _p_vector(report)
+
+
+def check_safe_start(scenario):
+    """Refuse a start that violates a barrier of the safety filter (docs/departures.md §16).
+
+    With ``[safety] avoidance`` "cbf" or "field+cbf", every barrier h must be
+    >= 0 at t = 0, at the transformed points s_bar of the initial state:
+    h = |s_bar_i - c_k| - (r_o,k + rho_i + delta_i) for each obstacle, and for
+    each pair of robots within sensing range h = |s_bar_i - s_bar_j| - (rho_i +
+    rho_j + delta_i + delta_j). Raises ValueError naming the robot and the
+    obstacle or robot; does nothing without the CBF.
+
+    Examples
+    --------
+    >>> check_safe_start(default_scenario())      # the field only: nothing to check
+    """
+    safety = getattr(scenario, "safety", None)
+    if safety is None or not safety.cbf:
+        return
+    pts = {r.name: r.s_bar0() for r in scenario.robots}
+    pad = {r.name: r.body_radius + margin(r.omega1) for r in scenario.robots}
+    for r in scenario.robots:
+        sx, sy = pts[r.name]
+        for k, o in enumerate(scenario.obstacles):
+            h = obstacle_barriers(sx, sy, o.center[0], o.center[1], o.inner_radius + pad[r.name],
+                                  safety.alpha)[3]
+            if h < 0:
+                raise ValueError(f"unsafe start: robot {r.name} is within the safety margin of "
+                                 f"obstacle {k} (h = {h:.4g} m < 0: |s_bar - c| must be >= "
+                                 f"r_o + body_radius + sqrt(2) omega1 = "
+                                 f"{o.inner_radius + pad[r.name]:.4g} m)")
+    names = [r.name for r in scenario.robots]
+    for a, ra in enumerate(names):
+        for rb in names[a + 1:]:
+            d = math.dist(pts[ra], pts[rb])
+            if d > safety.sensing_range:
+                continue
+            h = robot_barriers(*pts[ra], *pts[rb], pad[ra] + pad[rb], safety.alpha)[3]
+            if h < 0:
+                raise ValueError(f"unsafe start: robots {ra} and {rb} are within each other's "
+                                 f"safety margin (h = {h:.4g} m < 0: |s_bar_i - s_bar_j| must "
+                                 f"be >= {pad[ra] + pad[rb]:.4g} m)")
 
 
 def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):

@@ -15,12 +15,16 @@ leader left out; that order gives the rows of every matrix.
 
 Every matrix function has a ``sparse=True`` option returning a
 :class:`scipy.sparse.csr_array`, built in O(N + E) without any dense N x N
-intermediate. :func:`topology` bundles everything (dense matrices, built
-once) together with per-robot ``neighbors`` lists for wiring controllers.
+intermediate. :func:`topology` bundles everything together with per-robot
+``neighbors`` lists for wiring controllers. It builds only sparse matrices
+and O(N) vectors (a binary tree of 10,000 robots: a 6 MB peak); the
+dense ``A`` and ``L`` of the bundle are made on first access, for users who
+ask for them.
 """
 
 import numbers
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import networkx as nx
 import numpy as np
@@ -332,8 +336,8 @@ def pinned_laplacian(G, leader, order=None, sparse=False):
 class Topology:
     """A checked formation graph, ready for Lemma 1 and controller wiring.
 
-    Built by :func:`topology`. The arrays are read-only; do not mutate the
-    dicts either.
+    Built by :func:`topology`. The arrays, sparse and dense, are read-only;
+    do not mutate the dicts either.
 
     Attributes
     ----------
@@ -342,8 +346,11 @@ class Topology:
         Follower names; position = matrix row.
     index : dict
         Follower name -> row.
-    A, L : numpy.ndarray, shape (N, N)
-        Adjacency and Laplacian, dense (built once).
+    A_sparse, L_sparse : scipy.sparse.csr_array, shape (N, N)
+        Adjacency and Laplacian (as :func:`adjacency` and :func:`laplacian`
+        with ``sparse=True``), built once in O(N + E).
+    M_sparse : scipy.sparse.csr_array, shape (N, N)
+        L + U, the matrix of Lemma 1 (as :func:`pinned_laplacian`).
     mu : numpy.ndarray, shape (N,)
         Pinning weights; U = diag(mu).
     neighbors : dict
@@ -351,13 +358,19 @@ class Topology:
         follower order. Enough to wire controllers without touching A.
     pinned : tuple of bool
         ``mu > 0``, per follower.
+
+    The dense ``A`` and ``L`` (numpy.ndarray, shape (N, N)) are properties,
+    built from the sparse ones on first access and then kept: that costs
+    8 N^2 bytes each (800 MB at N = 10,000), so nothing in the library reads
+    them. ``U`` is dense too and built on every access.
     """
 
     leader: object
     followers: tuple
     index: dict = field(repr=False)
-    A: np.ndarray = field(repr=False)
-    L: np.ndarray = field(repr=False)
+    A_sparse: sp.csr_array = field(repr=False)
+    L_sparse: sp.csr_array = field(repr=False)
+    M_sparse: sp.csr_array = field(repr=False)
     mu: np.ndarray = field(repr=False)
     neighbors: dict = field(repr=False)
     pinned: tuple = field(repr=False)
@@ -366,6 +379,16 @@ class Topology:
     def n(self):
         """Number of followers N."""
         return len(self.followers)
+
+    @cached_property
+    def A(self):
+        """Adjacency matrix, dense (built on first access, read-only)."""
+        return _readonly(self.A_sparse.toarray())
+
+    @cached_property
+    def L(self):
+        """Laplacian, dense (built on first access, read-only)."""
+        return _readonly(self.L_sparse.toarray())
 
     @property
     def U(self):
@@ -383,8 +406,17 @@ def _readonly(a):
     return a
 
 
+def _readonly_sparse(S):
+    S.sum_duplicates()  # canonical (sorted, no duplicates): nothing left to fix in place
+    for a in (S.data, S.indices, S.indptr):
+        a.setflags(write=False)
+    return S
+
+
 def topology(G, leader):
     """Check `G` (:func:`check_topology`) and bundle its matrices.
+
+    O(N + E) time and memory: the matrices are sparse (see :class:`Topology`).
 
     Examples
     --------
@@ -397,7 +429,11 @@ def topology(G, leader):
     (('r1', 1.0), ('r3', 1.0))
     >>> T.pinned
     (True, False, False)
-    >>> T.L
+    >>> T.M_sparse.toarray()          # L + U, as a sparse matrix
+    array([[ 1. ,  0. ,  0. ],
+           [-1. ,  2. , -1. ],
+           [ 0. , -2.5,  2.5]])
+    >>> T.L                           # dense, built on first access
     array([[ 0. ,  0. ,  0. ],
            [-1. ,  2. , -1. ],
            [ 0. , -2.5,  2.5]])
@@ -410,14 +446,18 @@ def topology(G, leader):
     for r, c, v in zip(rows.tolist(), cols.tolist(), vals.tolist()):
         senders[nodes[r]].append((c, v))
     neighbors = {n: tuple((nodes[c], v) for c, v in sorted(s)) for n, s in senders.items()}
-    A = _assemble(rows, cols, vals, len(nodes), sparse=False)
-    L = _laplacian_from(rows, cols, vals, np.zeros(len(nodes)), sparse=False)
+    n = len(nodes)
+    # sparse only: no N x N array on this path (the dense A, L are lazy properties)
+    A = _assemble(rows, cols, vals, n, sparse=True)
+    L = _laplacian_from(rows, cols, vals, np.zeros(n), sparse=True)
+    M = _laplacian_from(rows, cols, vals, mu, sparse=True)
     return Topology(
         leader=leader,
         followers=tuple(nodes),
         index=index,
-        A=_readonly(A),
-        L=_readonly(L),
+        A_sparse=_readonly_sparse(A),
+        L_sparse=_readonly_sparse(L),
+        M_sparse=_readonly_sparse(M),
         mu=_readonly(mu),
         neighbors=neighbors,
         pinned=tuple(bool(m > 0) for m in mu),
@@ -452,6 +492,8 @@ def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader", 
     each later one from a uniformly chosen earlier follower. Then every
     ordered pair of distinct followers gets an extra edge with probability
     `p`. The leader's out-edges are exactly the `n_pinned` tree edges.
+    That takes one random draw per ordered pair, O(n^2) time, but only
+    O(n + edges) memory.
 
     Parameters
     ----------
@@ -491,10 +533,11 @@ def random_rooted_digraph(n, p=0.3, seed=None, weighted=False, leader="leader", 
     for k in range(n):
         u = leader if k < n_pinned else names[perm[parent[k]]]
         G.add_edge(u, names[perm[k]])
-    extra = rng.random((n, n)) < p
-    np.fill_diagonal(extra, False)
-    for i, j in zip(*np.nonzero(extra)):
-        G.add_edge(names[i], names[j])  # no-op where a tree edge exists
+    for i in range(n):  # row by row: the same draws as rng.random((n, n)), in O(n) memory
+        extra = rng.random(n) < p
+        extra[i] = False
+        for j in np.flatnonzero(extra):
+            G.add_edge(names[i], names[j])  # no-op where a tree edge exists
     if weighted:
         w = rng.uniform(0.2, 3.0, size=G.number_of_edges())
         for (u, v), wk in zip(G.edges(), w):

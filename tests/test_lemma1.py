@@ -1,16 +1,33 @@
 """graphs.lemma1 against MATH-NOTES §11, with Q rebuilt independently in numpy."""
 
 import json
+import time
+import tracemalloc
 import warnings
 
 import networkx as nx
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from graphs.lemma1 import DEFAULT_TOL, Lemma1Report, Lemma1Warning, choose_P, lemma1_report
-from graphs.topology import TopologyError, binary_tree, chain, random_rooted_digraph, topology
+from graphs.lemma1 import (
+    DEFAULT_TOL,
+    DENSE_MAX_N,
+    Lemma1Report,
+    Lemma1Warning,
+    choose_P,
+    lemma1_report,
+)
+from graphs.topology import (
+    TopologyError,
+    binary_tree,
+    chain,
+    directed_cycle,
+    random_rooted_digraph,
+    topology,
+)
 
 
 def rebuild(G, leader="leader"):
@@ -123,6 +140,8 @@ def test_bad_arguments():
         choose_P(chain(2), "best", leader="leader")
     with pytest.raises(ValueError, match="tol"):
         lemma1_report(chain(2), "leader", tol=-1e-3)
+    with pytest.raises(ValueError, match="method"):
+        lemma1_report(chain(2), "leader", method="eig")
 
 
 def test_to_dict_is_json_and_complete():
@@ -242,6 +261,7 @@ def _check_properties(G):
     np.testing.assert_allclose(rep.Q, Q, rtol=1e-9, atol=1e-12 * np.abs(Q).max())
     if abs(lam[0] - DEFAULT_TOL * np.abs(lam).max()) > 1e-9 * np.abs(lam).max():
         assert rep.holds == (ok and np.all(qbar > 0))
+    assert_methods_agree(G)
     return rep
 
 
@@ -258,8 +278,9 @@ def test_properties_positive_weights(G):
 
 
 def test_large_graph_uses_sparse_path_and_agrees():
-    G = random_rooted_digraph(300, p=0.01, seed=5, weighted=True)
+    G = random_rooted_digraph(700, p=0.004, seed=5, weighted=True)
     rep = lemma1_report(G, "leader", which=None)
+    assert rep.method == "sparse"
     A, mu = rebuild(G)
     qbar, Q = direct_Q(A, mu)
     np.testing.assert_allclose(rep.qbar, qbar, rtol=1e-9)
@@ -267,3 +288,175 @@ def test_large_graph_uses_sparse_path_and_agrees():
     np.testing.assert_allclose(rep.P_alternative, p, rtol=1e-9)
     assert rep.holds == positive_definite(Q)[0]
     assert rep.holds_alternative
+
+
+# --------------------------------------------------------------------------
+# the sparse method against the dense one
+
+
+def assert_methods_agree(G, leader="leader"):
+    """Both methods: the same verdicts, lambda_min, lambda_max, qbar, p and Q."""
+    T = topology(G, leader)
+    dense = lemma1_report(T, which=None, method="dense")
+    sparse = lemma1_report(T, which=None, method="sparse")
+    assert (dense.method, sparse.method) == ("dense", "sparse")
+    np.testing.assert_allclose(sparse.qbar, dense.qbar, rtol=1e-12)
+    np.testing.assert_allclose(sparse.P_alternative, dense.P_alternative, rtol=1e-12)
+    for Q_d, Q_s, eig_d, eig_s, holds_d, holds_s in (
+            (dense.Q, sparse.Q, dense.Q_eigenvalues, sparse.Q_eigenvalues,
+             dense.holds, sparse.holds),
+            (dense.Q_alternative, sparse.Q_alternative, dense.Q_alternative_eigenvalues,
+             sparse.Q_alternative_eigenvalues, dense.holds_alternative, sparse.holds_alternative)):
+        assert isinstance(Q_s, sp.csr_array) and isinstance(Q_d, np.ndarray)
+        assert (Q_s != Q_s.T).nnz == 0                      # exactly symmetric
+        norm = np.abs(eig_d).max()
+        np.testing.assert_allclose(Q_s.toarray(), Q_d, rtol=1e-12, atol=1e-14 * norm)
+        assert eig_s.shape == (2,) and len(eig_d) == T.n
+        # lambda_min and lambda_max to 1e-9 relative (1e-12 ||Q|| absolute near 0)
+        np.testing.assert_allclose(eig_s, eig_d[[0, -1]], rtol=1e-9, atol=1e-12 * norm)
+        if abs(eig_d[0] - DEFAULT_TOL * norm) > 1e-9 * norm:  # not within rounding of the threshold
+            assert holds_s == holds_d
+    assert sparse.threshold == pytest.approx(dense.threshold, rel=1e-9)
+    return dense, sparse
+
+
+def counterexample_with_chain(k):
+    """MATH-NOTES §11's counterexample, then a chain n3 -> c1 -> ... -> ck.
+
+    The chain is downstream, so qbar on n1..n3 and that block of Q are the
+    counterexample's: by interlacing lambda_min(Q) <= -5.8e-4 whatever k.
+    """
+    G = counterexample()
+    nx.add_path(G, ["n3"] + [f"c{i}" for i in range(1, k + 1)])
+    return G
+
+
+@pytest.mark.parametrize("G", [
+    chain(2),                                     # the paper's graph
+    counterexample(),                             # MATH-NOTES §11
+    binary_tree(100),
+    binary_tree(600),
+    chain(30),
+    directed_cycle(40, pinned=(1, 17)),
+    counterexample_with_chain(40),
+], ids=["paper", "counterexample", "tree100", "tree600", "chain30", "cycle40", "ce+chain40"])
+def test_sparse_agrees_with_dense_on_named_graphs(G):
+    assert_methods_agree(G)
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_sparse_agrees_with_dense_on_random_graphs(seed):
+    n = (2 + seed, 30 + 7 * seed, 250)[seed % 3]
+    G = random_rooted_digraph(n, p=min(0.3, 3.0 / n), seed=seed, weighted=seed % 2 == 0,
+                              n_pinned=1 + seed % 3)
+    assert_methods_agree(G)
+
+
+def test_auto_takes_the_sparse_method_above_the_threshold():
+    assert DENSE_MAX_N == 500
+    at = lemma1_report(binary_tree(DENSE_MAX_N), "leader", which=None)
+    above = lemma1_report(binary_tree(DENSE_MAX_N + 1), "leader", which=None)
+    assert at.method == "dense" and isinstance(at.Q, np.ndarray)
+    assert len(at.Q_eigenvalues) == DENSE_MAX_N
+    assert above.method == "sparse" and isinstance(above.Q, sp.csr_array)
+    assert isinstance(above.Q_alternative, sp.csr_array)
+    assert above.Q_eigenvalues.shape == above.Q_alternative_eigenvalues.shape == (2,)
+    assert above.lambda_min == above.Q_eigenvalues[0] < above.lambda_max == above.Q_eigenvalues[-1]
+    assert above.Q.nnz == 3 * (DENSE_MAX_N + 1) - 2     # the tree's pattern, not N^2
+    # the dense method on request, whatever N
+    assert lemma1_report(binary_tree(DENSE_MAX_N + 1), "leader", which=None,
+                         method="dense").method == "dense"
+    with pytest.raises(ValueError):                     # read-only, like the dense arrays
+        above.Q.data[0] = 0.0
+
+
+def test_sparse_method_detects_the_failures():
+    # binary trees of 100 and 600 robots: the paper's P fails (MATH-NOTES §11)
+    for n, method in ((100, "sparse"), (600, "auto")):
+        rep = lemma1_report(binary_tree(n), "leader", which=None, method=method)
+        assert rep.method == "sparse" and not rep.holds and rep.lambda_min < -0.05
+        assert rep.holds_alternative and rep.lambda_min_alternative > 1
+    # the MATH-NOTES counterexample inside a graph too large for the dense method
+    G = counterexample_with_chain(DENSE_MAX_N)
+    with pytest.warns(Lemma1Warning, match="Lemma 1 fails.*alternative"):
+        rep = lemma1_report(G, "leader", which="auto")
+    assert rep.method == "sparse" and not rep.holds
+    assert rep.lambda_min <= -5.79e-4        # interlacing: the block alone has -5.795e-4
+    assert rep.P_choice == "alternative" and rep.holds_alternative
+    np.testing.assert_array_equal(rep.P_used, rep.P_alternative)
+    dense = lemma1_report(G, "leader", which=None, method="dense")
+    assert rep.lambda_min == pytest.approx(dense.lambda_min, rel=1e-9)
+    with pytest.warns(Lemma1Warning, match=r"dV/dt <= 0 is not guaranteed"):
+        P = choose_P(G, "paper", leader="leader", method="sparse")
+    np.testing.assert_allclose(P[:3], 1 / np.array([9, 6, 8]), rtol=1e-13)
+
+
+def test_sparse_tolerance_rule():
+    # chain(2) (lambda = 0.79, 2.21): tol = 0.4 puts the threshold above lambda_min
+    rep = lemma1_report(chain(2), "leader", tol=0.4, which=None, method="sparse")
+    assert not rep.holds and rep.threshold == pytest.approx(0.4 * rep.lambda_max)
+    assert lemma1_report(chain(2), "leader", tol=0.3, which=None, method="sparse").holds
+    # scaling the weights scales Q and keeps the verdict
+    for c in (1e-4, 1e4):
+        G = nx.DiGraph()
+        G.add_nodes_from(counterexample_with_chain(30))
+        G.add_edges_from(counterexample_with_chain(30).edges(), weight=c)
+        rep = lemma1_report(G, "leader", which=None, method="sparse")
+        assert not rep.holds and rep.holds_alternative
+    # one follower: Q is 1 x 1
+    rep = lemma1_report(chain(1), "leader", which=None, method="sparse")
+    assert rep.holds and rep.Q_eigenvalues.tolist() == [2.0, 2.0]
+
+
+def test_sparse_to_dict_is_json_and_small():
+    G = counterexample_with_chain(DENSE_MAX_N)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Lemma1Warning)
+        rep = lemma1_report(G, "leader", which="auto")
+    d = rep.to_dict()
+    text = json.dumps(d)
+    n = rep.topology.n
+    assert len(text) < 2000 * n                        # O(N + E), not O(N^2)
+    dense_keys = set(lemma1_report(chain(2), "leader").to_dict())
+    assert dense_keys | {"method", "lambda_max"} == set(d)
+    assert d["method"] == "sparse" and d["holds"] is False and d["P_choice"] == "alternative"
+    assert d["Q_eigenvalues"] == [rep.lambda_min, rep.lambda_max]
+
+    def rebuild_coo(m):
+        assert m["shape"] == [n, n]
+        return sp.coo_array((m["data"], (m["row"], m["col"])), shape=m["shape"]).toarray()
+
+    np.testing.assert_array_equal(rebuild_coo(d["Q"]), rep.Q.toarray())
+    np.testing.assert_array_equal(rebuild_coo(d["laplacian"]), rep.topology.L_sparse.toarray())
+    np.testing.assert_array_equal(rebuild_coo(d["pinning"]), np.diag(rep.topology.mu))
+    np.testing.assert_array_equal(rebuild_coo(d["P"]), np.diag(rep.P_paper))
+    np.testing.assert_array_equal(rebuild_coo(d["P_used"]), np.diag(rep.P_alternative))
+    assert rebuild_coo(d["pinning"]).sum() == 1.0        # only n2 hears the leader
+
+
+def test_ten_thousand_robots_are_cheap():
+    """topology + lemma1_report on a binary tree of 10,000 robots: no dense N x N.
+
+    Measured (2026-12-16, 2 cores): 0.4 s and a tracemalloc peak of 9 MB; the
+    dense method took 163 s and 4.6 GB. One dense 10,000 x 10,000 array is
+    800 MB, so the bound of 100 MB excludes any.
+    """
+    G = binary_tree(10_000)
+    tracemalloc.start()
+    try:
+        t0 = time.perf_counter()
+        T = topology(G, "leader")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Lemma1Warning)
+            rep = lemma1_report(T, which="auto")
+        wall = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 100 * 2**20, f"peak {peak / 2**20:.0f} MB"
+    assert wall < 5.0, f"{wall:.1f} s"
+    assert rep.method == "sparse" and not rep.holds and rep.P_choice == "alternative"
+    assert rep.lambda_min == pytest.approx(-0.0833816, rel=1e-6)         # dense: -0.0833816
+    assert rep.lambda_min_alternative == pytest.approx(1.07883, rel=1e-5)  # dense: 1.07883
+    assert "A" not in T.__dict__ and "L" not in T.__dict__  # the dense properties stayed unbuilt
+    assert rep.P_used.shape == (10_000,)

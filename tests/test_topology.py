@@ -1,6 +1,8 @@
 """graphs.topology: checks first (edge cases), then matrices, then constructors."""
 
 import math
+import time
+import tracemalloc
 
 import networkx as nx
 import numpy as np
@@ -190,6 +192,48 @@ def test_topology_bundle(weighted):
         T.leader = "x"
 
 
+def test_topology_bundle_sparse(weighted):
+    T = topology(weighted, "leader")
+    # built sparse; the dense A and L only on first access
+    assert "A" not in T.__dict__ and "L" not in T.__dict__
+    for S, fn in ((T.A_sparse, adjacency), (T.L_sparse, laplacian), (T.M_sparse, pinned_laplacian)):
+        assert isinstance(S, sp.csr_array) and S.has_canonical_format
+        np.testing.assert_array_equal(S.toarray(), fn(weighted, "leader"))
+        with pytest.raises(ValueError):
+            S.data[0] = 1.0
+    np.testing.assert_array_equal(T.M_sparse.toarray(), T.L + T.U)
+    assert T.A is T.A and T.L is T.L                          # built once, then kept
+    with pytest.raises(ValueError):
+        T.L[0, 0] = 1.0
+    # the read-only sparse matrices still take part in ordinary arithmetic
+    v = np.arange(1.0, 4.0)
+    np.testing.assert_allclose(T.M_sparse @ v, (T.L + T.U) @ v)
+    np.testing.assert_allclose((T.L_sparse + T.L_sparse.T).toarray(), T.L + T.L.T)
+
+
+def test_topology_of_ten_thousand_robots_is_sparse():
+    """No N x N array: one dense 10,000 x 10,000 array would be 800 MB.
+
+    Measured (2026-12-16): 0.2 s and a tracemalloc peak of 6 MB (the dense
+    bundle took 5.5 s and 1.5 GB).
+    """
+    n = 10_000
+    G = binary_tree(n)
+    tracemalloc.start()
+    try:
+        t0 = time.perf_counter()
+        T = topology(G, "leader")
+        wall = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50 * 2**20, f"peak {peak / 2**20:.0f} MB"
+    assert wall < 3.0, f"{wall:.1f} s"
+    assert "A" not in T.__dict__ and "L" not in T.__dict__
+    assert T.n == n and T.A_sparse.nnz == n - 1 and T.M_sparse.nnz == 2 * n - 1
+    assert T.neighbors["r10000"] == (("r5000", 1.0),) and T.pinned[0] and sum(T.pinned) == 1
+
+
 def test_large_sparse_is_cheap():
     n = 1500
     G = random_rooted_digraph(n, p=2.0 / n, seed=3, weighted=True)
@@ -256,3 +300,16 @@ def test_random_rooted_digraph_seeded_and_dense():
         random_rooted_digraph(3, p=1.5)
     with pytest.raises(ValueError, match="n_pinned"):
         random_rooted_digraph(3, n_pinned=4)
+
+
+def test_random_rooted_digraph_keeps_its_graphs():
+    # recorded with the N x N draw rng.random((n, n)) < p; the row-by-row draw
+    # consumes the same stream, so every seeded graph is unchanged
+    G = random_rooted_digraph(5, p=0.3, seed=2)
+    assert list(G.edges()) == [
+        ("leader", "r3"), ("r1", "r3"), ("r1", "r4"), ("r1", "r5"), ("r2", "r3"),
+        ("r3", "r5"), ("r3", "r4"), ("r4", "r1"), ("r5", "r2")]
+    W = random_rooted_digraph(40, p=0.1, seed=4, weighted=True)
+    assert W.number_of_edges() == 194
+    assert list(W.edges())[:3] == [("leader", "r32"), ("r1", "r4"), ("r1", "r20")]
+    assert sum(w for *_, w in W.edges(data="weight")) == pytest.approx(296.78934726322666, rel=1e-14)
