@@ -98,14 +98,26 @@ def _graph_report(args):
         json.dump(d, sys.stdout, indent=2)
         sys.stdout.write("\n")
         return 0
+    out = sys.stdout
+    verdict = "holds" if d["holds"] else "does NOT hold"
+    if d.get("method") == "sparse":  # large graphs: no matrix is printed (and none was built)
+        qb, pu = np.asarray(rep.qbar), np.asarray(rep.P_used)
+        pu = np.diag(pu) if pu.ndim == 2 else pu
+        out.write(f"graph of {args.scenario}: leader {leader!r}, {len(d['followers'])} followers, "
+                  f"{len(edges)} edges\n")
+        out.write(f"qbar = (L+U)^-1 1 in [{qb.min():.4g}, {qb.max():.4g}]\n")
+        out.write(f"Q = P(L+U) + (L+U)^T P: lambda_min {rep.lambda_min:.6g}, lambda_max "
+                  f"{rep.lambda_max:.6g} (sparse: extremes only)\n")
+        out.write(f"Lemma 1 {verdict} (lambda_min(Q) > {d['threshold']:.3g})\n")
+        out.write(f"P used by the controllers ({d['P_choice']}): diagonal in "
+                  f"[{pu.min():.6g}, {pu.max():.6g}]\n")
+        return 0
     with np.printoptions(precision=4, suppress=True, linewidth=100):  # not global: callers keep theirs
-        out = sys.stdout
         out.write(f"graph of {args.scenario}: leader {leader!r}, followers {', '.join(d['followers'])}\n")
         out.write(f"L =\n{np.array(d['laplacian'])}\nU = diag({np.diag(d['pinning']).tolist()})\n")
         out.write(f"qbar = (L+U)^-1 1 = {np.array(d['qbar'])}\n")
         out.write(f"paper's P = diag(1/qbar) = diag({np.diag(d['P']).round(6).tolist()})\n")
         out.write(f"Q = P(L+U) + (L+U)^T P, eigenvalues {np.array(d['Q_eigenvalues'])}\n")
-        verdict = "holds" if d["holds"] else "does NOT hold"
         out.write(f"Lemma 1 {verdict} (lambda_min(Q) > {d.get('threshold', d.get('tolerance')):.3g})\n")
         out.write(f"P used by the controllers ({d['P_choice']}): diag({np.diag(d['P_used']).round(6).tolist()})\n")
     return 0

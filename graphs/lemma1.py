@@ -5,13 +5,13 @@ The paper's Lemma 1: under Assumption 2, with
     qbar = (L + U)^-1 1,   P = diag(1 / qbar),   Q = P (L + U) + (L + U)^T P,
 
 qbar > 0 and Q is positive definite. The first part is true; the second is
-false for general digraphs (MATH-NOTES §11). :func:`lemma1_report` tests it
+false for general digraphs (docs/departures.md §11). :func:`lemma1_report` tests it
 for a given graph, and also computes the P that always works,
 
     p = (L + U)^-T 1,   P_alt = diag(p),
 
 for which Q 1 = P_alt mu + 1 > 0 with Q_ij <= 0 off the diagonal, so Q is
-strictly diagonally dominant and positive definite (MATH-NOTES §11).
+strictly diagonally dominant and positive definite (docs/departures.md §11).
 
 Tolerance
 ---------
@@ -468,7 +468,7 @@ def lemma1_report(G_or_topology, leader=None, tol=DEFAULT_TOL, which="auto", met
     >>> rep.P_alternative
     array([2., 1.])
 
-    The 3-robot counterexample of MATH-NOTES §11:
+    The 3-robot counterexample of docs/departures.md §11:
 
     >>> import networkx as nx
     >>> G = nx.DiGraph()
@@ -551,13 +551,13 @@ def _choose(report, which, stacklevel=3):
         if not report.holds:
             warnings.warn(
                 f"Lemma 1 fails for this graph ({_fails(report)}); using the paper's P "
-                f"as asked, so dV/dt <= 0 is not guaranteed (MATH-NOTES §11)",
+                f"as asked, so dV/dt <= 0 is not guaranteed (docs/departures.md §11)",
                 Lemma1Warning, stacklevel=stacklevel)
         return report.P_paper, "paper"
     if which == "auto":
         warnings.warn(
             f"Lemma 1 fails for this graph ({_fails(report)}); using the alternative "
-            f"P = diag((L+U)^-T 1), for which Q is positive definite (MATH-NOTES §11)",
+            f"P = diag((L+U)^-T 1), for which Q is positive definite (docs/departures.md §11)",
             Lemma1Warning, stacklevel=stacklevel)
     if not report.holds_alternative:
         warnings.warn(

@@ -72,7 +72,7 @@ def test_five_robots_tree_circle_reference():
     assert sys_.formation.estimating == ("r2", "r3", "r4", "r5")
     res = simulate(sys_)
     _shrinks(sc, res)
-    # the estimates move toward (a, d) (convergence is asymptotic and slow, MATH-NOTES §5)
+    # the estimates move toward (a, d) (convergence is asymptotic and slow, docs/departures.md §5)
     for n in ("r2", "r4"):
         a_err = math.hypot(res.signal(f"{n}_a_hat_x")[-1] - R, res.signal(f"{n}_a_hat_y")[-1] - R)
         assert a_err < math.hypot(8.0 - R, 12.0 - R)
@@ -92,7 +92,7 @@ def test_four_robots_directed_cycle_two_pinned():
 
 
 def test_weighted_graph_where_lemma1_fails_uses_valid_P_and_converges():
-    # MATH-NOTES §11 counterexample: the builder warns and uses p = (L+U)^-T 1
+    # docs/departures.md §11 counterexample: the builder warns and uses p = (L+U)^-T 1
     from graphs.lemma1 import Lemma1Warning
 
     robots = [robot(n, (k, -k, 0.5), (k, 1.0 - k), gamma=2.0, a_hat=[0.9, 9.0])

@@ -1,5 +1,5 @@
 """The closed loop against (14), the definition of e_i, the Lyapunov function (16)/(19)
-and the paper's Section 4 result (MATH-NOTES §4, §5, §9, §10).
+and the paper's Section 4 result (docs/departures.md §4, §5, §9, §10).
 
 Everything is computed from logged signals of ``formation.simulate.simulate``;
 derivatives are central finite differences of those signals. The comparison
@@ -160,7 +160,7 @@ def test_error_dynamics_14_with_obstacle_and_cycle(cycle3):
 
 def test_obstacle_term_is_far_above_the_tolerance(cycle3):
     """d/dt E_3 along the run: an implementation that dropped the field from the
-    feed-forward (the paper's "sum grad E", MATH-NOTES §10) would miss (14) by this."""
+    feed-forward (the paper's "sum grad E", docs/departures.md §10) would miss (14) by this."""
     run = cycle3
     dEx, _ = d4(run["r3_Ex"], STEP, 1)
     dEy, _ = d4(run["r3_Ey"], STEP, 1)
@@ -243,7 +243,7 @@ def test_lyapunov_non_increasing(paper_long):
 @pytest.mark.parametrize("which", ["paper_short", "cycle3"])
 def test_lyapunov_derivative_19(which, request):
     """dV/dt = -(k1/2) sum_axes xi^T Q xi - k2 |xi_theta|^2 with xi_i = m_i - s_r, obstacles
-    included (the field enters through m_i and (14) holds with it, MATH-NOTES §5, §10)."""
+    included (the field enters through m_i and (14) holds with it, docs/departures.md §5, §10)."""
     run = request.getfixturevalue(which)
     V, Vdot, _ = lyapunov(run)
     assert np.all(Vdot <= 1e-12)
@@ -255,7 +255,7 @@ def test_lyapunov_derivative_19(which, request):
 
 def test_paper_formation_error_without_obstacles(paper_long):
     """|s_i - s_r + q_i| over t in [50, 100]: <= 0.15 for r1, <= 0.26 for r2
-    (an independent implementation measured 0.100 and 0.243, MATH-NOTES §9)."""
+    (an independent implementation measured 0.100 and 0.243, docs/departures.md §9)."""
     run = paper_long
     assert run.sc.robots[0].offset == (2.0, 3.0) and run.sc.robots[1].offset == (3.0, -5.0)
     w = (run.t >= 50.0) & (run.t <= 100.0)

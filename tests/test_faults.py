@@ -1,6 +1,6 @@
 """Numerical faults: reported with the time, the robot and the cause; never a silent NaN.
 
-1. The potential-field trap (MATH-NOTES §10): an obstacle exactly on a robot's
+1. The potential-field trap (docs/departures.md §10): an obstacle exactly on a robot's
    target path s_r - q_i. The robot reaches the tangential fold det(I - J_E) = 0
    as its target passes the centre; simulate() stops there and says so.
 2. The CLI on the same scenario: exit 3, the trajectory up to the fault, and

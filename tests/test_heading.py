@@ -1,4 +1,4 @@
-"""The estimated-heading option (MATH-NOTES §7): theta_bar tracks atan2(rho_dot ⊙ a_hat)."""
+"""The estimated-heading option (docs/departures.md §7): theta_bar tracks atan2(rho_dot ⊙ a_hat)."""
 
 import dataclasses
 

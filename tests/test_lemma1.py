@@ -1,4 +1,4 @@
-"""graphs.lemma1 against MATH-NOTES §11, with Q rebuilt independently in numpy."""
+"""graphs.lemma1 against docs/departures.md §11, with Q rebuilt independently in numpy."""
 
 import json
 import time
@@ -59,7 +59,7 @@ def positive_definite(Q, tol=DEFAULT_TOL):
 
 
 def counterexample():
-    """MATH-NOTES §11: n1 <- n3; n2 <- n1, n3, leader; n3 <- n1, n2."""
+    """docs/departures.md §11: n1 <- n3; n2 <- n1, n3, leader; n3 <- n1, n2."""
     G = nx.DiGraph()
     G.add_nodes_from(["leader", "n1", "n2", "n3"])
     G.add_edges_from([("n3", "n1"), ("n1", "n2"), ("n3", "n2"), ("leader", "n2"),
@@ -68,7 +68,7 @@ def counterexample():
 
 
 # --------------------------------------------------------------------------
-# the two worked examples of MATH-NOTES §11
+# the two worked examples of docs/departures.md §11
 
 
 def test_paper_example():
@@ -181,11 +181,11 @@ def test_topology_input_and_tolerance_is_relative():
 
 
 # --------------------------------------------------------------------------
-# claims of MATH-NOTES §11 on families of graphs
+# claims of docs/departures.md §11 on families of graphs
 
 
 def test_binary_tree_100_fails():
-    # MATH-NOTES §11 says Lemma 1 fails for a binary tree of 100 robots: it does.
+    # docs/departures.md §11 says Lemma 1 fails for a binary tree of 100 robots: it does.
     G = binary_tree(100)
     rep = lemma1_report(G, "leader", which=None)
     ok, lam = positive_definite(direct_Q(*rebuild(G))[1])
@@ -196,7 +196,7 @@ def test_binary_tree_100_fails():
 
 
 def test_chain_holds():
-    # weight-balanced except at the ends; the lemma holds (why: MATH-NOTES §11)
+    # weight-balanced except at the ends; the lemma holds (why: docs/departures.md §11)
     assert lemma1_report(chain(30), "leader", which=None).holds
 
 
@@ -205,7 +205,7 @@ def test_failure_fraction_on_random_rooted_graphs():
 
     Model: random_rooted_digraph(n, p=0.3, seed=s), n = 2..6, one pinned
     robot, 0/1 weights. Measured: 12.0% over these 300 seeds (13.8% over
-    3000). MATH-NOTES §11 quotes about 22% for an unstated model.
+    3000). docs/departures.md §11 quotes about 22% for an unstated model.
     """
     fails = [s for s in range(300)
              if not lemma1_report(random_rooted_digraph(2 + s % 5, p=0.3, seed=s), "leader",
@@ -321,7 +321,7 @@ def assert_methods_agree(G, leader="leader"):
 
 
 def counterexample_with_chain(k):
-    """MATH-NOTES §11's counterexample, then a chain n3 -> c1 -> ... -> ck.
+    """docs/departures.md §11's counterexample, then a chain n3 -> c1 -> ... -> ck.
 
     The chain is downstream, so qbar on n1..n3 and that block of Q are the
     counterexample's: by interlacing lambda_min(Q) <= -5.8e-4 whatever k.
@@ -333,7 +333,7 @@ def counterexample_with_chain(k):
 
 @pytest.mark.parametrize("G", [
     chain(2),                                     # the paper's graph
-    counterexample(),                             # MATH-NOTES §11
+    counterexample(),                             # docs/departures.md §11
     binary_tree(100),
     binary_tree(600),
     chain(30),
@@ -371,12 +371,12 @@ def test_auto_takes_the_sparse_method_above_the_threshold():
 
 
 def test_sparse_method_detects_the_failures():
-    # binary trees of 100 and 600 robots: the paper's P fails (MATH-NOTES §11)
+    # binary trees of 100 and 600 robots: the paper's P fails (docs/departures.md §11)
     for n, method in ((100, "sparse"), (600, "auto")):
         rep = lemma1_report(binary_tree(n), "leader", which=None, method=method)
         assert rep.method == "sparse" and not rep.holds and rep.lambda_min < -0.05
         assert rep.holds_alternative and rep.lambda_min_alternative > 1
-    # the MATH-NOTES counterexample inside a graph too large for the dense method
+    # the counterexample of docs/departures.md §11 inside a graph too large for the dense method
     G = counterexample_with_chain(DENSE_MAX_N)
     with pytest.warns(Lemma1Warning, match="Lemma 1 fails.*alternative"):
         rep = lemma1_report(G, "leader", which="auto")
