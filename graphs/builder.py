@@ -106,6 +106,10 @@ class FormationInfo:
     robots: tuple
     estimating: tuple
     x0: dict
+    #: Computes the states that follow from the others (a sampled loop's delay
+    #: lines start with the first message, sent from the initial pose): called by
+    #: :func:`initial_state` after the overrides. None when there are none.
+    derived: object = None
 
 
 def _p_vector(report):
@@ -255,6 +259,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
                               dt=T)]
     delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
+    firsts = []  # their initial states, from the initial state of the rest
     connections = []  # (destination input, source output)
     outputs = []  # (closed-loop label, source output)
     x0 = {}
@@ -284,13 +289,16 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             pose_src = sn
         if delay:
             # the first message, m at sample 0 from the measured pose: the blocks' own outputs
-            pose0 = np.asarray(spec.pose, dtype=float) + noise[0][i]
-            y_tf = blocks[1].output(0.0, [spec.zeta], [*pose0, 0.0])
-            m0 = blocks[2].output(0.0, [], y_tf[:2])[-2:]
-            dl = make_delay(f"delay_{rname}", ["m_x", "m_y"], delay, T, m0)
+            def first_message(vals, rb=rb, tf=tf, tfb=blocks[1], fdb=blocks[2], i=i, rname=rname):
+                pose0 = np.array([vals[f"{rb}_x"], vals[f"{rb}_y"], vals[f"{rb}_theta"]])
+                y_tf = tfb.output(0.0, [vals[f"{tf}_zeta"]], [*(pose0 + noise[0][i]), 0.0])
+                m0 = fdb.output(0.0, [], y_tf[:2])[-2:]
+                return {f"delay_{rname}_{s}_{k}": float(m0[c]) for k in range(1, delay + 1)
+                        for c, s in enumerate(("m_x", "m_y"))}
+
+            firsts.append(first_message)
+            dl = make_delay(f"delay_{rname}", ["m_x", "m_y"], delay, T, [0.0, 0.0])
             delays.append(dl)
-            x0.update({f"delay_{rname}_{lbl}": v for lbl, v in zip(dl.state_labels,
-                                                                     dl.initial_state)})
             connections += [(f"delay_{rname}.{s}", f"{fd}.{s}") for s in ("m_x", "m_y")]
         connections += [(f"{rb}.{s}", f"{ctl}.{s}") for s in ("w_r", "w_l")]
         connections += [(f"{tf}.{s}", f"{pose_src}.{s}") for s in ("x", "y", "theta")]
@@ -332,13 +340,22 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         name=name,
         check_unused=False,
     )
+    derived = None
+    if firsts:
+        def derived(vals, _firsts=tuple(firsts)):
+            out = {}
+            for f in _firsts:
+                out.update(f(vals))
+            return out
+
+        x0.update(derived(x0))
     missing = set(sys.state_labels) - set(x0)
     if missing:  # every state must have been set by name above
         raise RuntimeError(f"initial state not assembled for: {sorted(missing)}")
     sys.formation = FormationInfo(
         scenario=sc, topology=topo, lemma1=report,
         P={r: float(pvec[topo.index[r]]) for r in topo.followers},
-        robots=tuple(topo.followers), estimating=tuple(estimating), x0=x0,
+        robots=tuple(topo.followers), estimating=tuple(estimating), x0=x0, derived=derived,
     )
     return sys
 
@@ -365,6 +382,9 @@ def initial_state(sys, overrides=None):
         if k not in vals:
             raise KeyError(f"unknown state {k!r}; states are {sys.state_labels}")
         vals[k] = float(v)
+    derive = getattr(sys.formation, "derived", None)
+    if derive is not None:
+        vals.update(derive(vals))
     return np.array([vals[s] for s in sys.state_labels], dtype=float)
 
 
