@@ -83,11 +83,12 @@ REFERENCE_INPUTS = [
 ESTIMATE_INPUTS = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
 OUTPUTS = [
     "w_r", "w_l", "zeta_dot", "z_x", "z_y", "m_x", "m_y", "e_x", "e_y",
-    "fault", "det_IJ", "det_Q", "scale",
+    "fault", "det_IJ", "det_Q", "scale", "cbf_active", "speed", "speed_nom",
 ]
 #: What :func:`control_law` returns, in order.
 LAW_OUTPUTS = ["w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y", "d_hat_dot_x",
-               "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q", "scale"]
+               "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q", "scale",
+               "cbf_active", "speed", "speed_nom"]
 
 
 class FaultCode(enum.IntEnum):
@@ -215,7 +216,7 @@ def consensus_error(m_x, m_y, sr_x, sr_y, LU):
     >>> consensus_error([1.0, 0.5], [0.0, 0.0], 0.25, 0.0, [((0, 3.0), (1, -2.0))])
     ([1.75], [0.0])
     """
-    if namespace(m_x) is FLOATS:
+    if type(m_x) is not np.ndarray:  # namespace(m_x) is FLOATS, without the call
         zx, zy = [], []
         for row in LU:
             ax = ay = 0.0
@@ -292,11 +293,11 @@ def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
     return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
 
 
-_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0)
+_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 
 
 def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
-                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None):
+                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None, safety=None):
     """The corrected control law (13) with the adaptive law (15), for one robot or many.
 
     Parameters
@@ -320,6 +321,13 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     estimated_heading : bool
         A robot that is not pinned tracks the heading of its estimated
         reference ``rho_dot ⊙ a_hat`` (docs/departures.md §7) instead of theta_r.
+    safety : callable, optional
+        The safety filter of docs/departures.md §16: ``safety(nu_x, nu_y)``
+        returns ``(nu_x, nu_y, active)``, the closest velocity of the
+        transformed point to the nominal ``nu = (I - J_E)^-1 Omega0`` that
+        keeps every barrier (:func:`blocks.safety.filter_velocity` on the
+        caller's rows). The wheel scaling of :func:`wheel_scaling` keeps it
+        safe (§13).
 
     Returns
     -------
@@ -329,7 +337,9 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         d_hat_dot_y`` (0 for a pinned robot, and after a non-finite value), the error ``e = m - s_hat_r``,
         the fault code (:class:`FaultCode`), ``det(I - J_E)``, ``det Q``, and
         the factor ``scale`` of :func:`wheel_scaling` already applied to the
-        wheel speeds and zeta_dot (1 without limits).
+        wheel speeds and zeta_dot (1 without limits), ``cbf_active`` (1 where
+        a barrier is active), and the speeds ``|nu|`` and ``|nu_nom|`` of the
+        transformed point before the scaling (equal without a filter).
 
     Notes
     -----
@@ -359,18 +369,24 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     else:
         ahx, ahy, dhx, dhy = est
         adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma, g.normalized)
-        ffx = where(pinned, vr_x, rdx * ahx + rx * adx + ddx)
-        ffy = where(pinned, vr_y, rdy * ahy + ry * ady + ddy)
-        ex = m_x - where(pinned, sr_x, rx * ahx + dhx)
-        ey = m_y - where(pinned, sr_y, ry * ahy + dhy)
+        # the estimated reference rho ⊙ a_hat + d_hat and its rate (§5)
+        ffx = rdx * ahx + rx * adx + ddx
+        ffy = rdy * ahy + ry * ady + ddy
+        shx, shy = rx * ahx + dhx, ry * ahy + dhy
         if estimated_heading:
             th_e, thd_e = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
                                   ref[11] * ahy + rdy * ady, xp)
-            th_r = where(pinned, th_r, th_e)
-            thd_r = where(pinned, thd_r, thd_e)
-        if not floats or pinned:
+        if not floats or pinned:  # pinned robots take the broadcast reference (a float
+            # robot that is not pinned skips these where(False, a, b) = b)
+            ffx, ffy = where(pinned, vr_x, ffx), where(pinned, vr_y, ffy)
+            shx, shy = where(pinned, sr_x, shx), where(pinned, sr_y, shy)
+            if estimated_heading:
+                th_e, thd_e = where(pinned, th_r, th_e), where(pinned, thd_r, thd_e)
             adx, ady = where(pinned, 0.0, adx), where(pinned, 0.0, ady)
             ddx, ddy = where(pinned, 0.0, ddx), where(pinned, 0.0, ddy)
+        ex, ey = m_x - shx, m_y - shy
+        if estimated_heading:
+            th_r, thd_r = th_e, thd_e
 
     W = -g.k2 * xp.wrap(theta_bar - th_r) + thd_r
     k1P = g.k1P
@@ -391,10 +407,16 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         dij, dq = where(ok, det_ij, 1.0), where(ok, det_q, 1.0)
     sdx = (a22 * o0x - a12 * o0y) / dij
     sdy = (a11 * o0y - a12 * o0x) / dij
+    nom_x, nom_y = sdx, sdy
+    active = 0.0 * sdx
+    if safety is not None:  # §16: the closest safe s_bar_dot, between nu_nom and the actuation
+        sdx, sdy, active = safety(sdx, sdy)
     u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, g.r,
                            g.b_over_r)
     wr, wl = u1 + u2, u1 - u2
-    code = where(where(xp.finite(wr, wl, zd), False, ok), 4.0, code)  # overflowed late
+    late = xp.finite(wr, wl, zd)
+    if not floats or not late:  # overflowed late (for floats where(True, False, ok) is False)
+        code = where(where(late, False, ok), 4.0, code)
     scale = 1.0
     if not floats or g.limited:  # §13: the same direction, slower
         scale = wheel_scaling(wr, wl, zd, g.w_max, g.zeta_dot_max, xp)
@@ -406,7 +428,8 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         live = code != 4.0
         adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
-    return wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale
+    return (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale,
+            active, xp.hypot(sdx, sdy), xp.hypot(nom_x, nom_y))
 
 
 def controller_inputs(neighbors, pinned, heading="broadcast"):
@@ -459,7 +482,7 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
     >>> g = ControllerGains(2.0, 2.0, 1.0, 1.0, (2.0, 3.0), 0.25, 0.75)
     >>> ctrl = make_controller("controller_r1", g)
     >>> ctrl.ninputs, ctrl.noutputs
-    (25, 13)
+    (25, 16)
     >>> u = np.zeros(25)
     >>> float(ctrl.output(0.0, [], u)[9])    # zero inputs (python-control's first pass): a flag, no NaN
     3.0
@@ -493,9 +516,9 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
         zx, zy = float(zx), float(zy)
         law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx, zy,
                           ref, est, gains, estimated)
-        wr, wl, zd, *_, ex, ey, code, det_ij, det_q, scale = law
+        wr, wl, zd, _, _, _, _, ex, ey, code, det_ij, det_q, scale, active, speed, nom = law
         return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
-                                                        det_q), scale])
+                                                        det_q), scale, active, speed, nom])
 
     return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name,
                     dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

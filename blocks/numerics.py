@@ -42,8 +42,12 @@ def _where(c, a, b):
     return a if c else b
 
 
-def _finite(*values):
-    return all(map(math.isfinite, values))
+def _finite(*values, _isfinite=math.isfinite):
+    # a plain loop: cheaper than all(map(...)) for the 3-7 floats of a call
+    for v in values:
+        if not _isfinite(v):
+            return False
+    return True
 
 
 def _wrap(a):

@@ -176,11 +176,11 @@ def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
             de * nyy + eL * (1.0 - nyy), inside)
 
 
-def field_sums(px, py, obstacles):
+def field_sums(px, py, obstacles, xp=None):
     """The field (7)-(8) at s_bar: ``(Ex, Ey, Jxx, Jxy, Jyy, inside)``, summed over obstacles.
 
     ``px, py`` are one point (floats) or points of any array shape; the
-    results have the same shape. ``inside`` counts the obstacles whose inner
+    results have the same shape; ``xp`` (:mod:`blocks.numerics`) may be given. ``inside`` counts the obstacles whose inner
     radius contains the point. For arrays only the (point, obstacle) pairs
     closer than the outer radius are evaluated: elsewhere every term is
     exactly 0.
@@ -193,7 +193,7 @@ def field_sums(px, py, obstacles):
     >>> [float(v[0]) for v in many] == [float(v) for v in one], float(many[0][1])
     (True, 0.0)
     """
-    if namespace(px, py) is FLOATS:
+    if (xp or namespace(px, py)) is FLOATS:
         Ex = Ey = Jxx = Jxy = Jyy = 0.0
         inside = 0
         for cx, cy, r, R, z in obstacles.rows:

@@ -24,7 +24,7 @@ import math
 import control as ct
 import numpy as np
 
-from .numerics import namespace
+from .numerics import FLOATS, namespace
 
 __all__ = ["basis", "heading", "reference_signals", "reference_tuple",
            "make_reference", "OUTPUTS"]
@@ -121,7 +121,7 @@ def reference_tuple(t, rho, a, d):
     py, pdy, pddy = _jet(ry, t)
     ax_, ay_ = a
     vx, vy = ax_ * pdx, ay_ * pdy
-    th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy)
+    th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy, FLOATS)  # _jet gives floats
     return (ax_ * px + d[0], ay_ * py + d[1], vx, vy, th, thd, px, py, pdx, pdy, pddx, pddy)
 
 

@@ -31,7 +31,7 @@ import math
 import control as ct
 import numpy as np
 
-from .numerics import namespace
+from .numerics import FLOATS, namespace
 
 __all__ = [
     "sinc_cosc",
@@ -82,19 +82,25 @@ def sinc_cosc(u, xp=None):
     True
     """
     xp = xp or namespace(u)
+    floats = xp is FLOATS
     small = xp.abs(u) < _SERIES_BELOW
-    us = xp.where(small, 1.0, u)  # no division by 0 in the branch not taken
+    if not floats or small:  # a float takes one branch; where() would evaluate both
+        u2 = u * u
+        series = (1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)),
+                  u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))),
+                  u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))),
+                  0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0)
+        if floats:
+            return series
+    us = u if floats else xp.where(small, 1.0, u)  # no division by 0 in the branch not taken
     s, c, half = xp.sin(us), xp.cos(us), xp.sin(0.5 * us)
     omc = 2.0 * half * half  # 1 - cos u without cancellation
-    u2 = u * u
     uu = us * us
+    closed = s / us, (us * c - s) / uu, omc / us, (us * s - omc) / uu
+    if floats:
+        return closed
     w = xp.where
-    return (w(small, 1.0 - u2 / 6.0 * (1.0 - u2 / 20.0 * (1.0 - u2 / 42.0)), s / us),
-            w(small, u * (-1.0 / 3.0 + u2 * (1.0 / 30.0 - u2 * (1.0 / 840.0 - u2 / 45360.0))),
-              (us * c - s) / uu),
-            w(small, u * (0.5 - u2 / 24.0 * (1.0 - u2 / 30.0 * (1.0 - u2 / 56.0))), omc / us),
-            w(small, 0.5 - u2 / 8.0 + u2 * u2 / 144.0 - u2 * u2 * u2 / 5760.0,
-              (us * s - omc) / uu))
+    return tuple(w(small, a, b) for a, b in zip(series, closed))
 
 
 def sinc1(u):

@@ -26,6 +26,7 @@ def _load(name):
     ("fig09_10_obstacles", ["fig09.png", "fig10.png"], 30.0),
     ("fig11_field_off", ["fig11.png"], 30.0),
     ("interconnect_three_robots", ["interconnect_three_robots.png"], 30.0),
+    ("turtlebot3", ["turtlebot3.png"], 60.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -42,3 +43,10 @@ def test_example_runs(name, figs, t_final, tmp_path):
     if name == "interconnect_three_robots":
         for e in extra.values():
             assert np.all(np.isfinite(e)) and e[-1] < 0.5
+    if name == "turtlebot3":
+        # 30 Hz, pose noise, wheel limits: it forms, clears the obstacle, and the field is needed
+        assert res.complete and extra["collisions"] == []
+        for r in extra["robots"].values():
+            assert r["late_max_error"] < 0.08 and r["min_clearance"] > 0.15
+            assert r["max_abs_w"] <= 6.67 * (1 + 1e-9) and r["saturated_fraction"] < 0.3
+        assert {c["robot"] for c in extra["field_off"]["collisions"]} == {"r1", "r2"}

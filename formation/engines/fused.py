@@ -206,11 +206,12 @@ class FusedFormation:
         The solver asks again at the same t (Jacobians, corrector iterations).
         """
         t = float(t)
-        val = self._ref_cache.get(t)
+        cache = self._ref_cache
+        val = cache.get(t)
         if val is None:
-            if len(self._ref_cache) >= _REF_CACHE:
-                self._ref_cache.clear()
-            val = self._ref_cache[t] = reference_tuple(t, *self._ref_args)
+            if len(cache) >= _REF_CACHE:  # forget the oldest: the solver's t moves on
+                del cache[next(iter(cache))]
+            val = cache[t] = reference_tuple(t, *self._ref_args)
         return val
 
     def signals(self, ref, X):
@@ -242,12 +243,14 @@ class FusedFormation:
                     est.append(full)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
                               zy, ref, est, G, self._est_heading)
-            wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale = law
+            (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
+             speed_nom) = law
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
         return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
                     inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
                     a_hat_dot_x=adx, a_hat_dot_y=ady, d_hat_dot_x=ddx, d_hat_dot_y=ddy,
                     e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q, scale=scale,
+                    cbf_active=active, speed=speed, speed_nom=speed_nom,
                     x_dot=xd, y_dot=yd, theta_dot=thd)
 
     def _derivatives(self, sig, shape):
@@ -274,11 +277,11 @@ class FusedFormation:
         """
         self.nfev += 1
         ref = self.reference(t)
-        if self._scalar is not None:
-            xl = np.asarray(x, dtype=float).tolist()
-            if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
-                return np.array(self._scalar.rhs(ref, xl))
         X = np.asarray(x, dtype=float)
+        if self._scalar is not None:
+            xl = X.tolist()
+            if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
+                return np.array(self._scalar.rhs(ref, xl, key=X.tobytes()))
         return self._derivatives(self.signals(ref, X), X.shape)
 
     def rhs_many(self, t, X):

@@ -48,7 +48,8 @@ __all__ = ["SampledFormation", "build_sampled", "controller_sample", "SAMPLE_SIG
 #: What :func:`controller_sample` returns per robot, in order.
 SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
                   "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q",
-                  "scale", "z_x", "z_y", "sx", "sy", "theta_bar", "Ex", "Ey", "inside")
+                  "scale", "cbf_active", "speed", "speed_nom", "z_x", "z_y", "sx", "sy",
+                  "theta_bar", "Ex", "Ey", "inside")
 
 
 def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):

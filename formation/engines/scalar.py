@@ -11,8 +11,9 @@ functions of :mod:`blocks` as the numpy kernel, only on floats (they pick
 
 Its Jacobian (:meth:`ScalarKernel.jac`) is forward differences column by
 column on the fused pattern, evaluating again only what a perturbed state
-reaches: a robot's pose moves its own m, hence the control laws of the
-robots that hear it; an a_hat moves its own robot's law only.
+reaches: a robot's pose moves its own m, hence the z and control laws of
+the robots that hear it; an a_hat moves its own robot's law only; x, y and
+theta leave the transverse function (a function of zeta) unchanged.
 
 Examples
 --------
@@ -62,50 +63,74 @@ class ScalarKernel:
         self.LU = [tuple(zip(LU.indices[LU.indptr[i]:LU.indptr[i + 1]].tolist(),
                              LU.data[LU.indptr[i]:LU.indptr[i + 1]].tolist())) for i in range(N)]
         self.estimated_heading = fused._est_heading
-        # Jacobian plan: (column, robot, is it a pose state, robots to evaluate again, rows)
+        # Jacobian plan, one entry per non-empty column of the fused pattern:
+        # (column, robot, what it moves, robots to evaluate again, their rows of L + U)
         plan = fused._plan
         pat = fused.jac_sparsity
         owner = {}
         for k, (o, *_rest, ie) in enumerate(self.robots):
-            for c in range(o, o + 4):
-                owner[c] = (k, True)
+            for c in range(o, o + 3):
+                owner[c] = (k, _POSE)
+            owner[o + 3] = (k, _ZETA)
             if ie is not None:
-                owner[ie], owner[ie + 1] = (k, False), (k, False)
+                owner[ie], owner[ie + 1] = (k, _AHAT), (k, _AHAT)
         self._jplan = []
+        flat, take = [], []
         for c in range(pat.shape[1]):
             rows = pat.indices[pat.indptr[c]:pat.indptr[c + 1]].tolist()
             if not rows:
                 continue
-            k, is_pose = owner[c]
-            again = [k] + [i for i in plan.receivers[k] if i != k] if is_pose else [k]
-            self._jplan.append((c, k, is_pose, tuple(again), tuple(rows), int(pat.indptr[c])))
+            k, kind = owner[c]
+            again = [k] + [i for i in plan.receivers[k] if i != k] if kind != _AHAT else [k]
+            take += [len(self._jplan) * self.nstates + r for r in rows]
+            flat += [r * self.nstates + c for r in rows]
+            self._jplan.append((c, k, kind, tuple(again), [self.LU[i] for i in again]))
         self._jindices = pat.indices.copy()
         self._jindptr = pat.indptr.copy()
+        # the pattern's entries, in CSC order: in the (columns, states) array of perturbed
+        # right-hand sides, and in the dense Jacobian
+        self._jtake = np.asarray(take, dtype=np.intp)
+        self._jflat = np.asarray(flat, dtype=np.intp)
+        self._last = None  # (state bytes, ref, fronts, rhs, z_x, z_y) of the last keyed rhs
 
-    def front(self, k, x):
-        """Robot k's transformer (3), (5), field (7)-(8) and m_k at the state list ``x``."""
-        o, w1, w2, g, _ = self.robots[k]
+    def transverse(self, k, x):
+        """Robot k's transverse function (3) at the state list ``x``."""
+        o, w1, w2, _g, _ie = self.robots[k]
+        return transverse_function(x[o + 3], w1, w2, FLOATS)
+
+    def front(self, k, x, tf=None):
+        """Robot k's transformer (3), (5), field (7)-(8) and m_k at the state list ``x``.
+
+        Returns ``(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, m_x,
+        m_y)``: the first arguments of :func:`blocks.controller.control_law`. ``tf``
+        is robot k's :meth:`transverse` at x when the caller has it.
+        """
+        o, w1, w2, g, _ie = self.robots[k]
         th = x[o + 2]
-        h1, h2, h3, dh1, dh2, dh3 = transverse_function(x[o + 3], w1, w2, FLOATS)
+        h1, h2, h3, dh1, dh2, dh3 = tf or transverse_function(x[o + 3], w1, w2, FLOATS)
         sx, sy, tb = transformed_pose(x[o], x[o + 1], th, h1, h2, h3, FLOATS)
-        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles)
+        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles, FLOATS)
         mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
-        return mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside)
+        return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my
 
-    def consensus(self, fronts, ref):
-        """Every robot's z, as two lists of floats."""
-        mx, my = zip(*[f[:2] for f in fronts])
-        return consensus_error(mx, my, ref[0], ref[1], self.LU)
+    def consensus(self, fronts, ref, rows=None):
+        """z of every robot (or of the given rows of L + U), as two lists of floats."""
+        return consensus_error([f[11] for f in fronts], [f[12] for f in fronts], ref[0], ref[1],
+                               self.LU if rows is None else rows)
 
-    def back(self, k, fronts, z, ref, x, out):
+    def law(self, k, front, zx, zy, ref, x):
+        """Robot k's :func:`blocks.controller.control_law` (13), (15) from its :meth:`front`."""
+        ie = self.robots[k][4]
+        return control_law(*front, zx, zy, ref, None if ie is None else x[ie:ie + 4],
+                           self.robots[k][3], self.estimated_heading, FLOATS)
+
+    def back(self, k, front, zx, zy, ref, x, out):
         """Robot k's control law (13), (15) and state equations, written into ``out``."""
         o, _w1, _w2, g, ie = self.robots[k]
-        mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside) = fronts[k]
-        est = None if ie is None else x[ie:ie + 4]
         wr, wl, zd, adx, ady, ddx, ddy, *_ = control_law(
-            th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z[0][k], z[1][k],
-            ref, est, g, self.estimated_heading, FLOATS)
-        out[o], out[o + 1], out[o + 2] = unicycle_rates(th, wr, wl, g.r, g.b, FLOATS)
+            *front, zx, zy, ref, None if ie is None else x[ie:ie + 4], g,
+            self.estimated_heading, FLOATS)
+        out[o], out[o + 1], out[o + 2] = unicycle_rates(front[0], wr, wl, g.r, g.b, FLOATS)
         out[o + 3] = zd
         if ie is not None:
             out[ie], out[ie + 1], out[ie + 2], out[ie + 3] = adx, ady, ddx, ddy
@@ -113,26 +138,30 @@ class ScalarKernel:
     def fault_codes(self, ref, x):
         """``(codes, det_IJ)`` per robot at the state list ``x`` (floats, as :meth:`rhs`)."""
         fronts = [self.front(k, x) for k in range(self.n)]
-        z = self.consensus(fronts, ref)
+        zx, zy = self.consensus(fronts, ref)
         codes, dets = [], []
         for k in range(self.n):
-            _o, _w1, _w2, g, ie = self.robots[k]
-            mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside) = fronts[k]
-            law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my,
-                              z[0][k], z[1][k], ref, None if ie is None else x[ie:ie + 4], g,
-                              self.estimated_heading, FLOATS)
+            law = self.law(k, fronts[k], zx[k], zy[k], ref, x)
             codes.append(law[9])
             dets.append(law[10] if law[9] != 4.0 else 0.0)
         return codes, dets
 
-    def rhs(self, ref, x, fronts=None):
-        """dx/dt as a list of floats; ``x`` is the state as a list of finite floats."""
+    def rhs(self, ref, x, fronts=None, key=None):
+        """dx/dt as a list of floats; ``x`` is the state as a list of finite floats.
+
+        With ``key`` (the state's bytes) the fronts and the result are kept for
+        :meth:`jac`: LSODA asks for the Jacobian at the state it has just
+        evaluated.
+        """
         if fronts is None:
             fronts = [self.front(k, x) for k in range(self.n)]
-        z = self.consensus(fronts, ref)
+        zx, zy = self.consensus(fronts, ref)
         out = [0.0] * self.nstates
+        back = self.back
         for k in range(self.n):
-            self.back(k, fronts, z, ref, x, out)
+            back(k, fronts[k], zx[k], zy[k], ref, x, out)
+        if key is not None:
+            self._last = (key, ref, fronts, out, zx, zy)
         return out
 
     def jac(self, ref, x, dense=True):
@@ -140,36 +169,58 @@ class ScalarKernel:
 
         ``dense=True``: an (nstates, nstates) array (for LSODA, which takes
         no other); ``dense=False``: ``(data, indices, indptr)`` of a CSC
-        matrix with the pattern's structure, O(nnz) memory.
+        matrix with the pattern's structure, O(nnz) memory. Each column
+        evaluates again only the front of the robot it moves (without the
+        transverse function for x, y, theta), the z of the robots in its
+        plan and their control laws: the same arithmetic as :meth:`rhs` at
+        the perturbed state, so the same values.
         """
         xl = x.tolist()
         if not math.isfinite(sum(xl)):
             return None
-        base = [self.front(k, xl) for k in range(self.n)]
-        z0 = self.consensus(base, ref)
-        f0 = self.rhs(ref, xl, base)
-        n = self.nstates
-        J = np.zeros((n, n)) if dense else np.zeros(self._jindices.size)
-        out = list(f0)
-        for c, k, is_pose, again, rows, lo in self._jplan:
+        tf0 = [self.transverse(k, xl) for k in range(self.n)]
+        last = self._last
+        if last is not None and last[0] == x.tobytes() and last[1] == ref:
+            _key, _ref, base, f0, zx0, zy0 = last  # the rhs just evaluated here: the same values
+        else:
+            base = [self.front(k, xl, tf0[k]) for k in range(self.n)]
+            f0 = self.rhs(ref, xl, base)
+            zx0, zy0 = self.consensus(base, ref)
+        mx0, my0 = [f[11] for f in base], [f[12] for f in base]
+        sr_x, sr_y = ref[0], ref[1]
+        back, front = self.back, self.front
+        cols, steps = [], []  # each column's perturbed rhs and its step
+        for c, k, kind, again, lu_rows in self._jplan:
             xc = xl[c]
             xp = xc + _EPS * max(1.0, abs(xc))
-            h = xp - xc  # exactly representable
+            steps.append(xp - xc)  # exactly representable
             xl[c] = xp
-            fr, z = base, z0  # an a_hat moves only its own robot's law
-            if is_pose:
-                fr = list(base)
-                fr[k] = self.front(k, xl)
-                z = self.consensus(fr, ref)
-            for i in again:
-                self.back(i, fr, z, ref, xl, out)
+            out = list(f0)
+            if kind == _AHAT:  # an a_hat moves only its own robot's law
+                back(k, base[k], zx0[k], zy0[k], ref, xl, out)
+            else:
+                fk = front(k, xl, tf0[k] if kind == _POSE else None)
+                mx, my = list(mx0), list(my0)
+                mx[k], my[k] = fk[11], fk[12]
+                zx, zy = consensus_error(mx, my, sr_x, sr_y, lu_rows)
+                for p, i in enumerate(again):
+                    back(i, fk if i == k else base[i], zx[p], zy[p], ref, xl, out)
             xl[c] = xc
-            for p, rw in enumerate(rows):
-                if dense:
-                    J[rw, c] = (out[rw] - f0[rw]) / h
-                else:
-                    J[lo + p] = (out[rw] - f0[rw]) / h
-                out[rw] = f0[rw]
-        if not np.isfinite(J).all():
+            cols.append(out)
+        # the pattern's entries (out[row] - f0[row]) / h, in CSC order, in one numpy pass
+        # (quiet, as the float arithmetic it replaces: an overflow gives inf, then None)
+        with np.errstate(all="ignore"):
+            D = (np.array(cols) - np.array(f0)) / np.array(steps)[:, None]
+        data = D.ravel()[self._jtake]
+        if not np.isfinite(data).all():
             return None
-        return J if dense else (J, self._jindices, self._jindptr)
+        if not dense:
+            return data, self._jindices, self._jindptr
+        n = self.nstates
+        J = np.zeros((n, n))
+        J.flat[self._jflat] = data
+        return J
+
+
+# what a Jacobian column perturbs: x, y or theta; zeta; an a_hat
+_POSE, _ZETA, _AHAT = 0, 1, 2
