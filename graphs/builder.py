@@ -250,6 +250,10 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     ['r1_x', 'r1_y', 'r1_theta']
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
+    if sc.safety.cbf:
+        raise ValueError(f"[safety] avoidance = {sc.safety.avoidance!r}: the safety filter runs "
+                         f"in the fused engine (--engine fused); the block diagram has no "
+                         f"safety block yet")
     obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)

@@ -30,9 +30,10 @@ Examples
 import numpy as np
 from scipy.spatial import cKDTree
 
-from blocks.safety import obstacle_barriers, pack_constraints, robot_barriers
+from blocks.safety import (filter_velocity, margin, obstacle_barriers, pack_constraints,
+                           robot_barriers)
 
-__all__ = ["BarrierGeometry"]
+__all__ = ["BarrierGeometry", "geometry", "array_filter", "float_filter"]
 
 
 class BarrierGeometry:
@@ -130,3 +131,63 @@ class BarrierGeometry:
         ax, ay, b, _ = pack_constraints(*grid, keep, width)
         hmin = np.where(keep, grid[3], np.inf).min(axis=1)
         return ax, ay, b, hmin
+
+
+def geometry(scenario, robots):
+    """The :class:`BarrierGeometry` of a scenario with the CBF on, else None.
+
+    ``robots`` are the RobotSpecs in engine order. Every obstacle is a
+    barrier (its inner radius r_o), whether or not the field acts.
+    """
+    safety = getattr(scenario, "safety", None)
+    if safety is None or not safety.cbf:
+        return None
+    obs = scenario.obstacles
+    return BarrierGeometry(np.array([o.center for o in obs], dtype=float).reshape(-1, 2),
+                           np.array([o.inner_radius for o in obs], dtype=float),
+                           np.array([r.body_radius for r in robots], dtype=float),
+                           np.array([margin(r.omega1) for r in robots], dtype=float),
+                           safety.alpha, safety.sensing_range)
+
+
+def array_filter(geo, sx, sy, hx, hy):
+    """The law's ``safety`` hook for all robots at once: (N,) or (N, K) points.
+
+    ``sx, sy`` are the robots' own s_bar, ``hx, hy`` what they hear of each
+    other's. Each column of an (N, K) batch is filtered on its own.
+    """
+    def safe(nu_x, nu_y):
+        if np.ndim(sx) == 1:
+            ax, ay, b, _ = geo.rows(sx, sy, hx, hy, nu_x, nu_y)
+            ux, uy, active, _ = filter_velocity(np.asarray(nu_x, dtype=float),
+                                                np.asarray(nu_y, dtype=float), ax, ay, b)
+            return ux, uy, active.astype(float)
+        cols = [safe_col(k, nu_x, nu_y) for k in range(np.shape(sx)[1])]
+        return tuple(np.stack(v, axis=1) for v in zip(*cols))
+
+    def safe_col(k, nu_x, nu_y):
+        ax, ay, b, _ = geo.rows(sx[:, k], sy[:, k], hx[:, k], hy[:, k], nu_x[:, k], nu_y[:, k])
+        ux, uy, active, _ = filter_velocity(np.ascontiguousarray(nu_x[:, k]),
+                                            np.ascontiguousarray(nu_y[:, k]), ax, ay, b)
+        return ux, uy, active.astype(float)
+
+    return safe
+
+
+def float_filter(geo, i, sx, sy, hx, hy):
+    """The law's ``safety`` hook for robot i alone (Python floats; lists of every robot's s_bar)."""
+    def safe(nu_x, nu_y):
+        ax, ay, b, _ = geo.rows(np.asarray(sx, dtype=float), np.asarray(sy, dtype=float),
+                                np.asarray(hx, dtype=float), np.asarray(hy, dtype=float),
+                                _only(i, len(sx), nu_x), _only(i, len(sx), nu_y))
+        ux, uy, active, _ = filter_velocity(float(nu_x), float(nu_y), ax[i].tolist(),
+                                            ay[i].tolist(), b[i].tolist())
+        return ux, uy, float(active)
+
+    return safe
+
+
+def _only(i, n, v):
+    out = np.zeros(n)
+    out[i] = v
+    return out

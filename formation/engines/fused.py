@@ -58,6 +58,7 @@ from blocks.transformer import check_amplitudes, transformed_pose, transverse_fu
 from graphs.builder import ROBOT_OUTPUTS, FormationInfo, controller_gains, prepare, uses_field
 from graphs.scenario import default_scenario
 
+from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
 from .scalar import ScalarKernel
 
@@ -137,7 +138,11 @@ class FusedFormation:
         self._plan = JacobianPlan(self)
         self.jac_sparsity = self._plan.pattern
         self.ncolours = self._plan.ncolours
+        #: The safety filter's geometry (docs/departures.md §16), or None without the CBF.
+        self._geo = geometry(sc, robots)
         use = kernel if kernel != "auto" else ("scalar" if N <= SCALAR_MAX_ROBOTS else "numpy")
+        if self._geo is not None:
+            use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
         self.kernel = use
         self._scalar = ScalarKernel(self) if use == "scalar" else None
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
@@ -241,8 +246,9 @@ class FusedFormation:
                     full = np.zeros(x.shape)
                     full[self._est] = X[ix[s]]
                     est.append(full)
+            safety = None if self._geo is None else array_filter(self._geo, sx, sy, sx, sy)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
-                              zy, ref, est, G, self._est_heading)
+                              zy, ref, est, G, self._est_heading, safety=safety)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)

@@ -41,6 +41,7 @@ from blocks.sensor import NoiseTable
 from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
+from .barriers import array_filter
 from .fused import build_fused
 
 __all__ = ["SampledFormation", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -61,11 +62,11 @@ def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
     return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey)
 
 
-def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp):
+def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safety=None):
     """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS."""
     mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey) = front
     law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
-                      ref, est, g, estimated_heading, xp)
+                      ref, est, g, estimated_heading, xp, safety=safety)
     return (mx, my) + tuple(law) + (z_x, z_y, sx, sy, tb, Ex, Ey, inside)
 
 
@@ -106,7 +107,8 @@ class SampledFormation:
                                 LU.data[LU.indptr[i]:LU.indptr[i + 1]].tolist()))
                       for i in range(fused.n)]
         self.n = fused.n
-        self.floats = fused.kernel == "scalar"
+        self._geo = fused._geo  # the CBF (docs/departures.md §16), or None
+        self.floats = fused.kernel == "scalar" and self._geo is None
         self.kernel = fused.kernel
         self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, fused.n)
         self._idx = fused._idx
@@ -159,7 +161,9 @@ class SampledFormation:
                       for k, g in enumerate(self.gains)]
             mx = [f[0] for f in fronts]
             my = [f[1] for f in fronts]
-            hx, hy = (mx, my) if heard is None else (list(heard[0]), list(heard[1]))
+            sxs = [f[3][0] for f in fronts]
+            sys_ = [f[3][1] for f in fronts]
+            hx, hy = (mx, my) if heard is None else (list(heard[0]), list(heard[1]))  # no CBF here
             zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
             estl = None if est_full is None else est_full.T.tolist()
             out = [controller_sample(fronts[k], zx[k], zy[k], ref,
@@ -167,17 +171,21 @@ class SampledFormation:
                                      self._est_heading, FLOATS)
                    for k, g in enumerate(self.gains)]
             sig = np.array(out, dtype=float).T
-            return sig, (np.array(mx), np.array(my))
+            return sig, (np.array(mx), np.array(my), np.array(sxs), np.array(sys_))
         with np.errstate(all="ignore"):
             front = controller_front(pose[:, 0], pose[:, 1], pose[:, 2], zeta, self._w1,
                                      self._w2, self._G, self.obstacles, ARRAYS)
             mx, my = front[0], front[1]
-            hx, hy = (mx, my) if heard is None else heard
+            sx, sy = front[3][0], front[3][1]
+            hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard
             zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], ARRAYS)
             est = None if est_full is None else tuple(est_full)
-            out = controller_sample(front, zx, zy, ref, est, self._G, self._est_heading, ARRAYS)
+            safety = (None if self._geo is None else
+                      array_filter(self._geo, sx, sy, hsx, hsy))  # s_bar_j heard like m_j
+            out = controller_sample(front, zx, zy, ref, est, self._G, self._est_heading, ARRAYS,
+                                    safety)
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
-        return sig, (mx, my)
+        return sig, (mx, my, sx, sy)
 
     def advance(self, X, sig, T):
         """The true state T seconds after a sample whose held signals are ``sig``."""

@@ -127,9 +127,9 @@ class ScalarKernel:
     def back(self, k, front, zx, zy, ref, x, out):
         """Robot k's control law (13), (15) and state equations, written into ``out``."""
         o, _w1, _w2, g, ie = self.robots[k]
-        wr, wl, zd, adx, ady, ddx, ddy, *_ = control_law(
+        wr, wl, zd, adx, ady, ddx, ddy = control_law(
             *front, zx, zy, ref, None if ie is None else x[ie:ie + 4], g,
-            self.estimated_heading, FLOATS)
+            self.estimated_heading, FLOATS)[:7]  # a slice: cheaper than *_
         out[o], out[o + 1], out[o + 2] = unicycle_rates(front[0], wr, wl, g.r, g.b, FLOATS)
         out[o + 3] = zd
         if ie is not None:
