@@ -239,6 +239,10 @@ def _run(args):
     metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
     if not args.quiet:
         sys.stdout.write(_summary(metrics, out_dir))
+    for d in metrics["deadlocks"]:
+        sys.stderr.write(f"{PROG}: warning: deadlock: the safety filter held robot {d['robot']} "
+                         f"from t = {d['t_start']:.6g} s to {d['t_end']:.6g} s "
+                         f"(docs/departures.md §16)\n")
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")

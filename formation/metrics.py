@@ -12,7 +12,13 @@ import math
 
 import numpy as np
 
-__all__ = ["formation_errors", "collisions", "run_metrics", "trajectory_columns"]
+from .engines.barriers import geometry
+
+__all__ = ["formation_errors", "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
+
+#: A robot is deadlocked while the filter leaves it less than this share of its
+#: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
+DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
 
 
 def _sig(resp, label):
@@ -82,6 +88,28 @@ def collisions(response, scenario):
     return sorted(out, key=lambda c: (c["t"], c["robot"], c["with"]))
 
 
+def deadlocks(response, scenario):
+    """Where the safety filter holds a robot still against its will (docs/departures.md §16).
+
+    A deadlock is a stretch of at least DEADLOCK_SECONDS during which
+    ``|nu| < DEADLOCK_SHARE |nu_nom|`` while ``|nu_nom| > DEADLOCK_SPEED``:
+    the controller asks to move, the filter allows almost nothing (the known
+    limit of reciprocal barriers in symmetric exchanges). One entry
+    ``{robot, t_start, t_end}`` per stretch.
+    """
+    t = np.asarray(response.time)
+    out = []
+    for r in scenario.robots:
+        v, v0 = _sig(response, f"{r.name}_speed"), _sig(response, f"{r.name}_speed_nom")
+        stuck = (v0 > DEADLOCK_SPEED) & (v < DEADLOCK_SHARE * v0)
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], stuck.astype(int), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            t0, t1 = float(t[a]), float(t[min(b, t.size - 1)] if b < t.size else t[-1])
+            if t1 - t0 >= DEADLOCK_SECONDS:
+                out.append({"robot": r.name, "t_start": t0, "t_end": t1})
+    return out
+
+
 def _rms(a):
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
 
@@ -115,6 +143,8 @@ def run_metrics(result, scenario, lemma1=None):
                 "t_at_min": float(t[int(np.argmin(d))]),
             })
         others = [np.hypot(x - pos[o][0], y - pos[o][1]) for o in pos if o != r.name]
+        to_each = {o: float(np.hypot(x - pos[o][0], y - pos[o][1]).min())
+                   for o in pos if o != r.name}
         wr, wl = _sig(resp, f"{r.name}_w_r"), _sig(resp, f"{r.name}_w_l")
         scale = _sig(resp, f"{r.name}_scale")
         zd_max = _zeta_dot_max(scenario)
@@ -134,8 +164,21 @@ def run_metrics(result, scenario, lemma1=None):
             "max_wheel_speed": r.max_wheel_speed if math.isfinite(r.max_wheel_speed) else None,
             "body_radius": r.body_radius,
             "saturated_fraction": float(np.mean(scale < 1.0)) if t.size else 0.0,
+            "cbf_active_fraction": float(np.mean(_sig(resp, f"{r.name}_cbf_active") > 0))
+            if t.size else 0.0,
+            "min_distance_to_each_robot": to_each,
             "zeta_dot_at_limit_seconds": float(dt[at_limit[:-1]].sum()) if t.size > 1 else 0.0,
         }
+    geo = geometry(scenario, scenario.robots)
+    if geo is not None and t.size:  # the smallest barrier value h of each robot over the run
+        names = [r.name for r in scenario.robots]
+        SX = np.array([_sig(resp, f"{n}_sx") for n in names])
+        SY = np.array([_sig(resp, f"{n}_sy") for n in names])
+        worst = np.full(len(names), np.inf)
+        for k in range(t.size):
+            worst = np.minimum(worst, geo.margins(SX[:, k], SY[:, k], SX[:, k], SY[:, k]))
+        for n, h in zip(names, worst):
+            robots[n]["min_margin"] = float(h)
     fault = result.fault
     doc = {
         "scenario": scenario.source,
@@ -150,6 +193,7 @@ def run_metrics(result, scenario, lemma1=None):
         "control": scenario.describe_control(),
         "plant": "exact",
         "collisions": collisions(resp, scenario),
+        "deadlocks": deadlocks(resp, scenario),
         "wall_seconds": result.wall_seconds,
         "nfev": int(result.nfev),
         "steps": int(result.nsteps),
@@ -173,7 +217,7 @@ def trajectory_columns(response, scenario, estimating):
     names = ["t"]
     cols = [np.asarray(response.time)]
     for r in scenario.robots:
-        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l", "scale"]
+        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l", "scale", "cbf_active"]
         if r.name in estimating:
             sigs += ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
         for s in sigs:

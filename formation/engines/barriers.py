@@ -70,7 +70,8 @@ class BarrierGeometry:
                                            self.centers[:, 0], self.centers[:, 1],
                                            self.r_o + self.pad[:, None], self.alpha)
             out = np.minimum(out, h.min(axis=1))
-        for i, j in self._pairs(sx, sy, hx, hy, np.full(n, self.sensing_range)):
+        i, j = self._pairs(sx, sy, hx, hy, np.full(n, self.sensing_range))
+        if i.size:
             _, _, _, h = robot_barriers(sx[i], sy[i], hx[j], hy[j], self.pad[i] + self.pad[j],
                                         self.alpha)
             np.minimum.at(out, i, h)

@@ -308,8 +308,8 @@ class FusedFormation:
         t, X = self._columns(t, X)
         if self._scalar is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
-            cols = [self._scalar.fault_codes(self.reference(tk), X[:, k].tolist())
-                    for k, tk in enumerate(t.tolist())]
+            codes = self._scalar.fault_codes
+            cols = [codes(self.reference(tk), xk) for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
                     np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
         sig = self.signals(self._references(t), X)

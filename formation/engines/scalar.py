@@ -113,6 +113,17 @@ class ScalarKernel:
         mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
         return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my
 
+    def fronts(self, x):
+        """Every robot's :meth:`front` at the state list ``x``, and the lists of their m."""
+        fronts, mx, my = [], [], []
+        front = self.front
+        for k in range(self.n):
+            f = front(k, x)
+            fronts.append(f)
+            mx.append(f[11])
+            my.append(f[12])
+        return fronts, mx, my
+
     def consensus(self, fronts, ref, rows=None):
         """z of every robot (or of the given rows of L + U), as two lists of floats."""
         return consensus_error([f[11] for f in fronts], [f[12] for f in fronts], ref[0], ref[1],
@@ -137,13 +148,14 @@ class ScalarKernel:
 
     def fault_codes(self, ref, x):
         """``(codes, det_IJ)`` per robot at the state list ``x`` (floats, as :meth:`rhs`)."""
-        fronts = [self.front(k, x) for k in range(self.n)]
-        zx, zy = self.consensus(fronts, ref)
+        fronts, mx, my = self.fronts(x)
+        zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
         codes, dets = [], []
+        law = self.law
         for k in range(self.n):
-            law = self.law(k, fronts[k], zx[k], zy[k], ref, x)
-            codes.append(law[9])
-            dets.append(law[10] if law[9] != 4.0 else 0.0)
+            code, det_ij = law(k, fronts[k], zx[k], zy[k], ref, x)[9:11]
+            codes.append(code)
+            dets.append(det_ij if code != 4.0 else 0.0)
         return codes, dets
 
     def rhs(self, ref, x, fronts=None, key=None):
@@ -154,8 +166,10 @@ class ScalarKernel:
         evaluated.
         """
         if fronts is None:
-            fronts = [self.front(k, x) for k in range(self.n)]
-        zx, zy = self.consensus(fronts, ref)
+            fronts, mx, my = self.fronts(x)
+            zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
+        else:
+            zx, zy = self.consensus(fronts, ref)
         out = [0.0] * self.nstates
         back = self.back
         for k in range(self.n):
