@@ -208,7 +208,9 @@ def field_sums(px, py, obstacles, xp=None):
             Jyy += jyy
             inside += ins
         return Ex, Ey, Jxx, Jxy, Jyy, inside
-    px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    if px.shape != py.shape:  # broadcast_arrays costs more than the rest on a few points
+        px, py = np.broadcast_arrays(px, py)
     shape, n, M = px.shape, px.size, len(obstacles)
     zero = np.zeros(shape)
     if M == 0:

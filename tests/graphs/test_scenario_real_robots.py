@@ -3,7 +3,7 @@
 
 Without them a scenario is exactly today's (the paper's continuous-time run);
 with them every value is checked. Each refusal is checked through two doors,
-as in tests/test_scenario_refusals.py (whose helpers are re-implemented here,
+as in tests/graphs/test_scenario_refusals.py (whose helpers are re-implemented here,
 not imported, so that this file stands on its own):
 
 (a) the Python API: ``parse_scenario`` / ``load_scenario`` raise
@@ -36,7 +36,7 @@ from graphs.scenario import (ADAPTATIONS, AVOIDANCES, ControlSpec, NoiseSpec, Ro
                              SafetySpec, Scenario, ScenarioError, default_scenario, load_scenario,
                              parse_scenario)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAPER_TEXT = importlib.resources.files("graphs").joinpath("scenarios", "paper.toml").read_text()
 BASE = tomllib.loads(PAPER_TEXT)
 NEEDS_RATE = "needs control.rate (sampled-data control)"

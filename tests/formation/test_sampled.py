@@ -26,7 +26,7 @@ from formation.simulate import simulate
 from graphs.builder import build_formation, initial_state
 from graphs.scenario import default_scenario, parse_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from benchmarks.baseline_sampled import PlainSampledLoop, arc, run_plain_sampled  # noqa: E402
 
 ENGINES = ("fused", "blocks")

@@ -37,7 +37,7 @@ from graphs.builder import build_formation, initial_state
 from formation.cli import main
 from graphs.scenario import default_scenario, parse_scenario
 from formation.simulate import SimulationFault, simulate
-from test_scenario_refusals import toml_dumps
+from conftest import toml_dumps
 
 ROBOT = dict(zeta=0.1, wheel_radius=0.25, half_axle=0.75, omega1=0.1, omega2=1.0)
 T_TRAP = 8.0  # r2's target (t - 1, -3) passes the obstacle's centre (7, -3) at t = 8 s

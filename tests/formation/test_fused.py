@@ -28,7 +28,7 @@ from graphs.scenario import ObstacleSpec, default_scenario, parse_scenario
 def build_blocks(graph=None, scenario=None):
     return BlocksEngine(build_formation(graph, scenario))
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from benchmarks.baseline_numpy import PlainLoop, run_plain  # noqa: E402
 
 TIGHT = dict(rtol=1e-10, atol=1e-12)

@@ -61,7 +61,7 @@ from formation.metrics import formation_errors
 from graphs.scenario import Scenario, ScenarioError, graph_section, load_scenario, parse_scenario
 from formation.simulate import simulate
 from graphs.topology import random_rooted_digraph
-from test_scenario_refusals import BASE, toml_dumps
+from conftest import BASE, toml_dumps
 
 # Closed-loop examples take 0.2-2 s each: a fixed set (derandomize), no shrinking
 # (a failing example is printed as found; shrinking one costs minutes).

@@ -20,7 +20,7 @@ from formation.engines import build_system
 from formation.simulate import simulate
 from graphs.scenario import default_scenario, parse_scenario
 
-DATA = json.loads((Path(__file__).parent / "data" / "pre_redesign_trajectories.json").read_text())
+DATA = json.loads((Path(__file__).resolve().parents[1] / "data" / "pre_redesign_trajectories.json").read_text())
 
 
 def _scenario(name):
