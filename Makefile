@@ -23,8 +23,9 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed-test
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
+# about 20-25 minutes on 2 idle cores; `make bench BENCH_ARGS=--quick` for a smoke run
 bench: $(VENV)/.installed-test
-	MPLBACKEND=Agg $(BIN)/python benchmarks/run.py
+	MPLBACKEND=Agg $(BIN)/python benchmarks/run.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -1,6 +1,11 @@
-"""Benchmark scenarios: N robots on a chain, a binary tree or a random rooted digraph.
+"""Benchmark scenarios: the paper's, and N robots on a chain, a binary tree or a random rooted digraph.
 
-The formation is a square grid (spacing 3 m) translated along a circle,
+:func:`paper_scenario` is the built-in default (the paper's Section 4),
+optionally sampled (``[control] rate``, adaptation, wheel limits) or with a
+``[safety]`` table. :func:`grid_scenario` is the N-robot case below, with the
+same options.
+
+The formation is a square grid (spacing 3 m by default) translated along a circle,
 ``s_r = a ⊙ (cos 0.1t, sin 0.1t)`` with ``a = (R, R)``, R = 20 m (2 m/s).
 Every robot starts near its target (0.1 m and 0.05 rad off), and the
 estimating robots start with estimates 5 % off the truth, so a run tracks a
@@ -20,10 +25,11 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-from graphs.scenario import parse_scenario
+from graphs.scenario import default_scenario, parse_scenario
 from graphs.topology import binary_tree, chain, random_rooted_digraph
 
-__all__ = ["GRAPHS", "make_graph", "grid_scenario", "OBSTACLE_RADII"]
+__all__ = ["GRAPHS", "make_graph", "grid_scenario", "paper_scenario", "real_robot",
+           "OBSTACLE_RADII"]
 
 GRAPHS = ("chain", "binary_tree", "random")
 #: Inner and outer radius of the benchmark obstacles (strength 1).
@@ -51,21 +57,21 @@ def make_graph(kind, n, seed=0):
     raise ValueError(f"unknown graph kind {kind!r}; expected one of {GRAPHS}")
 
 
-def _targets(n, t):
+def _targets(n, t, spacing=_SPACING):
     """Grid offsets p (n, 2) and target paths (n, len(t), 2) for the exact reference."""
     k = math.ceil(math.sqrt(n))
     idx = np.arange(n)
-    p = _SPACING * np.stack([idx % k - (k - 1) / 2, idx // k - (k - 1) / 2], axis=1)
+    p = spacing * np.stack([idx % k - (k - 1) / 2, idx // k - (k - 1) / 2], axis=1)
     ref = _R * np.stack([np.cos(0.1 * t), np.sin(0.1 * t)], axis=1)  # (T, 2)
     return p, p[:, None, :] + ref[None, :, :]
 
 
-def _place_obstacles(n, count, t_final, seed):
+def _place_obstacles(n, count, t_final, seed, spacing=_SPACING):
     if count == 0:
         return []
     rng = np.random.default_rng(seed + 1)
     t = np.linspace(0.0, t_final, int(t_final / 0.05) + 1)
-    _, paths = _targets(n, t)
+    _, paths = _targets(n, t, spacing)
     pts = paths.reshape(-1, 2)
     r_in, r_out = OBSTACLE_RADII
     lo, hi = pts.min(axis=0) - r_out, pts.max(axis=0) + r_out
@@ -86,18 +92,67 @@ def _place_obstacles(n, count, t_final, seed):
              "outer_radius": r_out, "strength": 1.0} for c in chosen]
 
 
-def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0):
+def real_robot(doc, rate=None, adaptation=None, max_wheel_speed=None, body_radius=None,
+               safety=None):
+    """Add the real-robot tables to a scenario document (in place) and return it.
+
+    ``rate`` (Hz) makes it sampled (``[control]``, with ``adaptation`` if
+    given); ``max_wheel_speed`` (rad/s) and ``body_radius`` (m) go to every
+    robot; ``safety`` is the ``[safety]`` table as a dict. None leaves a key out.
+    """
+    if rate is not None:
+        doc["control"] = {"rate": float(rate),
+                          **({} if adaptation is None else {"adaptation": adaptation})}
+    for r in doc["robots"]:
+        if max_wheel_speed is not None:
+            r["max_wheel_speed"] = float(max_wheel_speed)
+        if body_radius is not None:
+            r["body_radius"] = float(body_radius)
+    if safety is not None:
+        doc["safety"] = dict(safety)
+    return doc
+
+
+def paper_scenario(obstacles=True, **real):
+    """The paper's scenario (the built-in default), with or without its two
+    obstacles; ``real`` as for :func:`real_robot`.
+
+    Examples
+    --------
+    >>> sc = paper_scenario(rate=50.0, adaptation="normalized", max_wheel_speed=20.0)
+    >>> sc.control.rate, sc.control.adaptation, sc.robots[0].max_wheel_speed, len(sc.obstacles)
+    (50.0, 'normalized', 20.0, 2)
+    """
+    sc = default_scenario()
+    if not obstacles:
+        sc = sc.without_obstacles()
+    if not any(v is not None for v in real.values()):
+        return sc
+    return parse_scenario(real_robot(sc.to_document(), **real), source="<bench paper>")
+
+
+def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0, *,
+                  spacing=_SPACING, P="auto", **real):
     """``(digraph, Scenario)`` of one benchmark case.
+
+    ``spacing`` (m) is the grid's; ``P`` the Lemma 1 P the controllers use
+    (``gains.P``: "auto", "paper" or "alternative"); ``real`` (``rate``, ``adaptation``,
+    ``max_wheel_speed``, ``body_radius``, ``safety``) as for :func:`real_robot`.
 
     Examples
     --------
     >>> G, sc = grid_scenario(10, "chain", n_obstacles=2, t_final=5.0)
     >>> len(sc.robots), len(sc.obstacles), sc.reference.a
     (10, 2, (20.0, 20.0))
+    >>> sc.control.rate is None
+    True
+    >>> G, sc = grid_scenario(4, rate=50.0, max_wheel_speed=40.0)
+    >>> sc.control.rate, sc.robots[0].max_wheel_speed
+    (50.0, 40.0)
     """
     G = make_graph(graph, n, seed)
     rng = np.random.default_rng(seed)
-    p, _ = _targets(n, np.array([0.0]))
+    p, _ = _targets(n, np.array([0.0]), spacing)
     robots = []
     for i in range(n):
         x0 = p[i] + np.array([_R, 0.0]) + rng.normal(0.0, 0.1, 2)
@@ -115,10 +170,11 @@ def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0):
     doc = {
         "simulation": {"t_final": float(t_final), "output_step": 0.1, "method": "LSODA",
                        "rtol": 1e-8, "atol": 1e-10},
-        "gains": {"k1": 2.0, "k2": 2.0, "P": "auto"},
+        "gains": {"k1": 2.0, "k2": 2.0, "P": P},
         "reference": {"rho": ["cos(0.1*t)", "sin(0.1*t)"], "a": [_R, _R]},
         "graph": {"leader": "leader", "edges": edges},
         "robots": robots,
-        "obstacles": _place_obstacles(n, n_obstacles, t_final, seed),
+        "obstacles": _place_obstacles(n, n_obstacles, t_final, seed, spacing),
     }
+    real_robot(doc, **real)
     return G, parse_scenario(doc, source=f"<bench {graph} n={n} obstacles={n_obstacles}>")

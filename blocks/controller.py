@@ -359,7 +359,8 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     where = xp.where
     sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
     floats = xp is FLOATS
-    if floats and not xp.finite(theta, theta_bar, th_r):
+    if floats and (theta - theta) + (theta_bar - theta_bar) + (th_r - th_r) != 0.0:
+        # not all finite (x - x is 0 only for a finite x; cheaper than a call):
         return _FAULT_FLOATS  # math.cos(inf) raises; any other non-finite input reaches a check
     pinned = g.pinned
     if est is None:
@@ -399,8 +400,10 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
                                                                    dh1, dh2, xp)
     # every input reaches one of these (or w_r, w_l, zeta_dot below)
     finite = xp.finite(o0x, o0y, W, ex, ey, det_ij, det_q)
-    code = where(finite, where(inside > 0, 1.0, where(
-        det_ij <= FOLD_TOL, 2.0, where(xp.abs(det_q) <= Q_TOL, 3.0, 0.0))), 4.0)
+    hit, fold, singular = inside > 0, det_ij <= FOLD_TOL, xp.abs(det_q) <= Q_TOL
+    code = 0.0  # what the where() below gives a float that is finite and meets no condition
+    if not floats or not finite or hit or fold or singular:
+        code = where(finite, where(hit, 1.0, where(fold, 2.0, where(singular, 3.0, 0.0))), 4.0)
     ok = code == 0.0
     dij, dq = det_ij, det_q
     if not floats or not ok:  # a zero det would divide: 1 in its place, the result is discarded
@@ -428,8 +431,10 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         live = code != 4.0
         adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
+    speed = xp.hypot(sdx, sdy)
+    speed_nom = speed if safety is None else xp.hypot(nom_x, nom_y)  # the same without a filter
     return (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale,
-            active, xp.hypot(sdx, sdy), xp.hypot(nom_x, nom_y))
+            active, speed, speed_nom)
 
 
 def controller_inputs(neighbors, pinned, heading="broadcast"):

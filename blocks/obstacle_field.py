@@ -133,20 +133,32 @@ def potential(L, inner_radius, outer_radius, strength=1.0, xp=None):
     r, R, z = inner_radius, outer_radius, strength
     inside = L <= r
     ring = (L > r) & (L < R)
-    if xp is FLOATS and not ring:
+    floats = xp is FLOATS
+    if floats and not ring:
         return 0.0, 0.0, inside
-    den = xp.where(ring, L - R, -1.0)  # < 0 in the ring
+    # A float skips each where() whose condition holds (it would return its first value).
+    den = L - R  # < 0 in the ring
+    if not floats:
+        den = xp.where(ring, den, -1.0)
     xarg = z * (L - r) / den  # in (-inf, 0) in the ring
     live = ring & (xarg > _EXP_FLOOR)
-    xa = xp.where(live, xarg, _EXP_FLOOR)
+    xa = xarg
+    if not floats or not live:
+        xa = xp.where(live, xarg, _EXP_FLOOR)
     B = xp.exp(xa)
     omb = -xp.expm1(xa)  # 1 - B without cancellation
     pos = omb > 0.0  # omb = 0 only where xarg rounds to 0 at L = r_o+: E = inf
-    ombs = xp.where(pos, omb, 1.0)
-    e = xp.where(pos, B / ombs, math.inf)
+    ombs = omb
+    if not floats or not pos:
+        ombs = xp.where(pos, omb, 1.0)
+    e = B / ombs
     # dB/dL = B zt (r - R)/(L - R)^2 ;  dE/dL = dB/dL / (1 - B)^2
-    de = xp.where(pos, e / ombs * z * (r - R) / (den * den), math.inf)
-    return xp.where(live, e, 0.0), xp.where(live, de, 0.0), inside
+    de = e / ombs * z * (r - R) / (den * den)
+    if not floats or not pos:
+        e, de = xp.where(pos, e, math.inf), xp.where(pos, de, math.inf)
+    if not floats or not live:
+        e, de = xp.where(live, e, 0.0), xp.where(live, de, 0.0)
+    return e, de, inside
 
 
 def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
@@ -168,7 +180,9 @@ def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
     e, de, inside = potential(L, inner_radius, outer_radius, strength, xp)
     if xp is FLOATS and e == 0.0 and de == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, inside
-    Ls = xp.where(L > 0.0, L, 1.0)
+    Ls = L
+    if xp is not FLOATS or not L > 0.0:  # no division by 0 (a float at L > 0 skips it)
+        Ls = xp.where(L > 0.0, L, 1.0)
     nx, ny = dx / Ls, dy / Ls
     eL = e / Ls
     nxx, nxy, nyy = nx * nx, nx * ny, ny * ny

@@ -89,7 +89,9 @@ def heading(vx, vy, ax, ay, xp=None):
     xp = xp or namespace(vx, vy, ax, ay)
     v2 = vx * vx + vy * vy
     moving = v2 > 1e-300
-    return xp.atan2(vy, vx), xp.where(moving, (vx * ay - vy * ax) / xp.where(moving, v2, 1.0), 0.0)
+    skip = xp is FLOATS and moving  # a moving float skips both where(True, a, b) = a
+    rate = (vx * ay - vy * ax) / (v2 if skip else xp.where(moving, v2, 1.0))
+    return xp.atan2(vy, vx), rate if skip else xp.where(moving, rate, 0.0)
 
 
 def _jet(f, t):

@@ -356,7 +356,7 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         if not pending:
             return None
         k, f = _first_fault(eng, np.array([p[1] for p in pending]),
-                            np.column_stack([p[2] for p in pending]))
+                            np.array([p[2] for p in pending]).T)  # column_stack, faster
         t_last_good = pending[k][0] if f is not None else None
         if f is not None:
             drop = len(pending) - k

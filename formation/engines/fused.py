@@ -282,7 +282,8 @@ class FusedFormation:
         True
         """
         self.nfev += 1
-        ref = self.reference(t)
+        # the cache first, without a call (the solver's t is a float)
+        ref = (self._ref_cache.get(t) if type(t) is float else None) or self.reference(t)
         X = np.asarray(x, dtype=float)
         if self._scalar is not None:
             xl = X.tolist()
@@ -308,8 +309,9 @@ class FusedFormation:
         t, X = self._columns(t, X)
         if self._scalar is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
-            codes = self._scalar.fault_codes
-            cols = [codes(self.reference(tk), xk) for tk, xk in zip(t.tolist(), X.T.tolist())]
+            codes, cache = self._scalar.fault_codes, self._ref_cache
+            cols = [codes(cache.get(tk) or self.reference(tk), xk)
+                    for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
                     np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
         sig = self.signals(self._references(t), X)

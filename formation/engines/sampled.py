@@ -202,23 +202,84 @@ class SampledFormation:
                 out[ix[s]] = X[ix[s]] + T * rate
         return out
 
-    def outputs_at_sample(self, t, X, sig):
-        """The closed loop's outputs at a sample (``output_labels`` order), from its signals."""
-        S = SAMPLE_SIGNALS
-        get = {name: sig[k] for k, name in enumerate(S)}
+    def outputs_at_samples(self, ts, X, sig, refs=None):
+        """The closed loop's outputs at samples ``ts`` (K,), from the true states ``X``
+        (nstates, K) and the signals ``sig`` (len(SAMPLE_SIGNALS), robots, K); ``refs``
+        the reference's signals at ``ts`` if already computed."""
+        get = {name: sig[k] for k, name in enumerate(SAMPLE_SIGNALS)}
         rep = reported_signals(*(get[k] for k in ("fault", "z_x", "z_y", "m_x", "m_y", "e_x",
                                                    "e_y", "det_IJ", "det_Q")))
         get.update(zip(("z_x", "z_y", "m_x", "m_y", "e_x", "e_y", "fault", "det_IJ", "det_Q"), rep))
         ix = self._idx
         get.update(x=X[ix["x"]], y=X[ix["y"]], theta=X[ix["theta"]], zeta=X[ix["zeta"]])
-        y = np.empty(self.noutputs)
+        Y = np.empty((self.noutputs, len(ts)))
         rows = self.fused._out_rows
         for name in ROBOT_OUTPUTS:
-            y[rows[name]] = get[name]
-        for s in ESTIMATOR_STATES:
-            y[rows[s]] = X[ix[s]]
-        y[rows["ref"]] = self.reference(t)
-        return y
+            Y[rows[name]] = get[name]
+        for s_ in ESTIMATOR_STATES:
+            Y[rows[s_]] = X[ix[s_]]
+        refs = [self.reference(t) for t in ts] if refs is None else refs
+        Y[rows["ref"]] = np.array(refs).T.reshape(-1, len(ts))
+        return Y
+
+    def _run_floats(self, n_samples, X0, stop_on_fault):
+        """:meth:`run` robot by robot on Python floats (a few robots, no CBF)."""
+        noise = self.noise(n_samples).tolist()
+        T, d = self.period, self.delay
+        x = list(X0)
+        ix = {k: v.tolist() for k, v in self._idx.items()}
+        est_of = [None] * self.n
+        for p, k in enumerate(self._est.tolist()):
+            est_of[k] = [ix[s_][p] for s_ in ESTIMATOR_STATES]
+        w1, w2 = self._w1.tolist(), self._w2.tolist()
+        robots = list(zip(range(self.n), self.gains, w1, w2, ix["x"], ix["y"], ix["theta"],
+                          ix["zeta"], est_of))
+        states, sigs, refs, fault = [list(x)], [], [], None
+        sent = collections.deque(maxlen=max(1, d))
+        first = None
+        iz = SAMPLE_SIGNALS.index
+        jf, jwr, jwl, jzd = iz("fault"), iz("w_r"), iz("w_l"), iz("zeta_dot")
+        jad = [iz(s_.replace("_hat_", "_hat_dot_")) for s_ in ESTIMATOR_STATES]
+        for k in range(n_samples):
+            ref = self.reference(k * T)
+            refs.append(ref)
+            nk = noise[k]
+            fronts = [controller_front(x[ox] + nk[i][0], x[oy] + nk[i][1], x[ot] + nk[i][2],
+                                       x[oz], a, b, g, self.obstacles, FLOATS)
+                      for i, g, a, b, ox, oy, ot, oz, _ in robots]
+            mx = [f[0] for f in fronts]
+            my = [f[1] for f in fronts]
+            hx, hy = mx, my
+            if d and k:
+                hx, hy = sent[0] if k >= d else first
+            zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
+            if d:
+                first = (mx, my) if k == 0 else first
+                sent.append((mx, my))
+            out = [controller_sample(fronts[i], zx[i], zy[i], ref,
+                                     None if (e is None or g.pinned) else [x[j] for j in e], g,
+                                     self._est_heading, FLOATS)
+                   for i, g, a, b, ox, oy, ot, oz, e in robots]
+            sigs.append(out)
+            if any(o[jf] for o in out):
+                fault = k
+                if stop_on_fault:
+                    break
+            x = list(x)
+            for (i, g, a, b, ox, oy, ot, oz, e), o in zip(robots, out):
+                x[ox], x[oy], x[ot] = exact_arc(x[ox], x[oy], x[ot], o[jwr], o[jwl], g.r, g.b,
+                                                T, FLOATS)
+                x[oz] = x[oz] + T * o[jzd]
+                if e is not None:
+                    for j, js in zip(e, jad):
+                        x[j] = x[j] + T * o[js]
+            states.append(x)
+        X = np.array(states, dtype=float).T
+        if not sigs:
+            return X, np.zeros((self.noutputs, 0)), fault
+        S = np.array(sigs, dtype=float).transpose(2, 1, 0)  # (signals, robots, samples)
+        K = S.shape[2]
+        return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], S, refs), fault
 
     def run(self, n_samples, X0=None, stop_on_fault=True):
         """Samples 0..n_samples-1: ``(X, Y, fault_index)``.
@@ -230,6 +291,8 @@ class SampledFormation:
         outputs are kept and the state after it is not computed).
         """
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
+        if self.floats:
+            return self._run_floats(n_samples, X.tolist(), stop_on_fault)
         noise = self.noise(n_samples)
         T, d = self.period, self.delay
         states, sigs, fault = [X], [], None
@@ -243,15 +306,19 @@ class SampledFormation:
             if d:
                 first = m if k == 0 else first
                 sent.append(m)
-            sigs.append(self.outputs_at_sample(k * T, X, sig))
+            sigs.append(sig)
             if sig[SAMPLE_SIGNALS.index("fault")].any():
                 fault = k
                 if stop_on_fault:
                     break
             X = self.advance(X, sig, T)
             states.append(X)
-        Y = np.column_stack(sigs) if sigs else np.zeros((self.noutputs, 0))
-        return np.column_stack(states), Y, fault
+        X = np.column_stack(states)
+        if not sigs:
+            return X, np.zeros((self.noutputs, 0)), fault
+        S = np.stack(sigs, axis=2)
+        K = S.shape[2]
+        return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], S), fault
 
 
 def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):

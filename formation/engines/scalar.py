@@ -162,9 +162,14 @@ class ScalarKernel:
         """dx/dt as a list of floats; ``x`` is the state as a list of finite floats.
 
         With ``key`` (the state's bytes) the fronts and the result are kept for
-        :meth:`jac`: LSODA asks for the Jacobian at the state it has just
-        evaluated.
+        :meth:`jac` (LSODA asks for the Jacobian at the state it has just
+        evaluated) and for a second call at the same state (the list is shared:
+        do not modify it).
         """
+        if key is not None:
+            last = self._last
+            if last is not None and last[0] == key and (last[1] is ref or last[1] == ref):
+                return last[3]  # asked again at the same state
         if fronts is None:
             fronts, mx, my = self.fronts(x)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
