@@ -27,6 +27,7 @@ def _load(name):
     ("fig11_field_off", ["fig11.png"], 30.0),
     ("interconnect_three_robots", ["interconnect_three_robots.png"], 30.0),
     ("turtlebot3", ["turtlebot3.png"], 60.0),
+    ("swap_places", ["swap_places.png"], 30.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -50,3 +51,18 @@ def test_example_runs(name, figs, t_final, tmp_path):
             assert r["late_max_error"] < 0.08 and r["min_clearance"] > 0.15
             assert r["max_abs_w"] <= 6.67 * (1 + 1e-9) and r["saturated_fraction"] < 0.3
         assert {c["robot"] for c in extra["field_off"]["collisions"]} == {"r1", "r2"}
+    if name == "swap_places":
+        # five robots exchange places (50 Hz, body radius 0.25 m): the field alone lets two
+        # collide (r1 and r2, 0.327 m apart); the CBF keeps every pair >= 0.842 m apart,
+        # and the formation forms (late errors = omega1 = 0.1 m, as with the field)
+        field, cbf = extra["field"], extra["cbf"]
+        assert field["complete"] and cbf["complete"] and res.complete
+        assert [(c["robot"], c["with"]) for c in field["collisions"]] == [("r1", "r2")]
+        assert len(field["collision_points"]) == 1 and field["min_pair_distance"] < 0.4
+        assert cbf["collisions"] == [] and cbf["deadlocks"] == []
+        assert abs(cbf["min_pair_distance"] - 0.842) < 0.01
+        assert cbf["min_distance_to_obstacle"] > 0.75  # r_o + body radius
+        for run in (field, cbf):
+            assert all(abs(e - 0.1) < 0.01 for e in run["late_max_error"].values())
+        assert all(0.0 < f < 0.2 for f in cbf["cbf_active_fraction"].values())
+        assert all(f == 0.0 for f in field["cbf_active_fraction"].values())

@@ -345,12 +345,20 @@ class FusedFormation:
         return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()
 
     def solver_options(self, method, jac_sparsity=None):
-        """The Jacobian handed to the solver: dense for LSODA, sparse for BDF and Radau."""
+        """The Jacobian handed to the solver: dense for LSODA, sparse for BDF and Radau.
+
+        With the safety filter the step is capped at 1/alpha, the barriers' own
+        time scale: a longer step could carry two robots through each other
+        between two evaluations of the filter.
+        """
+        opts = {}
         if method == "LSODA":
-            return {"jac": self.jac_dense}
-        if method in ("BDF", "Radau"):
-            return {"jac": self.jac}
-        return {}
+            opts["jac"] = self.jac_dense
+        elif method in ("BDF", "Radau"):
+            opts["jac"] = self.jac
+        if self._geo is not None:
+            opts["max_step"] = 1.0 / self._geo.alpha
+        return opts
 
     def outputs(self, t, X):
         """The closed loop's outputs (:attr:`output_labels`) at times ``t`` (T,) and states ``X``.

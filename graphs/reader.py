@@ -1,0 +1,435 @@
+"""The strict TOML reader of scenarios: every check, one-line refusals, nothing executed.
+
+:func:`parse_scenario` turns a TOML document (a dict) into a
+:class:`graphs.scenario.Scenario`, refusing anything unknown or out of range with a
+:class:`graphs.scenario.ScenarioError` that names the file, the key and the reason.
+"""
+
+import dataclasses
+import importlib.resources
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+import networkx as nx
+import numpy as np
+from blocks.expressions import ExpressionError, parse_expression
+from blocks.obstacle_field import Obstacles
+from blocks.transformer import transverse_point
+
+from .scenario import (  # noqa: F401  (the model the reader fills)
+    P_CHOICES,
+    METHODS,
+    ADAPTATIONS,
+    AVOIDANCES,
+    _NAME,
+    DEFAULT_SCENARIO,
+    ScenarioError,
+    MAX_OUTPUT_SAMPLES,
+    SimulationSpec,
+    ControlSpec,
+    NoiseSpec,
+    SafetySpec,
+    ReferenceSpec,
+    RobotSpec,
+    ObstacleSpec,
+    Scenario,
+    _robot_doc,
+    read_toml,
+    load_scenario,
+    default_scenario,
+)
+
+__all__ = ["parse_scenario", "graph_section"]
+
+
+class _Reader:
+    """Typed access to a TOML table that remembers the key path for errors."""
+
+    def __init__(self, source):
+        self.source = source
+
+    def fail(self, key, reason):
+        raise ScenarioError(self.source, key, reason)
+
+    def table(self, doc, key, path, allowed, required=True):
+        if key not in doc:
+            if required:
+                self.fail(path, "missing required section")
+            return None
+        val = doc[key]
+        if not isinstance(val, dict):
+            self.fail(path, f"must be a table, got {_tname(val)}")
+        self.no_unknown(val, path, allowed)
+        return val
+
+    def no_unknown(self, tbl, path, allowed):
+        for k in tbl:
+            if k not in allowed:
+                where = f"{path}.{k}" if path else k
+                self.fail(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+    def number(self, tbl, key, path, default=None, lo=None, hi=None, lo_open=True, hi_open=True,
+               required=False):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if required or default is None:
+                self.fail(p, "missing required key")
+            return float(default)
+        return self.check_number(tbl[key], p, lo, hi, lo_open, hi_open)
+
+    def check_number(self, v, p, lo=None, hi=None, lo_open=True, hi_open=True):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            self.fail(p, f"must be a number, got {_tname(v)}")
+        try:
+            v = float(v)
+        except OverflowError:  # an int beyond the float range (tomllib keeps them exact)
+            self.fail(p, f"must be a finite number, got an integer of {len(str(abs(v)))} digits")
+        if not math.isfinite(v):
+            self.fail(p, f"must be finite, got {v}")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            self.fail(p, f"must be {'>' if lo_open else '>='} {lo:g}, got {v:g}")
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            self.fail(p, f"must be {'<' if hi_open else '<='} {hi:g}, got {v:g}")
+        return v
+
+    def limit(self, tbl, key, path, lo=0.0, lo_open=True, unlimited="unlimited"):
+        """An optional finite number > lo; None when the key is absent (``unlimited``).
+
+        An explicit ``inf`` is refused: the key is omitted for no limit.
+        """
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            return None
+        v = tbl[key]
+        if isinstance(v, float) and math.isinf(v):
+            self.fail(p, f"must be finite, got {v} (omit the key for {unlimited})")
+        return self.check_number(v, p, lo=lo, lo_open=lo_open)
+
+    def integer(self, tbl, key, path, default, lo=0):
+        """An optional integer >= lo (booleans and floats such as 2.0 are refused)."""
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            return default
+        v = tbl[key]
+        if isinstance(v, bool) or not isinstance(v, int):
+            got = _short(v) if isinstance(v, float) else _tname(v)
+            self.fail(p, f"must be an integer >= {lo}, got {got}")
+        if v < lo:
+            self.fail(p, f"must be an integer >= {lo}, got {_short(v)}")
+        return v
+
+    def vector(self, tbl, key, path, n, default=None, lo=None, lo_open=True):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if default is None:
+                self.fail(p, "missing required key")
+            return tuple(float(x) for x in default)
+        v = tbl[key]
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(p, f"must be a list of {n} numbers, got {_short(v)}")
+        return tuple(self.check_number(x, f"{p}[{i}]", lo=lo, lo_open=lo_open) for i, x in enumerate(v))
+
+    def string(self, tbl, key, path, default=None, choices=None):
+        p = f"{path}.{key}" if path else key
+        if key not in tbl:
+            if default is None:
+                self.fail(p, "missing required key")
+            return default
+        v = tbl[key]
+        if not isinstance(v, str):
+            self.fail(p, f"must be a string, got {_tname(v)}")
+        if choices is not None and v not in choices:
+            self.fail(p, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
+
+def _tname(v):
+    return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(
+        type(v), type(v).__name__
+    )
+
+
+def _short(v):
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
+_TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
+        "control", "noise", "safety"}
+_SIM = {"t_final", "output_step", "method", "rtol", "atol"}
+_GAINS = {"k1", "k2", "P"}
+_REF = {"rho", "a", "d", "heading"}
+_GRAPH = {"leader", "edges"}
+_ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1", "omega2",
+          "gamma", "a_hat", "d_hat", "max_wheel_speed", "body_radius"}
+_OBST = {"center", "inner_radius", "outer_radius", "strength"}
+_CONTROL = {"rate", "adaptation", "zeta_step", "delay_samples"}
+_NOISE = {"pose_std", "seed"}
+_SAFETY = {"avoidance", "alpha", "sensing_range"}
+_NEEDS_RATE = "needs control.rate (sampled-data control)"
+
+
+def _parse_control(rd, doc):
+    """``[control]`` and ``[noise]``: ``(ControlSpec, NoiseSpec)``; absent tables give the defaults.
+
+    Values are checked first, then whether they need a rate.
+    """
+    ct = rd.table(doc, "control", "control", _CONTROL, required=False) or {}
+    rate = rd.check_number(ct["rate"], "control.rate", lo=0.0) if "rate" in ct else None
+    control = ControlSpec(
+        rate=rate,
+        adaptation=rd.string(ct, "adaptation", "control", "paper", choices=ADAPTATIONS),
+        zeta_step=rd.limit(ct, "zeta_step", "control", unlimited="no limit"),
+        delay_samples=rd.integer(ct, "delay_samples", "control", 0),
+    )
+    if not control.sampled:
+        if control.zeta_step is not None:
+            rd.fail("control.zeta_step", f"{_NEEDS_RATE}, got {control.zeta_step:g}")
+        if control.delay_samples > 0:
+            rd.fail("control.delay_samples", f"{_NEEDS_RATE}, got {_short(control.delay_samples)}")
+
+    nt = rd.table(doc, "noise", "noise", _NOISE, required=False)
+    if nt is None:
+        return control, NoiseSpec()
+    noise = NoiseSpec(
+        pose_std=rd.vector(nt, "pose_std", "noise", 3, default=(0.0, 0.0, 0.0), lo=0.0, lo_open=False),
+        seed=rd.integer(nt, "seed", "noise", 0),
+    )
+    if not control.sampled:  # any [noise] table, even an all-zero one
+        rd.fail("noise", f"{_NEEDS_RATE}; remove [noise] for continuous time")
+    return control, noise
+
+
+def _parse_safety(rd, doc):
+    """``[safety]``: a :class:`SafetySpec`; an absent table gives the default (the field)."""
+    st = rd.table(doc, "safety", "safety", _SAFETY, required=False) or {}
+    sensing = rd.limit(st, "sensing_range", "safety")
+    return SafetySpec(
+        avoidance=rd.string(st, "avoidance", "safety", "field", choices=AVOIDANCES),
+        alpha=rd.number(st, "alpha", "safety", 10.0, lo=0.0),
+        sensing_range=math.inf if sensing is None else sensing,
+    )
+
+
+def _robot_tables(rd, doc):
+    """The ``[[robots]]`` array: present, non-empty, every entry a table."""
+    if "robots" not in doc:
+        rd.fail("robots", "missing required section")
+    robots_raw = doc["robots"]
+    if not isinstance(robots_raw, list) or not robots_raw:
+        rd.fail("robots", "must be a non-empty array of tables ([[robots]])")
+    for i, rt in enumerate(robots_raw):
+        if not isinstance(rt, dict):
+            rd.fail(f"robots[{i}]", f"must be a table, got {_tname(rt)}")
+    return robots_raw
+
+
+def _robot_name(rd, rt, p, names):
+    """A robot's ``name``: a string matching :data:`_NAME`, not already in ``names``."""
+    name = rd.string(rt, "name", p)
+    if not _NAME.match(name):
+        rd.fail(f"{p}.name", f"must match {_NAME.pattern} (letters, digits, _), got {name!r}")
+    if name in names:
+        rd.fail(f"{p}.name", f"duplicate robot name {name!r}")
+    return name
+
+
+def _parse_graph(rd, doc, names, order):
+    """Validate ``[graph]`` against the robot names; return ``(leader, edges)``."""
+    graph_t = rd.table(doc, "graph", "graph", _GRAPH)
+    leader = rd.string(graph_t, "leader", "graph")
+    if leader in names:
+        rd.fail("graph.leader", f"{leader!r} is also a robot name")
+    if "edges" not in graph_t:
+        rd.fail("graph.edges", "missing required key")
+    edges_raw = graph_t["edges"]
+    if not isinstance(edges_raw, list) or not edges_raw:
+        rd.fail("graph.edges", "must be a non-empty list of [sender, receiver(, weight)]")
+    edges, seen = [], set()
+    for k, e in enumerate(edges_raw):
+        p = f"graph.edges[{k}]"
+        if not isinstance(e, list) or len(e) not in (2, 3):
+            rd.fail(p, f"must be [sender, receiver] or [sender, receiver, weight], got {_short(e)}")
+        u, v = e[0], e[1]
+        for j, node in enumerate((u, v)):
+            if not isinstance(node, str):
+                rd.fail(f"{p}[{j}]", f"must be a robot name string, got {_tname(node)}")
+            if node != leader and node not in names:
+                rd.fail(f"{p}[{j}]", f"unknown robot {node!r} (not the leader and not in [[robots]])")
+        if u == v:
+            rd.fail(p, f"self-loop on {u!r} is not allowed")
+        if v == leader:
+            rd.fail(p, f"edge into the leader {leader!r} is not allowed (the leader is the root)")
+        if (u, v) in seen:
+            rd.fail(p, f"duplicate edge {u!r} -> {v!r}")
+        seen.add((u, v))
+        w = rd.check_number(e[2], f"{p}[2]", lo=0.0) if len(e) == 3 else 1.0
+        edges.append((u, v, w))
+    G = nx.DiGraph()
+    G.add_nodes_from([leader, *names])
+    G.add_edges_from((u, v) for u, v, _ in edges)
+    reach = nx.descendants(G, leader)
+    unreachable = [n for n in order if n not in reach]
+    if unreachable:
+        rd.fail("graph.edges", f"robots not reachable from leader {leader!r} (Assumption 2): "
+                f"{', '.join(unreachable)}")
+
+    return leader, tuple(edges)
+
+
+def parse_scenario(doc, source="<scenario>"):
+    """Validate a TOML document (a dict) and return a :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        On the first problem, naming ``source``, the key and the reason.
+    """
+    rd = _Reader(source)
+    if not isinstance(doc, dict):
+        rd.fail("(document)", f"must be a table, got {_tname(doc)}")
+    rd.no_unknown(doc, "", _TOP)
+    for k in ("title", "description"):
+        if k in doc and not isinstance(doc[k], str):
+            rd.fail(k, f"must be a string, got {_tname(doc[k])}")
+
+    sim_t = rd.table(doc, "simulation", "simulation", _SIM, required=False) or {}
+    t_final = rd.number(sim_t, "t_final", "simulation", 100.0, lo=0.0)
+    step = rd.number(sim_t, "output_step", "simulation", 0.05, lo=0.0)
+    if step > t_final:
+        rd.fail("simulation.output_step", f"must be <= t_final ({t_final:g}), got {step:g}")
+    if t_final / step > MAX_OUTPUT_SAMPLES:
+        rd.fail("simulation.output_step",
+                f"gives more than {MAX_OUTPUT_SAMPLES:.0e} output samples ({t_final / step:.3g})")
+    sim = SimulationSpec(
+        t_final=t_final,
+        output_step=step,
+        method=rd.string(sim_t, "method", "simulation", "LSODA", choices=METHODS),
+        rtol=rd.number(sim_t, "rtol", "simulation", 1e-8, lo=0.0, hi=1.0),
+        atol=rd.number(sim_t, "atol", "simulation", 1e-10, lo=0.0, hi=1.0),
+    )
+
+    gains = rd.table(doc, "gains", "gains", _GAINS)
+    k1 = rd.number(gains, "k1", "gains", lo=0.0, required=True)
+    k2 = rd.number(gains, "k2", "gains", lo=0.0, required=True)
+    pchoice = rd.string(gains, "P", "gains", "auto", choices=P_CHOICES)
+
+    ref_t = rd.table(doc, "reference", "reference", _REF)
+    if "rho" not in ref_t:
+        rd.fail("reference.rho", "missing required key")
+    rho_raw = ref_t["rho"]
+    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
+        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
+    rho = []
+    for i, text in enumerate(rho_raw):
+        key = f"reference.rho[{i}]"
+        if not isinstance(text, str):
+            rd.fail(key, f"must be an expression string, got {_tname(text)}")
+        try:
+            f = parse_expression(text)
+            # Probe the horizon: a basis that is not finite on [0, t_final]
+            # is refused now, not mid-simulation.
+            probe = np.linspace(0.0, t_final, 257)
+            f(probe), f.d1(probe), f.d2(probe)
+        except ExpressionError as exc:
+            rd.fail(key, str(exc))
+        rho.append(f)
+    reference = ReferenceSpec(
+        rho=tuple(rho),
+        a=rd.vector(ref_t, "a", "reference", 2),
+        d=rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0)),
+        heading=rd.string(ref_t, "heading", "reference", "broadcast",
+                          choices=("broadcast", "estimated")),
+    )
+    vprobe = np.hypot(reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
+    if np.all(vprobe == 0):
+        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
+
+    robots, names = [], set()
+    for i, rt in enumerate(_robot_tables(rd, doc)):
+        p = f"robots[{i}]"
+        rd.no_unknown(rt, p, _ROBOT)
+        name = _robot_name(rd, rt, p, names)
+        clash = [n for n in names if name.startswith(n + "_") or n.startswith(name + "_")]
+        if clash:  # signal labels are "<robot>_<signal>": keep them unambiguous
+            rd.fail(f"{p}.name", f"{name!r} and {clash[0]!r}: one name may not be the other plus '_...'")
+        names.add(name)
+        robots.append(
+            RobotSpec(
+                name=name,
+                pose=rd.vector(rt, "pose", p, 3),
+                zeta=rd.number(rt, "zeta", p, 0.0),
+                offset=rd.vector(rt, "offset", p, 2, default=(0.0, 0.0)),
+                wheel_radius=rd.number(rt, "wheel_radius", p, lo=0.0, required=True),
+                half_axle=rd.number(rt, "half_axle", p, lo=0.0, required=True),
+                omega1=rd.number(rt, "omega1", p, lo=0.0, required=True),
+                omega2=rd.number(rt, "omega2", p, lo=0.0, hi=math.pi / 2, required=True),
+                gamma=rd.number(rt, "gamma", p, 1.0, lo=0.0),
+                a_hat=rd.vector(rt, "a_hat", p, 2, default=(0.0, 0.0)),
+                d_hat=rd.vector(rt, "d_hat", p, 2, default=(0.0, 0.0)),
+                max_wheel_speed=_or_inf(rd.limit(rt, "max_wheel_speed", p)),
+                body_radius=rd.number(rt, "body_radius", p, 0.0, lo=0.0, lo_open=False),
+            )
+        )
+
+    leader, edges = _parse_graph(rd, doc, names, [r.name for r in robots])
+
+    obstacles = []
+    obs_raw = doc.get("obstacles", [])
+    if not isinstance(obs_raw, list):
+        rd.fail("obstacles", "must be an array of tables ([[obstacles]])")
+    for i, ot in enumerate(obs_raw):
+        p = f"obstacles[{i}]"
+        if not isinstance(ot, dict):
+            rd.fail(p, f"must be a table, got {_tname(ot)}")
+        rd.no_unknown(ot, p, _OBST)
+        center = rd.vector(ot, "center", p, 2)
+        r_in = rd.number(ot, "inner_radius", p, lo=0.0, required=True)
+        r_out = rd.number(ot, "outer_radius", p, required=True)
+        if r_out <= r_in:
+            rd.fail(f"{p}.outer_radius", f"must be > inner_radius ({r_in:g}), got {r_out:g}")
+        obstacles.append(ObstacleSpec(center, r_in, r_out, rd.number(ot, "strength", p, 1.0, lo=0.0)))
+    for i, r in enumerate(robots):
+        sx, sy = r.s_bar0()
+        for k, o in enumerate(obstacles):
+            dist = math.hypot(sx - o.center[0], sy - o.center[1])
+            if dist <= o.inner_radius:
+                rd.fail(f"robots[{i}].pose", f"transformed start point ({sx:.4g}, {sy:.4g}) is inside "
+                        f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
+
+    control, noise = _parse_control(rd, doc)
+    safety = _parse_safety(rd, doc)
+
+    return Scenario(
+        simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
+        robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
+        extra={k: doc[k] for k in ("title", "description") if k in doc},
+        control=control, noise=noise, safety=safety,
+    )
+
+
+def _or_inf(v):
+    return math.inf if v is None else v
+
+
+def graph_section(doc, source="<scenario>"):
+    """Only ``[graph]`` and the ``[[robots]]`` names: ``(leader, names, edges)``.
+
+    What ``formation-sim graph`` needs; the rest of the file is not read.
+
+    Examples
+    --------
+    >>> doc = {"graph": {"leader": "L", "edges": [["L", "a"], ["a", "b", 2.0]]},
+    ...        "robots": [{"name": "a"}, {"name": "b"}]}
+    >>> graph_section(doc)
+    ('L', ('a', 'b'), (('L', 'a', 1.0), ('a', 'b', 2.0)))
+    """
+    rd = _Reader(source)
+    if not isinstance(doc, dict):
+        rd.fail("(document)", f"must be a table, got {_tname(doc)}")
+    names = []
+    for i, rt in enumerate(_robot_tables(rd, doc)):
+        names.append(_robot_name(rd, rt, f"robots[{i}]", names))
+    leader, edges = _parse_graph(rd, doc, set(names), names)
+    return leader, tuple(names), edges
