@@ -41,7 +41,7 @@ from formation.simulate import simulate
 from graphs.builder import check_safe_start
 from graphs.scenario import load_scenario, parse_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RATE = 50.0
 #: Every robot of these tests (the 4-robot crossing's values, docs §16).
 ROBOT = dict(wheel_radius=0.1, half_axle=0.2, omega1=0.1, omega2=1.0, body_radius=0.25,
