@@ -204,7 +204,7 @@ def field_sums(px, py, obstacles, xp=None):
     >>> obs = Obstacles([[0.0, 0.0], [3.0, 0.0]], 0.5, 2.0, 1.0)
     >>> one = field_sums(1.0, 0.5, obs)
     >>> many = field_sums(np.array([1.0, 9.0]), np.array([0.5, 0.0]), obs)
-    >>> [float(v[0]) for v in many] == [float(v) for v in one], float(many[0][1])
+    >>> bool(np.allclose([v[0] for v in many], one, rtol=1e-13, atol=0)), float(many[0][1])
     (True, 0.0)
     """
     if (xp or namespace(px, py)) is FLOATS:

@@ -297,7 +297,7 @@ def _Q(P, M):
 
 
 def _Q_sparse(P, M):
-    PM = sp.diags_array(P) @ M  # the same products P_i M_ij as _Q
+    PM = sp.dia_array((P[None, :], [0]), shape=M.shape) @ M  # the same products P_i M_ij as _Q
     return sp.csr_array(PM + PM.T)  # exactly symmetric, as _Q
 
 

@@ -10,7 +10,7 @@ import math  # noqa: E402
 import re  # noqa: E402
 import tomllib  # noqa: E402
 
-from hypothesis import settings  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 from graphs.scenario import parse_scenario  # noqa: E402
 
@@ -35,7 +35,9 @@ def hypothesis_profile(environ=None):
     return "ci" if environ.get("CI", "").strip().lower() in CI_TRUE else "dev"
 
 
-_HYPOTHESIS_CI = settings.get_profile("ci")            # derandomize, no deadline, no database
+# Hypothesis >= 6.116 registers "ci" itself; the same settings, spelled out, for older ones
+_HYPOTHESIS_CI = settings(derandomize=True, deadline=None, database=None, print_blob=True,
+                          suppress_health_check=[HealthCheck.too_slow])
 _HYPOTHESIS_DEFAULT = settings.get_profile("default")  # random, 200 ms deadline, database
 settings.register_profile("ci", _HYPOTHESIS_CI, derandomize=True, print_blob=True)
 settings.register_profile("dev", _HYPOTHESIS_DEFAULT, derandomize=False, print_blob=True)
