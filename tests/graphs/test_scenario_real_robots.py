@@ -17,11 +17,9 @@ The CLI does not use the new keys yet, so only refusals go through it here.
 """
 
 import copy
-import datetime
 import importlib.resources
 import math
 import os
-import re
 import subprocess
 import sys
 import tomllib
@@ -44,62 +42,8 @@ NEEDS_RATE = "needs control.rate (sampled-data control)"
 
 # --------------------------------------------------------------------------- TOML writer
 
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
+from conftest import toml_dumps  # noqa: E402  (the shared TOML writer)
 
-
-def _key(k):
-    return k if _BARE.match(k) else _str(k)
-
-
-def _str(s):
-    out = ['"']
-    for ch in s:
-        o = ord(ch)
-        if ch in "\\\"":
-            out.append("\\" + ch)
-        elif o < 0x20 or o == 0x7F:
-            out.append(f"\\u{o:04X}")
-        else:
-            out.append(ch)
-    return "".join(out) + '"'
-
-
-def _value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _str(v)
-    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
-        return v.isoformat()
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"no TOML for {type(v).__name__}")
-
-
-def toml_dumps(doc):
-    """TOML text such that ``tomllib.loads(toml_dumps(doc)) == doc`` (scenario-shaped docs)."""
-    head, body = [], []
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            body.append(f"\n[{_key(k)}]")
-            body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in v.items()]
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            for t in v:
-                body.append(f"\n[[{_key(k)}]]")
-                body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in t.items()]
-        else:
-            head.append(f"{_key(k)} = {_value(v)}")
-    return "\n".join(head + body) + "\n"
 
 
 def test_writer_round_trips():
