@@ -42,6 +42,7 @@ outputs : ``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y,
 
 import enum
 import math
+from math import isfinite
 
 import control as ct
 import numpy as np
@@ -398,8 +399,10 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     det_ij = a11 * a22 - a12 * a12
     q11, q21, q12, q22, det_q, dRh_x, dRh_y = input_matrix_entries(theta, theta_bar, h1, h2,
                                                                    dh1, dh2, xp)
-    # every input reaches one of these (or w_r, w_l, zeta_dot below)
-    finite = xp.finite(o0x, o0y, W, ex, ey, det_ij, det_q)
+    # every input reaches one of these (or w_r, w_l, zeta_dot below); for floats a finite
+    # sum proves them all finite without a call (an inf or a nan makes the sum non-finite)
+    checked = (o0x, o0y, W, ex, ey, det_ij, det_q)
+    finite = (floats and isfinite(sum(checked))) or xp.finite(*checked)
     hit, fold, singular = inside > 0, det_ij <= FOLD_TOL, xp.abs(det_q) <= Q_TOL
     code = 0.0  # what the where() below gives a float that is finite and meets no condition
     if not floats or not finite or hit or fold or singular:
@@ -417,7 +420,8 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, g.r,
                            g.b_over_r)
     wr, wl = u1 + u2, u1 - u2
-    late = xp.finite(wr, wl, zd)
+    checked = (wr, wl, zd)
+    late = (floats and isfinite(sum(checked))) or xp.finite(*checked)
     if not floats or not late:  # overflowed late (for floats where(True, False, ok) is False)
         code = where(where(late, False, ok), 4.0, code)
     scale = 1.0

@@ -32,8 +32,13 @@ minimiser has at most two active constraints, so it is among the candidates
   multipliers are >= 0;
 
 and it is the feasible candidate closest to ``nu_nom`` (a feasible point is
-never closer than the minimiser, which is unique). While every h >= 0 every
-``b = -alpha h <= 0``, so ``nu = 0`` is feasible and the solution exists.
+never closer than the minimiser, which is unique). The candidates are tried
+in three stages, in that order: ``nu_nom`` if it is feasible; else the
+closest feasible projection (a feasible projection on line k is the
+minimiser: it is the point of half-plane k nearest to ``nu_nom``, and the
+feasible set lies in that half-plane); else the closest feasible vertex.
+While every h >= 0 every ``b = -alpha h <= 0``, so ``nu = 0`` is feasible
+and the solution exists.
 
 Rounding
 --------
@@ -251,7 +256,9 @@ def filter_velocity(nu_x, nu_y, ax, ay, b):
     feasible set lies in half-plane k); the vertices with KKT multipliers
     >= 0. Floats (one robot) take a pure-Python path, arrays a vectorised
     numpy path over robots; both evaluate the same expressions in the same
-    order and give the same bits.
+    order and give the same bits. The array path costs about 2 ms for
+    N = 1000 robots with M = 8 rows when nearly every nu_nom is infeasible,
+    a fraction of that when few are; one robot on floats about 40 us.
 
     Examples
     --------
@@ -421,10 +428,12 @@ def _filter_arrays(nu_x, nu_y, ax, ay, b):
     if M > 0:
         w0 = _worst(ux, uy, lo, nx, ny)
         todo = np.flatnonzero(~(w0 >= -SLACK * (np.abs(nx) + np.abs(ny) + s_nom)))
-        if todo.size:
-            sub = [v[:, todo] for v in (ux, uy, ug, live, lo)]
-            ox[todo], oy[todo], found[todo] = _candidates(nx[todo], ny[todo], *sub,
-                                                          s_nom[todo], w0[todo])
+        step = max(16, _CHUNK // max(1, M * (M - 1) // 2))
+        for j in range(0, todo.size, step):
+            idx = todo[j:j + step]
+            sub = [v[:, idx] for v in (ux, uy, ug, live, lo)]
+            ox[idx], oy[idx], found[idx] = _candidates(nx[idx], ny[idx], *sub, s_nom[idx],
+                                                       w0[idx])
 
     s = np.abs(ox) + np.abs(oy) + s_nom
     active = (ux * ox + uy * oy - hi <= SLACK * s).any(axis=0)
@@ -456,6 +465,10 @@ def _worst(ux, uy, lo, cx, cy):
 
 
 _PAIRS = {}
+#: Elements (pairs x robots) per pass of the candidate stage. Its temporaries
+#: then stay small (<= 96 kB): larger ones are fresh pages from the system at
+#: every numpy operation, several times slower per element.
+_CHUNK = 12000
 
 
 def _pairs(M):
@@ -468,68 +481,102 @@ def _pairs(M):
 def _candidates(nx, ny, ux, uy, ug, live, lo, s_nom, w0):
     """Stages 2-3 and the fallback for robots whose nu_nom is infeasible.
 
-    Rows have shape (M, n), candidates (K, n). Returns ``(nu_x, nu_y, found)``.
-    ``w0`` is the worst residual at nu_nom (for the fallback).
+    Rows have shape (M, n). Returns ``(nu_x, nu_y, found)``; ``w0`` is the
+    worst residual at nu_nom (for the fallback). Only the candidates that can
+    win (projections on violated lines, vertices with KKT multipliers >= 0)
+    are checked against every row: they are gathered into flat arrays first.
     """
     M, n = ux.shape
+    cols = np.arange(n)
     r = np.where(live, ug - (ux * nx + uy * ny), 0.0)
     single = live & (r > 0.0)
-    t = np.where(single, r, 0.0)
-    cx1, cy1 = nx + t * ux, ny + t * uy
-    w1 = _worst(ux, uy, lo, cx1, cy1)
-    key = np.where(single & (w1 >= -SLACK * (np.abs(cx1) + np.abs(cy1) + s_nom)), t * t, _INF)
-    cols = np.arange(n)
+
+    # stage 2: the projections on the violated lines
+    ks, cs = np.nonzero(single)
+    t = r[ks, cs]
+    px, py = nx[cs] + t * ux[ks, cs], ny[cs] + t * uy[ks, cs]
+    ok = (_worst(ux[:, cs], uy[:, cs], lo[:, cs], px, py)
+          >= -SLACK * (np.abs(px) + np.abs(py) + s_nom[cs]))
+    key = np.full((M, n), _INF)
+    key[ks[ok], cs[ok]] = (t * t)[ok]
+    CX, CY = np.zeros((M, n)), np.zeros((M, n))
+    CX[ks, cs], CY[ks, cs] = px, py
     best = np.argmin(key, axis=0)
     found = key[best, cols] < _INF
-    cx, cy = np.where(found, cx1[best, cols], nx), np.where(found, cy1[best, cols], ny)
+    cx, cy = np.where(found, CX[best, cols], nx), np.where(found, CY[best, cols], ny)
     rest = np.flatnonzero(~found)
-    if rest.size == 0:
-        return cx, cy, found
-
-    # stage 3: vertices, for the robots that no projection served
-    nx3, ny3, r3 = nx[rest], ny[rest], r[:, rest]
-    ux3, uy3, ug3, live3, lo3 = ux[:, rest], uy[:, rest], ug[:, rest], live[:, rest], lo[:, rest]
     ik, il = _pairs(M)
-    if ik.size:
-        uxk, uyk, uxl, uyl = ux3[ik], uy3[ik], ux3[il], uy3[il]
-        det = uxk * uyl - uyk * uxl
-        cos = uxk * uxl + uyk * uyl
-        rk, rl = r3[ik], r3[il]
-        pair = live3[ik] & live3[il] & (np.abs(det) > PARALLEL)
-        kkt = pair & (rk - cos * rl >= 0.0) & (rl - cos * rk >= 0.0)
-        ds = np.where(pair, det, 1.0)
-        bk, bl = ug3[ik], ug3[il]
-        cx2 = (bk * uyl - bl * uyk) / ds
-        cy2 = (uxk * bl - uxl * bk) / ds
-        dx, dy = cx2 - nx3, cy2 - ny3
-        w2 = _worst(ux3, uy3, lo3, cx2, cy2)
-        ok = kkt & (w2 >= -SLACK * (np.abs(cx2) + np.abs(cy2) + s_nom[rest]))
-        key = np.where(ok, dx * dx + dy * dy, _INF)
-        cols3 = np.arange(rest.size)
-        best = np.argmin(key, axis=0)
-        got = key[best, cols3] < _INF
-        found[rest] = got
-        cx[rest] = np.where(got, cx2[best, cols3], cx[rest])
-        cy[rest] = np.where(got, cy2[best, cols3], cy[rest])
-        lost = np.flatnonzero(~got)
+    if rest.size == 0 or ik.size == 0:
+        lost = rest
     else:
-        lost = np.arange(rest.size)
+        # stage 3: the vertices, for the robots that no projection served
+        n3 = rest.size
+        ux3, uy3, ug3, lo3, r3 = ux[:, rest], uy[:, rest], ug[:, rest], lo[:, rest], r[:, rest]
+        pair, kkt = _pair_masks(ux3, uy3, r3, live[:, rest], ik, il)
+        ps, cs = np.nonzero(kkt)
+        k, l = ik[ps], il[ps]
+        vx, vy = _vertex(ux3[k, cs], uy3[k, cs], ux3[l, cs], uy3[l, cs], ug3[k, cs], ug3[l, cs])
+        dx, dy = vx - nx[rest][cs], vy - ny[rest][cs]
+        ok = (_worst(ux3[:, cs], uy3[:, cs], lo3[:, cs], vx, vy)
+              >= -SLACK * (np.abs(vx) + np.abs(vy) + s_nom[rest][cs]))
+        key = np.full((ik.size, n3), _INF)
+        key[ps[ok], cs[ok]] = (dx * dx + dy * dy)[ok]
+        VX, VY = np.zeros((ik.size, n3)), np.zeros((ik.size, n3))
+        VX[ps, cs], VY[ps, cs] = vx, vy
+        c3 = np.arange(n3)
+        best = np.argmin(key, axis=0)
+        got = key[best, c3] < _INF
+        found[rest] = got
+        cx[rest] = np.where(got, VX[best, c3], cx[rest])
+        cy[rest] = np.where(got, VY[best, c3], cy[rest])
+        lost = rest[~got]
     if lost.size == 0:
         return cx, cy, found
 
     # infeasible: the candidate of largest worst residual, first on ties (nu_nom first)
-    at = rest[lost]
-    parts_w = [w0[at][None], np.where(single[:, at], w1[:, at], -_INF)]
-    parts_x, parts_y = [nx[at][None], cx1[:, at]], [ny[at][None], cy1[:, at]]
+    uxa, uya, uga, loa, ra = ux[:, lost], uy[:, lost], ug[:, lost], lo[:, lost], r[:, lost]
+    nxa, nya, sa = nx[lost], ny[lost], single[:, lost]
+    t = np.where(sa, ra, 0.0)
+    px, py = nxa + t * uxa, nya + t * uya
+    parts_w = [w0[lost][None], np.where(sa, _worst(uxa, uya, loa, px, py), -_INF)]
+    parts_x, parts_y = [nxa[None], px], [nya[None], py]
     if ik.size:
-        parts_w.append(np.where(pair[:, lost], w2[:, lost], -_INF))
-        parts_x.append(cx2[:, lost])
-        parts_y.append(cy2[:, lost])
+        pair, _ = _pair_masks(uxa, uya, ra, live[:, lost], ik, il)
+        vx, vy = _vertex(uxa[ik], uya[ik], uxa[il], uya[il], uga[ik], uga[il], pair)
+        parts_w.append(np.where(pair, _worst(uxa, uya, loa, vx, vy), -_INF))
+        parts_x.append(vx)
+        parts_y.append(vy)
     pick = np.argmax(np.concatenate(parts_w), axis=0)
-    cl = np.arange(at.size)
-    cx[at] = np.concatenate(parts_x)[pick, cl]
-    cy[at] = np.concatenate(parts_y)[pick, cl]
+    ca = np.arange(lost.size)
+    cx[lost] = np.concatenate(parts_x)[pick, ca]
+    cy[lost] = np.concatenate(parts_y)[pick, ca]
     return cx, cy, found
+
+
+def _pair_masks(ux, uy, r, live, ik, il):
+    """Pairs with independent normals, and those of them with KKT multipliers >= 0.
+
+    For unit normals a_k, a_l with cos = a_k . a_l, the multipliers of the
+    vertex are (r_k - cos r_l, r_l - cos r_k)/det^2, r the residuals at nu_nom.
+    """
+    uxk, uyk, uxl, uyl = ux[ik], uy[ik], ux[il], uy[il]
+    det = uxk * uyl - uyk * uxl
+    cos = uxk * uxl + uyk * uyl
+    rk, rl = r[ik], r[il]
+    pair = live[ik] & live[il] & (np.abs(det) > PARALLEL)
+    return pair, pair & (rk - cos * rl >= 0.0) & (rl - cos * rk >= 0.0)
+
+
+def _vertex(uxk, uyk, uxl, uyl, bk, bl, pair=None):
+    """The intersection of the lines a_k . nu = b_k and a_l . nu = b_l (Cramer's rule).
+
+    ``pair`` (optional) marks the entries with independent normals; the others
+    get a finite placeholder, never a division by zero.
+    """
+    det = uxk * uyl - uyk * uxl
+    if pair is not None:
+        det = np.where(pair, det, 1.0)
+    return (bk * uyl - bl * uyk) / det, (uxk * bl - uxl * bk) / det
 
 
 # ---------------------------------------------------------------- the block
