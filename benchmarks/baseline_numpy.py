@@ -37,10 +37,10 @@ from graphs.lemma1 import lemma1_report
 from graphs.scenario import default_scenario
 from graphs.topology import topology
 
-__all__ = ["PlainLoop", "run_plain"]
+__all__ = ["PlainLoop", "run_plain", "sinc_cosc"]
 
 
-def _sinc_cosc(u):
+def sinc_cosc(u):
     """sin(u)/u, (1-cos u)/u and their derivatives, with series near u = 0."""
     if abs(u) < 1e-3:
         u2 = u * u
@@ -107,7 +107,7 @@ class PlainLoop:
             theta, zeta = x[o + 2], x[o + 3]
             h3 = rb["w2"] * math.cos(zeta)
             dh3 = -rb["w2"] * math.sin(zeta)
-            S, dS, C, dC = _sinc_cosc(h3)
+            S, dS, C, dC = sinc_cosc(h3)
             amp, damp = rb["w1"] * math.sin(zeta), rb["w1"] * math.cos(zeta)
             h12 = np.array([amp * S, amp * C])
             dh12 = np.array([damp * S + amp * dS * dh3, damp * C + amp * dC * dh3])

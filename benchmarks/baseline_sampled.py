@@ -44,22 +44,14 @@ import numpy as np
 from graphs.lemma1 import lemma1_report
 from graphs.topology import topology
 
+from benchmarks.baseline_numpy import sinc_cosc  # the baselines' own (3), not blocks/
+
 __all__ = ["PlainSampledLoop", "SampledRun", "run_plain_sampled", "CAUSES"]
 
 #: Fault causes, in the order they are checked (docs/departures.md §10, §3).
 CAUSES = ("non-finite", "collision", "fold", "singular Q")
 FOLD_TOL = 1e-6
 Q_TOL = 1e-12
-
-
-def _sinc_cosc(u):
-    """sin(u)/u, (1-cos u)/u and their derivatives, with series near u = 0."""
-    if abs(u) < 1e-3:
-        u2 = u * u
-        return (1 - u2 / 6 + u2 * u2 / 120, -u / 3 + u * u2 / 30,
-                u / 2 - u * u2 / 24 + u * u2 * u2 / 720, 0.5 - u2 / 8 + u2 * u2 / 144)
-    s, c = math.sin(u), math.cos(u)
-    return s / u, (u * c - s) / u**2, (1 - c) / u, (u * s - (1 - c)) / u**2
 
 
 def _sinc(u):
@@ -184,7 +176,7 @@ class PlainSampledLoop:
         x, y, theta = pose
         h3 = rb["w2"] * math.cos(zeta)
         dh3 = -rb["w2"] * math.sin(zeta)
-        S, dS, C, dC = _sinc_cosc(h3)
+        S, dS, C, dC = sinc_cosc(h3)
         amp, damp = rb["w1"] * math.sin(zeta), rb["w1"] * math.cos(zeta)
         h12 = np.array([amp * S, amp * C])
         dh12 = np.array([damp * S + amp * dS * dh3, damp * C + amp * dC * dh3])

@@ -11,6 +11,8 @@ wheels, in both engines.
 """
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,17 +26,10 @@ from formation.metrics import formation_errors, run_metrics
 from formation.simulate import simulate
 from graphs.scenario import default_scenario, parse_scenario
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from benchmarks.baseline_numpy import sinc_cosc  # noqa: E402  (the baselines' (3), not blocks/)
+
 # ---------------------------------------------------------------- the robot's side, written here
-
-
-def sinc_cosc(u):
-    """sin(u)/u, its derivative, (1 - cos u)/u, its derivative (series near 0)."""
-    if abs(u) < 1e-3:
-        u2 = u * u
-        return (1 - u2 / 6 + u2 * u2 / 120, -u / 3 + u * u2 / 30,
-                u / 2 - u * u2 / 24 + u * u2 * u2 / 720, 0.5 - u2 / 8 + u2 * u2 / 144)
-    s, c = math.sin(u), math.cos(u)
-    return s / u, (u * c - s) / u**2, (1 - c) / u, (u * s - (1 - c)) / u**2
 
 
 def h_and_dh(zeta, w1, w2):
