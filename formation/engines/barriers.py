@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from blocks.safety import (filter_velocity, margin, obstacle_barriers, pack_constraints,
                            robot_barriers)
 
-__all__ = ["BarrierGeometry", "geometry", "array_filter", "float_filter"]
+__all__ = ["BarrierGeometry", "geometry", "array_filter"]
 
 
 class BarrierGeometry:
@@ -173,22 +173,3 @@ def array_filter(geo, sx, sy, hx, hy):
         return ux, uy, active.astype(float)
 
     return safe
-
-
-def float_filter(geo, i, sx, sy, hx, hy):
-    """The law's ``safety`` hook for robot i alone (Python floats; lists of every robot's s_bar)."""
-    def safe(nu_x, nu_y):
-        ax, ay, b, _ = geo.rows(np.asarray(sx, dtype=float), np.asarray(sy, dtype=float),
-                                np.asarray(hx, dtype=float), np.asarray(hy, dtype=float),
-                                _only(i, len(sx), nu_x), _only(i, len(sx), nu_y))
-        ux, uy, active, _ = filter_velocity(float(nu_x), float(nu_y), ax[i].tolist(),
-                                            ay[i].tolist(), b[i].tolist())
-        return ux, uy, float(active)
-
-    return safe
-
-
-def _only(i, n, v):
-    out = np.zeros(n)
-    out[i] = v
-    return out

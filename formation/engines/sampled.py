@@ -102,6 +102,7 @@ class SampledFormation:
         self.obstacles = fused.obstacles
         self.LU = fused.LU
         self._diag = fused.LU.diagonal()
+        self._diag_list = self._diag.tolist()
         LU = fused.LU.tocsr()
         self._rows = [tuple(zip(LU.indices[LU.indptr[i]:LU.indptr[i + 1]].tolist(),
                                 LU.data[LU.indptr[i]:LU.indptr[i + 1]].tolist()))
@@ -129,8 +130,7 @@ class SampledFormation:
         """
         if xp is FLOATS:
             zx, zy = consensus_error(hx, hy, sr_x, sr_y, self._rows)
-            for i, row in enumerate(self._rows):
-                dii = sum(w for j, w in row if j == i)
+            for i, dii in enumerate(self._diag_list):
                 zx[i] += dii * (mx[i] - hx[i])
                 zy[i] += dii * (my[i] - hy[i])
             return zx, zy
@@ -138,11 +138,13 @@ class SampledFormation:
         return zx + self._diag * (mx - hx), zy + self._diag * (my - hy)
 
     def sample(self, t, X, noise_k, heard):
-        """The controller at sample time t: ``(signals, m)``.
+        """The controller at sample time t, on arrays over robots: ``(signals, sent)``.
 
         ``X`` is the true state (nstates,), ``noise_k`` (robots, 3), ``heard``
-        the neighbours' (m_x, m_y) as received, or None (no delay: this
-        sample's). ``signals`` is a (len(SAMPLE_SIGNALS), robots) array.
+        the neighbours' (m_x, m_y, s_bar_x, s_bar_y) as received, or None (no
+        delay: this sample's). ``signals`` is a (len(SAMPLE_SIGNALS), robots)
+        array, ``sent`` what this sample sends. (A few robots without the
+        CBF run on floats instead, in :meth:`_run_floats`.)
         """
         ref = self.reference(t)
         ix = self._idx
@@ -153,25 +155,6 @@ class SampledFormation:
             est_full = np.zeros((4, self.n))
             for r, s in enumerate(ESTIMATOR_STATES):
                 est_full[r, self._est] = X[ix[s]]
-        if self.floats:
-            P = pose.tolist()
-            Z = zeta.tolist()
-            fronts = [controller_front(P[k][0], P[k][1], P[k][2], Z[k], float(self._w1[k]),
-                                       float(self._w2[k]), g, self.obstacles, FLOATS)
-                      for k, g in enumerate(self.gains)]
-            mx = [f[0] for f in fronts]
-            my = [f[1] for f in fronts]
-            sxs = [f[3][0] for f in fronts]
-            sys_ = [f[3][1] for f in fronts]
-            hx, hy = (mx, my) if heard is None else (list(heard[0]), list(heard[1]))  # no CBF here
-            zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
-            estl = None if est_full is None else est_full.T.tolist()
-            out = [controller_sample(fronts[k], zx[k], zy[k], ref,
-                                     None if (estl is None or g.pinned) else estl[k], g,
-                                     self._est_heading, FLOATS)
-                   for k, g in enumerate(self.gains)]
-            sig = np.array(out, dtype=float).T
-            return sig, (np.array(mx), np.array(my), np.array(sxs), np.array(sys_))
         with np.errstate(all="ignore"):
             front = controller_front(pose[:, 0], pose[:, 1], pose[:, 2], zeta, self._w1,
                                      self._w2, self._G, self.obstacles, ARRAYS)
