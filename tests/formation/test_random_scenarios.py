@@ -260,6 +260,8 @@ def mutated_documents(draw):
             parent[last]  # still there after earlier mutations?
         except (KeyError, IndexError, TypeError):
             continue
+        if not isinstance(parent, (dict, list)):
+            continue  # an earlier "set" put a string where a table was: str[0] reads but cannot be written
         op = draw(st.sampled_from(["set", "set", "perturb", "perturb", "delete", "junk"]))
         old = parent[last]
         if (op == "perturb" and isinstance(old, (int, float)) and not isinstance(old, bool)
