@@ -5,6 +5,7 @@
     formation-sim graph SCENARIO.toml [--json]
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
+                      [--no-plots]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -61,6 +62,7 @@ def _parser():
     r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
     return p
 
 
@@ -126,16 +128,13 @@ def _graph_report(args):
 # ---------------------------------------------------------------------------- run
 
 
-def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
+def _write_outputs(out_dir, result, scenario, report, estimating, plots=True):
+    from graphs.writer import write_scenario
+
     from .metrics import run_metrics, trajectory_columns
-    from .plots import plot_errors, plot_trajectories
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     os.makedirs(out_dir, exist_ok=True)
+    write_scenario(scenario, os.path.join(out_dir, "scenario.toml"))
     names, data = trajectory_columns(result.response, scenario, estimating)
     np.savetxt(os.path.join(out_dir, "trajectory.csv"), data, delimiter=",",
                header=",".join(names), comments="", fmt="%.10g")
@@ -143,6 +142,19 @@ def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
     with open(os.path.join(out_dir, "metrics.json"), "w") as fh:
         json.dump(_finite_or_null(metrics), fh, indent=2, allow_nan=False, default=_json_default)
         fh.write("\n")
+    if plots:
+        _write_plots(out_dir, result, scenario)
+    return metrics
+
+
+def _write_plots(out_dir, result, scenario):
+    from .plots import plot_errors, plot_trajectories
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     title = f"{scenario.extra.get('title', scenario.source)} ({result.engine})"
     ax = plot_trajectories(result.response, scenario, title=title)
     ax.figure.savefig(os.path.join(out_dir, "trajectories.png"), dpi=120, bbox_inches="tight")
@@ -150,7 +162,6 @@ def _write_outputs(out_dir, result, scenario, report, estimating, quiet):
     axes = plot_errors(result.response, scenario, title="formation error $s_i - s_r + q_i$")
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
-    return metrics
 
 
 def _finite_or_null(o):
@@ -172,7 +183,7 @@ def _json_default(o):
     raise TypeError(type(o).__name__)
 
 
-def _summary(metrics, out_dir):
+def _summary(metrics, out_dir, plots=True):
     lines = [f"{metrics['engine']} engine, {metrics['method']}: {metrics['nfev']} RHS evaluations, "
              f"{metrics['wall_seconds']:.2f} s; t reached {metrics['t_reached']:g} s"]
     for name, m in metrics["robots"].items():
@@ -182,7 +193,8 @@ def _summary(metrics, out_dir):
                      f"{m['offset_bound']:.4f} m of its transformed point)"
                      + (f"; min distance to obstacle centres {clear} m" if clear else ""))
     lines.insert(1, f"  control: {metrics['control']}")
-    lines.append(f"wrote {out_dir}/trajectory.csv, metrics.json, trajectories.png, errors.png")
+    lines.append(f"wrote {out_dir}/scenario.toml, trajectory.csv, metrics.json"
+                 + (", trajectories.png, errors.png" if plots else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -236,9 +248,10 @@ def _run(args):
                                           and result.fault.t == 0.0):
         # the initial state itself is unusable: nothing was computed, nothing is written
         return _refuse(f"{src}: (initial state): {result.fault.message}")
-    metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating, args.quiet)
+    metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating,
+                             plots=not args.no_plots)
     if not args.quiet:
-        sys.stdout.write(_summary(metrics, out_dir))
+        sys.stdout.write(_summary(metrics, out_dir, plots=not args.no_plots))
     for d in metrics["deadlocks"]:
         sys.stderr.write(f"{PROG}: warning: deadlock: the safety filter held robot {d['robot']} "
                          f"from t = {d['t_start']:.6g} s to {d['t_end']:.6g} s "

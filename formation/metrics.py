@@ -223,4 +223,11 @@ def trajectory_columns(response, scenario, estimating):
         for s in sigs:
             names.append(f"{r.name}.{s}")
             cols.append(_sig(response, f"{r.name}_{s}"))
+    for col, label in REFERENCE_COLUMNS.items():  # the reference s_r, theta_r, as the leader
+        names.append(f"{scenario.leader}.{col}")
+        cols.append(_sig(response, label))
     return names, np.vstack(cols).T
+
+
+#: trajectory.csv's ``<leader>.<column>`` columns and the reference outputs they hold.
+REFERENCE_COLUMNS = {"x": "ref_sr_x", "y": "ref_sr_y", "theta": "ref_theta_r"}

@@ -4,10 +4,7 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import datetime  # noqa: E402
 import importlib.resources  # noqa: E402
-import math  # noqa: E402
-import re  # noqa: E402
 import tomllib  # noqa: E402
 
 from hypothesis import HealthCheck, settings  # noqa: E402
@@ -74,72 +71,6 @@ collect_ignore = ["data"]
 BASE = tomllib.loads(importlib.resources.files("graphs").joinpath("scenarios", "paper.toml")
                      .read_text())
 
-# --------------------------------------------------------------------------- TOML writer
-# No tomli_w here and no new dependencies: this is enough for scenario documents
-# (the refusal tests, the fuzz and the fault tests write scenario files with it).
-
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
-
-
-def _key(k):
-    return k if _BARE.match(k) else _str(k)
-
-
-def _str(s):
-    out = ['"']
-    for ch in s:
-        o = ord(ch)
-        if ch == "\\":
-            out.append("\\\\")
-        elif ch == '"':
-            out.append('\\"')
-        elif o < 0x20 or o == 0x7F:
-            out.append(f"\\u{o:04X}")
-        else:
-            out.append(ch)
-    out.append('"')
-    return "".join(out)
-
-
-def _value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return _str(v)
-    if isinstance(v, (datetime.datetime, datetime.date, datetime.time)):
-        return v.isoformat()
-    if isinstance(v, list):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"no TOML for {type(v).__name__}")
-
-
-def _is_aot(v):
-    return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
-
-
-def toml_dumps(doc):
-    """A TOML document for ``doc`` such that ``tomllib.loads(toml_dumps(doc)) == doc``."""
-    head, body = [], []
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            body.append(f"\n[{_key(k)}]")
-            body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in v.items()]
-        elif _is_aot(v):
-            for t in v:
-                body.append(f"\n[[{_key(k)}]]")
-                body += [f"{_key(kk)} = {_value(vv)}" for kk, vv in t.items()]
-        else:
-            head.append(f"{_key(k)} = {_value(v)}")
-    return "\n".join(head + body) + "\n"
-
-
+# The library's TOML writer (graphs.writer): the refusal tests, the fuzz and the
+# fault tests write scenario files with it.
+from graphs.writer import dumps as toml_dumps  # noqa: E402,F401

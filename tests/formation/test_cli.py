@@ -129,6 +129,10 @@ def test_run_csv_gives_the_published_figures(cli_run):
     assert min(dist.values()) > 0.5  # nobody inside an inner radius
     # the obstacles are behind both robots by t = 50 s: the late error is the
     # obstacle-free run's (README: 0.1000 and 0.2529)
+    # the leader's columns hold the reference: s_r = (t, 10 sin 0.1 t), heading atan2(cos 0.1 t, 1)
+    np.testing.assert_allclose(cols["leader.x"], t, atol=1e-8)
+    np.testing.assert_allclose(cols["leader.y"], 10.0 * np.sin(0.1 * t), atol=1e-8)
+    np.testing.assert_allclose(cols["leader.theta"], np.arctan2(np.cos(0.1 * t), 1.0), atol=1e-8)
     late = t >= 50.0
     errs = _errors(cols)
     assert errs["r1"][late].max() == pytest.approx(0.1000, abs=1e-3)
@@ -173,7 +177,9 @@ def test_run_trajectory_matches_the_fused_engine(cli_run):
     np.testing.assert_allclose(cols["t"], res.t, atol=1e-9)
     for col in header[1:]:
         name, sig = col.split(".")
-        ref = res.signal(f"{name}_{sig}")
+        label = {"x": "ref_sr_x", "y": "ref_sr_y", "theta": "ref_theta_r"}[sig] if name == "leader" \
+            else f"{name}_{sig}"
+        ref = res.signal(label)
         scale = max(1.0, float(np.abs(ref).max()))
         np.testing.assert_allclose(cols[col], ref, rtol=0, atol=3e-5 * scale, err_msg=col)
 

@@ -40,6 +40,7 @@ from formation.metrics import collisions, deadlocks, formation_errors, run_metri
 from formation.simulate import simulate
 from graphs.builder import check_safe_start
 from graphs.scenario import load_scenario, parse_scenario
+from graphs.writer import dumps as toml_dumps
 
 ROOT = Path(__file__).resolve().parents[2]
 RATE = 50.0
@@ -153,40 +154,13 @@ def cross_cbf_sampled():
 
 
 # --------------------------------------------------------------------------- TOML files
-# Scenario-shaped documents only (as in tests/graphs/test_scenario_real_robots.py).
-
-
-def _value(v):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    raise TypeError(type(v).__name__)
-
-
-def toml_dumps(doc):
-    lines = []
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            lines += [f"\n[{k}]"] + [f"{kk} = {_value(vv)}" for kk, vv in v.items()]
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            for t in v:
-                lines += [f"\n[[{k}]]"] + [f"{kk} = {_value(vv)}" for kk, vv in t.items()]
-        elif isinstance(v, list) and not v:
-            continue  # an empty array of tables: leave the key out
-        else:
-            lines.insert(0, f"{k} = {_value(v)}")
-    return "\n".join(lines) + "\n"
+# Written by the library's TOML writer.
 
 
 def write_toml(tmp_path, doc, name="scenario.toml"):
     path = tmp_path / name
     path.write_text(toml_dumps(doc), encoding="utf-8")
-    assert tomllib.loads(path.read_text()) == {k: v for k, v in doc.items() if v != []}
+    assert tomllib.loads(path.read_text()) == doc
     return path
 
 
