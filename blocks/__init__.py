@@ -21,6 +21,11 @@ module                 paper equations  factory                 the equations
                                                                 ``control_law``,
                                                                 ``actuation``
 ``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``
+``safety``             §16 (CBF)        :func:`make_safety_filter`  ``obstacle_barriers``,
+                                                                ``robot_barriers``,
+                                                                ``filter_velocity``
+``barriers``           §16 rows         :func:`make_barriers`   (``safety``'s barriers)
+``actuation``          (13) after §16   :func:`make_actuation`  ``law_actuation``
 ``expressions``        rho(t) of (9)    :func:`parse_expression`
 =====================  ===============  ======================  ==========================
 

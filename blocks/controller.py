@@ -56,6 +56,10 @@ from .transformer import input_matrix_entries
 __all__ = [
     "FaultCode",
     "FAULTS",
+    "law_nominal",
+    "law_actuation",
+    "STAGE",
+    "NOMINAL_OUTPUTS",
     "FOLD_TOL",
     "Q_TOL",
     "wrap_angle",
@@ -86,6 +90,12 @@ OUTPUTS = [
     "w_r", "w_l", "zeta_dot", "z_x", "z_y", "m_x", "m_y", "e_x", "e_y",
     "fault", "det_IJ", "det_Q", "scale", "cbf_active", "speed", "speed_nom",
 ]
+#: What :func:`law_nominal` returns, in order: nu_nom and what :func:`law_actuation` needs.
+STAGE = ["nu_nom_x", "nu_nom_y", "W", "dRh_x", "dRh_y", "q11", "q21", "q12", "q22", "det_Q_safe",
+         "dh3", "a_hat_dot_x", "a_hat_dot_y", "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y",
+         "fault", "det_IJ", "det_Q"]
+#: The controller block's outputs with the safety filter: z, m, then :data:`STAGE`.
+NOMINAL_OUTPUTS = ["z_x", "z_y", "m_x", "m_y"] + STAGE
 #: What :func:`control_law` returns, in order.
 LAW_OUTPUTS = ["w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y", "d_hat_dot_x",
                "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q", "scale",
@@ -295,6 +305,8 @@ def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
 
 
 _FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+#: :func:`law_nominal`'s answer to a non-finite pose (floats): fault 4, nothing to actuate.
+_FAULT_STAGE = (0.0,) * 9 + (1.0,) + (0.0,) * 7 + (4.0, 0.0, 0.0)
 
 
 def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
@@ -357,12 +369,36 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     an inner radius (1), det(I - J_E) <= FOLD_TOL (2), |det Q| <= Q_TOL (3).
     """
     xp = xp or namespace(theta, z_x, m_x, Jxx)
+    stage = law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
+                        m_x, m_y, z_x, z_y, ref, est, g, estimated_heading, xp)
+    if stage is _FAULT_STAGE:
+        return _FAULT_FLOATS
+    nu_x, nu_y = stage[0], stage[1]
+    if safety is None:
+        return law_actuation(stage, nu_x, nu_y, 0.0 * nu_x, g, xp, filtered=False)
+    # §16: the closest safe s_bar_dot, between nu_nom and the actuation
+    nu_x, nu_y, active = safety(nu_x, nu_y)
+    return law_actuation(stage, nu_x, nu_y, active, g, xp)
+
+
+def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
+                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None):
+    """The first half of :func:`control_law`: everything up to the nominal ``nu_nom``.
+
+    Same parameters as :func:`control_law` (without ``safety``). Returns the
+    tuple :data:`STAGE`: ``nu_nom = (I - J_E)^-1 Omega0`` and what
+    :func:`law_actuation` needs to finish the law. The safety filter of
+    docs/departures.md §16 acts between the two halves; the block diagram
+    wires it there (:func:`make_controller` with ``safety=True``,
+    :func:`blocks.safety.make_safety_filter`, :func:`make_actuation`).
+    """
+    xp = xp or namespace(theta, z_x, m_x, Jxx)
     where = xp.where
     sr_x, sr_y, vr_x, vr_y, th_r, thd_r, rx, ry, rdx, rdy = ref[:10]
     floats = xp is FLOATS
     if floats and (theta - theta) + (theta_bar - theta_bar) + (th_r - th_r) != 0.0:
         # not all finite (x - x is 0 only for a finite x; cheaper than a call):
-        return _FAULT_FLOATS  # math.cos(inf) raises; any other non-finite input reaches a check
+        return _FAULT_STAGE  # math.cos(inf) raises; any other non-finite input reaches a check
     pinned = g.pinned
     if est is None:
         ffx, ffy = vr_x, vr_y
@@ -413,10 +449,26 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         dij, dq = where(ok, det_ij, 1.0), where(ok, det_q, 1.0)
     sdx = (a22 * o0x - a12 * o0y) / dij
     sdy = (a11 * o0y - a12 * o0x) / dij
-    nom_x, nom_y = sdx, sdy
-    active = 0.0 * sdx
-    if safety is not None:  # §16: the closest safe s_bar_dot, between nu_nom and the actuation
-        sdx, sdy, active = safety(sdx, sdy)
+    return (sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, adx, ady, ddx, ddy,
+            ex, ey, code, det_ij, det_q)
+
+
+def law_actuation(stage, nu_x, nu_y, active, g, xp=None, filtered=True):
+    """The second half of :func:`control_law`: from ``nu`` to :data:`LAW_OUTPUTS`.
+
+    ``stage`` is :func:`law_nominal`'s tuple, ``nu_x, nu_y`` the velocity of
+    the transformed point to realise (``nu_nom`` itself, or the safety
+    filter's output) and ``active`` the filter's flag. Then :func:`actuation`,
+    the late finiteness check, the wheel scaling of §13 and the fault stop.
+    ``filtered=False`` reports ``speed_nom = speed`` without computing it again.
+    """
+    (nom_x, nom_y, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, adx, ady, ddx, ddy,
+     ex, ey, code, det_ij, det_q) = stage
+    xp = xp or namespace(nu_x, nom_x, W)
+    where = xp.where
+    floats = xp is FLOATS
+    ok = code == 0.0
+    sdx, sdy = nu_x, nu_y
     u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, g.r,
                            g.b_over_r)
     wr, wl = u1 + u2, u1 - u2
@@ -436,7 +488,7 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
     speed = xp.hypot(sdx, sdy)
-    speed_nom = speed if safety is None else xp.hypot(nom_x, nom_y)  # the same without a filter
+    speed_nom = xp.hypot(nom_x, nom_y) if filtered else speed  # the same without a filter
     return (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale,
             active, speed, speed_nom)
 
@@ -462,7 +514,7 @@ def controller_inputs(neighbors, pinned, heading="broadcast"):
     return names
 
 
-def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
+def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, safety=False):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -480,11 +532,21 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
         the heading of its own estimated reference (docs/departures.md §7); pinned
         robots always use the broadcast one.
 
+    dt : None, 0, True or float
+        The block's time base (a static block of a sampled loop takes its T).
+    safety : bool
+        With the safety filter of docs/departures.md §16 the block stops at
+        ``nu_nom`` (:func:`law_nominal`) and outputs :data:`NOMINAL_OUTPUTS`:
+        the filter (:func:`blocks.safety.make_safety_filter`) and
+        :func:`blocks.actuation.make_actuation` finish the law.
+
     Returns
     -------
     control.NonlinearIOSystem
         Static block; inputs from :func:`controller_inputs`, outputs
-        ``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y, fault, det_IJ, det_Q``.
+        :data:`OUTPUTS` (``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y,
+        fault, det_IJ, det_Q, scale, cbf_active, speed, speed_nom``), or
+        :data:`NOMINAL_OUTPUTS` with ``safety``.
 
     Examples
     --------
@@ -523,11 +585,15 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None):
         zx, zy = consensus_error(np.array([mx] + u[i_m::2]), np.array([my] + u[i_m + 1::2]),
                                  ref[0], ref[1], row)
         zx, zy = float(zx), float(zy)
+        if safety:
+            return np.array([zx, zy, mx, my, *law_nominal(th, tb, h1, h2, dh1, dh2, dh3, Jxx,
+                                                           Jxy, Jyy, inside, mx, my, zx, zy,
+                                                           ref, est, gains, estimated, FLOATS)])
         law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx, zy,
                           ref, est, gains, estimated)
         wr, wl, zd, _, _, _, _, ex, ey, code, det_ij, det_q, scale, active, speed, nom = law
         return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
                                                         det_q), scale, active, speed, nom])
 
-    return ct.nlsys(None, output, inputs=names, outputs=OUTPUTS, name=name,
-                    dt=0 if dt is None else dt)  # dt: a static block of a sampled loop
+    return ct.nlsys(None, output, inputs=names, outputs=NOMINAL_OUTPUTS if safety else OUTPUTS,
+                    name=name, dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -18,11 +18,24 @@
 The longest chain of static blocks is transformer -> field -> controller,
 whatever the number of robots: neighbours read ``m_j`` from ``field_j``.
 
+With the safety filter (``[safety] avoidance = "cbf"`` or ``"field+cbf"``,
+docs/departures.md §16) the controller stops at nu_nom and two blocks sit
+between it and the wheels::
+
+    transformer_j --s_bar_j--> barriers_i --rows--> cbf_i --nu--> actuation_i --w_r, w_l--> robot_i
+                                                      ^              ^    |
+    controller_i ----------------- nu_nom ------------+--- stage ----+    +--zeta_dot--> transformer_i
+
+``barriers_i`` reads transformed points only, so the chain stays short
+(transformer -> field -> controller -> cbf -> actuation). In a sampled loop
+with delay, s_bar_j is heard through the delay line with m_j.
+
 Naming
 ------
 Blocks are ``robot_<n>``, ``transformer_<n>``, ``field_<n>``,
-``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader) and
-one ``reference``. python-control forbids ``.`` in signal names, so the
+``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader),
+``barriers_<n>``, ``cbf_<n>`` and ``actuation_<n>`` (with the safety filter),
+``sensor_<n>`` and ``delay_<n>`` (sampled) and one ``reference``. python-control forbids ``.`` in signal names, so the
 closed loop's outputs are ``<n>_<signal>`` (``r1_x``, ``r2_a_hat_y``) and the
 reference's are ``ref_<signal>`` (``ref_sr_x``); states are
 ``<block>_<state>`` (``robot_r1_theta``, ``transformer_r2_zeta``).
@@ -38,9 +51,12 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from blocks.actuation import make_actuation
+from blocks.barriers import make_barriers
 from blocks.controller import (
     ESTIMATE_INPUTS,
     FIELD_INPUTS,
+    NOMINAL_OUTPUTS,
     OUTPUTS as CONTROLLER_OUTPUTS,
     OWN_INPUTS,
     REFERENCE_INPUTS,
@@ -52,7 +68,8 @@ from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
-from blocks.safety import margin, obstacle_barriers, robot_barriers
+from blocks.safety import (make_safety_filter, margin, obstacle_barriers, robot_barriers,
+                           safety_inputs)
 from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
 
@@ -250,10 +267,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     ['r1_x', 'r1_y', 'r1_theta']
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
-    if sc.safety.cbf:
-        raise ValueError(f"[safety] avoidance = {sc.safety.avoidance!r}: the safety filter runs "
-                         f"in the fused engine (--engine fused); the block diagram has no "
-                         f"safety block yet")
+    cbf = sc.safety.cbf  # §16: barriers_i -> cbf_i between controller_i and actuation_i
+    barrier_obstacles = [(o.center, o.inner_radius) for o in sc.obstacles]  # field or not
     obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)
@@ -280,9 +295,26 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             make_robot(rb, spec.wheel_radius, spec.half_axle, dt=T),
             make_transformer(tf, spec.omega1, spec.omega2, dt=T),
             make_obstacle_field(fd, obs, spec.offset, dt=T),
-            make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T),
+            make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf),
         ]
         syslist += blocks
+        act = ctl  # the block whose outputs drive the robot and are reported
+        if cbf:
+            act, brr, flt = f"actuation_{rname}", f"barriers_{rname}", f"cbf_{rname}"
+            others = [r for r in sc.robots if r.name != rname]
+            nrows = len(barrier_obstacles) + len(others)
+            syslist += [make_barriers(brr, spec, others, barrier_obstacles, sc.safety.alpha,
+                                      sc.safety.sensing_range, dt=T),
+                        make_safety_filter(flt, nrows, dt=T),
+                        make_actuation(act, gains, dt=T)]
+            connections += [(f"{brr}.{s}", f"{tf}.{s}") for s in ("sx", "sy")]
+            for o in others:  # s_bar_j as heard: like m_j, through the delay line
+                src = f"delay_{o.name}" if delay else f"transformer_{o.name}"
+                connections += [(f"{brr}.{s}_{o.name}", f"{src}.{s}") for s in ("sx", "sy")]
+            connections += [(f"{flt}.{s}", f"{brr}.{s}") for s in safety_inputs(nrows)[2:]]
+            connections += [(f"{flt}.{s}", f"{ctl}.{s}") for s in ("nu_nom_x", "nu_nom_y")]
+            connections += [(f"{act}.{s}", f"{ctl}.{s}") for s in NOMINAL_OUTPUTS]
+            connections += [(f"{act}.{s}", f"{flt}.{s}") for s in ("nu_x", "nu_y", "cbf_active")]
         x0.update({f"{rb}_x": spec.pose[0], f"{rb}_y": spec.pose[1],
                    f"{rb}_theta": spec.pose[2], f"{tf}_zeta": spec.zeta})
         # what the controller reads of the pose: the robot itself, or its sensor (sampled)
@@ -292,21 +324,27 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             connections += [(f"{sn}.{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
             pose_src = sn
         if delay:
-            # the first message, m at sample 0 from the measured pose: the blocks' own outputs
-            def first_message(vals, rb=rb, tf=tf, tfb=blocks[1], fdb=blocks[2], i=i, rname=rname):
+            sent = ["m_x", "m_y"] + (["sx", "sy"] if cbf else [])  # s_bar_j too, for the barriers
+
+            # the first message, sent at sample 0 from the measured pose: the blocks' own outputs
+            def first_message(vals, rb=rb, tf=tf, tfb=blocks[1], fdb=blocks[2], i=i, rname=rname,
+                              sent=sent):
                 pose0 = np.array([vals[f"{rb}_x"], vals[f"{rb}_y"], vals[f"{rb}_theta"]])
                 y_tf = tfb.output(0.0, [vals[f"{tf}_zeta"]], [*(pose0 + noise[0][i]), 0.0])
                 m0 = fdb.output(0.0, [], y_tf[:2])[-2:]
-                return {f"delay_{rname}_{s}_{k}": float(m0[c]) for k in range(1, delay + 1)
-                        for c, s in enumerate(("m_x", "m_y"))}
+                msg = [*m0, *y_tf[:2]]
+                return {f"delay_{rname}_{s}_{k}": float(msg[c]) for k in range(1, delay + 1)
+                        for c, s in enumerate(sent)}
 
             firsts.append(first_message)
-            dl = make_delay(f"delay_{rname}", ["m_x", "m_y"], delay, T, [0.0, 0.0])
+            dl = make_delay(f"delay_{rname}", sent, delay, T, [0.0] * len(sent))
             delays.append(dl)
             connections += [(f"delay_{rname}.{s}", f"{fd}.{s}") for s in ("m_x", "m_y")]
-        connections += [(f"{rb}.{s}", f"{ctl}.{s}") for s in ("w_r", "w_l")]
+            if cbf:
+                connections += [(f"delay_{rname}.{s}", f"{tf}.{s}") for s in ("sx", "sy")]
+        connections += [(f"{rb}.{s}", f"{act}.{s}") for s in ("w_r", "w_l")]
         connections += [(f"{tf}.{s}", f"{pose_src}.{s}") for s in ("x", "y", "theta")]
-        connections += [(f"{tf}.zeta_dot", f"{ctl}.zeta_dot")]
+        connections += [(f"{tf}.zeta_dot", f"{act}.zeta_dot")]
         connections += [(f"{fd}.px", f"{tf}.sx"), (f"{fd}.py", f"{tf}.sy")]
         connections += [(f"{ctl}.theta", f"{pose_src}.theta")]
         connections += [(f"{ctl}.{s}", f"{tf}.{s}") for s in OWN_INPUTS if s != "theta"]
@@ -318,13 +356,13 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
                             (f"{ctl}.m_y_{j}", f"{sender}_{j}.m_y")]
         outputs += [(f"{rname}_{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
         outputs += [(f"{rname}_{s}", f"{tf}.{s}") for s in ("zeta", "sx", "sy", "theta_bar")]
-        outputs += [(f"{rname}_{s}", f"{ctl}.{s}") for s in CONTROLLER_OUTPUTS]
+        outputs += [(f"{rname}_{s}", f"{act}.{s}") for s in CONTROLLER_OUTPUTS]
         outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
         if not gains.pinned:
             estimating.append(rname)
             syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized))
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
-            connections += [(f"{est}.{s}", f"{ctl}.{s}") for s in ("z_x", "z_y")]
+            connections += [(f"{est}.{s}", f"{act}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]
             if sc.reference.heading == "estimated":
                 connections += [(f"{ctl}.{s}", f"reference.{s}") for s in ("rho_ddot_x", "rho_ddot_y")]

@@ -105,10 +105,18 @@ class BlocksEngine:
         return np.column_stack(states), Y, fault
 
     def solver_options(self, method, jac_sparsity=None):
-        """What the solver is given: the Jacobian's sparsity, if known, for BDF/Radau."""
+        """What the solver is given: the Jacobian's sparsity, if known, for BDF/Radau.
+
+        With the safety filter the step is capped at 1/alpha, as in the fused
+        engine (:meth:`formation.engines.fused.FusedFormation.solver_options`).
+        """
+        opts = {}
         if jac_sparsity is not None and method in ("BDF", "Radau"):
-            return {"jac_sparsity": jac_sparsity}
-        return {}
+            opts["jac_sparsity"] = jac_sparsity
+        safety = self.formation.scenario.safety
+        if safety.cbf:
+            opts["max_step"] = 1.0 / safety.alpha
+        return opts
 
     def find_state(self, name):
         return self.system.find_state(name)

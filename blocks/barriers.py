@@ -1,0 +1,97 @@
+"""Barrier-rows block: one robot's constraint rows of the safety filter, docs/departures.md §16.
+
+Robot i's rows ``a . nu >= b`` come from :func:`blocks.safety.obstacle_barriers`
+(every obstacle, its inner radius r_o) and :func:`blocks.safety.robot_barriers`
+(every other robot whose transformed point is within ``sensing_range``);
+:func:`blocks.safety.pack_constraints` orders them by h and pads the slots of
+robots out of range with :data:`blocks.safety.PAD`. The block feeds
+:func:`blocks.safety.make_safety_filter`; it reads transformed points only
+(the transformers' or, in a sampled loop with delay, the delay lines'), so
+the chain of static blocks stays as short as without the filter.
+
+Signals
+-------
+inputs  : ``sx, sy`` (robot i's s_bar), then ``sx_<j>, sy_<j>`` per other robot
+outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 (K obstacles, N robots)
+"""
+
+import control as ct
+import numpy as np
+
+from .safety import margin, obstacle_barriers, pack_constraints, robot_barriers, safety_inputs
+
+__all__ = ["barrier_inputs", "make_barriers"]
+
+
+def barrier_inputs(others):
+    """Input names: ``sx, sy``, then ``sx_<j>, sy_<j>`` for each name in ``others``.
+
+    Examples
+    --------
+    >>> barrier_inputs(["r2", "r3"])
+    ['sx', 'sy', 'sx_r2', 'sy_r2', 'sx_r3', 'sy_r3']
+    """
+    names = ["sx", "sy"]
+    for j in others:
+        names += [f"sx_{j}", f"sy_{j}"]
+    return names
+
+
+def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, dt=None):
+    """Static block: robot ``robot``'s barrier rows against ``obstacles`` and ``others``.
+
+    Parameters
+    ----------
+    name : str
+        System name, e.g. ``"barriers_r1"``.
+    robot : RobotSpec-like
+        The robot (``body_radius`` rho_i and ``omega1``: delta_i = sqrt(2) omega1).
+    others : sequence of RobotSpec-like
+        Every other robot (``name``, ``body_radius``, ``omega1``).
+    obstacles : sequence of (center, inner_radius)
+        Each obstacle's centre and inner radius r_o.
+    alpha : float
+        The class-K gain (1/s).
+    sensing_range : float
+        Robots farther apart (between transformed points) ignore each other.
+    dt : None, 0, True or float
+        The block's time base.
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Inputs :func:`barrier_inputs`, outputs the constraint inputs of
+        :func:`blocks.safety.safety_inputs` (without ``nu_nom``).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as R
+    >>> me, you = R(name="r1", body_radius=0.1, omega1=0.0), R(name="r2", body_radius=0.1, omega1=0.0)
+    >>> blk = make_barriers("barriers_r1", me, [you], [((3.0, 4.0), 1.0)], alpha=2.0)
+    >>> blk.output(0.0, [], [0.0, 0.0, 0.0, 1.0]).round(6).tolist()    # the robot first (h = 0.8)
+    [0.0, -1.0, -0.8, -0.6, -0.8, -7.8]
+    """
+    others = list(others)
+    pad_i = robot.body_radius + margin(robot.omega1)
+    pads = np.array([o.body_radius + margin(o.omega1) for o in others], dtype=float)
+    cx = np.array([c[0] for c, _ in obstacles], dtype=float)
+    cy = np.array([c[1] for c, _ in obstacles], dtype=float)
+    r_o = np.array([r for _, r in obstacles], dtype=float)
+    n = len(obstacles) + len(others)
+    outputs = safety_inputs(n)[2:]
+    rng = float(sensing_range)
+
+    def output(t, x, u, params):
+        u = np.asarray(u, dtype=float)
+        sx, sy, ox, oy = u[0], u[1], u[2::2], u[3::2]
+        ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, r_o + pad_i, alpha)
+        ax_r, ay_r, b_r, h_r = robot_barriers(sx, sy, ox, oy, pad_i + pads, alpha)
+        near = np.hypot(sx - ox, sy - oy) <= rng
+        keep = np.concatenate([np.ones(cx.size, dtype=bool), near])[None, :]
+        rows = [np.concatenate([np.broadcast_to(a, cx.shape), np.broadcast_to(b, ox.shape)])[None, :]
+                for a, b in ((ax_o, ax_r), (ay_o, ay_r), (b_o, b_r), (h_o, h_r))]
+        ax, ay, b, _ = pack_constraints(*rows, keep, n)
+        return np.column_stack([ax[0], ay[0], b[0]]).reshape(-1)
+
+    return ct.nlsys(None, output, inputs=barrier_inputs([o.name for o in others]),
+                    outputs=outputs, name=name, dt=0 if dt is None else dt)
