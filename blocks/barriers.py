@@ -18,7 +18,8 @@ outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 (K obstacles, N robots)
 import control as ct
 import numpy as np
 
-from .safety import margin, obstacle_barriers, pack_constraints, robot_barriers, safety_inputs
+from .safety import (margin, obstacle_barriers, obstacle_clearance, pack_constraints,
+                     robot_barriers, safety_inputs)
 
 __all__ = ["barrier_inputs", "make_barriers"]
 
@@ -48,8 +49,9 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
         The robot (``body_radius`` rho_i and ``omega1``: delta_i = sqrt(2) omega1).
     others : sequence of RobotSpec-like
         Every other robot (``name``, ``body_radius``, ``omega1``).
-    obstacles : sequence of (center, inner_radius)
-        Each obstacle's centre and inner radius r_o.
+    obstacles : sequence of (center, inner_radius) or (center, inner_radius, floor)
+        Each obstacle's centre, inner radius r_o and keep-out floor for s_bar
+        (:func:`blocks.safety.obstacle_clearance`; 0 when omitted).
     alpha : float
         The class-K gain (1/s).
     sensing_range : float
@@ -74,9 +76,11 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     others = list(others)
     pad_i = robot.body_radius + margin(robot.omega1)
     pads = np.array([o.body_radius + margin(o.omega1) for o in others], dtype=float)
-    cx = np.array([c[0] for c, _ in obstacles], dtype=float)
-    cy = np.array([c[1] for c, _ in obstacles], dtype=float)
-    r_o = np.array([r for _, r in obstacles], dtype=float)
+    obstacles = [(o[0], o[1], o[2] if len(o) > 2 else 0.0) for o in obstacles]
+    cx = np.array([o[0][0] for o in obstacles], dtype=float)
+    cy = np.array([o[0][1] for o in obstacles], dtype=float)
+    clear = obstacle_clearance(np.array([o[1] for o in obstacles], dtype=float), pad_i,
+                               np.array([o[2] for o in obstacles], dtype=float))
     n = len(obstacles) + len(others)
     outputs = safety_inputs(n)[2:]
     rng = float(sensing_range)
@@ -84,7 +88,7 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     def output(t, x, u, params):
         u = np.asarray(u, dtype=float)
         sx, sy, ox, oy = u[0], u[1], u[2::2], u[3::2]
-        ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, r_o + pad_i, alpha)
+        ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, clear, alpha)
         ax_r, ay_r, b_r, h_r = robot_barriers(sx, sy, ox, oy, pad_i + pads, alpha)
         near = np.hypot(sx - ox, sy - oy) <= rng
         keep = np.concatenate([np.ones(cx.size, dtype=bool), near])[None, :]

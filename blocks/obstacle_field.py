@@ -161,6 +161,37 @@ def potential(L, inner_radius, outer_radius, strength=1.0, xp=None):
     return e, de, inside
 
 
+def fold_radius(inner_radius, outer_radius, strength=1.0, margin=0.0):
+    """The radius where ``E(L)/L = 1 - margin``: the fold L* of docs/departures.md §10 for 0.
+
+    For one obstacle det(I - J_E) = (1 - E')(1 - E/L) with E' <= 0, and E/L
+    decreases from +inf at r_o to 0 at R_o, so the equation has exactly one
+    root in (r_o, R_o); beyond it ``1 - E/L > margin`` (for 0 <= margin < 1).
+    Found by bisection on :func:`potential` (floats), to the last bit.
+
+    Examples
+    --------
+    >>> L = fold_radius(0.5, 1.5, 1.0)
+    >>> round(L, 3), abs(potential(L, 0.5, 1.5, 1.0)[0] - L) < 1e-12
+    (0.923, True)
+    >>> fold_radius(0.5, 1.5, 1.0, margin=0.1) > L
+    True
+    """
+    if not 0.0 <= margin < 1.0:
+        raise ValueError(f"margin must be in [0, 1), got {margin!r}")
+    lo, hi = float(inner_radius), float(outer_radius)
+    target = 1.0 - margin
+    while True:  # 1 - margin - E(L)/L is < 0 at lo+ and > 0 at hi: bisect to adjacent floats
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            return hi
+        e = potential(mid, inner_radius, outer_radius, strength)[0]
+        if e / mid > target:
+            lo = mid
+        else:
+            hi = mid
+
+
 def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
     """One obstacle's share of the field and its Jacobian at ``p = c + (dx, dy)``.
 

@@ -91,7 +91,9 @@ __all__ = [
     "SLACK",
     "PARALLEL",
     "PAD",
+    "FOLD_MARGIN",
     "margin",
+    "obstacle_clearance",
     "obstacle_barriers",
     "robot_barriers",
     "pack_constraints",
@@ -110,6 +112,12 @@ SLACK = 1e-12
 PARALLEL = 8.0 * 2.220446049250313e-16
 #: An unused constraint slot ``(a_x, a_y, b)``: always satisfied, never active.
 PAD = (0.0, 0.0, -math.inf)
+#: With the field on too ("field+cbf"), an obstacle's barrier also keeps s_bar where
+#: 1 - E/L >= FOLD_MARGIN: off the fold of docs/departures.md §10, where (I - J_E)^-1
+#: blows up (:func:`blocks.obstacle_field.fold_radius`). At the floor the field at most
+#: doubles Omega0 across the normal; 0.1 was too little at 50 Hz, where s_bar overshoots
+#: a barrier by about a centimetre and nu_nom grows like 1/(1 - E/L) on the way in.
+FOLD_MARGIN = 0.5
 
 _SQRT2 = math.sqrt(2.0)
 _INF = math.inf
@@ -126,6 +134,22 @@ def margin(omega1):
     0.14142135623730953
     """
     return _SQRT2 * omega1
+
+
+def obstacle_clearance(inner_radius, pad, floor=0.0, xp=None):
+    """The clearance of an obstacle's barrier: ``max(r_o + rho_i + delta_i, floor)``.
+
+    ``floor`` is the obstacle's keep-out radius for s_bar when the field acts
+    as well (:func:`blocks.obstacle_field.fold_radius` with
+    :data:`FOLD_MARGIN`), 0 otherwise. Floats or arrays.
+
+    Examples
+    --------
+    >>> obstacle_clearance(0.5, 0.39), obstacle_clearance(0.5, 0.39, floor=1.02)
+    (0.89, 1.02)
+    """
+    xp = xp or namespace(inner_radius, pad, floor)
+    return xp.maximum(inner_radius + pad, floor)
 
 
 def _barrier(dx, dy, clearance, gain, xp):

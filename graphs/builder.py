@@ -68,8 +68,9 @@ from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
-from blocks.safety import (make_safety_filter, margin, obstacle_barriers, robot_barriers,
-                           safety_inputs)
+from blocks.obstacle_field import fold_radius
+from blocks.safety import (FOLD_MARGIN, make_safety_filter, margin, obstacle_barriers,
+                           obstacle_clearance, robot_barriers, safety_inputs)
 from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
 
@@ -86,6 +87,7 @@ __all__ = [
     "controller_gains",
     "uses_field",
     "check_safe_start",
+    "barrier_floors",
     "ROBOT_OUTPUTS",
 ]
 
@@ -191,6 +193,27 @@ def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
     return sc, topo, report, _p_vector(report)
 
 
+def barrier_floors(scenario):
+    """Each obstacle's keep-out radius for s_bar beyond its barrier's clearance (§16).
+
+    With ``avoidance = "field+cbf"`` the field acts too, and where its fold
+    radius L* (E(L*) = L*, docs/departures.md §10) lies outside an obstacle's
+    barrier the filter could hold s_bar on the fold: the barrier then keeps
+    s_bar beyond :func:`blocks.obstacle_field.fold_radius` with
+    :data:`blocks.safety.FOLD_MARGIN`. 0 for every obstacle otherwise.
+
+    Examples
+    --------
+    >>> barrier_floors(default_scenario())       # the field alone: no barrier at all
+    (0.0, 0.0)
+    """
+    safety = getattr(scenario, "safety", None)
+    if safety is None or not (safety.cbf and safety.field):
+        return tuple(0.0 for _ in scenario.obstacles)
+    return tuple(fold_radius(o.inner_radius, o.outer_radius, o.strength, FOLD_MARGIN)
+                 for o in scenario.obstacles)
+
+
 def check_safe_start(scenario):
     """Refuse a start that violates a barrier of the safety filter (docs/departures.md §16).
 
@@ -210,16 +233,18 @@ def check_safe_start(scenario):
         return
     pts = {r.name: r.s_bar0() for r in scenario.robots}
     pad = {r.name: r.body_radius + margin(r.omega1) for r in scenario.robots}
+    floors = barrier_floors(scenario)
     for r in scenario.robots:
         sx, sy = pts[r.name]
         for k, o in enumerate(scenario.obstacles):
-            h = obstacle_barriers(sx, sy, o.center[0], o.center[1], o.inner_radius + pad[r.name],
-                                  safety.alpha)[3]
+            clear = obstacle_clearance(o.inner_radius, pad[r.name], floors[k])
+            h = obstacle_barriers(sx, sy, o.center[0], o.center[1], clear, safety.alpha)[3]
             if h < 0:
+                why = ("r_o + body_radius + sqrt(2) omega1" if clear == o.inner_radius + pad[r.name]
+                       else "the field's fold radius with its margin (field+cbf)")
                 raise ValueError(f"unsafe start: robot {r.name} is within the safety margin of "
                                  f"obstacle {k} (h = {h:.4g} m < 0: |s_bar - c| must be >= "
-                                 f"r_o + body_radius + sqrt(2) omega1 = "
-                                 f"{o.inner_radius + pad[r.name]:.4g} m)")
+                                 f"{why} = {clear:.4g} m)")
     names = [r.name for r in scenario.robots]
     for a, ra in enumerate(names):
         for rb in names[a + 1:]:
@@ -268,7 +293,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
     cbf = sc.safety.cbf  # §16: barriers_i -> cbf_i between controller_i and actuation_i
-    barrier_obstacles = [(o.center, o.inner_radius) for o in sc.obstacles]  # field or not
+    barrier_obstacles = [(o.center, o.inner_radius, f)  # every obstacle, field or not
+                         for o, f in zip(sc.obstacles, barrier_floors(sc))]
     obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)

@@ -30,8 +30,9 @@ Examples
 import numpy as np
 from scipy.spatial import cKDTree
 
-from blocks.safety import (filter_velocity, margin, obstacle_barriers, pack_constraints,
-                           robot_barriers)
+from blocks.safety import (filter_velocity, margin, obstacle_barriers, obstacle_clearance,
+                           pack_constraints, robot_barriers)
+from graphs.builder import barrier_floors
 
 __all__ = ["BarrierGeometry", "geometry", "array_filter"]
 
@@ -51,14 +52,19 @@ class BarrierGeometry:
         Robots farther apart ignore each other (inf: unlimited).
     """
 
-    def __init__(self, centers, inner_radius, body_radius, delta, alpha, sensing_range):
+    def __init__(self, centers, inner_radius, body_radius, delta, alpha, sensing_range,
+                 floor=None):
         self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
         self.r_o = np.asarray(inner_radius, dtype=float).reshape(-1)
+        self.floor = (np.zeros_like(self.r_o) if floor is None
+                      else np.asarray(floor, dtype=float).reshape(-1))
         self.pad = np.asarray(body_radius, dtype=float) + np.asarray(delta, dtype=float)
         self.alpha = float(alpha)
         self.sensing_range = float(sensing_range)
         self._obstacles = cKDTree(self.centers) if len(self.centers) else None
-        self._r_o_max = float(self.r_o.max()) if self.r_o.size else 0.0
+        # the largest clearance any robot can have from an obstacle's centre, less its pad
+        self._r_o_max = (float(np.maximum(self.r_o, self.floor).max()) if self.r_o.size
+                         else 0.0)
         self._pad_max = float(self.pad.max()) if self.pad.size else 0.0
 
     def margins(self, sx, sy, hx, hy):
@@ -68,7 +74,8 @@ class BarrierGeometry:
         if len(self.centers):
             _, _, _, h = obstacle_barriers(np.asarray(sx)[:, None], np.asarray(sy)[:, None],
                                            self.centers[:, 0], self.centers[:, 1],
-                                           self.r_o + self.pad[:, None], self.alpha)
+                                           obstacle_clearance(self.r_o, self.pad[:, None],
+                                                              self.floor), self.alpha)
             out = np.minimum(out, h.min(axis=1))
         i, j = self._pairs(sx, sy, hx, hy, np.full(n, self.sensing_range))
         if i.size:
@@ -108,8 +115,9 @@ class BarrierGeometry:
             k = np.fromiter((v for lst in near for v in lst), dtype=np.intp, count=i.size)
             if i.size:
                 ax, ay, b, h = obstacle_barriers(sx[i], sy[i], self.centers[k, 0],
-                                                 self.centers[k, 1], self.r_o[k] + self.pad[i],
-                                                 self.alpha)
+                                                 self.centers[k, 1],
+                                                 obstacle_clearance(self.r_o[k], self.pad[i],
+                                                                    self.floor[k]), self.alpha)
                 cols.append((i, ax, ay, b, h))
         i, j = self._pairs(sx, sy, hx, hy, 2.0 * reach + 2.0 * self._pad_max)
         if i.size:
@@ -148,7 +156,8 @@ def geometry(scenario, robots):
                            np.array([o.inner_radius for o in obs], dtype=float),
                            np.array([r.body_radius for r in robots], dtype=float),
                            np.array([margin(r.omega1) for r in robots], dtype=float),
-                           safety.alpha, safety.sensing_range)
+                           safety.alpha, safety.sensing_range,
+                           floor=np.array(barrier_floors(scenario), dtype=float))
 
 
 def array_filter(geo, sx, sy, hx, hy):

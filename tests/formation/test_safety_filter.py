@@ -38,7 +38,8 @@ from formation.cli import main
 from formation.engines import build_system
 from formation.metrics import collisions, deadlocks, formation_errors, run_metrics
 from formation.simulate import simulate
-from graphs.builder import check_safe_start
+from blocks.safety import FOLD_MARGIN
+from graphs.builder import barrier_floors, check_safe_start
 from graphs.scenario import load_scenario, parse_scenario
 from graphs.writer import dumps as toml_dumps
 
@@ -451,7 +452,7 @@ def _with_obstacle(doc, strength):
 
 #: The CBF keeps |s_bar - c| >= r_o + body_radius + sqrt(2) omega1 = 0.891 m. The field's
 #: fold L* (E(L*) = L*, docs §10) is 0.790 m at strength 2, inside that: the barrier keeps
-#: s_bar off the fold. At strength 1 it is 0.923 m, outside it (see the known limits below).
+#: s_bar off the fold. At strength 1 it is 0.923 m, outside it: the floor of field+cbf acts.
 BARRIER_RADIUS = 0.5 + ROBOT["body_radius"] + DELTA
 
 
@@ -501,15 +502,33 @@ def test_continuous_head_on_does_not_tunnel():
     assert collisions(res.response, sc) == []
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="field+cbf: the robot barriers push s_bar onto the field's fold when "
-                   "L* (0.923 m) lies outside the obstacle barrier (0.891 m)")
-def test_field_plus_cbf_keeps_off_the_fold():
-    # The run of test_field_plus_cbf_runs at strength 1: r1 is held by its neighbours'
-    # barriers (cbf_active = 1) and driven to |s_bar - c| = 0.938 m, where
-    # det(I - J_E) <= 1e-6: a fault at t = 0.98 s (50 Hz; 0.985 s in continuous time).
-    # The field alone and the barrier alone both complete this run.
-    sc = parse_scenario(_with_obstacle(crossing_doc("field+cbf", RATE, t_final=4.0), 1.0),
+def test_library_fold_radius_is_the_root_of_E_equals_L():
+    from blocks.obstacle_field import fold_radius as lib_fold_radius, potential
+    for z in (0.5, 1.0, 2.0, 5.0):
+        assert lib_fold_radius(0.5, 1.5, z) == pytest.approx(fold_radius(z), abs=1e-10)
+        L = lib_fold_radius(0.5, 1.5, z, margin=FOLD_MARGIN)  # 1 - E/L = margin there
+        assert 1.0 - float(potential(L, 0.5, 1.5, z)[0]) / L == pytest.approx(FOLD_MARGIN,
+                                                                             abs=1e-9)
+
+
+@pytest.mark.parametrize("rate", [None, RATE], ids=["continuous", "50Hz"])
+def test_field_plus_cbf_keeps_off_the_fold(rate):
+    # At strength 1 the fold L* = 0.923 m lies outside the barrier's 0.891 m: without a
+    # floor the neighbours' barriers held r1 (cbf_active = 1) and drove s_bar onto the fold,
+    # det(I - J_E) <= 1e-6, a fault at t = 0.98 s. With field+cbf the obstacle's barrier
+    # keeps s_bar beyond the radius where 1 - E/L = FOLD_MARGIN (graphs.builder.barrier_floors).
+    sc = parse_scenario(_with_obstacle(crossing_doc("field+cbf", rate, t_final=4.0), 1.0),
                         source="fold")
+    floor = barrier_floors(sc)[0]
+    assert floor > fold_radius(1.0) > BARRIER_RADIUS
     res = run(sc)
     assert res.complete, res.fault
+    c = sc.obstacles[0].center
+    closest = min(float(np.hypot(res.signal(f"{r.name}_sx") - c[0],
+                                 res.signal(f"{r.name}_sy") - c[1]).min()) for r in sc.robots)
+    assert closest >= floor - (1e-6 if rate is None else 0.03)
+    assert closest < floor + 0.05  # the floor was reached: the case was exercised
+    # strength 2: the fold lies inside the barrier, no floor acts (test_field_plus_cbf_runs)
+    assert barrier_floors(parse_scenario(_with_obstacle(crossing_doc("field+cbf", rate), 2.0),
+                                         source="s2"))[0] < BARRIER_RADIUS
+    assert min(float(res.signal(f"{r.name}_det_IJ").min()) for r in sc.robots) > 0.05
