@@ -5,7 +5,8 @@
     formation-sim graph SCENARIO.toml [--json]
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
-                      [--no-plots]
+                      [--no-plots] [--bag]
+    formation-sim export RUN_DIR --bag [--storage mcap|sqlite3] [--start-time S] [--out DIR]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -49,7 +50,7 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{graph,run,export}", parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -63,6 +64,13 @@ def _parser():
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
+    r.add_argument("--bag", action="store_true", help="also write the run as a ROS 2 bag, DIR/rosbag2/")
+    e = sub.add_parser("export", help="convert a run folder (written by run) for other tools")
+    e.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by formation-sim run")
+    e.add_argument("--bag", action="store_true", help="a ROS 2 bag (rosbag2 format 8): DIR/rosbag2/")
+    e.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (mcap)")
+    e.add_argument("--start-time", type=float, default=1.7e9, help="epoch seconds of t = 0 (default 1.7e9)")
+    e.add_argument("--out", default=None, help="output folder (default: RUN_DIR)")
     return p
 
 
@@ -241,6 +249,12 @@ def _run(args):
         return _refuse(f"{src}: {exc}")
     for w in caught:
         _warn_line(w)
+    if args.bag:  # refused before the run: nothing is written
+        from .rosbag import BagError, check_output
+        try:
+            check_output(out_dir)
+        except BagError as exc:
+            return _refuse(f"--bag: {exc}")
     info = system.formation
     progress = not args.quiet and sys.stderr.isatty()
     result = simulate(system, progress=progress, raise_on_fault=False)
@@ -250,8 +264,16 @@ def _run(args):
         return _refuse(f"{src}: (initial state): {result.fault.message}")
     metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating,
                              plots=not args.no_plots)
+    if args.bag:
+        from .rosbag import write_bag
+        from .run_folder import read_run
+        try:
+            bag = write_bag(read_run(out_dir), out_dir)
+        except (ScenarioError, BagError) as exc:
+            return _refuse(f"--bag: {exc}")
     if not args.quiet:
-        sys.stdout.write(_summary(metrics, out_dir, plots=not args.no_plots))
+        sys.stdout.write(_summary(metrics, out_dir, plots=not args.no_plots)
+                         + (f"wrote {bag}/\n" if args.bag else ""))
     for d in metrics["deadlocks"]:
         sys.stderr.write(f"{PROG}: warning: deadlock: the safety filter held robot {d['robot']} "
                          f"from t = {d['t_start']:.6g} s to {d['t_end']:.6g} s "
@@ -265,6 +287,21 @@ def _run(args):
     return 0
 
 
+def _export(args):
+    from .rosbag import BagError, write_bag
+    from .run_folder import read_run
+
+    if not args.bag:
+        return _refuse("export: nothing to export: give --bag")
+    try:
+        bag = write_bag(read_run(args.run_dir), args.out or args.run_dir, storage=args.storage,
+                        start_time=args.start_time)
+    except (ScenarioError, BagError) as exc:
+        return _refuse(exc)
+    sys.stdout.write(f"wrote {bag}/\n")
+    return 0
+
+
 def main(argv=None):
     """Entry point of the ``formation-sim`` console script."""
     args = _parser().parse_args(argv)
@@ -274,6 +311,8 @@ def main(argv=None):
     try:
         if args.command == "graph":
             return _graph_report(args)
+        if args.command == "export":
+            return _export(args)
         return _run(args)
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")

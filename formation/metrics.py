@@ -14,7 +14,7 @@ import numpy as np
 
 from .engines.barriers import geometry
 
-__all__ = ["formation_errors", "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
+__all__ = ["position_error", "formation_errors", "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
 
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
@@ -23,6 +23,22 @@ DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
 
 def _sig(resp, label):
     return np.asarray(resp.outputs)[resp.output_labels.index(label)]
+
+
+def position_error(x, y, sr_x, sr_y, offset):
+    """``|s_i - s_r + q_i|``: robot position ``s_i = (x, y)``, reference ``s_r``, offset ``q_i``.
+
+    Floats or arrays (over time or robots); what :func:`formation_errors`
+    and the tools that read run folders back compute.
+
+    Examples
+    --------
+    >>> float(position_error(4.0, 1.0, 2.0, 2.0, (1.0, 3.0)))
+    3.605551275463989
+    >>> position_error(np.array([0.0, 1.0]), 0.0, 0.0, 0.0, (3.0, 4.0))
+    array([5.        , 5.65685425])
+    """
+    return np.hypot(x - sr_x + offset[0], y - sr_y + offset[1])
 
 
 def formation_errors(response, scenario):
@@ -42,7 +58,7 @@ def formation_errors(response, scenario):
     out = {}
     for r in scenario.robots:
         x, y = _sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y")
-        out[r.name] = np.hypot(x - srx + r.offset[0], y - sry + r.offset[1])
+        out[r.name] = position_error(x, y, srx, sry, r.offset)
     return out
 
 
