@@ -174,6 +174,11 @@ def write_bag(run, out_dir, storage="mcap", start_time=DEFAULT_START_TIME):
     """
     if storage not in STORAGES:
         raise BagError(f"storage (--storage): must be one of {', '.join(STORAGES)}, got {storage!r}")
+    for robot, sig in [(n, s) for n in run.robots for s in ("x", "y", "theta", "w_r", "w_l")] + \
+            [(run.leader, s) for s in ("x", "y", "theta")]:
+        if not run.has(robot, sig):
+            raise BagError(f"{os.path.join(str(run.path), 'trajectory.csv')}: {robot}.{sig}: "
+                           "column missing (the bag needs it)")
     t = np.asarray(run.time, dtype=float)
     start_ns = _start_ns(start_time, float(t[-1]) if t.size else 0.0)
     out_dir = str(out_dir)
