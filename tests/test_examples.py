@@ -28,6 +28,7 @@ def _load(name):
     ("interconnect_three_robots", ["interconnect_three_robots.png"], 30.0),
     ("turtlebot3", ["turtlebot3.png"], 60.0),
     ("swap_places", ["swap_places.png"], 30.0),
+    ("bag_preview", ["bag_preview.png"], 10.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -66,3 +67,9 @@ def test_example_runs(name, figs, t_final, tmp_path):
             assert all(abs(e - 0.1) < 0.01 for e in run["late_max_error"].values())
         assert all(0.0 < f < 0.2 for f in cbf["cbf_active_fraction"].values())
         assert all(f == 0.0 for f in field["cbf_active_fraction"].values())
+    if name == "bag_preview":
+        # drawn from the bag: one odometry message per output row (10 s at 0.05 s), the
+        # obstacles once, as two cylinders each
+        assert (tmp_path / "run" / "rosbag2" / "metadata.yaml").is_file()
+        assert extra["messages"]["/r1/odom"] == extra["messages"]["/formation/graph"] == 201
+        assert extra["messages"]["/obstacles"] == 1 and extra["obstacle_markers"] == 4
