@@ -326,3 +326,17 @@ def test_rosbags_missing_is_one_line(run_dir, tmp_path, monkeypatch):
         write_bag(read_run(run_dir), tmp_path)
     assert "\n" not in str(exc.value) and "pip install" in str(exc.value)
     assert os.listdir(tmp_path) == []
+
+
+def test_mcap_summary_indexes_every_message(run_dir):
+    """The summary section (what Foxglove seeks with) counts the messages per channel."""
+    rows = len(_csv(run_dir)["t"])
+    with open(run_dir / "rosbag2" / "rosbag2.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = {summary.channels[c].topic: n
+              for c, n in summary.statistics.channel_message_counts.items()}
+    assert counts["/r2/target"] == counts["/tf"] == rows and counts["/obstacles"] == 1
+    assert summary.statistics.message_start_time == START_NS
+    assert summary.statistics.message_end_time == START_NS + 2 * 10**9
+    assert {s.name for s in summary.schemas.values()} >= {"visualization_msgs/msg/MarkerArray",
+                                                          "nav_msgs/msg/Odometry"}
