@@ -191,7 +191,8 @@ def write_bag(run, out_dir, storage="mcap", start_time=DEFAULT_START_TIME):
         bag = os.path.join(tmp, BAG_FOLDER)  # the storage file is named after this folder
         writer = Writer(bag, version=BAG_VERSION, storage_plugin=plugins[storage])
         writer.set_custom_data("formation.robots", ",".join(run.robots))
-        writer.set_custom_data("formation.scenario", str(run.scenario.source))
+        title = run.scenario.extra.get("title", run.scenario.source)
+        writer.set_custom_data("formation.scenario", str(title))
         with writer:
             _write_messages(writer, ts, latched, run, start_ns + np.rint(t * 1e9).astype(np.int64))
         if os.path.lexists(target):  # appeared meanwhile: still never overwrite
