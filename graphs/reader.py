@@ -347,14 +347,19 @@ def parse_scenario(doc, source="<scenario>"):
         rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
 
     robots, names = [], set()
+    stems = {}  # every part of a name before one of its '_', to the name: O(N) checks, not N^2
     for i, rt in enumerate(_robot_tables(rd, doc)):
         p = f"robots[{i}]"
         rd.no_unknown(rt, p, _ROBOT)
         name = _robot_name(rd, rt, p, names)
-        clash = [n for n in names if name.startswith(n + "_") or n.startswith(name + "_")]
+        cuts = [j for j, ch in enumerate(name) if ch == "_"]
+        clash = [name[:j] for j in cuts if name[:j] in names] + ([stems[name]] if name in stems
+                                                                  else [])
         if clash:  # signal labels are "<robot>_<signal>": keep them unambiguous
             rd.fail(f"{p}.name", f"{name!r} and {clash[0]!r}: one name may not be the other plus '_...'")
         names.add(name)
+        for j in cuts:
+            stems.setdefault(name[:j], name)
         robots.append(
             RobotSpec(
                 name=name,

@@ -591,3 +591,22 @@ def test_base_document_is_valid(tmp_path):
     # and it is the built-in default scenario, value for value (not merely "a Scenario")
     assert sc.to_document() == default_scenario().to_document()
     assert sc.source == str(path)
+
+
+@pytest.mark.parametrize("first, second", [("r1", "r1_a"), ("r1_a", "r1"), ("a_b_c", "a_b"),
+                                           ("a_b", "a_b_c"), ("a", "a_b_c")])
+def test_a_name_that_is_another_plus_underscore_is_refused(first, second):
+    """Signal labels are "<robot>_<signal>": "r1" and "r1_a" would be ambiguous."""
+    from conftest import robot, scenario
+    with pytest.raises(ScenarioError) as exc:
+        scenario([robot(first, (0, 0, 0), (0, 0)), robot(second, (5, 5, 0), (1, 1))],
+                 [("leader", first), ("leader", second)])
+    assert exc.value.key == "robots[1].name"
+    assert repr(first) in str(exc.value) and repr(second) in str(exc.value)
+
+
+def test_names_that_only_share_a_prefix_are_accepted():
+    from conftest import robot, scenario
+    sc = scenario([robot(n, (3 * k, 0, 0), (0, 0)) for k, n in enumerate(("r1", "r10", "r1a", "r_2"))],
+                  [("leader", n) for n in ("r1", "r10", "r1a", "r_2")])
+    assert [r.name for r in sc.robots] == ["r1", "r10", "r1a", "r_2"]
