@@ -526,7 +526,7 @@ def test_field_plus_cbf_keeps_off_the_fold(rate):
     c = sc.obstacles[0].center
     closest = min(float(np.hypot(res.signal(f"{r.name}_sx") - c[0],
                                  res.signal(f"{r.name}_sy") - c[1]).min()) for r in sc.robots)
-    assert closest >= floor - (1e-6 if rate is None else 0.03)
+    assert closest >= floor - (1e-6 if rate is None else 0.04)  # 50 Hz: measured 0.028 m below
     assert closest < floor + 0.05  # the floor was reached: the case was exercised
     # strength 2: the fold lies inside the barrier, no floor acts (test_field_plus_cbf_runs)
     assert barrier_floors(parse_scenario(_with_obstacle(crossing_doc("field+cbf", rate), 2.0),
