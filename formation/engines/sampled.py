@@ -44,7 +44,7 @@ from graphs.builder import ROBOT_OUTPUTS, controller_gains
 from .barriers import array_filter
 from .fused import build_fused
 
-__all__ = ["SampledFormation", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
+__all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
 
 #: What :func:`controller_sample` returns per robot, in order.
 SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
@@ -70,12 +70,55 @@ def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safet
     return (mx, my) + tuple(law) + (z_x, z_y, sx, sy, tb, Ex, Ey, inside)
 
 
+class Link:
+    """The communication of a sampled loop: what the neighbours hear at each sample.
+
+    With ``delay`` samples of delay a robot hears at sample k what was sent at
+    sample k - delay, and before that the first message, sent at sample 0
+    (docs/departures.md §14; the block version is :func:`blocks.delay.make_delay`).
+    Without delay nothing is stored and :meth:`heard` is None: this sample's.
+
+    Examples
+    --------
+    >>> link = Link(2)
+    >>> for k in range(4):
+    ...     print(k, link.heard(k), end="; ")
+    ...     link.send(k, f"m{k}")
+    0 None; 1 m0; 2 m0; 3 m1;
+    """
+
+    def __init__(self, delay):
+        self.delay = int(delay)
+        self._sent = collections.deque(maxlen=max(1, self.delay))  # m of samples k-d .. k-1
+        self._first = None  # m of sample 0: what is heard before sample d
+
+    def heard(self, k):
+        """What arrives at sample k, or None (no delay, or sample 0: this sample's own)."""
+        if self.delay and k:
+            return self._sent[0] if k >= self.delay else self._first
+        return None
+
+    def send(self, k, m):
+        """Sample k's message."""
+        if self.delay:
+            self._first = m if k == 0 else self._first
+            self._sent.append(m)
+
+
 class SampledFormation:
     """The closed loop of a sampled scenario, stepped sample by sample.
 
     Build one with :func:`build_sampled`. ``run(n)`` returns the true state
     at samples 0..n and every robot's :data:`SAMPLE_SIGNALS` at samples
     0..n-1 (what was held over each period).
+
+    One sample of the controller is :meth:`controller_step` (the pose read
+    through the sensor, the neighbours' data through a :class:`Link`, the
+    law); :meth:`advance_controller` moves the controller's own states
+    (zeta, a_hat, d_hat) over the period and :meth:`advance` the robots
+    too, by the exact arc. ``run`` is those three in a loop; another plant
+    (:mod:`formation.irsim`) calls the same two controller methods and moves
+    the robots itself.
     """
 
     engine = "fused"
@@ -115,6 +158,13 @@ class SampledFormation:
         self._idx = fused._idx
         self._est = fused._est
         self.reference = fused.reference
+        ix = {k: v.tolist() for k, v in self._idx.items()}
+        est_of = [None] * self.n
+        for p, k in enumerate(self._est.tolist()):
+            est_of[k] = [ix[s_][p] for s_ in ESTIMATOR_STATES]
+        self._float_robots = list(zip(range(self.n), self.gains, self._w1.tolist(),
+                                      self._w2.tolist(), ix["x"], ix["y"], ix["theta"], ix["zeta"],
+                                      est_of))
 
     def noise(self, n_samples):
         """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""
@@ -170,19 +220,44 @@ class SampledFormation:
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
 
-    def advance(self, X, sig, T):
-        """The true state T seconds after a sample whose held signals are ``sig``."""
+    def controller_step(self, k, X, link):
+        """The controller at sample k: its signals, (len(SAMPLE_SIGNALS), robots).
+
+        ``X`` is the loop's state (nstates,): the robots' true poses (from
+        whatever plant moves them) and the controller's own states. The pose
+        is read with sample k's noise, the neighbours' data through ``link``
+        (a :class:`Link`; this sample's message is sent on it). The same
+        kernel as :meth:`run` evaluates it: robot by robot on floats or on
+        arrays over robots.
+        """
+        if self.floats:
+            return np.array(self._sample_floats(k, list(X), self.noise_table[k].tolist(),
+                                                link)[1], dtype=float).T
+        sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k))
+        link.send(k, m)
+        return sig
+
+    def advance_controller(self, X, sig, T):
+        """X with the controller's states (zeta, a_hat, d_hat) moved T seconds past a
+        sample whose held signals are ``sig``; the poses are left as they are."""
         ix, S = self._idx, SAMPLE_SIGNALS
-        wr, wl, zd = sig[S.index("w_r")], sig[S.index("w_l")], sig[S.index("zeta_dot")]
         out = X.copy()
-        G = self._G
-        x, y, th = exact_arc(X[ix["x"]], X[ix["y"]], X[ix["theta"]], wr, wl, G.r, G.b, T, ARRAYS)
-        out[ix["x"]], out[ix["y"]], out[ix["theta"]] = x, y, th
-        out[ix["zeta"]] = X[ix["zeta"]] + T * zd
+        out[ix["zeta"]] = X[ix["zeta"]] + T * sig[S.index("zeta_dot")]
         if self._est.size:
             for s in ESTIMATOR_STATES:
                 rate = sig[S.index(s.replace("_hat_", "_hat_dot_"))][self._est]
                 out[ix[s]] = X[ix[s]] + T * rate
+        return out
+
+    def advance(self, X, sig, T):
+        """The true state T seconds after a sample whose held signals are ``sig``:
+        the robots along the exact arcs of the held wheel speeds."""
+        ix, S = self._idx, SAMPLE_SIGNALS
+        wr, wl = sig[S.index("w_r")], sig[S.index("w_l")]
+        out = self.advance_controller(X, sig, T)
+        G = self._G
+        x, y, th = exact_arc(X[ix["x"]], X[ix["y"]], X[ix["theta"]], wr, wl, G.r, G.b, T, ARRAYS)
+        out[ix["x"]], out[ix["y"]], out[ix["theta"]] = x, y, th
         return out
 
     def outputs_at_samples(self, ts, X, sig, refs=None):
@@ -205,44 +280,41 @@ class SampledFormation:
         Y[rows["ref"]] = np.array(refs).T.reshape(-1, len(ts))
         return Y
 
+    def _sample_floats(self, k, x, nk, link):
+        """:meth:`controller_step` on Python floats: ``(ref, signals)``, one tuple per robot.
+
+        ``x`` is the state as a list, ``nk`` sample k's noise as lists.
+        """
+        ref = self.reference(k * self.period)
+        robots = self._float_robots
+        fronts = [controller_front(x[ox] + nk[i][0], x[oy] + nk[i][1], x[ot] + nk[i][2],
+                                   x[oz], a, b, g, self.obstacles, FLOATS)
+                  for i, g, a, b, ox, oy, ot, oz, _ in robots]
+        mx = [f[0] for f in fronts]
+        my = [f[1] for f in fronts]
+        heard = link.heard(k)
+        hx, hy = (mx, my) if heard is None else heard
+        zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
+        link.send(k, (mx, my))
+        return ref, [controller_sample(fronts[i], zx[i], zy[i], ref,
+                                       None if (e is None or g.pinned) else [x[j] for j in e], g,
+                                       self._est_heading, FLOATS)
+                     for i, g, a, b, ox, oy, ot, oz, e in robots]
+
     def _run_floats(self, n_samples, X0, stop_on_fault):
         """:meth:`run` robot by robot on Python floats (a few robots, no CBF)."""
         noise = self.noise(n_samples).tolist()
-        T, d = self.period, self.delay
+        T = self.period
         x = list(X0)
-        ix = {k: v.tolist() for k, v in self._idx.items()}
-        est_of = [None] * self.n
-        for p, k in enumerate(self._est.tolist()):
-            est_of[k] = [ix[s_][p] for s_ in ESTIMATOR_STATES]
-        w1, w2 = self._w1.tolist(), self._w2.tolist()
-        robots = list(zip(range(self.n), self.gains, w1, w2, ix["x"], ix["y"], ix["theta"],
-                          ix["zeta"], est_of))
+        robots = self._float_robots
         states, sigs, refs, fault = [list(x)], [], [], None
-        sent = collections.deque(maxlen=max(1, d))
-        first = None
+        link = Link(self.delay)
         iz = SAMPLE_SIGNALS.index
         jf, jwr, jwl, jzd = iz("fault"), iz("w_r"), iz("w_l"), iz("zeta_dot")
         jad = [iz(s_.replace("_hat_", "_hat_dot_")) for s_ in ESTIMATOR_STATES]
         for k in range(n_samples):
-            ref = self.reference(k * T)
+            ref, out = self._sample_floats(k, x, noise[k], link)
             refs.append(ref)
-            nk = noise[k]
-            fronts = [controller_front(x[ox] + nk[i][0], x[oy] + nk[i][1], x[ot] + nk[i][2],
-                                       x[oz], a, b, g, self.obstacles, FLOATS)
-                      for i, g, a, b, ox, oy, ot, oz, _ in robots]
-            mx = [f[0] for f in fronts]
-            my = [f[1] for f in fronts]
-            hx, hy = mx, my
-            if d and k:
-                hx, hy = sent[0] if k >= d else first
-            zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
-            if d:
-                first = (mx, my) if k == 0 else first
-                sent.append((mx, my))
-            out = [controller_sample(fronts[i], zx[i], zy[i], ref,
-                                     None if (e is None or g.pinned) else [x[j] for j in e], g,
-                                     self._est_heading, FLOATS)
-                   for i, g, a, b, ox, oy, ot, oz, e in robots]
             sigs.append(out)
             if any(o[jf] for o in out):
                 fault = k
@@ -276,19 +348,12 @@ class SampledFormation:
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
         if self.floats:
             return self._run_floats(n_samples, X.tolist(), stop_on_fault)
-        noise = self.noise(n_samples)
-        T, d = self.period, self.delay
+        self.noise(n_samples)  # the table drawn once for the run
+        T = self.period
         states, sigs, fault = [X], [], None
-        sent = collections.deque(maxlen=max(1, d))  # m of samples k-d .. k-1
-        first = None  # m of sample 0: what is heard before sample d
+        link = Link(self.delay)
         for k in range(n_samples):
-            heard = None  # no delay: this sample's m
-            if d and k:
-                heard = sent[0] if k >= d else first
-            sig, m = self.sample(k * T, X, noise[k], heard)
-            if d:
-                first = m if k == 0 else first
-                sent.append(m)
+            sig = self.controller_step(k, X, link)
             sigs.append(sig)
             if sig[SAMPLE_SIGNALS.index("fault")].any():
                 fault = k
