@@ -21,10 +21,24 @@ import numpy as np
 from .numerics import FLOATS, namespace
 from .transformer import _period as check_period, sinc_cosc
 
-__all__ = ["unicycle_rates", "exact_arc", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
+__all__ = ["body_velocity", "unicycle_rates", "exact_arc", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
 
 STATES = ["x", "y", "theta"]
 INPUTS = ["w_r", "w_l"]
+
+
+def body_velocity(w_r, w_l, r, b):
+    """(2): the forward speed and the turn rate ``(v, omega)`` from the wheel speeds.
+
+    ``v = r (w_r + w_l)/2``, ``omega = r (w_r - w_l)/(2 b)``: what a simulator
+    or a robot that takes ``(v, omega)`` commands is sent. Floats or arrays.
+
+    Examples
+    --------
+    >>> body_velocity(3.0, 1.0, 0.25, 0.75)
+    (0.5, 0.3333333333333333)
+    """
+    return 0.5 * r * (w_r + w_l), 0.5 * r / b * (w_r - w_l)
 
 
 def unicycle_rates(theta, w_r, w_l, r, b, xp=None):
@@ -36,8 +50,8 @@ def unicycle_rates(theta, w_r, w_l, r, b, xp=None):
     (0.5, 0.0, 0.0)
     """
     xp = xp or namespace(theta, w_r)
-    v = 0.5 * r * (w_r + w_l)
-    return v * xp.cos(theta), v * xp.sin(theta), 0.5 * r / b * (w_r - w_l)
+    v, omega = body_velocity(w_r, w_l, r, b)
+    return v * xp.cos(theta), v * xp.sin(theta), omega
 
 
 def exact_arc(x, y, theta, w_r, w_l, r, b, T, xp=None):

@@ -9,7 +9,7 @@ import pytest
 from blocks.estimator import adaptive_law, make_estimator
 from blocks.expressions import parse_expression
 from blocks.reference import basis, heading, make_reference, reference_signals
-from blocks.robot import make_robot, wheel_speeds
+from blocks.robot import body_velocity, make_robot, unicycle_rates, wheel_speeds
 
 SOLVER = dict(solve_ivp_method="RK45", solve_ivp_kwargs=dict(rtol=1e-11, atol=1e-12))
 
@@ -75,6 +75,21 @@ def paper_rho():
 
 def _fd(f, t, h):
     return (f(t + h) - f(t - h)) / (2 * h)
+
+
+def test_body_velocity_is_the_forward_speed_and_turn_rate_of_2():
+    # (2) as x_dot = v cos(theta), y_dot = v sin(theta), theta_dot = omega
+    r, b = 0.033, 0.08
+    for wr, wl in [(6.1, -2.3), (-1.0, -4.5), (3.3, 3.3)]:
+        v, om = body_velocity(wr, wl, r, b)
+        assert v == pytest.approx(r * (wr + wl) / 2, rel=1e-15)
+        assert om == pytest.approx(r * (wr - wl) / (2 * b), rel=1e-15, abs=1e-18)
+        for th in (0.3, 2.9, -1.7):
+            assert unicycle_rates(th, wr, wl, r, b) == pytest.approx(
+                (v * math.cos(th), v * math.sin(th), om), rel=1e-15, abs=1e-18)
+    w = np.array([[1.0, 2.0], [-3.0, 0.5]])
+    v, om = body_velocity(w[0], w[1], r, b)
+    np.testing.assert_allclose(v, r * (w[0] + w[1]) / 2, rtol=1e-15)
 
 
 def test_paper_reference_signals():
