@@ -21,7 +21,7 @@ import numpy as np
 from .numerics import FLOATS, namespace
 from .transformer import _period as check_period, sinc_cosc
 
-__all__ = ["body_velocity", "unicycle_rates", "exact_arc", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
+__all__ = ["body_velocity", "unicycle_rates", "exact_arc", "euler_step", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
 
 STATES = ["x", "y", "theta"]
 INPUTS = ["w_r", "w_l"]
@@ -83,6 +83,26 @@ def exact_arc(x, y, theta, w_r, w_l, r, b, T, xp=None):
     mid = theta + half
     step = v * T * S
     return x + step * xp.cos(mid), y + step * xp.sin(mid), theta + 2.0 * half
+
+
+def euler_step(x, y, theta, w_r, w_l, r, b, T, xp=None):
+    """The pose after one forward-Euler step of T seconds of (2): ``pose + T rates``.
+
+    What a simulator that integrates (2) by Euler steps (ir-sim's ``diff``
+    robot, :mod:`formation.irsim`) does with held wheel speeds; it leaves
+    the exact arc (:func:`exact_arc`) by O((omega T)^2 v T) per step.
+    Floats or arrays.
+
+    Examples
+    --------
+    >>> euler_step(0.0, 0.0, 0.0, 4.0, 4.0, 0.25, 0.75, 2.0)   # straight at 1 m/s
+    (2.0, 0.0, 0.0)
+    >>> x, y, th = euler_step(1.0, 2.0, 0.5, 3.0, 1.0, 0.25, 0.75, 0.1)
+    >>> x == 1.0 + 0.1 * 0.5 * math.cos(0.5), th == 0.5 + 0.1 * (0.25 / 0.75)
+    (True, True)
+    """
+    xd, yd, thd = unicycle_rates(theta, w_r, w_l, r, b, xp)
+    return x + T * xd, y + T * yd, theta + T * thd
 
 
 def robot_update(t, x, u, params):

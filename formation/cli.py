@@ -5,7 +5,7 @@
     formation-sim graph SCENARIO.toml [--json]
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
-                      [--no-plots]
+                      [--no-plots] [--plant exact|irsim] [--verbose]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -57,12 +57,16 @@ def _parser():
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: built-in paper scenario)")
     r.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
     r.add_argument("--no-obstacles", action="store_true", help="switch the potential field off")
-    r.add_argument("--engine", choices=ENGINES, default="blocks",
+    r.add_argument("--engine", choices=ENGINES, default=None,
                    help="blocks: the python-control block diagram (default); fused: one RHS over all robots")
     r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
+    r.add_argument("--plant", choices=("exact", "irsim"), default="exact",
+                   help="exact: the built-in robot model (default); irsim: ir-sim's robots, driven "
+                   "by the fused engine's sampled controller (needs [control] rate and the [irsim] extra)")
+    r.add_argument("--verbose", action="store_true", help="--plant irsim: ir-sim's own log on stdout")
     return p
 
 
@@ -233,17 +237,29 @@ def _run(args):
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
         return _refuse(f"--out: {out_dir} cannot be created or written ({probe})")
 
+    engine = args.engine or "blocks"
+    if args.plant == "irsim":
+        from . import irsim
+
+        if engine == "blocks" and args.engine:
+            return _refuse("--engine blocks: --plant irsim runs the fused engine's sampled controller")
+        engine, problem = "fused", irsim.refusal(scenario, src)
+        if problem:
+            return _refuse(problem)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", Lemma1Warning)
-            system = build_system(args.engine, None, scenario)
+            system = build_system(engine, None, scenario)
     except (TopologyError, ValueError) as exc:
         return _refuse(f"{src}: {exc}")
     for w in caught:
         _warn_line(w)
     info = system.formation
     progress = not args.quiet and sys.stderr.isatty()
-    result = simulate(system, progress=progress, raise_on_fault=False)
+    if args.plant == "irsim":
+        result = irsim.simulate_irsim(system, verbose=args.verbose)
+    else:
+        result = simulate(system, progress=progress, raise_on_fault=False)
     if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
                                           and result.fault.t == 0.0):
         # the initial state itself is unusable: nothing was computed, nothing is written

@@ -191,7 +191,7 @@ def run_metrics(result, scenario, lemma1=None):
         "complete": bool(result.complete),
         "fault": None if fault is None else fault.to_dict(),
         "control": scenario.describe_control(),
-        "plant": "exact",
+        "plant": result.extra.get("plant", "exact"),
         "collisions": collisions(resp, scenario),
         "deadlocks": deadlocks(resp, scenario),
         "wall_seconds": result.wall_seconds,
@@ -200,6 +200,7 @@ def run_metrics(result, scenario, lemma1=None):
         "obstacles": len(scenario.obstacles),
         "robots": robots,
     }
+    doc.update(result.extra.get("plant_metrics", {}))  # what another plant reports of itself
     if lemma1 is not None:
         doc["lemma1"] = lemma1.to_dict()
     return doc

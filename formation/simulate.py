@@ -217,19 +217,27 @@ def _output_robot(label, robots):
     return best
 
 
-def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
-    """A sampled-data run: the engine steps sample by sample; rows come from the exact arcs.
+def sample_count(t_final, T):
+    """Samples 0 .. n-1 of period T, the last at or before t_final: n."""
+    return int(math.floor(t_final / T + 1e-9)) + 1
 
-    Row t (on the output grid) reports the state at t: from the last sample
-    t_k <= t, the pose moves along the exact arc of the held wheel speeds
-    for t - t_k, zeta by t - t_k times the held zeta_dot, and every other
-    signal (what the controller computed at t_k, the estimates) is held.
+
+def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=None):
+    """The :class:`SimulationResult` of a sampled run from its samples.
+
+    ``X`` (nstates, k + 1) and ``Y`` (noutputs, k) are what ``eng.run`` returns:
+    the states at samples 0..k and the outputs at samples 0..k-1; ``kf`` the
+    index of the sample with a fault, or None; ``t0`` the ``perf_counter``
+    time the run started. Row t (on the output grid) reports the state at t:
+    from the last sample t_k <= t, the pose moves by ``motion(x, y, theta,
+    w_r, w_l, r, b, t - t_k)`` (the plant's own motion under the held wheel
+    speeds: :func:`blocks.robot.exact_arc` for the built-in plant), zeta by
+    t - t_k times the held zeta_dot, and every other signal (what the
+    controller computed at t_k, the estimates) is held. ``extra`` is added
+    to the result's ``extra``.
     """
     T = eng.period
     t_all = output_times(t_final, step)
-    n = int(math.floor(t_final / T + 1e-9)) + 1  # samples 0 .. n-1, the last at or before t_final
-    t0 = time.perf_counter()
-    X, Y, kf = eng.run(n, X0)
     fault = None
     if kf is not None:
         codes = Y[[eng.output_labels.index(f"{r}_fault") for r in eng.formation.robots]][:, [kf]]
@@ -242,8 +250,8 @@ def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
     for spec in (eng.formation.scenario.robot(r) for r in eng.formation.robots):
         n_ = spec.name
         o = [out(f"{n_}_{s}") for s in ("x", "y", "theta", "zeta", "w_r", "w_l", "zeta_dot")]
-        pose = exact_arc(Yo[o[0]], Yo[o[1]], Yo[o[2]], Yo[o[4]], Yo[o[5]], spec.wheel_radius,
-                         spec.half_axle, tau)
+        pose = motion(Yo[o[0]], Yo[o[1]], Yo[o[2]], Yo[o[4]], Yo[o[5]], spec.wheel_radius,
+                      spec.half_axle, tau)
         zeta = Yo[o[3]] + tau * Yo[o[6]]
         for row, val in zip(o[:4], (*pose, zeta)):
             Yo[row] = val
@@ -255,13 +263,21 @@ def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
         t_all, Yo, Xo, np.zeros((0, t_all.size)), output_labels=eng.output_labels,
         state_labels=eng.state_labels, input_labels=[], title=f"Formation response ({1 / T:g} Hz)",
         sysname=eng.name, return_x=True, issiso=False)
-    res = SimulationResult(
+    return SimulationResult(
         response=resp, complete=fault is None, fault=fault, nfev=int(Y.shape[1]),
         wall_seconds=wall, method=f"sampled at {1 / T:g} Hz", rtol=math.nan, atol=math.nan,
         t_final=t_final, nsteps=int(Y.shape[1]), engine=eng.engine,
         extra={"rate": 1 / T, "samples": int(Y.shape[1]),
-               "sample_times": np.arange(Y.shape[1]) * T, "sample_outputs": Y})
-    if fault is not None and raise_on_fault:
+               "sample_times": np.arange(Y.shape[1]) * T, "sample_outputs": Y, **(extra or {})})
+
+
+def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
+    """A sampled-data run: the engine steps sample by sample; rows come from the exact arcs
+    (:func:`sampled_result`)."""
+    t0 = time.perf_counter()
+    X, Y, kf = eng.run(sample_count(t_final, eng.period), X0)
+    res = sampled_result(eng, t_final, step, X, Y, kf, t0)
+    if res.fault is not None and raise_on_fault:
         raise SimulationFault(res)
     return res
 
