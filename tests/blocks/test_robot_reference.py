@@ -9,7 +9,7 @@ import pytest
 from blocks.estimator import adaptive_law, make_estimator
 from blocks.expressions import parse_expression
 from blocks.reference import basis, heading, make_reference, reference_signals
-from blocks.robot import body_velocity, make_robot, unicycle_rates, wheel_speeds
+from blocks.robot import body_velocity, euler_step, exact_arc, make_robot, unicycle_rates, wheel_speeds
 
 SOLVER = dict(solve_ivp_method="RK45", solve_ivp_kwargs=dict(rtol=1e-11, atol=1e-12))
 
@@ -90,6 +90,24 @@ def test_body_velocity_is_the_forward_speed_and_turn_rate_of_2():
     w = np.array([[1.0, 2.0], [-3.0, 0.5]])
     v, om = body_velocity(w[0], w[1], r, b)
     np.testing.assert_allclose(v, r * (w[0] + w[1]) / 2, rtol=1e-15)
+
+
+def test_euler_step_is_one_forward_euler_step_and_leaves_the_arc_by_T_squared():
+    r, b, wr, wl = 0.1, 0.2, 7.0, 3.0
+    x0, y0, th0 = 0.3, -1.2, 2.5
+    v, om = r * (wr + wl) / 2, r * (wr - wl) / (2 * b)
+    for T in (0.1, 0.02):
+        x, y, th = euler_step(x0, y0, th0, wr, wl, r, b, T)
+        assert (x, y, th) == pytest.approx((x0 + T * v * math.cos(th0), y0 + T * v * math.sin(th0),
+                                            th0 + T * om), rel=1e-15)
+    # one step leaves the exact arc by |v| omega T^2 / 2 to leading order
+    errs = []
+    for T in (0.04, 0.02, 0.01):
+        e = np.hypot(*(np.subtract(euler_step(x0, y0, th0, wr, wl, r, b, T)[:2],
+                                   exact_arc(x0, y0, th0, wr, wl, r, b, T)[:2])))
+        assert e == pytest.approx(abs(v) * abs(om) * T ** 2 / 2, rel=0.05)
+        errs.append(e)
+    assert errs[0] / errs[1] == pytest.approx(4.0, rel=0.05)
 
 
 def test_paper_reference_signals():
