@@ -397,20 +397,27 @@ def _signal_rows():
 class RvoRun:
     """A run of ir-sim's own ``rvo`` behaviour (:func:`run_rvo`).
 
-    ``t`` (K,), ``x``/``y``/``theta`` ``{robot: (K,)}`` the poses at the
-    steps, ``goals`` ``{robot: (x, y)}``, ``irsim_collisions`` as in
-    :func:`simulate_irsim`, ``wall_seconds`` the stepping time.
+    ``response`` holds, at the steps ``t``, the outputs ``<robot>_x``,
+    ``_y``, ``_theta`` and the reference's ``ref_<signal>``, under the labels
+    of a formation run, so :func:`formation.metrics.formation_errors` and
+    :func:`formation.metrics.collisions` read it as they read one. ``goals``
+    is ``{robot: (x, y)}``, ``irsim_collisions`` as in :func:`simulate_irsim`,
+    ``wall_seconds`` the stepping time.
     """
 
-    t: np.ndarray
-    x: dict
-    y: dict
-    theta: dict
+    response: object
     goals: dict
     irsim_collisions: list
     wall_seconds: float
     irsim_version: str = ""
-    extra: dict = field(default_factory=dict)
+
+    @property
+    def t(self):
+        return self.response.time
+
+    def signal(self, label):
+        """One output by its label, e.g. ``"r1_x"``."""
+        return np.asarray(self.response.outputs)[self.response.output_labels.index(label)]
 
 
 def run_rvo(scenario, t_final=None, *, verbose=False):
@@ -448,9 +455,16 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     finally:
         env.end(0)
     wall = time.perf_counter() - t0
+    from blocks.reference import OUTPUTS
+    from control import TimeResponseData
+
     P = np.array(poses)  # (K, robots, 3)
-    th = np.unwrap(P[:, :, 2], axis=0)
-    return RvoRun(t=np.arange(n + 1) * T, x={m: P[:, i, 0] for i, m in enumerate(names)},
-                  y={m: P[:, i, 1] for i, m in enumerate(names)},
-                  theta={m: th[:, i] for i, m in enumerate(names)}, goals=goals,
-                  irsim_collisions=flags, wall_seconds=wall, irsim_version=version)
+    P[:, :, 2] = np.unwrap(P[:, :, 2], axis=0)
+    t = np.arange(n + 1) * T
+    labels = [f"{m}_{s}" for m in names for s in ("x", "y", "theta")]
+    labels += [f"ref_{s}" for s in OUTPUTS]
+    Y = np.vstack([P.reshape(n + 1, -1).T, np.array([eng.reference(tk) for tk in t]).T])
+    resp = TimeResponseData(t, Y, None, None, output_labels=labels, title="ir-sim rvo",
+                            sysname="irsim_rvo", issiso=False)
+    return RvoRun(response=resp, goals=goals, irsim_collisions=flags, wall_seconds=wall,
+                  irsim_version=version)

@@ -20,7 +20,7 @@ from formation import irsim as adapter  # noqa: E402
 from formation.cli import main  # noqa: E402
 from formation.engines import build_system  # noqa: E402
 from formation.engines.sampled import SAMPLE_SIGNALS, Link  # noqa: E402
-from formation.metrics import collisions  # noqa: E402
+from formation.metrics import collisions, formation_errors  # noqa: E402
 from formation.run_folder import read_run  # noqa: E402
 from formation.simulate import simulate  # noqa: E402
 from graphs.scenario import default_scenario, load_scenario, parse_scenario  # noqa: E402
@@ -244,9 +244,18 @@ def test_rvo_drives_each_robot_to_its_final_slot():
         gx, gy = run.goals[r.name]
         # s_r(8) - q_i, with s_r = (0.01 t, 0)
         assert (gx, gy) == pytest.approx((0.08 - r.offset[0], 0.0 - r.offset[1]))
-        assert np.hypot(run.x[r.name][-1] - gx, run.y[r.name][-1] - gy) < 0.3
-        v = np.hypot(np.diff(run.x[r.name]), np.diff(run.y[r.name])) / 0.02
+        x, y = run.signal(f"{r.name}_x"), run.signal(f"{r.name}_y")
+        assert np.hypot(x[-1] - gx, y[-1] - gy) < 0.3
+        v = np.hypot(np.diff(x), np.diff(y)) / 0.02
         assert v.max() <= 0.1 * 12.0 * (1 + 1e-9)  # within the wheel limit r w_max
+    # the metrics read it as a run: the errors against the slot at t = 8 s, the contacts
+    err = formation_errors(run.response, sc)
+    for r in sc.robots:
+        gx, gy = run.goals[r.name]
+        assert err[r.name][-1] == pytest.approx(np.hypot(run.signal(f"{r.name}_x")[-1] - gx,
+                                                         run.signal(f"{r.name}_y")[-1] - gy))
+    assert collisions(run.response, sc) == adapter.collision_onsets(
+        run.irsim_collisions, sc, sc.control.period)
 
 
 # ---------------------------------------------------------------------------- the CLI
