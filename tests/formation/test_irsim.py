@@ -176,6 +176,24 @@ def test_irsim_plant_stays_near_the_exact_arcs_under_the_cbf():
 # ---------------------------------------------------------------------------- collisions
 
 
+def test_exchange_with_the_field_irsim_sees_the_collision_our_metrics_report():
+    """The issue's expectation: with avoidance = "field" the exchange of places has a
+    collision (r1 with r2, examples/swap_places.py); ir-sim flags the same pair, at the
+    same time to within one output step."""
+    sc = load_scenario(EXAMPLES / "swap_places.toml")
+    sc = sc.replace(safety=type(sc.safety)("field", alpha=sc.safety.alpha,
+                                           sensing_range=sc.safety.sensing_range))
+    sc = sc.with_simulation(t_final=3.0)
+    ours = simulate(build_system("fused", None, sc), raise_on_fault=False)
+    res = adapter.simulate_irsim(build_system("fused", None, sc))
+    seen = res.extra["plant_metrics"]["irsim_collision_onsets"]
+    for mine in (collisions(ours.response, sc), collisions(res.response, sc)):
+        assert [(c["robot"], c["with"]) for c in mine] == [(c["robot"], c["with"]) for c in seen]
+        assert len(mine) >= 1
+        for a, b in zip(mine, seen):
+            assert abs(a["t"] - b["t"]) <= sc.simulation.output_step + 1e-9
+
+
 def _head_on(avoidance="none"):
     """Two robots drive head-on through each other and through an obstacle on the line."""
     body = 0.2
