@@ -10,7 +10,7 @@ Euler steps, shapely geometry for the collision checks, behaviours of its own
   order (ir-sim ids 0..n-1), a circle of ``body_radius`` (or
   :data:`DEFAULT_BODY` where that is 0) at the initial pose, with
   ``vel_max`` = :data:`VEL_HEADROOM` times what the wheel limit allows
-  (:data:`UNLIMITED` without one), so that ir-sim never clips a command and
+  (none, :data:`UNLIMITED`, without one), so that ir-sim never clips a command and
   the direction-preserving scaling of docs/departures.md §13 stays in
   charge; one static circle obstacle of radius r_o per scenario obstacle,
   named ``obstacle <k>`` as in :func:`formation.metrics.collisions`.
@@ -73,8 +73,8 @@ COLLISION_MODE = "unobstructed"
 DEFAULT_BODY = 0.05
 #: ``vel_max`` is this many times what the wheel limit allows: ir-sim never clips.
 VEL_HEADROOM = 2.0
-#: ``vel_max`` (m/s and rad/s) of a robot without a wheel limit.
-UNLIMITED = 1e9
+#: ``vel_max`` (m/s and rad/s) of a robot without a wheel limit: none (YAML ``.inf``).
+UNLIMITED = math.inf
 
 
 class IrsimUnavailable(RuntimeError):

@@ -231,7 +231,8 @@ class SampledFormation:
         arrays over robots.
         """
         if self.floats:
-            return np.array(self._sample_floats(k, list(X), self.noise_table[k].tolist(),
+            return np.array(self._sample_floats(k, np.asarray(X, float).tolist(),
+                                                self.noise_table[k].tolist(),
                                                 link)[1], dtype=float).T
         sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k))
         link.send(k, m)
