@@ -1,6 +1,6 @@
 """ir-sim as the plant: this library's sampled controller drives ir-sim's robots.
 
-`ir-sim <https://pypi.org/project/ir-sim/>`_ (the ``[irsim]`` extra, import
+ir-sim (PyPI ``ir-sim``, the ``[irsim]`` extra, import
 ``irsim``) is an independent robot simulator: ``diff`` robots integrated by
 Euler steps, shapely geometry for the collision checks, behaviours of its own
 (``rvo``). This adapter converts, in both directions, and nothing else:
