@@ -55,7 +55,7 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -78,7 +78,7 @@ UNLIMITED = math.inf
 
 
 class IrsimUnavailable(RuntimeError):
-    """ir-sim is not installed; the message says how to install it."""
+    """ir-sim cannot be imported; the message says how to install it."""
 
 
 def load_irsim(verbose=False):
@@ -96,7 +96,7 @@ def load_irsim(verbose=False):
         with contextlib.redirect_stdout(sink):
             import irsim
     except ImportError as exc:
-        raise IrsimUnavailable(f"ir-sim is not installed ({exc}): {IRSIM_INSTALL}") from None
+        raise IrsimUnavailable(f"ir-sim cannot be imported ({exc}): {IRSIM_INSTALL}") from None
     if matplotlib.get_backend() != backend:
         matplotlib.use(backend)
     return irsim
@@ -307,6 +307,7 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
         fault stops the run there, as in the built-in plant (``complete`` is
         False).
     """
+    from .engines.sampled import SAMPLE_SIGNALS, Link
     from .simulate import sample_count, sampled_result
 
     if not getattr(eng, "sampled", False):
@@ -333,8 +334,8 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
         if [r.name for r in robots] != names:  # ids 0..n-1 are the robots, in the world's order
             raise RuntimeError(f"ir-sim's robots {[r.name for r in robots]} are not {names}")
         ids = [r.id for r in robots]
-        link = eng_link(eng)
-        S_ = _signal_rows()
+        link = Link(eng.delay)
+        S_ = {s: k for k, s in enumerate(SAMPLE_SIGNALS)}
         env.refresh()  # the status (collision flags) at t = 0
         flags = _flags(env, 0.0)
         states, sigs, kf = [], [], None
@@ -370,27 +371,12 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
         Y = eng.outputs_at_samples(np.arange(S.shape[2]) * T, Xs[:, :S.shape[2]], S)
     else:
         Y = np.zeros((eng.noutputs, 0))
-    if kf is not None:
-        flags = [c for c in flags if c["t"] <= kf * T * (1 + 1e-12)]
     report = {"irsim_version": version, "irsim_collision_mode": COLLISION_MODE,
               "irsim_collisions": flags, "irsim_collision_onsets": collision_onsets(flags, sc, T)}
     res = sampled_result(eng, t_final, step, Xs, Y, kf, t0, motion=euler_step,
                          extra={"plant": "irsim", "plant_metrics": report})
     res.method = f"sampled at {1 / T:g} Hz, ir-sim {version} plant"
     return res
-
-
-def eng_link(eng):
-    """A fresh :class:`formation.engines.sampled.Link` with the loop's delay."""
-    from .engines.sampled import Link
-
-    return Link(eng.delay)
-
-
-def _signal_rows():
-    from .engines.sampled import SAMPLE_SIGNALS
-
-    return {s: k for k, s in enumerate(SAMPLE_SIGNALS)}
 
 
 @dataclass
