@@ -168,6 +168,29 @@ def test_plain_loop_equals_fused_and_blocks(make, n):
                 np.testing.assert_allclose(row, ref[i], rtol=0, atol=1e-8, err_msg=f"{engine} {name} {sig}")
 
 
+@pytest.mark.parametrize("kernel", ["scalar", "numpy"])
+def test_run_is_controller_step_then_advance(kernel):
+    """SampledFormation.run is controller_step (what another plant, formation.irsim,
+    calls) and advance, sample by sample, in both kernels: the same numbers exactly."""
+    from formation.engines.sampled import SAMPLE_SIGNALS, Link
+
+    eng = build_system("fused", None, four_robots(), kernel=kernel)
+    X_run, Y_run, _ = eng.run(60)
+    link, X = Link(eng.delay), np.array(eng.x0, dtype=float)
+    states, sigs = [X], []
+    for k in range(60):
+        sig = eng.controller_step(k, X, link)
+        sigs.append(sig)
+        X = eng.advance(X, sig, eng.period)
+        states.append(X)
+    assert sigs[0].shape == (len(SAMPLE_SIGNALS), 4)
+    S = np.stack(sigs, axis=2)
+    np.testing.assert_allclose(np.column_stack(states), X_run, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(eng.outputs_at_samples(np.arange(60) * eng.period,
+                                                      np.column_stack(states)[:, :60], S),
+                               Y_run, rtol=1e-13, atol=1e-13)
+
+
 def test_four_robot_run_exercises_every_option():
     """The four-robot case is not trivial: every field acts, zeta_dot rides its bound, wheels bind."""
     sc = four_robots()
