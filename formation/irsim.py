@@ -15,7 +15,7 @@ Euler steps, shapely geometry for the collision checks, behaviours of its own
   charge; one static circle obstacle of radius r_o per scenario obstacle,
   named ``obstacle <k>`` as in :func:`formation.metrics.collisions`.
 - **Each sample k** (:func:`simulate_irsim`): the robots' poses are read
-  from ir-sim (its heading, wrapped to (-pi, pi], is unwrapped against the
+  from ir-sim (its heading, which ir-sim wraps into [-pi, pi], is unwrapped against the
   last one); :meth:`formation.engines.sampled.SampledFormation.controller_step`
   runs the controller on them, the same call the built-in sampled engine
   makes, with its sensor noise and its delay line; the wheel speeds become
