@@ -47,7 +47,7 @@ from math import isfinite
 import control as ct
 import numpy as np
 
-from .estimator import adaptive_law
+from .estimator import adaptive_law, estimated_reference
 from .numerics import FLOATS, namespace
 from .obstacle_field import exchanged_point
 from .reference import heading
@@ -374,7 +374,7 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         # the estimated reference rho ⊙ a_hat + d_hat and its rate (§5)
         ffx = rdx * ahx + rx * adx + ddx
         ffy = rdy * ahy + ry * ady + ddy
-        shx, shy = rx * ahx + dhx, ry * ahy + dhy
+        shx, shy = estimated_reference(rx, ry, ahx, ahy, dhx, dhy)
         if estimated_heading:
             th_e, thd_e = heading(rdx * ahx, rdy * ahy, ref[10] * ahx + rdx * adx,
                                   ref[11] * ahy + rdy * ady, xp)

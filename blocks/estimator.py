@@ -19,10 +19,23 @@ import numpy as np
 from .numerics import namespace
 from .transformer import _period
 
-__all__ = ["adaptive_law", "estimator_update", "make_estimator", "STATES", "INPUTS"]
+__all__ = ["estimated_reference", "adaptive_law", "estimator_update", "make_estimator", "STATES", "INPUTS"]
 
 STATES = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
 INPUTS = ["z_x", "z_y", "rho_x", "rho_y"]
+
+
+def estimated_reference(rho_x, rho_y, a_hat_x, a_hat_y, d_hat_x, d_hat_y):
+    """The estimated reference ``s_hat_r = rho ⊙ a_hat + d_hat`` (docs/departures.md §5, plus sign).
+
+    (9) with the estimates in place of a and d. Floats or arrays.
+
+    Examples
+    --------
+    >>> estimated_reference(2.0, 0.5, 0.8, 1.2, 0.5, -0.5)
+    (2.1, 0.09999999999999998)
+    """
+    return rho_x * a_hat_x + d_hat_x, rho_y * a_hat_y + d_hat_y
 
 
 def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False):

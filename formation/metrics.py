@@ -14,7 +14,8 @@ import numpy as np
 
 from .engines.barriers import geometry
 
-__all__ = ["formation_errors", "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
+__all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
+           "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
 
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
@@ -39,11 +40,96 @@ def formation_errors(response, scenario):
     (['r1', 'r2'], (3,))
     """
     srx, sry = _sig(response, "ref_sr_x"), _sig(response, "ref_sr_y")
-    out = {}
-    for r in scenario.robots:
-        x, y = _sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y")
-        out[r.name] = np.hypot(x - srx + r.offset[0], y - sry + r.offset[1])
-    return out
+    return {r.name: formation_error(_sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y"),
+                                    srx, sry, r.offset) for r in scenario.robots}
+
+
+def formation_error(x, y, sr_x, sr_y, offset):
+    """``|s_i - s_r + q_i|``: robot i's formation error from its position and the reference.
+
+    Examples
+    --------
+    >>> float(formation_error(np.array([4.0]), np.array([1.0]), 0.0, 0.0, (-1.0, 3.0))[0])
+    5.0
+    """
+    return np.hypot(np.asarray(x) - sr_x + offset[0], np.asarray(y) - sr_y + offset[1])
+
+
+def run_formation_errors(run):
+    """``{robot: |s_i - s_r + q_i|}`` of a run folder (:func:`formation.run_folder.read_run`)."""
+    srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
+    return {r.name: formation_error(run.column(r.name, "x"), run.column(r.name, "y"), srx, sry,
+                                    r.offset) for r in run.scenario.robots}
+
+
+def run_lyapunov(run):
+    """V(t) of (16) along a run folder's trajectory (:func:`blocks.lyapunov.lyapunov`).
+
+    Everything is recomputed from ``trajectory.csv`` and ``scenario.toml``
+    with the library's equations: the transformed points (5) from x, y,
+    theta, zeta; the field (7) at them where it acts; ``m = s_bar + q - E``;
+    the estimated reference of the robots that estimate (their ``a_hat``,
+    ``d_hat`` columns) and the reference columns of the leader; the P the
+    controllers used (Lemma 1, as the builder chooses it). The heading term
+    is ``wrap(theta_bar_i - theta_r)`` with the heading robot i tracks (its
+    estimate for ``heading = "estimated"``, docs/departures.md §7).
+
+    V is non-increasing along the paper's law (MATH-NOTES §5); with wheel
+    limits, sampling, noise, delays, the normalized adaptation or the safety
+    filter it need not be, and this shows it as it is.
+
+    Returns
+    -------
+    numpy.ndarray
+        V at the run's output times ``run.time``.
+    """
+    import warnings
+
+    from blocks.controller import wrap_angle
+    from blocks.estimator import estimated_reference
+    from blocks.lyapunov import lyapunov
+    from blocks.obstacle_field import exchanged_point, field_sums
+    from blocks.reference import OUTPUTS, heading, reference_tuple
+    from blocks.transformer import transformed_pose, transverse_function
+    from graphs.builder import prepare, uses_field
+    from graphs.lemma1 import Lemma1Warning
+
+    sc = run.scenario
+    with warnings.catch_warnings():  # the run already warned about Lemma 1
+        warnings.simplefilter("ignore", Lemma1Warning)
+        _, topo, _, pvec = prepare(scenario=sc)
+    t = run.time
+    a, d = sc.reference.a, sc.reference.d
+    ref = np.array([reference_tuple(float(tk), sc.reference.rho, a, d) for tk in t]).T
+    rho_x, rho_y, rho_dx, rho_dy = (ref[OUTPUTS.index(s)] for s in
+                                    ("rho_x", "rho_y", "rho_dot_x", "rho_dot_y"))
+    srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
+    th_r = run.column(run.leader, "theta")
+    obstacles = sc.obstacle_set() if uses_field(sc) else None
+    rows = {k: [] for k in ("ex", "ey", "xi", "ax", "ay", "dx", "dy")}
+    zero = np.zeros_like(t)
+    for name in topo.followers:
+        r = sc.robot(name)
+        h1, h2, h3, *_ = transverse_function(run.column(name, "zeta"), r.omega1, r.omega2)
+        sx, sy, tb = transformed_pose(run.column(name, "x"), run.column(name, "y"),
+                                      run.column(name, "theta"), h1, h2, h3)
+        Ex, Ey = field_sums(sx, sy, obstacles)[:2] if obstacles is not None else (zero, zero)
+        mx, my = exchanged_point(sx, sy, r.offset[0], r.offset[1], Ex, Ey)
+        heading_r = th_r
+        if topo.pinned[topo.index[name]]:
+            shx, shy = srx, sry
+            est = (zero, zero, zero, zero)
+        else:
+            ah = [run.column(name, s) for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
+            shx, shy = estimated_reference(rho_x, rho_y, *ah)
+            est = (a[0] - ah[0], a[1] - ah[1], d[0] - ah[2], d[1] - ah[3])
+            if sc.reference.heading == "estimated":
+                heading_r = heading(rho_dx * ah[0], rho_dy * ah[1], zero, zero)[0]
+        for key, v in zip(rows, (mx - shx, my - shy, wrap_angle(tb - heading_r), *est)):
+            rows[key].append(v)
+    gamma = np.array([sc.robot(n).gamma for n in topo.followers])
+    estimates = ~np.array(topo.pinned, dtype=bool)
+    return lyapunov(*(np.array(rows[k]) for k in rows), sc.k1, np.asarray(pvec), gamma, estimates)
 
 
 def _onsets(t, inside):
