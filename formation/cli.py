@@ -5,7 +5,9 @@
     formation-sim graph SCENARIO.toml [--json]
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
-                      [--no-plots]
+                      [--no-plots] [--animate]
+    formation-sim animate RUN_DIR [--out FILE.gif|FILE.mp4] [--fps 20] [--speed 1]
+                      [--max-frames 400]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -49,7 +51,7 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{graph,run,animate}", parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -63,6 +65,13 @@ def _parser():
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
+    r.add_argument("--animate", action="store_true", help="also write RUN_DIR/animation.gif")
+    a = sub.add_parser("animate", help="animate a run folder (GIF, or MP4 with ffmpeg)")
+    a.add_argument("run_dir", help="a folder written by formation-sim run")
+    a.add_argument("--out", default=None, help="FILE.gif or FILE.mp4 (default: RUN_DIR/animation.gif)")
+    a.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    a.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second (default 1)")
+    a.add_argument("--max-frames", type=int, default=400, help="at most this many frames (default 400)")
     return p
 
 
@@ -259,9 +268,23 @@ def _run(args):
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")
+    if args.animate and _animate(out_dir, None, 20.0, 1.0, 400, quiet=args.quiet):
+        return 2
     if not result.complete:
         sys.stderr.write(f"{PROG}: run incomplete: {result.fault.message}; partial results in {out_dir}\n")
         return 3
+    return 0
+
+
+def _animate(run_dir, out, fps, speed, max_frames, quiet=False):
+    from .animate import AnimationError, save_animation
+
+    try:
+        path, frames = save_animation(run_dir, out, fps=fps, speed=speed, max_frames=max_frames)
+    except (AnimationError, ScenarioError) as exc:
+        return _refuse(exc)
+    if not quiet:
+        sys.stdout.write(f"wrote {path} ({frames} frames at {fps:g} fps)\n")
     return 0
 
 
@@ -274,6 +297,8 @@ def main(argv=None):
     try:
         if args.command == "graph":
             return _graph_report(args)
+        if args.command == "animate":
+            return _animate(args.run_dir, args.out, args.fps, args.speed, args.max_frames)
         return _run(args)
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")

@@ -1,0 +1,483 @@
+"""An animation of a run folder: the adapter to ``matplotlib.animation`` and ffmpeg.
+
+It reads only what ``formation-sim run`` wrote (:func:`formation.run_folder.read_run`:
+``scenario.toml`` and ``trajectory.csv``) and draws, frame by frame:
+
+- each robot as its body (a circle of ``body_radius``, or of the half axle
+  where that is 0) with a heading mark, its transformed point s̄ (the point
+  the law controls, (5)) and a fading trail;
+- the reference s_r (the leader) and each robot's target slot s_r − q_i;
+- the communication digraph: an arrow from sender to receiver for each edge
+  between robots, and from s_r to each pinned robot;
+- the obstacles: r_o filled, R_o as a ring, and with ``[safety]`` CBF the
+  margin ``r_o + ρ_i + δ_i`` that s̄_i is kept out of (docs/departures.md §16);
+- the simulated time, and a panel with the formation errors |s_i − s_r + q_i|.
+
+The view follows the formation (the mean of the robots and s_r) at one
+scale for the whole run. Artists are created once and updated per frame.
+
+``.gif`` is written by matplotlib's PillowWriter (Pillow comes with
+matplotlib). ``.mp4`` by its FFMpegWriter with ``-pix_fmt yuv420p``, with the
+``ffmpeg`` on PATH or the binary of the ``imageio-ffmpeg`` package (the
+``[video]`` extra), imported here and nowhere else.
+
+Examples
+--------
+>>> import tempfile
+>>> from formation.cli import main
+>>> d = tempfile.mkdtemp()
+>>> main(["run", "--out", d, "--t-final", "1", "--quiet", "--no-plots"])
+0
+>>> anim = animate(d, max_frames=5)
+>>> len(anim.scene.rows), anim.scene.rows[-1]
+(5, 20)
+>>> html = anim.to_jshtml()      # what a notebook shows inline
+"""
+
+import math
+import numbers
+import os
+import shutil
+import tempfile
+
+import numpy as np
+
+__all__ = ["AnimationError", "FORMATS", "OBSTACLE_COLOR", "frame_rows", "Scene", "animate",
+           "draw_frame", "save_animation", "find_ffmpeg"]
+
+#: The file types :func:`save_animation` writes.
+FORMATS = (".gif", ".mp4")
+#: The fill of an obstacle's inner radius r_o.
+OBSTACLE_COLOR = "#3c3c3c"
+#: Robot colours: tab10 without its grey (kept for the obstacles).
+ROBOT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                "#bcbd22", "#17becf")
+FFMPEG_HINT = ("install the [video] extra (pip install 'formation-tf[video]', which bundles "
+               "an ffmpeg) or put ffmpeg on PATH; a .gif needs neither")
+
+
+class AnimationError(ValueError):
+    """An animation that cannot be made; ``str(err)`` is one line naming the option and the reason."""
+
+
+def _check_options(fps, speed, max_frames):
+    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not (math.isfinite(fps)
+                                                                          and fps > 0):
+        raise AnimationError(f"--fps: must be a finite number > 0, got {fps!r}")
+    if isinstance(speed, bool) or not isinstance(speed, numbers.Real) or not (
+            math.isfinite(speed) and speed > 0):
+        raise AnimationError(f"--speed: must be a finite number > 0, got {speed!r}")
+    if isinstance(max_frames, bool) or not isinstance(max_frames, numbers.Integral) \
+            or max_frames < 2:
+        raise AnimationError(f"--max-frames: must be an integer >= 2, got {max_frames!r}")
+
+
+def frame_rows(t, fps=20, speed=1.0, max_frames=400):
+    """The rows of the output grid ``t`` that become frames.
+
+    At ``fps`` frames per second and ``speed`` simulated seconds per second
+    of video, frame k shows the row nearest ``t[0] + k speed / fps``. Where
+    that makes more than ``max_frames`` frames, they are spread evenly over
+    the run instead (the video then runs faster). The last frame is the last
+    row when the frames are spread; no row is shown twice.
+
+    Examples
+    --------
+    >>> t = np.arange(0.0, 2.0001, 0.05)            # 41 rows, 2 s
+    >>> frame_rows(t).size, frame_rows(t, fps=10).size, frame_rows(t, max_frames=5).tolist()
+    (41, 21, [0, 10, 20, 30, 40])
+    """
+    _check_options(fps, speed, max_frames)
+    t = np.asarray(t, dtype=float)
+    if t.size < 2:
+        return np.zeros(t.size, dtype=int)
+    span = t[-1] - t[0]
+    n = int(math.floor(span * fps / speed * (1 + 1e-12))) + 1
+    times = (np.linspace(t[0], t[-1], max_frames) if n > max_frames
+             else t[0] + np.arange(n) * (speed / fps))
+    hi = np.clip(np.searchsorted(t, times), 1, t.size - 1)
+    nearest = np.where(np.abs(t[hi - 1] - times) <= np.abs(t[hi] - times), hi - 1, hi)
+    return np.unique(nearest)
+
+
+def _as_run(run):
+    from .run_folder import RunFolder, read_run
+
+    return run if isinstance(run, RunFolder) else read_run(run)
+
+
+def _robot_positions(run):
+    names = run.robots
+    X = np.array([run.column(n, "x") for n in names])
+    Y = np.array([run.column(n, "y") for n in names])
+    TH = np.array([run.column(n, "theta") for n in names])
+    return X, Y, TH
+
+
+def _canvas_class():
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    class Canvas(FigureCanvasAgg):
+        def draw_idle(self, *args, **kwargs):
+            """Nothing: every frame is drawn once, by the writer's savefig."""
+
+    return Canvas
+
+
+def _Canvas(fig):
+    return _canvas_class()(fig)
+
+
+class Scene:
+    """The figure of an animation: artists made once, :meth:`update` moves them to a row.
+
+    Parameters
+    ----------
+    run : RunFolder or path
+    rows : array of int, optional
+        The rows that become frames (default: :func:`frame_rows` at 20 fps).
+    figsize, dpi : the figure's size (in) and resolution; the frames are
+        ``figsize * dpi`` pixels.
+    trail : float
+        Seconds of path drawn behind each robot, fading.
+
+    Attributes
+    ----------
+    fig, ax, panel : the figure, the view and the formation-error panel.
+    rows : the frame rows.
+    """
+
+    def __init__(self, run, rows=None, figsize=(8.0, 4.5), dpi=100, trail=15.0):
+        import matplotlib
+
+        from matplotlib.collections import LineCollection
+        from matplotlib.figure import Figure
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Circle, FancyArrowPatch
+
+        from blocks.safety import margin
+        from blocks.transformer import transverse_point
+        from .metrics import run_formation_errors
+
+        run = _as_run(run)
+        self.run = run
+        sc = run.scenario
+        t = run.time
+        self.t = t
+        self.rows = frame_rows(t) if rows is None else np.asarray(rows, dtype=int)
+        X, Y, TH = _robot_positions(run)
+        self.X, self.Y, self.TH = X, Y, TH
+        srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
+        self.srx, self.sry = srx, sry
+        robots = sc.robots
+        self.radius = np.array([r.body_radius if r.body_radius > 0 else r.half_axle for r in robots])
+        self.q = np.array([r.offset for r in robots], dtype=float).reshape(-1, 2)
+        SB = [transverse_point(X[i], Y[i], TH[i], run.column(r.name, "zeta"), r.omega1, r.omega2)
+              if run.has(r.name, "zeta") else (X[i], Y[i], TH[i]) for i, r in enumerate(robots)]
+        self.SX = np.array([s[0] for s in SB])
+        self.SY = np.array([s[1] for s in SB])
+
+        fig = Figure(figsize=figsize, dpi=dpi)
+        # an Agg canvas of its own: savefig then keeps one renderer, and its text caches,
+        # across frames (a bare Figure would get a new canvas per frame)
+        _Canvas(fig)
+        self.fig = fig
+        ax = fig.add_axes([0.06, 0.09, 0.62, 0.83])
+        self.ax = ax
+        # one scale for the whole run: the largest spread of robots, s_r and slots about
+        # the view's centre, the mean of the robots and s_r
+        self.cx = (X.sum(0) + srx) / (len(robots) + 1)
+        self.cy = (Y.sum(0) + sry) / (len(robots) + 1)
+        px = np.concatenate([X, srx[None], srx[None] - self.q[:, :1]])
+        py = np.concatenate([Y, sry[None], sry[None] - self.q[:, 1:]])
+        pad = 1.5 * float(self.radius.max()) + 1.0
+        ex = float(np.abs(px - self.cx).max()) + pad
+        ey = float(np.abs(py - self.cy).max()) + pad
+        w_in, h_in = figsize[0] * 0.62, figsize[1] * 0.83
+        self.hy = max(ey, ex * h_in / w_in)
+        self.hx = self.hy * w_in / h_in
+        ax.set_aspect("auto")  # the limits below have the box's aspect: equal scales
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(True, alpha=0.25)
+        title = sc.extra.get("title", os.path.basename(os.path.normpath(run.path)))
+        ax.set_title(str(title), fontsize=9, loc="left")
+        points_per_m = w_in * 72.0 / (2.0 * self.hx)
+
+        ax.plot(srx, sry, color="0.55", ls="--", lw=0.8, zorder=1)
+        handles = []
+        # obstacles: R_o ring, r_o filled, the CBF margin of each distinct robot margin
+        cbf = sc.safety.cbf
+        margins = sorted({round(float(r.body_radius + margin(r.omega1)), 12) for r in robots})
+        for o in sc.obstacles:
+            ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5", alpha=0.08,
+                                edgecolor="none", zorder=2))
+            ax.add_patch(Circle(o.center, o.outer_radius, fill=False, edgecolor="0.35", ls="--",
+                                lw=0.9, zorder=2))
+            if cbf:
+                for m in margins:
+                    ax.add_patch(Circle(o.center, o.inner_radius + m, fill=False,
+                                        edgecolor="#c00000", ls=":", lw=1.0, zorder=3))
+            ax.add_patch(Circle(o.center, o.inner_radius, facecolor=OBSTACLE_COLOR,
+                                edgecolor=OBSTACLE_COLOR, lw=0.5, zorder=3))
+        if sc.obstacles:
+            handles += [Line2D([], [], ls="none", marker="o", ms=8, color=OBSTACLE_COLOR,
+                               label="obstacle $r_o$"),
+                        Line2D([], [], ls="--", color="0.35", label="field $R_o$")]
+            if cbf:
+                handles.append(Line2D([], [], ls=":", color="#c00000",
+                                      label=r"CBF margin $r_o+\rho_i+\delta_i$"))
+
+        # the digraph: sender -> receiver; the leader's arrows start at s_r
+        index = {r.name: i for i, r in enumerate(robots)}
+        self.edges = []
+        for u, v, _w in sc.edges:
+            from_leader = u == sc.leader
+            arrow = FancyArrowPatch((0, 0), (1, 1), arrowstyle="-|>", mutation_scale=9,
+                                    lw=0.9, color="black" if from_leader else "0.45",
+                                    alpha=0.8, zorder=5,
+                                    shrinkA=4.0 if from_leader else self.radius[index[u]] * points_per_m,
+                                    shrinkB=self.radius[index[v]] * points_per_m)
+            ax.add_patch(arrow)
+            self.edges.append((None if from_leader else index[u], index[v], arrow))
+        handles += [Line2D([], [], color="black", lw=0.9, marker=">", ms=4,
+                           label=r"leader $\to$ pinned"),
+                    Line2D([], [], color="0.45", lw=0.9, marker=">", ms=4,
+                           label=r"sender $\to$ receiver")]
+
+        # robots: trail, body, heading mark, s_bar, target slot
+        self.colors = [ROBOT_COLORS[i % len(ROBOT_COLORS)] for i in range(len(robots))]
+        step = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+        self.trail_rows = max(2, int(round(trail / step)) + 1) if step > 0 else 2
+        self.trail_stride = max(1, self.trail_rows // 150)
+        self.trails, self.bodies, self.marks, self.sbars = [], [], [], []
+        for i, r in enumerate(robots):
+            c = matplotlib.colors.to_rgb(self.colors[i])
+            lc = LineCollection([], linewidths=1.6, zorder=4)
+            ax.add_collection(lc)
+            self.trails.append((lc, c))
+            body = Circle((X[i, 0], Y[i, 0]), self.radius[i], facecolor=(*c, 0.35),
+                          edgecolor=c, lw=1.2, zorder=6)
+            ax.add_patch(body)
+            self.bodies.append(body)
+            (mark,) = ax.plot([], [], color=c, lw=1.8, solid_capstyle="round", zorder=7)
+            self.marks.append(mark)
+            handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc=(*c, 0.35), mec=c,
+                                  label=r.name))
+        (self.sbar_pts,) = ax.plot([], [], ls="none", marker=".", ms=4, color="black", zorder=8)
+        self.slots = [ax.plot([], [], ls="none", marker="x", ms=6, mew=1.5, color=c,
+                              zorder=8)[0] for c in self.colors]
+        (self.leader_pt,) = ax.plot([], [], ls="none", marker="*", ms=11, color="gold",
+                                    mec="black", mew=0.7, zorder=9)
+        handles += [Line2D([], [], ls="none", marker="*", ms=10, color="gold", mec="black",
+                           label="reference $s_r$"),
+                    Line2D([], [], ls="none", marker="x", ms=6, color="#444444",
+                           label="slot $s_r - q_i$"),
+                    Line2D([], [], ls="none", marker=".", ms=5, color="black",
+                           label=r"$\bar s_i$ (controlled)")]
+        self.clock = ax.text(0.015, 0.975, "", transform=ax.transAxes, va="top", ha="left",
+                             fontsize=10, family="monospace", zorder=10,
+                             bbox=dict(facecolor="white", alpha=0.8, edgecolor="none"))
+
+        # the formation error panel: whole curves once, a moving cursor
+        panel = fig.add_axes([0.765, 0.6, 0.215, 0.32])
+        self.panel = panel
+        errs = run_formation_errors(run)
+        floor = 1e-4
+        for i, r in enumerate(robots):
+            panel.semilogy(t, np.maximum(errs[r.name], floor), color=self.colors[i], lw=0.9)
+        bound = math.sqrt(2.0) * max(r.omega1 for r in robots)
+        panel.axhline(bound, color="0.4", ls=":", lw=0.8)
+        panel.set_title(r"$|s_i - s_r + q_i|$ (m)", fontsize=8)
+        panel.tick_params(labelsize=7)
+        panel.set_xlabel("t (s)", fontsize=7, labelpad=1)
+        panel.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
+        legend = fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.70, 0.47),
+                            fontsize=7, frameon=False, ncol=2 if len(handles) > 12 else 1,
+                            handlelength=1.6)
+        # The panel and the legend do not change but for the cursor: drawn once, kept as an
+        # image (their text is most of a frame's drawing time), the cursor on a bare overlay.
+        ax.set_visible(False)
+        fig.canvas.draw()
+        ax.set_visible(True)
+        W, H = fig.canvas.get_width_height()
+        x0 = int(0.69 * W)
+        snapshot = np.asarray(fig.canvas.buffer_rgba())[:, x0:].copy()
+        xlim = panel.get_xlim()
+        panel.remove()
+        legend.remove()
+        fig.figimage(snapshot, xo=x0, yo=0, origin="upper", zorder=-1)  # under the view
+        overlay = fig.add_axes(panel.get_position(), frameon=False)
+        overlay.set_axis_off()
+        overlay.set_xlim(*xlim)
+        overlay.set_ylim(0.0, 1.0)
+        self.cursor = overlay.axvline(t[0], color="black", lw=0.8)
+        self.panel = overlay
+
+    def update(self, k):
+        """Move every artist to frame ``k`` (row ``rows[k]``); returns the artists."""
+        j = int(self.rows[k])
+        X, Y, TH = self.X[:, j], self.Y[:, j], self.TH[:, j]
+        cx, cy = self.cx[j], self.cy[j]
+        self.ax.set_xlim(cx - self.hx, cx + self.hx)
+        self.ax.set_ylim(cy - self.hy, cy + self.hy)
+        lo = max(0, j - self.trail_rows + 1)
+        ramp = None
+        for i, (lc, c) in enumerate(self.trails):
+            xs = self.X[i, lo:j + 1:self.trail_stride]
+            ys = self.Y[i, lo:j + 1:self.trail_stride]
+            xs, ys = np.append(xs, X[i]), np.append(ys, Y[i])  # the trail reaches the robot
+            pts = np.column_stack([xs, ys])
+            segs = np.stack([pts[:-1], pts[1:]], axis=1)
+            if ramp is None or ramp.size != len(segs):
+                ramp = np.linspace(0.0, 0.9, len(segs)) if len(segs) else np.zeros(0)
+            lc.set_segments(segs)
+            lc.set_color([(*c, a) for a in ramp])
+            self.bodies[i].center = (X[i], Y[i])
+            R = self.radius[i]
+            self.marks[i].set_data([X[i], X[i] + R * math.cos(TH[i])],
+                                   [Y[i], Y[i] + R * math.sin(TH[i])])
+        srx, sry = self.srx[j], self.sry[j]
+        for u, v, arrow in self.edges:
+            start = (srx, sry) if u is None else (X[u], Y[u])
+            arrow.set_positions(start, (X[v], Y[v]))
+        self.sbar_pts.set_data(self.SX[:, j], self.SY[:, j])
+        for i, slot in enumerate(self.slots):
+            slot.set_data([srx - self.q[i, 0]], [sry - self.q[i, 1]])
+        self.leader_pt.set_data([srx], [sry])
+        self.clock.set_text(f"t = {self.t[j]:7.2f} s")
+        self.cursor.set_xdata([self.t[j], self.t[j]])
+        return self.artists()
+
+    def artists(self):
+        return ([lc for lc, _ in self.trails] + self.bodies + self.marks
+                + [a for *_, a in self.edges]
+                + self.slots + [self.sbar_pts, self.leader_pt, self.clock, self.cursor])
+
+
+def animate(run, fps=20, speed=1.0, max_frames=400, **scene):
+    """The animation of a run folder, as a ``matplotlib.animation.FuncAnimation``.
+
+    Parameters
+    ----------
+    run : formation.run_folder.RunFolder or path
+        A run folder (:func:`formation.run_folder.read_run` reads a path).
+    fps : float
+        Frames per second of the video.
+    speed : float
+        Simulated seconds per second of video; frames beyond ``max_frames``
+        are thinned out evenly (:func:`frame_rows`).
+    max_frames : int
+        At most this many frames (>= 2).
+    **scene
+        ``figsize``, ``dpi``, ``trail``: see :class:`Scene`.
+
+    Returns
+    -------
+    matplotlib.animation.FuncAnimation
+        Its ``scene`` attribute is the :class:`Scene`. In a notebook, show it
+        with ``IPython.display.HTML(anim.to_jshtml())``.
+
+    Raises
+    ------
+    AnimationError
+        fps or speed not > 0, max_frames < 2.
+    graphs.scenario.ScenarioError
+        The run folder is missing or incomplete.
+    """
+    from matplotlib.animation import FuncAnimation
+
+    _check_options(fps, speed, max_frames)
+    run = _as_run(run)
+    s = Scene(run, rows=frame_rows(run.time, fps, speed, max_frames), **scene)
+    anim = FuncAnimation(s.fig, s.update, frames=len(s.rows), interval=1000.0 / fps,
+                         blit=False, repeat=True, cache_frame_data=False)
+    anim.scene = s
+    return anim
+
+
+def draw_frame(run, t=None, **scene):
+    """One frame, at the row nearest time ``t`` (default: the last), as a matplotlib Figure.
+
+    The same view and scale as :func:`animate`.
+    """
+    run = _as_run(run)
+    j = run.time.size - 1 if t is None else int(np.argmin(np.abs(run.time - t)))
+    s = Scene(run, rows=[j], **scene)
+    s.update(0)
+    s.fig.scene = s
+    return s.fig
+
+
+def find_ffmpeg():
+    """The ffmpeg to write .mp4 with: the one on PATH, else imageio-ffmpeg's; None if neither."""
+    exe = shutil.which("ffmpeg")
+    if exe:
+        return exe
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return None
+    try:
+        return imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:  # the package is there without its binary
+        return None
+
+
+def save_animation(run, out=None, fps=20, speed=1.0, max_frames=400, **scene):
+    """Write the animation of ``run`` to ``out`` (.gif or .mp4; default RUN_DIR/animation.gif).
+
+    Every check runs before anything is written; the file appears whole or
+    not at all (it is written beside ``out`` under a temporary name, then
+    renamed).
+
+    Returns
+    -------
+    (str, int)
+        The file written and its number of frames.
+
+    Raises
+    ------
+    AnimationError
+        An unknown extension, fps or speed not > 0, max_frames < 2, no
+        ffmpeg for an .mp4, an output folder that does not exist.
+    graphs.scenario.ScenarioError
+        The run folder is missing or incomplete.
+    """
+    _check_options(fps, speed, max_frames)
+    run_path = run.path if hasattr(run, "path") else str(run)
+    out = os.path.join(run_path, "animation.gif") if out is None else str(out)
+    ext = os.path.splitext(out)[1].lower()
+    if ext not in FORMATS:
+        raise AnimationError(f"--out: {out}: unknown extension {ext or '(none)'!r}; "
+                             f"use {' or '.join(FORMATS)}")
+    run = _as_run(run)
+    folder = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(folder):
+        raise AnimationError(f"--out: {out}: the folder {folder} does not exist")
+    ffmpeg = None
+    if ext == ".mp4":
+        ffmpeg = find_ffmpeg()
+        if ffmpeg is None:
+            raise AnimationError(f"--out: {out}: no ffmpeg to write .mp4: {FFMPEG_HINT}")
+
+    import matplotlib
+    from matplotlib.animation import FFMpegWriter, PillowWriter
+
+    anim = animate(run, fps=fps, speed=speed, max_frames=max_frames, **scene)
+    fd, tmp = tempfile.mkstemp(suffix=ext, prefix=".animation-", dir=folder)
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
+    try:
+        if ext == ".gif":
+            anim.save(tmp, writer=PillowWriter(fps=fps))
+        else:
+            with matplotlib.rc_context({"animation.ffmpeg_path": ffmpeg}):
+                anim.save(tmp, writer=FFMpegWriter(fps=fps, extra_args=["-pix_fmt", "yuv420p"]))
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return out, len(anim.scene.rows)
