@@ -171,6 +171,10 @@ def _write_plots(out_dir, result, scenario):
     axes = plot_errors(result.response, scenario, title="formation error $s_i - s_r + q_i$")
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
+    from .plots import write_run_figures
+    from .run_folder import read_run
+
+    write_run_figures(read_run(out_dir))  # wheels, safety, estimates, lyapunov: from the folder
 
 
 def _finite_or_null(o):
@@ -203,7 +207,8 @@ def _summary(metrics, out_dir, plots=True):
                      + (f"; min distance to obstacle centres {clear} m" if clear else ""))
     lines.insert(1, f"  control: {metrics['control']}")
     lines.append(f"wrote {out_dir}/scenario.toml, trajectory.csv, metrics.json"
-                 + (", trajectories.png, errors.png" if plots else ""))
+                 + (", trajectories.png, errors.png, wheels.png, safety.png, estimates.png, "
+                    "lyapunov.png" if plots else ""))
     return "\n".join(lines) + "\n"
 
 

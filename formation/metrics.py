@@ -62,7 +62,7 @@ def run_formation_errors(run):
                                     r.offset) for r in run.scenario.robots}
 
 
-def run_lyapunov(run):
+def run_lyapunov(run, parts=False):
     """V(t) of (16) along a run folder's trajectory (:func:`blocks.lyapunov.lyapunov`).
 
     Everything is recomputed from ``trajectory.csv`` and ``scenario.toml``
@@ -80,8 +80,10 @@ def run_lyapunov(run):
 
     Returns
     -------
-    numpy.ndarray
-        V at the run's output times ``run.time``.
+    numpy.ndarray, or (V, tracking) with ``parts``
+        V at the run's output times ``run.time``; with ``parts`` also its
+        tracking part ``1/2 sum_i (|e_i|^2 + xi_itheta^2)`` (V less the
+        estimation errors' term).
     """
     import warnings
 
@@ -129,7 +131,11 @@ def run_lyapunov(run):
             rows[key].append(v)
     gamma = np.array([sc.robot(n).gamma for n in topo.followers])
     estimates = ~np.array(topo.pinned, dtype=bool)
-    return lyapunov(*(np.array(rows[k]) for k in rows), sc.k1, np.asarray(pvec), gamma, estimates)
+    args = [np.array(rows[k]) for k in rows]
+    V = lyapunov(*args, sc.k1, np.asarray(pvec), gamma, estimates)
+    if not parts:
+        return V
+    return V, lyapunov(*args, sc.k1, np.asarray(pvec), gamma, np.zeros_like(estimates))
 
 
 def _onsets(t, inside):

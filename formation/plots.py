@@ -1,10 +1,24 @@
-"""Figures in the style of the paper's Figures 7-11 (paths) and 8/10 (errors)."""
+"""Figures: the paper's Figures 7-11 (paths) and 8/10 (errors), and the figures of a run folder.
+
+``plot_trajectories``, ``plot_errors`` and ``plot_estimates`` draw a
+simulation's response. ``plot_wheels``, ``plot_safety``,
+``plot_run_estimates`` and ``plot_lyapunov`` draw a run folder
+(:func:`formation.run_folder.read_run`, or its path); :func:`write_run_figures`
+writes them as ``wheels.png``, ``safety.png``, ``estimates.png`` and
+``lyapunov.png``. :func:`animate` is :func:`formation.animate.animate`.
+"""
 
 import math
 
 import numpy as np
 
-__all__ = ["plot_trajectories", "plot_errors", "plot_estimates"]
+from .animate import animate
+
+__all__ = ["plot_trajectories", "plot_errors", "plot_estimates", "plot_wheels", "plot_safety",
+           "plot_run_estimates", "plot_lyapunov", "write_run_figures", "RUN_FIGURES", "animate"]
+
+#: The figures :func:`write_run_figures` writes, in order.
+RUN_FIGURES = ("wheels.png", "safety.png", "estimates.png", "lyapunov.png")
 
 
 def _plt():
@@ -93,18 +107,239 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None
     return axes
 
 
+def _estimate_panels(axes, t, series, scenario):
+    """``series(name, signal)`` -> array; one panel per estimate, the true value dashed."""
+    truth = {"a_hat_x": scenario.reference.a[0], "a_hat_y": scenario.reference.a[1],
+             "d_hat_x": scenario.reference.d[0], "d_hat_y": scenario.reference.d[1]}
+    label = {"a_hat_x": r"$\hat a_x$", "a_hat_y": r"$\hat a_y$", "d_hat_x": r"$\hat d_x$",
+             "d_hat_y": r"$\hat d_y$"}
+    for ax, (s, true) in zip(np.ravel(axes), truth.items()):
+        for name, values in series(s):
+            ax.plot(t, values, label=name)
+        ax.axhline(true, color="k", ls="--", lw=1, label="true")
+        ax.set_ylabel(label[s])
+    np.ravel(axes)[0].legend(fontsize=8)
+    return axes
+
+
 def plot_estimates(response, scenario, estimating, axes=None):
     """Adaptive estimates â, d̂ over time against the true a, d."""
     plt = _plt()
     if axes is None:
         _, axes = plt.subplots(2, 2, figsize=(9, 5), sharex=True)
-    t = np.asarray(response.time)
-    truth = {"a_hat_x": scenario.reference.a[0], "a_hat_y": scenario.reference.a[1],
-             "d_hat_x": scenario.reference.d[0], "d_hat_y": scenario.reference.d[1]}
-    for ax, (s, true) in zip(np.ravel(axes), truth.items()):
-        for name in estimating:
-            ax.plot(t, _sig(response, f"{name}_{s}"), label=name)
-        ax.axhline(true, color="k", ls="--", lw=1, label="true")
-        ax.set_ylabel(s.replace("_hat", "̂"))
-    np.ravel(axes)[0].legend(fontsize=8)
-    return axes
+    return _estimate_panels(axes, np.asarray(response.time),
+                            lambda s: [(n, _sig(response, f"{n}_{s}")) for n in estimating],
+                            scenario)
+
+
+# ------------------------------------------------------------------ figures of a run folder
+
+def _run(run):
+    from .run_folder import RunFolder, read_run
+
+    return run if isinstance(run, RunFolder) else read_run(run)
+
+
+def _figure(figsize):
+    from matplotlib.figure import Figure  # not pyplot: no global state, nothing shown
+
+    return Figure(figsize=figsize)
+
+
+def _legend(ax, **kw):
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:  # many robots: the first 12 entries
+        ax.legend(handles[:12], labels[:12], fontsize=7, **kw)
+
+
+def plot_wheels(run):
+    """|w_r| (solid) and |w_l| (dashed) of each robot over time, with its max_wheel_speed.
+
+    A log axis where the speeds span more than two decades (the paper's
+    start-up reaches 1,097 rad/s, docs/departures.md §13). Returns the Figure.
+    """
+    run = _run(run)
+    fig = _figure((9, 4))
+    ax = fig.add_subplot()
+    t = run.time
+    peaks, lows = [], []
+    for k, r in enumerate(run.scenario.robots):
+        c = f"C{k % 10}"
+        for sig, ls in (("w_r", "-"), ("w_l", "--")):
+            w = np.abs(run.column(r.name, sig))
+            ax.plot(t, w, color=c, ls=ls, lw=1.0, label=f"{r.name} |{sig}|")
+            peaks.append(w.max())
+            pos = w[w > 0]
+            if pos.size:
+                lows.append(np.percentile(pos, 5))
+    limits = sorted({r.max_wheel_speed for r in run.scenario.robots
+                     if math.isfinite(r.max_wheel_speed)})
+    for w in limits:
+        ax.axhline(w, color="k", ls=":", lw=1.2, label=f"max_wheel_speed {w:g} rad/s")
+    hi, lo = max(peaks, default=0.0), min(lows, default=0.0)
+    if lo > 0 and hi / lo > 100.0:
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=lo / 2)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("wheel speed (rad/s)")
+    ax.set_title("wheel speeds |w_r| (solid), |w_l| (dashed)", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    _legend(ax, loc="upper right", ncol=2)
+    return fig
+
+
+#: Beyond this many robots the robot-to-robot distances (O(N^2) per row) are not drawn.
+SAFETY_MAX_ROBOTS = 300
+
+
+def plot_safety(run):
+    """Each robot's clearance to the obstacles and to the other robots over time.
+
+    Clearances are gaps between bodies, on the real positions s
+    (docs/departures.md §17): to obstacle k, ``|s_i - c_k| - r_o,k - rho_i``;
+    to robot j, ``|s_i - s_j| - rho_i - rho_j`` (rho: ``body_radius``). Below
+    0 is a collision. With the CBF (§16), the transformed point keeps the
+    margin ``delta_i = sqrt(2) omega1_i`` more (``delta_i + delta_j`` between
+    robots), drawn dotted. A symmetric-log axis: metres far away, centimetres
+    close. Returns the Figure.
+    """
+    from blocks.safety import margin
+
+    run = _run(run)
+    sc = run.scenario
+    robots = sc.robots
+    t = run.time
+    X = np.array([run.column(r.name, "x") for r in robots])
+    Y = np.array([run.column(r.name, "y") for r in robots])
+    rho = np.array([r.body_radius for r in robots])
+    delta = np.array([margin(r.omega1) for r in robots])
+    panels = []
+    if sc.obstacles:
+        panels.append("obstacles")
+    if 1 < len(robots) <= SAFETY_MAX_ROBOTS:
+        panels.append("robots")
+    fig = _figure((9, 2.2 + 2.3 * max(1, len(panels))))
+    if not panels:
+        ax = fig.add_subplot()
+        ax.text(0.5, 0.5, "no obstacles and "
+                + ("one robot" if len(robots) < 2 else f"{len(robots)} robots (not drawn)"),
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        return fig
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    cbf = sc.safety.cbf
+    for ax, what in zip(axes, panels):
+        if what == "obstacles":
+            gap = np.full(X.shape, np.inf)
+            for o in sc.obstacles:
+                d = np.hypot(X - o.center[0], Y - o.center[1]) - o.inner_radius - rho[:, None]
+                gap = np.minimum(gap, d)
+            margins = sorted(set(np.round(delta, 12)))
+            title = r"clearance to the nearest obstacle $|s_i - c_k| - r_{o,k} - \rho_i$"
+        else:
+            gap = np.empty(X.shape)
+            for i in range(len(robots)):
+                d = np.hypot(X - X[i], Y - Y[i]) - rho[:, None] - rho[i]
+                d[i] = np.inf
+                gap[i] = d.min(axis=0)
+            pairs = delta[:, None] + delta[None, :]
+            margins = sorted(set(np.round(pairs[~np.eye(len(robots), dtype=bool)], 12)))
+            title = r"clearance to the nearest robot $|s_i - s_j| - \rho_i - \rho_j$"
+        for k, r in enumerate(robots):
+            ax.plot(t, gap[k], color=f"C{k % 10}", lw=1.0, label=r.name)
+        ax.axhline(0.0, color="#c00000", lw=1.2, label="collision (§17)")
+        if cbf:
+            for m in margins:
+                ax.axhline(m, color="#c00000", ls=":", lw=1.0,
+                           label=f"CBF margin {m:.3g} m (§16)")
+        ax.set_yscale("symlog", linthresh=0.1)
+        low = float(np.min(gap[np.isfinite(gap)], initial=0.0))
+        ax.set_ylim(bottom=min(-0.02, 1.5 * low))  # the collision line in view, little below it
+        ax.set_ylabel("m")
+        ax.set_title(title, fontsize=9)
+        ax.grid(True, alpha=0.3)
+        _legend(ax, loc="upper right", ncol=2)
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    return fig
+
+
+def plot_run_estimates(run):
+    """â and d̂ of each robot that estimates, against the true a and d. Returns the Figure."""
+    run = _run(run)
+    names = [r.name for r in run.scenario.robots if run.has(r.name, "a_hat_x")]
+    fig = _figure((9, 5))
+    if not names:
+        ax = fig.add_subplot()
+        ax.text(0.5, 0.5, "no robot estimates the reference: every robot hears the leader",
+                ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        return fig
+    axes = fig.subplots(2, 2, sharex=True)
+    _estimate_panels(axes, run.time, lambda s: [(n, run.column(n, s)) for n in names],
+                     run.scenario)
+    for ax in axes[1]:
+        ax.set_xlabel("t (s)")
+    fig.suptitle("adaptive estimates (15); dashed: the true a, d", fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def plot_lyapunov(run):
+    """V(t) of (16) on a log axis (:func:`formation.metrics.run_lyapunov`). Returns the Figure.
+
+    Along the paper's law V does not increase (MATH-NOTES §5). With wheel
+    limits, sampling, the normalized adaptation or the safety filter it need
+    not, and the figure shows it as it is, saying which applies.
+    """
+    from .metrics import run_lyapunov
+
+    run = _run(run)
+    sc = run.scenario
+    V, tracking = run_lyapunov(run, parts=True)
+    fig = _figure((9, 3.6))
+    ax = fig.add_subplot()
+    tiny = np.finfo(float).tiny
+    t = run.time
+    ax.semilogy(t, np.maximum(V, tiny), color="k", lw=1.4, label="V")
+    ax.semilogy(t, np.maximum(tracking, tiny), color="C0", ls="--", lw=1.0,
+                label=r"$\frac{1}{2}\sum_i (|e_i|^2 + \xi_{i\theta}^2)$")
+    if np.any(V - tracking > 0):
+        ax.semilogy(t, np.maximum(V - tracking, tiny), color="C1", ls="--", lw=1.0,
+                    label=r"$\frac{k_1}{2}\sum_{\mu_i=0} \frac{P_i}{\gamma_i}"
+                          r"(|\tilde a_i|^2 + |\tilde d_i|^2)$")
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("V")
+    ax.legend(fontsize=8, loc="upper right")
+    layers = []
+    if sc.control.sampled or sc.control.adaptation != "paper":
+        layers.append(sc.describe_control())
+    if any(math.isfinite(r.max_wheel_speed) for r in sc.robots):
+        layers.append("wheel limits")
+    if sc.safety.cbf:
+        layers.append("CBF filter")
+    note = ("the paper's law: V is non-increasing (MATH-NOTES §5)" if not layers else
+            "with " + ", ".join(layers) + ": V need not decrease")
+    ax.set_title(f"Lyapunov function (16); {note}", fontsize=10)
+    ax.grid(True, which="both", alpha=0.3)
+    return fig
+
+
+def write_run_figures(run, out_dir=None, dpi=120):
+    """Write :data:`RUN_FIGURES` into ``out_dir`` (default: the run folder); returns their paths."""
+    import os
+
+    run = _run(run)
+    out_dir = run.path if out_dir is None else out_dir
+    paths = []
+    for name, draw in zip(RUN_FIGURES, (plot_wheels, plot_safety, plot_run_estimates,
+                                        plot_lyapunov)):
+        path = os.path.join(out_dir, name)
+        draw(run).savefig(path, dpi=dpi, bbox_inches="tight")
+        paths.append(path)
+    return paths
