@@ -29,7 +29,7 @@ Examples
 >>> main(["run", "--out", d, "--t-final", "1", "--quiet", "--no-plots"])
 0
 >>> anim = animate(d, max_frames=5)
->>> len(anim.scene.rows), anim.scene.rows[-1]
+>>> len(anim.scene.rows), int(anim.scene.rows[-1])      # 21 rows of 0.05 s: thinned to 5
 (5, 20)
 >>> html = anim.to_jshtml()      # what a notebook shows inline
 """
