@@ -209,11 +209,13 @@ class Scene:
         # obstacles: R_o ring, r_o filled, the CBF margin of each distinct robot margin
         cbf = sc.safety.cbf
         margins = sorted({round(float(r.body_radius + margin(r.omega1)), 12) for r in robots})
+        field = sc.safety.field  # R_o means something only where the field acts
         for o in sc.obstacles:
-            ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5", alpha=0.08,
-                                edgecolor="none", zorder=2))
-            ax.add_patch(Circle(o.center, o.outer_radius, fill=False, edgecolor="0.35", ls="--",
-                                lw=0.9, zorder=2))
+            if field:
+                ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5", alpha=0.08,
+                                    edgecolor="none", zorder=2))
+                ax.add_patch(Circle(o.center, o.outer_radius, fill=False, edgecolor="0.35",
+                                    ls="--", lw=0.9, zorder=2))
             if cbf:
                 for m in margins:
                     ax.add_patch(Circle(o.center, o.inner_radius + m, fill=False,
@@ -221,9 +223,10 @@ class Scene:
             ax.add_patch(Circle(o.center, o.inner_radius, facecolor=OBSTACLE_COLOR,
                                 edgecolor=OBSTACLE_COLOR, lw=0.5, zorder=3))
         if sc.obstacles:
-            handles += [Line2D([], [], ls="none", marker="o", ms=8, color=OBSTACLE_COLOR,
-                               label="obstacle $r_o$"),
-                        Line2D([], [], ls="--", color="0.35", label="field $R_o$")]
+            handles.append(Line2D([], [], ls="none", marker="o", ms=8, color=OBSTACLE_COLOR,
+                                  label="obstacle $r_o$"))
+            if field:
+                handles.append(Line2D([], [], ls="--", color="0.35", label="field $R_o$"))
             if cbf:
                 handles.append(Line2D([], [], ls=":", color="#c00000",
                                       label=r"CBF margin $r_o+\rho_i+\delta_i$"))
@@ -262,8 +265,12 @@ class Scene:
             self.bodies.append(body)
             (mark,) = ax.plot([], [], color=c, lw=1.8, solid_capstyle="round", zorder=7)
             self.marks.append(mark)
-            handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc=(*c, 0.35), mec=c,
-                                  label=r.name))
+            if len(robots) <= 4:
+                handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc=(*c, 0.35),
+                                      mec=c, label=r.name))
+        if len(robots) > 4:
+            handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc=(0.5, 0.5, 0.5, 0.35),
+                                  mec="0.3", label=f"{len(robots)} robots, one colour each"))
         (self.sbar_pts,) = ax.plot([], [], ls="none", marker=".", ms=4, color="black", zorder=8)
         self.slots = [ax.plot([], [], ls="none", marker="x", ms=6, mew=1.5, color=c,
                               zorder=8)[0] for c in self.colors]
@@ -293,8 +300,7 @@ class Scene:
         panel.set_xlabel("t (s)", fontsize=7, labelpad=1)
         panel.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
         legend = fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.70, 0.47),
-                            fontsize=7, frameon=False, ncol=2 if len(handles) > 12 else 1,
-                            handlelength=1.6)
+                            fontsize=7, frameon=False, handlelength=1.6)
         # The panel and the legend do not change but for the cursor: drawn once, kept as an
         # image (their text is most of a frame's drawing time), the cursor on a bare overlay.
         ax.set_visible(False)

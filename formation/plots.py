@@ -251,7 +251,7 @@ def plot_safety(run):
         if cbf:
             for m in margins:
                 ax.axhline(m, color="#c00000", ls=":", lw=1.0,
-                           label=f"CBF margin {m:.3g} m (§16)")
+                           label=f"CBF margin {m:.3g} m, kept by $\\bar s$ (§16)")
         ax.set_yscale("symlog", linthresh=0.1)
         low = float(np.min(gap[np.isfinite(gap)], initial=0.0))
         ax.set_ylim(bottom=min(-0.02, 1.5 * low))  # the collision line in view, little below it

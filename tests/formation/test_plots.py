@@ -1,0 +1,99 @@
+"""The figures formation-sim run writes into a run folder (formation.plots)."""
+
+import math
+import pathlib
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from formation.cli import main
+from formation.plots import RUN_FIGURES, plot_safety, plot_wheels
+from formation.run_folder import read_run
+
+EXAMPLES = pathlib.Path(__file__).resolve().parents[2] / "examples"
+ALL_FIGURES = ("trajectories.png", "errors.png") + RUN_FIGURES
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    assert main(["run", "--out", str(out), "--t-final", "2", "--quiet"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def swap_run(tmp_path_factory):
+    """Five robots with bodies, wheel limits and the CBF, 3 s."""
+    out = tmp_path_factory.mktemp("swap")
+    assert main(["run", str(EXAMPLES / "swap_places.toml"), "--out", str(out), "--t-final", "3",
+                 "--engine", "fused", "--quiet"]) == 0
+    return out
+
+
+def test_the_new_figures_are_in_the_list():
+    assert set(RUN_FIGURES) == {"wheels.png", "safety.png", "estimates.png", "lyapunov.png"}
+
+
+@pytest.mark.parametrize("which", ["paper_run", "swap_run"])
+def test_every_figure_is_written_and_not_empty(which, request):
+    out = request.getfixturevalue(which)
+    for name in ALL_FIGURES:
+        path = out / name
+        assert path.stat().st_size > 1000, name
+        with Image.open(path) as im:
+            w, h = im.size
+            px = np.asarray(im.convert("L"))
+        assert w > 300 and h > 200, name
+        assert px.min() < 100, f"{name}: nothing dark drawn"  # lines and text, not a blank page
+
+
+def test_no_plots_writes_no_figure(tmp_path):
+    assert main(["run", "--out", str(tmp_path), "--t-final", "0.5", "--quiet", "--no-plots"]) == 0
+    assert not list(tmp_path.glob("*.png"))
+
+
+def _hlines(ax):
+    """y of the horizontal lines (axhline) of an Axes."""
+    out = []
+    for line in ax.get_lines():
+        x, y = line.get_xdata(), line.get_ydata()
+        if len(y) == 2 and y[0] == y[1] and list(x) == [0, 1]:
+            out.append(float(y[0]))
+    return out
+
+
+def test_wheels_log_scale_where_the_range_is_wide(paper_run):
+    """The paper's start-up reaches about 1,000 rad/s, the cruise about 5: a log axis."""
+    run = read_run(paper_run)
+    peak = max(np.abs(run.column(r.name, s)).max() for r in run.scenario.robots
+               for s in ("w_r", "w_l"))
+    assert peak > 500
+    ax = plot_wheels(run).axes[0]
+    assert ax.get_yscale() == "log"
+    assert _hlines(ax) == []  # no max_wheel_speed in the paper
+
+
+def test_wheels_draw_the_limit(swap_run):
+    run = read_run(swap_run)
+    ax = plot_wheels(run).axes[0]
+    limits = {r.max_wheel_speed for r in run.scenario.robots}
+    assert limits == {30.0}
+    assert _hlines(ax) == [30.0]
+
+
+def test_safety_thresholds_and_clearances(swap_run):
+    run = read_run(swap_run)
+    sc = run.scenario
+    fig = plot_safety(run)
+    obstacles, robots = fig.axes
+    delta = math.sqrt(2) * sc.robots[0].omega1  # every robot has omega1 = 0.1
+    assert sorted(_hlines(obstacles)) == pytest.approx([0.0, delta])
+    assert sorted(_hlines(robots)) == pytest.approx([0.0, 2 * delta])
+    # robot 1's curve is its gap to the nearest robot, computed here from the CSV
+    r1 = sc.robots[0]
+    gaps = [np.hypot(run.column("r1", "x") - run.column(o.name, "x"),
+                     run.column("r1", "y") - run.column(o.name, "y")) - r1.body_radius
+            - o.body_radius for o in sc.robots[1:]]
+    curve = next(line for line in robots.get_lines() if line.get_label() == "r1")
+    np.testing.assert_allclose(curve.get_ydata(), np.min(gaps, axis=0), rtol=1e-12)
