@@ -28,6 +28,7 @@ def _load(name):
     ("interconnect_three_robots", ["interconnect_three_robots.png"], 30.0),
     ("turtlebot3", ["turtlebot3.png"], 60.0),
     ("swap_places", ["swap_places.png"], 30.0),
+    ("animation_frame", ["animation_frame.png"], 25.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -51,6 +52,8 @@ def test_example_runs(name, figs, t_final, tmp_path):
             assert r["late_max_error"] < 0.08 and r["min_clearance"] > 0.15
             assert r["max_abs_w"] <= 6.67 * (1 + 1e-9) and r["saturated_fraction"] < 0.3
         assert {c["robot"] for c in extra["field_off"]["collisions"]} == {"r1", "r2"}
+    if name == "animation_frame":
+        assert extra["t"] == 20.0  # the frame drawn is the row at t = 20 s
     if name == "swap_places":
         # five robots exchange places (50 Hz, body radius 0.25 m): the field alone lets two
         # collide (r1 and r2, 0.327 m apart); the CBF keeps every pair >= 0.842 m apart,
