@@ -52,6 +52,8 @@ OBSTACLE_COLOR = "#3c3c3c"
 #: Robot colours: tab10 without its grey (kept for the obstacles).
 ROBOT_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
                 "#bcbd22", "#17becf")
+#: Where the view sits in the figure (left, bottom, width, height, as figure fractions).
+VIEW = (0.07, 0.09, 0.61, 0.83)
 FFMPEG_HINT = ("install the [video] extra (pip install 'formation-tf[video]', which bundles "
                "an ffmpeg) or put ffmpeg on PATH; a .gif needs neither")
 
@@ -128,6 +130,23 @@ def _Canvas(fig):
     return _canvas_class()(fig)
 
 
+def _gif_writer(fps):
+    """matplotlib's PillowWriter, quantizing each frame as it comes (fast octree, no dither):
+    about 6 ms a frame against 40 for Pillow's adaptive palette at save time, and a smaller file."""
+    from matplotlib.animation import PillowWriter
+    from PIL import Image
+
+    class GifWriter(PillowWriter):
+        def grab_frame(self, **savefig_kwargs):
+            super().grab_frame(**savefig_kwargs)
+            frame = self._frames[-1]
+            if frame.mode == "RGB":  # an opaque frame (the figure's background is white)
+                self._frames[-1] = frame.quantize(256, method=Image.Quantize.FASTOCTREE,
+                                                  dither=Image.Dither.NONE)
+
+    return GifWriter(fps=fps)
+
+
 class Scene:
     """The figure of an animation: artists made once, :meth:`update` moves them to a row.
 
@@ -182,7 +201,7 @@ class Scene:
         # across frames (a bare Figure would get a new canvas per frame)
         _Canvas(fig)
         self.fig = fig
-        ax = fig.add_axes([0.06, 0.09, 0.62, 0.83])
+        ax = fig.add_axes(VIEW)
         self.ax = ax
         # one scale for the whole run: the largest spread of robots, s_r and slots about
         # the view's centre, the mean of the robots and s_r
@@ -193,15 +212,22 @@ class Scene:
         pad = 1.5 * float(self.radius.max()) + 1.0
         ex = float(np.abs(px - self.cx).max()) + pad
         ey = float(np.abs(py - self.cy).max()) + pad
-        w_in, h_in = figsize[0] * 0.62, figsize[1] * 0.83
+        w_in, h_in = figsize[0] * VIEW[2], figsize[1] * VIEW[3]
         self.hy = max(ey, ex * h_in / w_in)
         self.hx = self.hy * w_in / h_in
         ax.set_aspect("auto")  # the limits below have the box's aspect: equal scales
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        # title and axis labels as figure text at fixed places: an Axes title or label is
+        # placed from its tick labels' extents, which would be measured again every frame
+        fig.text(VIEW[0], 0.935, str(sc.extra.get("title", os.path.basename(os.path.normpath(
+            run.path)))), fontsize=9, ha="left", va="bottom")
+        fig.text(VIEW[0] + VIEW[2] / 2, 0.005, "x (m)", fontsize=9, ha="center", va="bottom")
+        fig.text(0.005, 0.505, "y (m)", fontsize=9, ha="left", va="center", rotation=90)
+        ax.tick_params(labelsize=8)
+        from matplotlib.ticker import MaxNLocator
+
+        ax.xaxis.set_major_locator(MaxNLocator(7, steps=[1, 2, 5, 10]))
+        ax.yaxis.set_major_locator(MaxNLocator(6, steps=[1, 2, 5, 10]))
         ax.grid(True, alpha=0.25)
-        title = sc.extra.get("title", os.path.basename(os.path.normpath(run.path)))
-        ax.set_title(str(title), fontsize=9, loc="left")
         points_per_m = w_in * 72.0 / (2.0 * self.hx)
 
         ax.plot(srx, sry, color="0.55", ls="--", lw=0.8, zorder=1)
@@ -468,7 +494,7 @@ def save_animation(run, out=None, fps=20, speed=1.0, max_frames=400, **scene):
             raise AnimationError(f"--out: {out}: no ffmpeg to write .mp4: {FFMPEG_HINT}")
 
     import matplotlib
-    from matplotlib.animation import FFMpegWriter, PillowWriter
+    from matplotlib.animation import FFMpegWriter
 
     anim = animate(run, fps=fps, speed=speed, max_frames=max_frames, **scene)
     fd, tmp = tempfile.mkstemp(suffix=ext, prefix=".animation-", dir=folder)
@@ -478,7 +504,7 @@ def save_animation(run, out=None, fps=20, speed=1.0, max_frames=400, **scene):
     os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would outlive the rename
     try:
         if ext == ".gif":
-            anim.save(tmp, writer=PillowWriter(fps=fps))
+            anim.save(tmp, writer=_gif_writer(fps))
         else:
             with matplotlib.rc_context({"animation.ffmpeg_path": ffmpeg}):
                 anim.save(tmp, writer=FFMpegWriter(fps=fps, extra_args=["-pix_fmt", "yuv420p"]))
