@@ -83,3 +83,27 @@ def test_V_is_non_increasing_on_the_paper_run_without_obstacles(tmp_path):
     assert V[0] > 30 and V[-1] < 0.6 * V[0]  # it falls, and not only at the start:
     one = int(np.searchsorted(run.time, 1.0))
     assert V[one] - V[-1] > 1.0
+
+
+def test_V_with_estimated_heading_uses_the_heading_each_robot_tracks(tmp_path):
+    """heading = "estimated" (docs/departures.md §7): robot 2 tracks atan2(rho_dot ⊙ a_hat),
+    and W makes wrap(theta_bar - that) decay exactly, so V with it does not increase either;
+    with the broadcast theta_r in its place it would (robot 2 does not track theta_r)."""
+    import dataclasses
+
+    sc = default_scenario().without_obstacles().with_simulation(t_final=30.0)
+    sc = sc.replace(reference=dataclasses.replace(sc.reference, heading="estimated"))
+    path = tmp_path / "est.toml"
+    from graphs.writer import write_scenario
+
+    write_scenario(sc, str(path))
+    out = tmp_path / "est"
+    assert main(["run", str(path), "--out", str(out), "--engine", "fused", "--quiet",
+                 "--no-plots"]) == 0
+    run = read_run(out)
+    V = run_lyapunov(run)
+    assert np.all(np.diff(V) <= 1e-8 * V[1:])
+    broadcast = run.scenario.replace(reference=dataclasses.replace(run.scenario.reference,
+                                                                   heading="broadcast"))
+    W = run_lyapunov(dataclasses.replace(run, scenario=broadcast))
+    assert np.max(np.diff(W) / W[1:]) > 1e-5
