@@ -20,7 +20,9 @@ module                 paper equations  factory                 the equations
 ``controller``         (13), (14)       :func:`make_controller`  ``consensus_error``,
                                                                 ``control_law``,
                                                                 ``actuation``
-``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``
+``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``,
+                                                                ``estimated_reference``
+``lyapunov``           (16)                                     ``lyapunov``
 ``expressions``        rho(t) of (9)    :func:`parse_expression`
 =====================  ===============  ======================  ==========================
 
