@@ -273,7 +273,7 @@ def _run(args):
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")
-    if args.animate and _animate(out_dir, None, 20.0, 1.0, 400, quiet=args.quiet):
+    if args.animate and _animate(out_dir, quiet=args.quiet):  # the defaults of animate
         return 2
     if not result.complete:
         sys.stderr.write(f"{PROG}: run incomplete: {result.fault.message}; partial results in {out_dir}\n")
@@ -281,7 +281,7 @@ def _run(args):
     return 0
 
 
-def _animate(run_dir, out, fps, speed, max_frames, quiet=False):
+def _animate(run_dir, out=None, fps=20.0, speed=1.0, max_frames=400, quiet=False):
     from .animate import AnimationError, save_animation
 
     try:
