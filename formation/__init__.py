@@ -5,8 +5,10 @@ Modules
 engines    the two engines: ``blocks`` (the python-control block diagram) and ``fused``
 simulate   simulate: stiff solver, fault reports, partial results
 faults     fault causes (an enum with stable short names) and fault records
-metrics    formation errors, clearances, wheel speeds; metrics.json
-plots      paths and error plots (Figures 7-11)
+metrics    formation errors, clearances, wheel speeds, V(t) of (16); metrics.json
+plots      paths and error plots (Figures 7-11); the figures of a run folder
+animate    the animation of a run folder (GIF; MP4 with the [video] extra or an ffmpeg)
+run_folder reading a run folder back
 cli        the formation-sim command
 """
 
