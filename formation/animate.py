@@ -162,7 +162,9 @@ class Scene:
 
     Attributes
     ----------
-    fig, ax, panel : the figure, the view and the formation-error panel.
+    fig, ax : the figure and the view.
+    panel : a bare Axes over the formation-error panel (drawn once, kept as an
+        image), which carries the time cursor.
     rows : the frame rows.
     """
 
