@@ -20,7 +20,9 @@ module                 paper equations  factory                 the equations
 ``controller``         (13), (14)       :func:`make_controller`  ``consensus_error``,
                                                                 ``control_law``,
                                                                 ``actuation``
-``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``
+``estimator``          (15)             :func:`make_estimator`  ``adaptive_law``,
+                                                                ``estimated_reference``
+``lyapunov``           (16)                                     ``lyapunov``
 ``safety``             §16 (CBF)        :func:`make_safety_filter`  ``obstacle_barriers``,
                                                                 ``robot_barriers``,
                                                                 ``filter_velocity``

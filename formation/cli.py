@@ -5,8 +5,10 @@
     formation-sim graph SCENARIO.toml [--json]
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
-                      [--no-plots] [--bag] [--plant exact|irsim] [--verbose]
+                      [--no-plots] [--bag] [--animate] [--plant exact|irsim] [--verbose]
     formation-sim export RUN_DIR --bag [--storage mcap|sqlite3] [--start-time S] [--out DIR]
+    formation-sim animate RUN_DIR [--out FILE.gif|FILE.mp4] [--fps 20] [--speed 1]
+                      [--max-frames 400]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -50,7 +52,7 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run,export}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{graph,run,export,animate}", parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -69,12 +71,19 @@ def _parser():
                    help="exact: the built-in robot model (default); irsim: ir-sim's robots, driven "
                    "by the fused engine's sampled controller (needs [control] rate and the [irsim] extra)")
     r.add_argument("--verbose", action="store_true", help="--plant irsim: ir-sim's own log on stdout")
+    r.add_argument("--animate", action="store_true", help="also write RUN_DIR/animation.gif")
     e = sub.add_parser("export", help="convert a run folder (written by run) for other tools")
     e.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by formation-sim run")
     e.add_argument("--bag", action="store_true", help="a ROS 2 bag (rosbag2 format 8): DIR/rosbag2/")
     e.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="bag storage (mcap)")
     e.add_argument("--start-time", type=float, default=1.7e9, help="epoch seconds of t = 0 (default 1.7e9)")
     e.add_argument("--out", default=None, help="output folder (default: RUN_DIR)")
+    a = sub.add_parser("animate", help="animate a run folder (GIF, or MP4 with ffmpeg)")
+    a.add_argument("run_dir", help="a folder written by formation-sim run")
+    a.add_argument("--out", default=None, help="FILE.gif or FILE.mp4 (default: RUN_DIR/animation.gif)")
+    a.add_argument("--fps", type=float, default=20.0, help="frames per second (default 20)")
+    a.add_argument("--speed", type=float, default=1.0, help="simulated seconds per second (default 1)")
+    a.add_argument("--max-frames", type=int, default=400, help="at most this many frames (default 400)")
     return p
 
 
@@ -174,6 +183,10 @@ def _write_plots(out_dir, result, scenario):
     axes = plot_errors(result.response, scenario, title="formation error $s_i - s_r + q_i$")
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
+    from .plots import write_run_figures
+    from .run_folder import read_run
+
+    write_run_figures(read_run(out_dir))  # wheels, safety, estimates, lyapunov: from the folder
 
 
 def _finite_or_null(o):
@@ -206,7 +219,8 @@ def _summary(metrics, out_dir, plots=True):
                      + (f"; min distance to obstacle centres {clear} m" if clear else ""))
     lines.insert(1, f"  control: {metrics['control']}")
     lines.append(f"wrote {out_dir}/scenario.toml, trajectory.csv, metrics.json"
-                 + (", trajectories.png, errors.png" if plots else ""))
+                 + (", trajectories.png, errors.png, wheels.png, safety.png, estimates.png, "
+                    "lyapunov.png" if plots else ""))
     return "\n".join(lines) + "\n"
 
 
@@ -297,6 +311,8 @@ def _run(args):
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")
+    if args.animate and _animate(out_dir, quiet=args.quiet):  # the defaults of animate
+        return 2
     if not result.complete:
         sys.stderr.write(f"{PROG}: run incomplete: {result.fault.message}; partial results in {out_dir}\n")
         return 3
@@ -318,6 +334,18 @@ def _export(args):
     return 0
 
 
+def _animate(run_dir, out=None, fps=20.0, speed=1.0, max_frames=400, quiet=False):
+    from .animate import AnimationError, save_animation
+
+    try:
+        path, frames = save_animation(run_dir, out, fps=fps, speed=speed, max_frames=max_frames)
+    except (AnimationError, ScenarioError) as exc:
+        return _refuse(exc)
+    if not quiet:
+        sys.stdout.write(f"wrote {path} ({frames} frames at {fps:g} fps)\n")
+    return 0
+
+
 def main(argv=None):
     """Entry point of the ``formation-sim`` console script."""
     args = _parser().parse_args(argv)
@@ -329,6 +357,8 @@ def main(argv=None):
             return _graph_report(args)
         if args.command == "export":
             return _export(args)
+        if args.command == "animate":
+            return _animate(args.run_dir, args.out, args.fps, args.speed, args.max_frames)
         return _run(args)
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")

@@ -4,7 +4,7 @@ The adapter between a run folder (:func:`formation.run_folder.read_run`) and
 the ROS 2 tools: Foxglove, RViz, ``ros2 bag info`` and ``ros2 bag play``. It
 converts; every number comes from the run's CSV and scenario, the body-frame
 twist from :func:`blocks.robot.unicycle_rates` and the formation error from
-:func:`formation.metrics.position_error`.
+:func:`formation.metrics.formation_error`.
 
 The bag is ``<out_dir>/rosbag2/`` (``metadata.yaml`` and ``rosbag2.mcap`` or
 ``rosbag2.db3``), bag format version 8 (ROS 2 Humble), the ROS 2 Humble
@@ -62,7 +62,7 @@ import numpy as np
 
 from blocks.robot import unicycle_rates
 
-from .metrics import position_error
+from .metrics import formation_error
 
 __all__ = ["BAG_FOLDER", "BAG_VERSION", "DEFAULT_START_TIME", "STORAGES", "BagError",
            "check_output", "topics", "write_bag"]
@@ -298,7 +298,7 @@ def _write_messages(writer, ts, latched, run, stamps):
                                       r.wheel_radius, r.half_axle)
         rates[r.name] = (v, vy, omega)
     srx, sry, thr = (run.column(sc.leader, s) for s in ("x", "y", "theta"))
-    errors = np.array([position_error(X[r.name], Y[r.name], srx, sry, r.offset) for r in sc.robots])
+    errors = np.array([formation_error(X[r.name], Y[r.name], srx, sry, r.offset) for r in sc.robots])
     robot_edges = [(u, v) for u, v, _ in sc.edges if u != sc.leader]
     pinned = [v for u, v, _ in sc.edges if u == sc.leader]
     xs = np.concatenate([X[n] for n in names] + [srx])

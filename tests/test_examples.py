@@ -30,6 +30,7 @@ def _load(name):
     ("swap_places", ["swap_places.png"], 30.0),
     ("bag_preview", ["bag_preview.png"], 10.0),
     ("irsim_side_by_side", ["irsim_side_by_side.png"], 6.0),
+    ("animation_frame", ["animation_frame.png"], 25.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -63,6 +64,8 @@ def test_example_runs(name, figs, t_final, tmp_path):
             assert extra[run]["collisions"] == [] and extra[run]["min_pair_distance"] > 0.5
         assert extra["exact"]["irsim_collisions"] is None
         assert extra["irsim"]["irsim_collisions"] == [] and extra["rvo"]["irsim_collisions"] == []
+    if name == "animation_frame":
+        assert extra["t"] == 20.0  # the frame drawn is the row at t = 20 s
     if name == "swap_places":
         # five robots exchange places (50 Hz, body radius 0.25 m): the field alone lets two
         # collide (r1 and r2, 0.327 m apart); the CBF keeps every pair >= 0.842 m apart,
