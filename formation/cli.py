@@ -6,6 +6,8 @@
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
                       [--no-plots]
+    formation-sim sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]
+                        [--engine blocks|fused] [--quiet]        (formation/sweep.py)
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -49,7 +51,7 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run}", parser_class=_Parser)
+    sub = p.add_subparsers(dest="command", metavar="{graph,run,sweep}", parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -63,6 +65,9 @@ def _parser():
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
     r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
+    from .sweep import add_parser as _sweep_parser  # the sweep verb's own module
+
+    _sweep_parser(sub)
     return p
 
 
@@ -128,17 +133,17 @@ def _graph_report(args):
 # ---------------------------------------------------------------------------- run
 
 
-def _write_outputs(out_dir, result, scenario, report, estimating, plots=True):
+def _write_outputs(out_dir, run, scenario, plots=True):
     from graphs.writer import write_scenario
 
-    from .metrics import run_metrics, trajectory_columns
+    from .metrics import trajectory_columns
 
+    result, metrics = run.result, run.metrics
     os.makedirs(out_dir, exist_ok=True)
     write_scenario(scenario, os.path.join(out_dir, "scenario.toml"))
-    names, data = trajectory_columns(result.response, scenario, estimating)
+    names, data = trajectory_columns(result.response, scenario, run.system.formation.estimating)
     np.savetxt(os.path.join(out_dir, "trajectory.csv"), data, delimiter=",",
                header=",".join(names), comments="", fmt="%.10g")
-    metrics = run_metrics(result, scenario, report)
     with open(os.path.join(out_dir, "metrics.json"), "w") as fh:
         json.dump(_finite_or_null(metrics), fh, indent=2, allow_nan=False, default=_json_default)
         fh.write("\n")
@@ -199,11 +204,7 @@ def _summary(metrics, out_dir, plots=True):
 
 
 def _run(args):
-    from graphs.lemma1 import Lemma1Warning
-
-    from .engines import build_system
-    from .simulate import simulate
-    from graphs.topology import TopologyError
+    from .runner import RunRefused, run_scenario
 
     try:
         scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
@@ -233,23 +234,13 @@ def _run(args):
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
         return _refuse(f"--out: {out_dir} cannot be created or written ({probe})")
 
-    try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", Lemma1Warning)
-            system = build_system(args.engine, None, scenario)
-    except (TopologyError, ValueError) as exc:
-        return _refuse(f"{src}: {exc}")
-    for w in caught:
-        _warn_line(w)
-    info = system.formation
     progress = not args.quiet and sys.stderr.isatty()
-    result = simulate(system, progress=progress, raise_on_fault=False)
-    if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
-                                          and result.fault.t == 0.0):
-        # the initial state itself is unusable: nothing was computed, nothing is written
-        return _refuse(f"{src}: (initial state): {result.fault.message}")
-    metrics = _write_outputs(out_dir, result, scenario, info.lemma1, info.estimating,
-                             plots=not args.no_plots)
+    try:
+        run = run_scenario(scenario, args.engine, progress=progress, on_warning=_warn_line)
+    except RunRefused as exc:  # nothing was computed, nothing is written
+        return _refuse(f"{src}: {exc}")
+    result = run.result
+    metrics = _write_outputs(out_dir, run, scenario, plots=not args.no_plots)
     if not args.quiet:
         sys.stdout.write(_summary(metrics, out_dir, plots=not args.no_plots))
     for d in metrics["deadlocks"]:
@@ -274,6 +265,10 @@ def main(argv=None):
     try:
         if args.command == "graph":
             return _graph_report(args)
+        if args.command == "sweep":
+            from .sweep import cli as _sweep
+
+            return _sweep(args)
         return _run(args)
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")

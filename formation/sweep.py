@@ -1,0 +1,615 @@
+"""Sweeps on Dask: many runs of one scenario, from one laptop to a cluster.
+
+The adapter between this library's runs and Dask (``dask[distributed]``),
+pandas and tqdm. The sweep file is read and expanded by
+:mod:`graphs.sweep_file` (every run's scenario validated before anything
+runs); here each run becomes one Dask task, which receives the scenario as
+TOML text (:func:`graphs.writer.scenario_toml`), builds it on the worker and
+computes exactly what ``formation-sim run`` computes
+(:func:`formation.runner.run_scenario`). The rows come back in any order and
+are sorted by run number.
+
+::
+
+    formation-sim sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]
+                        [--engine blocks|fused] [--quiet]
+
+- ``--workers N`` (default: the number of cores): a
+  ``LocalCluster(n_workers=N, threads_per_worker=1, processes=True)``;
+  ``--scheduler tcp://host:port``: a running Dask scheduler. Its workers must
+  have the same versions of formation-tf and its dependencies; the sweep
+  checks and refuses otherwise.
+- A run that faults (what makes ``formation-sim run`` exit 3), that the
+  engine refuses, or that raises is a row with ``complete`` False, ``fault``
+  (the cause: a :class:`formation.faults.Cause` name, ``refused``,
+  ``exception`` or ``lost``, a task Dask lost) and ``fault_message``; the
+  others go on.
+- Ctrl-C cancels the remaining runs, writes the rows finished so far and
+  exits 130.
+
+Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
+``metrics.json``):
+
+- ``run``, then every swept key as spelled in the file (a list value, such
+  as an edge list, as JSON text), then ``complete``, ``fault``,
+  ``fault_message``, ``wall_seconds`` (the task on its worker: build,
+  simulation and metrics);
+- per robot: ``<robot>.final_error``, ``.rms_error``,
+  ``.max_error_second_half`` (m; of the actual position, as in
+  metrics.json), ``.min_obstacle_clearance`` (m: the smallest, over the
+  obstacles, of the minimum distance to the centre less the inner radius and
+  the robot's body radius; below 0 is a contact; NaN without obstacles) and
+  ``.max_abs_wheel`` (rad/s, the larger of max \\|w_r\\| and max \\|w_l\\|);
+- ``collisions``: the number of contact episodes (metrics.json's list).
+"""
+
+import contextlib
+import importlib.metadata
+import json
+import logging
+import math
+import os
+import sys
+import time
+import tomllib
+
+__all__ = ["METRICS", "FAULTS", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
+
+#: Per-robot columns, ``<robot>.<metric>``.
+METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
+           "max_abs_wheel")
+#: The ``fault`` of a row that did not fault in the simulation.
+FAULTS = {"refused": "the engine refused the scenario, or its initial state is unusable",
+          "exception": "the task raised",
+          "lost": "Dask lost the task (a worker died, or it was cancelled)"}
+#: Packages whose versions the workers of ``--scheduler`` must share with the client.
+SAME_VERSIONS = ("formation-tf", "control", "numpy", "scipy", "networkx")
+#: Seconds to wait for a scheduler to answer, and for its first worker.
+CONNECT_TIMEOUT = 20.0
+#: The file the rows are appended to as they finish (removed once results.csv is written).
+JOURNAL = "results.partial.jsonl"
+
+_EXTRA = ("the sweep needs dask[distributed], pandas and tqdm (dependencies of formation-tf): "
+          "pip install 'dask[distributed]' pandas tqdm")
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: ``table`` holds the rows finished before it."""
+
+    def __init__(self, table):
+        super().__init__("sweep interrupted")
+        self.table = table
+
+
+def _imports():
+    try:
+        import dask.distributed  # noqa: F401
+        import pandas  # noqa: F401
+        import tqdm  # noqa: F401
+    except ImportError as exc:
+        raise ImportError(f"{_EXTRA} ({exc})") from None
+
+
+# --------------------------------------------------------------------------- one task (worker)
+
+
+def result_row(metrics, scenario):
+    """The columns of one run computed from its ``metrics.json`` document.
+
+    Examples
+    --------
+    >>> from formation.runner import run_scenario
+    >>> from graphs.scenario import default_scenario
+    >>> sc = default_scenario().with_simulation(t_final=0.5, output_step=0.25)
+    >>> row = result_row(run_scenario(sc).metrics, sc)
+    >>> row["complete"], row["fault"], row["collisions"], sorted(row)[:3]
+    (True, None, 0, ['collisions', 'complete', 'fault'])
+    >>> m = run_scenario(sc).metrics["robots"]["r1"]
+    >>> row["r1.max_abs_wheel"] == max(m["max_abs_w_r"], m["max_abs_w_l"])
+    True
+    """
+    fault = metrics.get("fault")
+    row = {"complete": bool(metrics["complete"]),
+           "fault": None if fault is None else fault["cause"],
+           "fault_message": None if fault is None else fault["message"]}
+    for r in scenario.robots:
+        m = metrics["robots"][r.name]
+        clear = [c["min_distance_to_center"] - c["inner_radius"] - m["body_radius"]
+                 for c in m["min_clearance_to_obstacles"]]
+        vals = {"final_error": m["final_error"], "rms_error": m["rms_error"],
+                "max_error_second_half": m["max_error_second_half"],
+                "min_obstacle_clearance": min(clear) if clear else math.nan,
+                "max_abs_wheel": max(m["max_abs_w_r"], m["max_abs_w_l"])}
+        row.update((f"{r.name}.{k}", float(vals[k])) for k in METRICS)
+    row["collisions"] = len(metrics["collisions"])
+    return row
+
+
+def _failed_row(cause, message):
+    return {"complete": False, "fault": cause, "fault_message": " ".join(str(message).split())}
+
+
+def _task(run, text, source, engine):
+    """One run on a worker: the scenario from its TOML text, then :func:`run_scenario`."""
+    from graphs.reader import parse_scenario
+
+    from .runner import RunRefused, run_scenario
+
+    t0 = time.perf_counter()
+    try:
+        scenario = parse_scenario(tomllib.loads(text), source=source)
+        row = result_row(run_scenario(scenario, engine, on_warning=lambda w: None).metrics,
+                         scenario)
+    except RunRefused as exc:
+        row = _failed_row("refused", exc)
+    except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
+        row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
+    row["wall_seconds"] = time.perf_counter() - t0
+    row["run"] = run
+    return row
+
+
+def _versions():
+    """The versions of :data:`SAME_VERSIONS` here (run on every worker, which also warms it)."""
+    from . import runner  # noqa: F401  (the imports a task needs, once per worker)
+
+    out = {}
+    for p in SAME_VERSIONS:
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+# --------------------------------------------------------------------------- the client
+
+
+@contextlib.contextmanager
+def _quiet_dask():
+    """Dask's loggers at ERROR while the sweep runs (restored after)."""
+    loggers = [logging.getLogger(n) for n in ("distributed", "dask", "tornado", "asyncio")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, lv in zip(loggers, levels):
+            lg.setLevel(lv)
+
+
+def default_workers():
+    """The number of cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover (not Linux)
+        return os.cpu_count() or 1
+
+
+class SweepSetupError(RuntimeError):
+    """The cluster cannot be had: ``option`` (``--workers``, ``--scheduler``) and the reason."""
+
+    def __init__(self, option, reason):
+        super().__init__(f"{option}: {reason}")
+        self.option, self.reason = option, reason
+
+
+@contextlib.contextmanager
+def _client(workers, scheduler):
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SweepSetupError("--scheduler", f"cannot connect to {scheduler}: "
+                                  f"{' '.join(str(exc).split()) or type(exc).__name__}") from None
+        try:
+            client.wait_for_workers(1, timeout=CONNECT_TIMEOUT)
+        except (TimeoutError, OSError):
+            client.close()
+            raise SweepSetupError("--scheduler", f"{scheduler} has no worker after "
+                                  f"{CONNECT_TIMEOUT:g} s") from None
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               silence_logs=logging.ERROR, dashboard_address=None)
+        client = Client(cluster, set_as_default=False)
+    try:
+        here = _versions()
+        try:
+            there = client.run(_versions)
+        except Exception as exc:  # noqa: BLE001  (a worker that cannot import formation)
+            raise SweepSetupError("--scheduler" if scheduler else "--workers",
+                                  f"the workers cannot run formation-tf ({type(exc).__name__}: "
+                                  f"{exc}); install formation-tf {here['formation-tf']} on "
+                                  "every worker") from None
+        for addr, v in there.items():
+            diff = [f"{p} {v.get(p)} (here {here[p]})" for p in SAME_VERSIONS if v.get(p) != here[p]]
+            if diff:
+                raise SweepSetupError("--scheduler" if scheduler else "--workers",
+                                      f"worker {addr} has other versions: {', '.join(diff)}; "
+                                      "the workers need the same package versions")
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+# --------------------------------------------------------------------------- the sweep
+
+
+def _read(path_or_text, base_dir):
+    from graphs.sweep_file import Sweep, parse_sweep, read_sweep
+
+    if isinstance(path_or_text, Sweep):
+        return path_or_text
+    if isinstance(path_or_text, os.PathLike) or ("\n" not in path_or_text
+                                                 and "=" not in path_or_text):
+        return read_sweep(path_or_text)
+    return parse_sweep(path_or_text, source="<sweep>", base_dir=base_dir)
+
+
+def _cell(v):
+    """A swept value as a table cell: numbers and strings as they are, the rest as JSON."""
+    if isinstance(v, (bool, int, float, str)):
+        return v
+    return json.dumps(v)
+
+
+def _table(rows, runs, sweep):
+    import pandas as pd
+
+    robots = []
+    for r in runs:
+        robots += [x.name for x in r.scenario.robots if x.name not in robots]
+    cols = (["run", *sweep.swept_keys, "complete", "fault", "fault_message", "wall_seconds"]
+            + [f"{n}.{m}" for n in robots for m in METRICS] + ["collisions"])
+    by_run = {r.run: r for r in runs}
+    data = []
+    for row in sorted(rows, key=lambda x: x["run"]):
+        full = {c: None for c in cols}
+        full.update({k: _cell(v) for k, v in by_run[row["run"]].values.items()})
+        full.update(row)
+        data.append([full[c] for c in cols])
+    df = pd.DataFrame(data, columns=cols)
+    for c in ["wall_seconds", *cols[len(sweep.swept_keys) + 5:-1]]:
+        df[c] = df[c].astype(float)
+    df["collisions"] = df["collisions"].astype("Int64")  # None for a failed run
+    df["complete"] = df["complete"].astype(bool)
+    return df
+
+
+def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="blocks",
+              progress=True, base_dir=None):
+    """Run a sweep and return its table (a pandas DataFrame, one row per run, by run number).
+
+    Parameters
+    ----------
+    path_or_text : str, os.PathLike or graphs.sweep_file.Sweep
+        A sweep file, or its TOML text (a string with a newline or ``=``),
+        whose relative ``base`` is looked for in ``base_dir`` (default: the
+        working directory).
+    out : str, optional
+        A folder for ``results.csv``, ``results.parquet`` (when pyarrow is
+        installed), ``sweep.json`` and ``summary.png``. None writes nothing.
+    workers : int, optional
+        Worker processes of a local cluster (default: the number of cores).
+    scheduler : str, optional
+        The address of a running Dask scheduler (``tcp://host:port``) to use
+        instead of a local cluster.
+    engine : {"blocks", "fused"}
+    progress : bool
+        A tqdm bar over finished runs on stderr.
+
+    Raises
+    ------
+    graphs.ScenarioError
+        The sweep file, its base or one run's scenario is refused (before
+        anything runs).
+    SweepSetupError
+        The cluster cannot be had (no scheduler, no worker, other versions).
+    SweepInterrupted
+        Ctrl-C: the remaining runs are cancelled; ``exc.table`` holds the
+        finished rows, which are also written to ``out``.
+    """
+    _imports()
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+
+    from graphs.sweep_file import expand_sweep
+    from graphs.writer import scenario_toml
+
+    from .engines import ENGINES
+
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}; got {engine!r}")
+    if scheduler is not None and workers is not None:
+        raise SweepSetupError("--workers", "give --workers or --scheduler, not both")
+    workers = default_workers() if workers is None and scheduler is None else workers
+    if scheduler is None and (isinstance(workers, bool) or not isinstance(workers, int)
+                              or workers < 1):
+        raise SweepSetupError("--workers", f"must be an integer >= 1, got {workers!r}")
+    sweep = _read(path_or_text, base_dir)
+    runs = expand_sweep(sweep)  # every scenario validated, before anything runs
+    texts = [scenario_toml(r.scenario) for r in runs]
+    sources = [f"{sweep.source} (run {r.run})" for r in runs]
+    meta = {"sweep": sweep.to_dict(), "engine": engine, "started": _now()}
+    journal = None
+    if out is not None:
+        os.makedirs(out, exist_ok=True)
+        journal = open(os.path.join(out, JOURNAL), "w")
+    rows, interrupted = [], False
+    t0 = time.perf_counter()
+    try:
+        with _quiet_dask(), _client(workers, scheduler) as client:
+            meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
+                        versions=_all_versions())
+            t_ready = time.perf_counter()
+            futures = client.map(_task, [r.run for r in runs], texts, sources,
+                                 [engine] * len(runs), pure=False)
+            which = {f.key: r.run for f, r in zip(futures, runs)}
+            bar = tqdm(total=len(runs), unit="run", disable=not progress, file=sys.stderr,
+                       dynamic_ncols=True)
+            failed = 0
+            try:
+                for fut in as_completed(futures, loop=client.loop):
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # noqa: BLE001  (lost task: a row all the same)
+                        row = _failed_row("lost", f"{type(exc).__name__}: {exc}")
+                        row.update(run=which[fut.key], wall_seconds=math.nan)
+                    fut.release()
+                    rows.append(row)
+                    failed += not row["complete"]
+                    if journal is not None:
+                        journal.write(json.dumps(row, allow_nan=True) + "\n")
+                        journal.flush()
+                    bar.update(1)
+                    bar.set_postfix(incomplete=failed, refresh=False)
+            except KeyboardInterrupt:
+                interrupted = True
+                client.cancel(futures)
+            finally:
+                bar.close()
+            t_done = time.perf_counter()
+    finally:
+        if journal is not None:
+            journal.close()
+    table = _table(rows, runs, sweep)
+    meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
+                runs_incomplete=int((~table["complete"]).sum()),
+                seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
+                runs=[{"run": r.run, "values": r.values} for r in runs])
+    if out is not None:
+        write_results(out, table, sweep, meta)
+    if interrupted:
+        raise SweepInterrupted(table)
+    table.attrs["sweep"] = meta
+    return table
+
+
+def _now():
+    import datetime
+
+    return datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+
+
+def _all_versions():
+    out = {"python": sys.version.split()[0]}
+    for p in (*SAME_VERSIONS, "dask", "distributed", "pandas", "tqdm", "pyarrow"):
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            out[p] = None
+    return out
+
+
+def write_results(out, table, sweep, meta):
+    """Write ``results.csv``, ``results.parquet`` (with pyarrow), ``sweep.json``, ``summary.png``."""
+    table.to_csv(os.path.join(out, "results.csv"), index=False)
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:
+        meta["parquet"] = "not written: pyarrow is not installed"
+    else:
+        table.to_parquet(os.path.join(out, "results.parquet"), index=False)
+    with open(os.path.join(out, "sweep.json"), "w") as fh:
+        json.dump(_jsonable(meta), fh, indent=2, allow_nan=False)
+        fh.write("\n")
+    summary_figure(table, sweep, os.path.join(out, "summary.png"))
+    journal = os.path.join(out, JOURNAL)
+    if os.path.exists(journal):
+        os.remove(journal)
+
+
+def _jsonable(o):
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if hasattr(o, "item"):
+        return _jsonable(o.item())
+    return o
+
+
+# --------------------------------------------------------------------------- the figure
+
+
+def _worst(table, robots, metric):
+    """Per run, the worst robot: the largest error or wheel speed, the smallest clearance."""
+    cols = table[[f"{n}.{metric}" for n in robots]]
+    return cols.min(axis=1) if metric == "min_obstacle_clearance" else cols.max(axis=1)
+
+
+def summary_figure(table, sweep, path):
+    """``summary.png``: each metric against the parameter (one grid key), a heatmap per metric
+    (two grid keys, the worst robot), histograms (random draws), else each metric by run.
+
+    Incomplete runs are drawn as crosses (1-D, by run) or marked ``F`` (heatmaps) and left out
+    of the histograms.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    robots = [c[:-len(".final_error")] for c in table.columns if c.endswith(".final_error")]
+    metrics = [m for m in METRICS if not table[[f"{n}.{m}" for n in robots]].isna().all().all()]
+    metrics.append("collisions")
+    ok = table["complete"].to_numpy(dtype=bool)
+    n = len(metrics)
+    ncol = min(3, n)
+    nrow = math.ceil(n / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False)
+    grid = list(sweep.grid)
+    kind = ("random" if sweep.samples else "1d" if len(grid) == 1 else "2d" if len(grid) == 2
+            else "runs")
+
+    def values(metric):
+        if metric == "collisions":
+            return {"all robots": table["collisions"].astype(float).to_numpy()}
+        return {nm: table[f"{nm}.{metric}"].to_numpy(dtype=float) for nm in robots}
+
+    for ax, metric in zip(axes.flat, metrics):
+        ax.set_title(metric.replace("_", " "), fontsize=10)
+        if kind in ("1d", "runs"):
+            xs = table[grid[0]] if kind == "1d" else table["run"]
+            numeric = kind == "runs" or all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                            for v in xs)
+            x = xs.to_numpy(dtype=float) if numeric else np.arange(len(xs))
+            for name, y in values(metric).items():
+                line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
+                if (~ok).any():
+                    ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
+            if not numeric:
+                ax.set_xticks(x, [str(v)[:18] for v in xs], rotation=30, ha="right", fontsize=7)
+            ax.set_xlabel(grid[0] if kind == "1d" else "run")
+            if len(robots) > 1 and metric != "collisions":
+                ax.legend(fontsize=7)
+        elif kind == "2d":
+            a, b = grid
+            va, vb = sweep.grid[a], sweep.grid[b]
+            z = (table["collisions"].astype(float) if metric == "collisions"
+                 else _worst(table, robots, metric)).to_numpy(dtype=float).reshape(len(va), len(vb))
+            im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+            fig.colorbar(im, ax=ax, shrink=0.85)
+            for i, j in zip(*np.nonzero(~ok.reshape(len(va), len(vb)))):
+                ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
+            ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
+            ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
+            ax.set_ylabel(a, fontsize=8)
+            ax.set_xlabel(b, fontsize=8)
+            if metric != "collisions":
+                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+        else:  # random draws: a histogram per grid point (pooled beyond 6 points)
+            m = max(sweep.samples, 1)
+            y = (table["collisions"].astype(float) if metric == "collisions"
+                 else _worst(table, robots, metric)).to_numpy(dtype=float)
+            groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
+            for g in groups:
+                sel = ok.copy()
+                if g is not None:
+                    sel &= (table["run"].to_numpy() // m) == g
+                vals = y[sel & np.isfinite(y)]
+                if vals.size:
+                    label = None if g is None else ", ".join(
+                        f"{k}={_cell(v)}" for k, v in zip(grid, _point(sweep, g)))
+                    ax.hist(vals, bins=min(20, max(5, vals.size // 3)), alpha=0.6, label=label)
+            if len(groups) > 1:
+                ax.legend(fontsize=6)
+            ax.set_ylabel("runs")
+            if metric != "collisions":
+                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+    for ax in list(axes.flat)[n:]:
+        ax.set_visible(False)
+    bad = int((~ok).sum())
+    fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
+                 + (f", {bad} incomplete" if bad else ""), fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _point(sweep, g):
+    import itertools
+
+    return next(itertools.islice(itertools.product(*sweep.grid.values()), g, None))
+
+
+# --------------------------------------------------------------------------- the CLI verb
+
+
+def add_parser(sub):
+    """The ``sweep`` verb's arguments (``formation-sim sweep``)."""
+    from .engines import ENGINES
+
+    s = sub.add_parser("sweep", help="run a sweep of gains, topologies or random starts on Dask")
+    s.add_argument("sweep", help="sweep TOML file (base scenario, [set], [grid], [random])")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--workers", type=int, default=None,
+                   help="worker processes of a local Dask cluster (default: the number of cores)")
+    s.add_argument("--scheduler", default=None,
+                   help="address of a running Dask scheduler (tcp://host:port) instead")
+    s.add_argument("--engine", choices=ENGINES, default="blocks", help="as for run")
+    s.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return s
+
+
+def cli(args):
+    """``formation-sim sweep``: exit 0 when every run has a row, 2 refused, 130 interrupted."""
+    from graphs.scenario import ScenarioError
+
+    from .cli import PROG, _refuse
+
+    try:
+        _imports()
+    except ImportError as exc:
+        return _refuse(exc)
+    if args.scheduler is not None and args.workers is not None:
+        return _refuse("--scheduler: give --workers or --scheduler, not both")
+    if args.workers is not None and args.workers < 1:
+        return _refuse(f"--workers: must be an integer >= 1, got {args.workers}")
+    out = args.out
+    if os.path.exists(out) and not os.path.isdir(out):
+        return _refuse(f"--out: {out} exists and is not a folder")
+    probe = os.path.abspath(out)
+    while not os.path.exists(probe):  # the nearest existing ancestor decides
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
+        return _refuse(f"--out: {out} cannot be created or written ({probe})")
+    try:
+        from graphs.sweep_file import read_sweep
+
+        sweep = read_sweep(args.sweep)  # every run validated, before a cluster starts
+    except ScenarioError as exc:
+        return _refuse(exc)
+    progress = not args.quiet and sys.stderr.isatty()
+    try:
+        table = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler,
+                          engine=args.engine, progress=progress)
+    except SweepSetupError as exc:
+        return _refuse(exc)
+    except SweepInterrupted as exc:
+        sys.stderr.write(f"{PROG}: interrupted: {len(exc.table)} finished runs written to "
+                         f"{out}/results.csv\n")
+        return 130
+    bad = table[~table["complete"]]
+    if len(bad):  # never silent, even with --quiet
+        causes = bad["fault"].value_counts()
+        sys.stderr.write(f"{PROG}: {len(bad)} of {len(table)} runs incomplete ("
+                         + ", ".join(f"{c}: {k}" for c, k in causes.items())
+                         + f"); see {out}/results.csv\n")
+    if not args.quiet:
+        meta = table.attrs["sweep"]
+        files = "results.csv, " + ("results.parquet, " if "parquet" not in meta else "")
+        sys.stdout.write(f"{len(table)} runs on {meta['workers']} workers ({meta['dask_address']}) "
+                         f"in {meta['seconds_running']:.1f} s; wrote {out}/{files}sweep.json, "
+                         "summary.png\n")
+    return 0
