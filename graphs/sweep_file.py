@@ -48,9 +48,11 @@ Decisions:
   values per key, key by key in file order, and the *same* draws at every
   grid point (common random numbers: two gains are compared on the same
   starts). ``seed`` is required.
-- **Values are TOML values**, checked only by the scenario reader; a table
-  value in ``[set]`` or ``[grid]`` is refused (almost always an unquoted
-  dotted key: ``gains.k1 = 2`` is the table ``gains``; write ``"gains.k1"``).
+- **Values are TOML values**, checked only by the scenario reader. A table
+  as the value of a ``[set]`` key, or in place of a ``[grid]`` key's list,
+  is refused: it is almost always an unquoted dotted key (``gains.k1 = 2``
+  is the table ``gains``; write ``"gains.k1" = 2``). A ``[grid]`` list may
+  hold tables (``"obstacles" = [[], [{ center = [4.0, 0.0], ... }]]``).
 
 Every refusal is a :class:`graphs.scenario.ScenarioError`, one line naming
 the sweep file, the key (``[grid] gains.k1``), the value and the reason.
@@ -406,8 +408,6 @@ def parse_sweep(doc, source="<sweep>", base_dir=None, validate=True):
             fail(f"[grid] {key}", _TABLE_HINT)
         if not isinstance(v, list) or not v:
             fail(f"[grid] {key}", f"must be a non-empty list of values, got {_short(v)}")
-        if any(isinstance(x, dict) for x in v):
-            fail(f"[grid] {key}", "a value is a table: sweep its keys one by one instead")
         grid[key] = list(v)
     samples, seed = 0, None
     rt = tables["random"]
