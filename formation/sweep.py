@@ -338,15 +338,15 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     sources = [f"{sweep.source} (run {r.run})" for r in runs]
     meta = {"sweep": sweep.to_dict(), "engine": engine, "started": _now()}
     journal = None
-    if out is not None:
-        os.makedirs(out, exist_ok=True)
-        journal = open(os.path.join(out, JOURNAL), "w")
     rows, interrupted = [], False
     t0 = time.perf_counter()
     try:
         with _quiet_dask(), _client(workers, scheduler) as client:
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
                         versions=_all_versions())
+            if out is not None:  # only now: a sweep refused above writes nothing
+                os.makedirs(out, exist_ok=True)
+                journal = open(os.path.join(out, JOURNAL), "w")
             t_ready = time.perf_counter()
             futures = client.map(_task, [r.run for r in runs], texts, sources,
                                  [engine] * len(runs), pure=False)
