@@ -66,6 +66,11 @@ def _write_sweep(folder, text, base=None):
     return path
 
 
+def _csv(path):
+    """results.csv as written: floats read back exactly (older pandas round the last digit)."""
+    return pd.read_csv(path, float_precision="round_trip")
+
+
 def _single_run(tmp, doc, name):
     """``formation-sim run`` on ``doc``: (exit code, metrics.json)."""
     f = tmp / f"{name}.toml"
@@ -116,7 +121,7 @@ def grid(tmp_path_factory):
 def test_grid_equals_four_single_runs(grid, tmp_path):
     d, path, code = grid
     assert code == 0
-    table = pd.read_csv(d / "out" / "results.csv")
+    table = _csv(d / "out" / "results.csv")
     assert list(table["run"]) == [0, 1, 2, 3]
     assert list(table.columns[:3]) == ["run", "gains.k1", "robots.r2.gamma"]
     assert list(table.columns[3:7]) == ["complete", "fault", "fault_message", "wall_seconds"]
@@ -138,11 +143,18 @@ def test_grid_equals_four_single_runs(grid, tmp_path):
 def test_grid_writes_parquet_json_and_figure(grid):
     d, path, code = grid
     out = d / "out"
-    csv = pd.read_csv(out / "results.csv")
-    pq = pd.read_parquet(out / "results.parquet")
-    pd.testing.assert_frame_equal(pq.drop(columns=["fault", "fault_message"]),
-                                  csv.drop(columns=["fault", "fault_message"]), check_dtype=False)
+    csv = _csv(out / "results.csv")
     meta = json.loads((out / "sweep.json").read_text())
+    try:
+        import pyarrow  # noqa: F401
+    except ImportError:  # then it says so, and writes none
+        assert not (out / "results.parquet").exists()
+        assert meta["parquet"] == "not written: pyarrow is not installed"
+    else:
+        pq = pd.read_parquet(out / "results.parquet")
+        pd.testing.assert_frame_equal(pq.drop(columns=["fault", "fault_message"]),
+                                      csv.drop(columns=["fault", "fault_message"]),
+                                      check_dtype=False)
     assert meta["dask_address"].startswith("tcp://127.0.0.1:") and meta["workers"] == 2
     assert meta["engine"] == "blocks" and meta["interrupted"] is False
     assert meta["sweep"]["grid"] == {"gains.k1": [1.0, 3.0], "robots.r2.gamma": [1.0, 4.0]}
@@ -164,8 +176,8 @@ def test_one_and_two_workers_give_equal_tables(grid, tmp_path):
     d, path, code = grid
     one = run_sweep(path, tmp_path / "one", workers=1, progress=False)
     assert one.attrs["sweep"]["workers"] == 1
-    a = pd.read_csv(tmp_path / "one" / "results.csv").drop(columns="wall_seconds")
-    b = pd.read_csv(d / "out" / "results.csv").drop(columns="wall_seconds")
+    a = _csv(tmp_path / "one" / "results.csv").drop(columns="wall_seconds")
+    b = _csv(d / "out" / "results.csv").drop(columns="wall_seconds")
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     # the DataFrame returned is the CSV's content
     pd.testing.assert_frame_equal(one.drop(columns=["wall_seconds", "fault", "fault_message"]),
@@ -198,7 +210,7 @@ def test_faulting_points_are_rows_and_the_others_complete(tmp_path, capfd):
     # one line for the incomplete runs, and no Dask log noise
     assert err.strip().splitlines() == [
         f"formation-sim: 6 of 8 runs incomplete (refused: 4, fold: 2); see {out}/results.csv"], err
-    table = pd.read_csv(out / "results.csv")
+    table = _csv(out / "results.csv")
     assert list(table["run"]) == list(range(8))
     heading = np.random.default_rng(3).uniform(-0.1, 0.1, 2)  # the same draws at every point
     np.testing.assert_array_equal(table["robots.r1.pose[2]"], np.tile(heading, 4))
@@ -311,8 +323,8 @@ def test_scheduler_and_worker_started_here(grid, tmp_path):
         assert code == 0
         meta = json.loads((out / "sweep.json").read_text())
         assert meta["dask_address"] == address and meta["workers"] == 1
-        a = pd.read_csv(out / "results.csv").drop(columns="wall_seconds")
-        b = pd.read_csv(d / "out" / "results.csv").drop(columns="wall_seconds")
+        a = _csv(out / "results.csv").drop(columns="wall_seconds")
+        b = _csv(d / "out" / "results.csv").drop(columns="wall_seconds")
         pd.testing.assert_frame_equal(a, b, check_exact=True)
     finally:
         if worker is not None:
@@ -351,7 +363,7 @@ def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
     assert proc.returncode == 130, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("formation-sim: interrupted: "), stderr
-    table = pd.read_csv(out / "results.csv")
+    table = _csv(out / "results.csv")
     assert seen <= len(table) < runs
     assert table["complete"].all() and list(table["run"]) == sorted(table["run"])
     assert np.isfinite(table[[f"r2.{m}" for m in METRICS]].to_numpy()).all()
