@@ -498,14 +498,16 @@ def summary_figure(table, sweep, path):
             z = (table["collisions"].astype(float) if metric == "collisions"
                  else _worst(table, robots, metric)).to_numpy(dtype=float).reshape(len(va), len(vb))
             im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+            ax.grid(False)
             fig.colorbar(im, ax=ax, shrink=0.85)
             bad = ~ok.reshape(len(va), len(vb))
             for i, j in np.ndindex(z.shape):
                 if bad[i, j]:
                     ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
                 elif z.size <= 64 and np.isfinite(z[i, j]):
-                    ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", color="w",
-                            fontsize=7)
+                    light = sum(im.cmap(im.norm(z[i, j]))[:3]) > 1.5  # dark text on light
+                    ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                            color="k" if light else "w")
             ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
             ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
             ax.set_ylabel(a, fontsize=8)

@@ -67,8 +67,10 @@ def _write_sweep(folder, text, base=None):
 
 
 def _csv(path):
-    """results.csv as written: floats read back exactly (older pandas round the last digit)."""
-    return pd.read_csv(path, float_precision="round_trip")
+    """results.csv as written: floats read back exactly (pandas < 3 rounds the last digit
+    unless told, pandas 3 deprecates telling it)."""
+    exact = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+    return pd.read_csv(path, **exact)
 
 
 def _single_run(tmp, doc, name):
