@@ -21,7 +21,8 @@ Cases (benchmarks/README.md says how to read the table)
   numpy kernel);
 - CBF safety filter (50 Hz, [safety] avoidance = "cbf", sensing range 2 m): N = 100 and 1,000
   (fused), run only if the engine applies the filter (otherwise listed as skipped, with why);
-- the crossover of the fused engine's two kernels (benchmarks/crossover.py).
+- the crossover of the fused engine's two kernels (benchmarks/crossover.py);
+- sweeps on Dask: runs per second with 1 and 2 local workers (benchmarks/sweep_bench.py).
 
 The paper cases are repeated, interleaved, and the fastest run of each kept. Every case runs
 in its own subprocess, under ``/usr/bin/time -f %M`` when it exists, so that its peak resident
@@ -619,6 +620,14 @@ def main(argv=None):
         r = _child(spec, args.timeout)
         rows.append(r)
         print(f"{spec['name']:58s} {_progress(r)}", flush=True)
+    sweep_rows, sweep_s = None, 0.0
+    if not args.only or re.search(args.only, "sweep"):
+        from benchmarks.sweep_bench import measure as sweep_measure
+
+        print("[sweeps on Dask: 1 and 2 local workers]", flush=True)
+        s0 = time.perf_counter()
+        sweep_rows = sweep_measure()
+        sweep_s = time.perf_counter() - s0
     cross, cross_s = None, 0.0
     if run_crossover:
         from benchmarks.crossover import QUICK_SIZES, SIZES, measure, table as crossover_table
@@ -635,6 +644,12 @@ def main(argv=None):
     tab = table(rows)
     rat = ratios(rows, scale)
     rtab = ["| target | measured | limit | met |", "|---|---|---|---|"]
+    if sweep_rows is not None:
+        from benchmarks.sweep_bench import GOAL, ratio as sweep_ratio
+
+        q = sweep_ratio(sweep_rows)
+        rat.append(("sweep of 8 one-second runs: running time, 2 workers / 1 worker", q,
+                    f"<= {GOAL}", q <= GOAL))
     rtab += [f"| {n} | {v:.2f} | {lim} | {'-' if ok is None else ('yes' if ok else 'no')} |"
              for n, v, lim, ok in rat]
     skipped = [f"- {r['name']}: {r['skipped']}" for r in rows if "skipped" in r]
@@ -678,6 +693,19 @@ Final states of the paper cases against the fused engine's:
 ### Not run
 
 {chr(10).join(skipped + failed + ['- ' + w for w in NOT_RUN])}
+"""
+    if sweep_rows is not None:
+        from benchmarks.sweep_bench import table as sweep_table
+
+        md += f"""
+### Sweeps on Dask
+
+`benchmarks/sweep_bench.py`, in the same run ({sweep_s:.0f} s): 8 runs of the paper's scenario
+over 1 s of simulated time through `formation.sweep.run_sweep` on a `LocalCluster` of 1 and
+of 2 worker processes. "running" is from submission to the last result (workers up and
+warm); "total" includes starting and stopping the cluster.
+
+{sweep_table(sweep_rows)}
 """
     if cross is not None:
         md += f"""

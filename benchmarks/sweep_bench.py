@@ -8,7 +8,10 @@ t = 0.1 s), through :func:`formation.sweep.run_sweep` on a ``LocalCluster`` of 1
 
 - **running**: from the submission of the eight tasks to the last result, with the workers
   up and their imports done (what the issue's goal compares: 2 workers <= 0.75 x 1);
-- **total**: the whole ``run_sweep`` call, cluster start-up and shut-down included.
+- **total**: the whole ``run_sweep`` call, cluster start-up and shut-down included;
+
+and the **overhead per run**: workers x running time less the tasks' own time on their
+workers (``wall_seconds``: build, simulation, metrics), over the runs: what Dask adds.
 
 Usage::
 
@@ -34,7 +37,7 @@ GOAL = 0.75
 
 
 def measure(workers=(1, 2), runs=RUNS):
-    """Rows ``(workers, runs, running s, total s, runs per second (running))``."""
+    """Rows ``(workers, runs, running s, total s, runs per second (running), overhead per run s)``."""
     from formation.sweep import run_sweep
 
     text = SWEEP.format(headings=", ".join(f"{1.0 + 0.001 * k:.3f}" for k in range(runs)))
@@ -45,21 +48,23 @@ def measure(workers=(1, 2), runs=RUNS):
         total = time.perf_counter() - t0
         assert table["complete"].all() and len(table) == runs, table
         running = table.attrs["sweep"]["seconds_running"]
-        rows.append((n, runs, running, total, runs / running))
+        overhead = (n * running - table["wall_seconds"].sum()) / runs
+        rows.append((n, runs, running, total, runs / running, overhead))
     return rows
 
 
 def table(rows):
     """A markdown table of :func:`measure`'s rows and the ratio 2 workers / 1 worker."""
-    lines = ["| workers | runs | running (s) | total (s) | runs per second |",
-             "|---|---|---|---|---|"]
-    lines += [f"| {n} | {k} | {r:.2f} | {t:.2f} | {rps:.2f} |" for n, k, r, t, rps in rows]
+    lines = ["| workers | runs | running (s) | total (s) | runs per second | overhead per run (ms) |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {n} | {k} | {r:.2f} | {t:.2f} | {rps:.2f} | {1e3 * o:.0f} |"
+              for n, k, r, t, rps, o in rows]
     return "\n".join(lines)
 
 
 def ratio(rows):
     """Running time with 2 workers over that with 1 (goal <= 0.75)."""
-    by = {n: r for n, _, r, _, _ in rows}
+    by = {n: r for n, _, r, *_ in rows}
     return by[2] / by[1]
 
 
