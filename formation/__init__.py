@@ -6,8 +6,10 @@ engines    the two engines: ``blocks`` (the python-control block diagram) and ``
 simulate   simulate: stiff solver, fault reports, partial results
 faults     fault causes (an enum with stable short names) and fault records
 metrics    formation errors, clearances, wheel speeds; metrics.json
+runner     one run: build, simulate, judge (formation-sim run and every sweep task)
 plots      paths and error plots (Figures 7-11)
 cli        the formation-sim command
+sweep      the Dask adapter: sweeps of gains, topologies and random starts
 """
 
 from .simulate import Fault, SimulationFault, SimulationResult, simulate

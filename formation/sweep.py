@@ -196,6 +196,28 @@ class SweepSetupError(RuntimeError):
 
 
 @contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the local workers are started, so that they inherit that.
+
+    A Ctrl-C in a terminal goes to the whole foreground process group: without this
+    every worker would print its own KeyboardInterrupt traceback while the client is
+    already cancelling the sweep. (Only the main thread may set handlers; elsewhere
+    this does nothing.)
+    """
+    import signal
+
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextlib.contextmanager
 def _client(workers, scheduler):
     from dask.distributed import Client, LocalCluster
 
@@ -213,8 +235,9 @@ def _client(workers, scheduler):
             raise SweepSetupError("--scheduler", f"{scheduler} has no worker after "
                                   f"{CONNECT_TIMEOUT:g} s") from None
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               silence_logs=logging.ERROR, dashboard_address=None)
+        with _sigint_ignored():  # the worker processes inherit it: Ctrl-C is the client's
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   silence_logs=logging.ERROR, dashboard_address=None)
         client = Client(cluster, set_as_default=False)
     try:
         here = _versions()

@@ -5,6 +5,7 @@ Modules
 topology   digraph -> followers, A, Delta, L, U; Assumption 2 checks; graph constructors
 lemma1     Lemma 1 (q_bar, P, Q, holds) and the always-valid P (docs/departures.md §11)
 scenario   strict TOML scenario reader and the paper's default scenario
+sweep_file sweep files: a base scenario, [set], [grid], [random] -> validated scenario documents
 builder    build_formation: the one builder of the closed loop (control.interconnect)
 """
 

@@ -328,6 +328,21 @@ def test_scheduler_and_worker_started_here(grid, tmp_path):
         a = _csv(out / "results.csv").drop(columns="wall_seconds")
         b = _csv(d / "out" / "results.csv").drop(columns="wall_seconds")
         pd.testing.assert_frame_equal(a, b, check_exact=True)
+        # the fused engine on the same cluster: its rows are formation-sim run --engine fused
+        fused = tmp_path / "fused"
+        assert main(["sweep", str(path), "--out", str(fused), "--scheduler", address,
+                     "--engine", "fused", "--quiet"]) == 0
+        assert json.loads((fused / "sweep.json").read_text())["engine"] == "fused"
+        row = _csv(fused / "results.csv").iloc[3]
+        doc = base_doc()
+        doc["gains"]["k1"], doc["robots"][1]["gamma"] = 3.0, 4.0
+        f = tmp_path / "fused.toml"
+        f.write_text(dumps(doc))
+        assert main(["run", str(f), "--out", str(tmp_path / "one"), "--engine", "fused",
+                     "--quiet", "--no-plots"]) == 0
+        m = json.loads((tmp_path / "one" / "metrics.json").read_text())
+        assert m["engine"] == "fused"
+        _assert_row_matches(row, m)
     finally:
         if worker is not None:
             _stop(worker)
