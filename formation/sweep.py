@@ -499,6 +499,7 @@ def summary_figure(table, sweep, path):
             return {"all robots": table["collisions"].astype(float).to_numpy()}
         return {nm: table[f"{nm}.{metric}"].to_numpy(dtype=float) for nm in robots}
 
+    legend_values = None
     for ax, metric in zip(axes.flat, metrics):
         ax.set_title(metric.replace("_", " "), fontsize=10)
         if kind in ("1d", "runs"):
@@ -510,8 +511,11 @@ def summary_figure(table, sweep, path):
                 line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
                 if (~ok).any():
                     ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
-            if not numeric:
-                ax.set_xticks(x, [str(v)[:18] for v in xs], rotation=30, ha="right", fontsize=7)
+            if not numeric:  # lists (edge lists, centres): numbered, listed under the figure
+                short = all(len(str(v)) <= 12 for v in xs)
+                ax.set_xticks(x, [str(v) if short else f"({k})" for k, v in enumerate(xs)],
+                              fontsize=7)
+                legend_values = None if short else list(xs)
             ax.set_xlabel(grid[0] if kind == "1d" else "run")
             if len(robots) > 1 and metric != "collisions":
                 ax.legend(fontsize=7)
@@ -561,7 +565,13 @@ def summary_figure(table, sweep, path):
     bad = int((~ok).sum())
     fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
                  + (f", {bad} incomplete" if bad else ""), fontsize=11)
-    fig.tight_layout()
+    if legend_values is not None:
+        notes = [f"({k}) {str(v)[:110]}" for k, v in enumerate(legend_values[:8])]
+        fig.text(0.01, 0.005, f"{grid[0]}:\n" + "\n".join(notes), fontsize=7, va="bottom",
+                 family="monospace")
+        fig.tight_layout(rect=(0, 0.04 + 0.025 * len(notes), 1, 1))
+    else:
+        fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

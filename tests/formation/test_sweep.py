@@ -228,6 +228,7 @@ def test_faulting_points_are_rows_and_the_others_complete(tmp_path, capfd):
     assert trap["fault_message"].str.contains("robot r2").all()
     fine = table[~cbf & (table["run"] >= 4)]
     assert fine["complete"].all() and fine["fault"].isna().all()
+    assert (out / "summary.png").stat().st_size > 0  # histograms (random draws)
 
     # every field row is what formation-sim run says (exit 3 for the faults)
     for row in table[~cbf].to_dict("records"):
@@ -354,6 +355,7 @@ def test_scheduler_and_worker_started_here(grid, tmp_path):
 
 
 def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
+    """Ctrl-C as a terminal sends it: SIGINT to the whole process group (the workers too)."""
     runs = 12
     path = _write_sweep(tmp_path, 'base = "base.toml"\n[set]\n"simulation.t_final" = 6.0\n'
                         '[grid]\n"gains.k1" = ' + str([1.0 + 0.25 * k for k in range(runs)]) + "\n")
@@ -362,7 +364,7 @@ def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.Popen([sys.executable, "-m", "formation.cli", "sweep", str(path), "--out",
                              str(out), "--workers", "1", "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
     try:
         t0 = time.monotonic()
         seen = 0
@@ -371,7 +373,7 @@ def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
             assert time.monotonic() - t0 < 90, "no run finished"
             time.sleep(0.1)
             seen = len(journal.read_text().splitlines()) if journal.exists() else 0
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)  # its own session: the group is the sweep's
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -386,4 +388,4 @@ def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
     assert np.isfinite(table[[f"r2.{m}" for m in METRICS]].to_numpy()).all()
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["interrupted"] is True and meta["runs_finished"] == len(table)
-    assert not journal.exists()
+    assert not journal.exists() and (out / "summary.png").stat().st_size > 0
