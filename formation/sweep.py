@@ -271,8 +271,8 @@ def _read(path_or_text, base_dir):
         return path_or_text
     if isinstance(path_or_text, os.PathLike) or ("\n" not in path_or_text
                                                  and "=" not in path_or_text):
-        return read_sweep(path_or_text)
-    return parse_sweep(path_or_text, source="<sweep>", base_dir=base_dir)
+        return read_sweep(path_or_text, validate=False)  # run_sweep validates every run
+    return parse_sweep(path_or_text, source="<sweep>", base_dir=base_dir, validate=False)
 
 
 def _cell(v):
@@ -406,11 +406,11 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
                 runs_incomplete=int((~table["complete"]).sum()),
                 seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
                 runs=[{"run": r.run, "values": r.values} for r in runs])
+    table.attrs["sweep"] = meta
     if out is not None:
         write_results(out, table, sweep, meta)
     if interrupted:
         raise SweepInterrupted(table)
-    table.attrs["sweep"] = meta
     return table
 
 
@@ -624,17 +624,11 @@ def cli(args):
         probe = os.path.dirname(probe)
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
         return _refuse(f"--out: {out} cannot be created or written ({probe})")
-    try:
-        from graphs.sweep_file import read_sweep
-
-        sweep = read_sweep(args.sweep)  # every run validated, before a cluster starts
-    except ScenarioError as exc:
-        return _refuse(exc)
     progress = not args.quiet and sys.stderr.isatty()
-    try:
-        table = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler,
+    try:  # every run is validated before a cluster starts or anything is written
+        table = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,
                           engine=args.engine, progress=progress)
-    except SweepSetupError as exc:
+    except (ScenarioError, SweepSetupError) as exc:
         return _refuse(exc)
     except SweepInterrupted as exc:
         sys.stderr.write(f"{PROG}: interrupted: {len(exc.table)} finished runs written to "

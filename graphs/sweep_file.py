@@ -320,8 +320,10 @@ class SweepRun:
     scenario: object = field(repr=False)
 
 
-def read_sweep(path):
+def read_sweep(path, validate=True):
     """Read and check the sweep file ``path`` (the base is read relative to it).
+
+    ``validate`` as for :func:`parse_sweep`.
 
     Raises
     ------
@@ -331,7 +333,8 @@ def read_sweep(path):
         too (:func:`expand_sweep`).
     """
     path = str(path)
-    return parse_sweep(read_toml(path), source=path, base_dir=os.path.dirname(path) or ".")
+    return parse_sweep(read_toml(path), source=path, base_dir=os.path.dirname(path) or ".",
+                       validate=validate)
 
 
 def parse_sweep(doc, source="<sweep>", base_dir=None, validate=True):
