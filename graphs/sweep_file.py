@@ -89,7 +89,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scenario import DEFAULT_SCENARIO, ScenarioError, default_scenario, read_toml
+from .scenario import DEFAULT_SCENARIO, ScenarioError, read_toml
 from .reader import parse_scenario
 
 __all__ = ["MAX_RUNS", "DISTRIBUTIONS", "Sweep", "SweepRun", "parse_path", "set_path",
@@ -388,7 +388,7 @@ def parse_sweep(doc, source="<sweep>", base_dir=None, validate=True):
     seen = {}  # canonical place -> "[section] key"
     fixed = copy.deepcopy(base_doc)  # the base with [set] applied: where later keys point
 
-    def place(section, key, value=None):
+    def place(section, key):
         label = f"[{section}] {key}"
         try:
             canon = canonical_path(fixed, key)
@@ -431,12 +431,16 @@ def parse_sweep(doc, source="<sweep>", base_dir=None, validate=True):
                 kinds = " or ".join(f"{{ {d} = [{a}] }}" for d, a in DISTRIBUTIONS.items())
                 fail(label, f"must be {kinds}, got {_short(v)}")
             (dist, ab), = v.items()
-            if (not isinstance(ab, list) or len(ab) != 2
-                    or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in ab)
-                    or not all(math.isfinite(x) for x in ab)):
+            try:
+                if (not isinstance(ab, list) or len(ab) != 2
+                        or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in ab)):
+                    raise ValueError
+                a, b = float(ab[0]), float(ab[1])  # an integer beyond the floats: OverflowError
+                if not (math.isfinite(a) and math.isfinite(b)):
+                    raise ValueError
+            except (ValueError, OverflowError):
                 fail(label, f"{dist} needs two finite numbers ({DISTRIBUTIONS[dist]}), got "
                      f"{_short(ab)}")
-            a, b = float(ab[0]), float(ab[1])
             if dist == "uniform" and not a < b:
                 fail(label, f"uniform needs low < high, got [{a:g}, {b:g}]")
             if dist == "normal" and not b > 0:

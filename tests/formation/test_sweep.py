@@ -11,7 +11,6 @@ the field's fold at t = 5 s (tests/formation/test_faults.py explains the trap); 
 (4, -6) it stays 3 m off the path.
 """
 
-import copy
 import json
 import math
 import os

@@ -260,6 +260,10 @@ REFUSALS = [
      "[random] gains.k1", "standard deviation > 0"),
     ("[random]\nsamples = 2\nseed = 1\n\"gains.k1\" = { normal = [2.0, \"x\"] }\n",
      "[random] gains.k1", "two finite numbers"),
+    ("[random]\nsamples = 2\nseed = 1\n\"gains.k1\" = { uniform = [1, " + "9" * 400 + "] }\n",
+     "[random] gains.k1", "two finite numbers"),
+    ("[random]\nsamples = 2\nseed = 1\n\"gains.k1\" = { uniform = [1.0, inf] }\n",
+     "[random] gains.k1", "two finite numbers"),
     ("[random]\nsamples = 4\nseed = 1\n\"gains.k1\" = { normal = [0.0, 1.0] }\n",
      "[random] gains.k1 = ", "must be > 0"),  # a draw <= 0 (the next test)
     ("[grids]\n\"gains.k1\" = [1.0]\n", "grids", "unknown key (allowed: base, description"),
