@@ -327,6 +327,11 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     progress : bool
         A tqdm bar over finished runs on stderr.
 
+    Notes
+    -----
+    The local workers are started with ``spawn``, which imports the main
+    module again: in a script, call this under ``if __name__ == "__main__":``.
+
     Raises
     ------
     graphs.ScenarioError
