@@ -328,3 +328,18 @@ def test_a_bad_base_is_refused_naming_the_base(tmp_path):
     with pytest.raises(ScenarioError) as exc:
         read_sweep(path)
     assert str(exc.value).startswith(f"{tmp_path / 'base.toml'}: gains.k1: must be > 0")
+
+
+def test_the_readme_example_is_a_valid_sweep():
+    """README, "Sweeps": its example file (on the built-in default) expands as it says."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = readme.split("## Sweeps", 1)[1].split("```toml", 1)[1].split("```", 1)[0]
+    assert 'base = "paper.toml"' in block
+    sweep = parse_sweep(block.replace('base = "paper.toml"', 'base = "default"'))
+    runs = expand_sweep(sweep)
+    assert len(runs) == 3 * 2 * 2 * 2 * 20  # the grid's four keys, 20 draws per point
+    assert runs[0].scenario.simulation.t_final == 40.0
+    assert {len(r.scenario.edges) for r in runs} == {2}
+    assert {r.scenario.robot("r2").gamma for r in runs} == {1.0, 4.0}
