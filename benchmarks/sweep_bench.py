@@ -10,8 +10,10 @@ t = 0.1 s), through :func:`formation.sweep.run_sweep` on a ``LocalCluster`` of 1
   up and their imports done (what the issue's goal compares: 2 workers <= 0.75 x 1);
 - **total**: the whole ``run_sweep`` call, cluster start-up and shut-down included;
 
-and the **overhead per run**: workers x running time less the tasks' own time on their
-workers (``wall_seconds``: build, simulation, metrics), over the runs: what Dask adds.
+and the **worker time outside the tasks per run**: workers x running time less the
+tasks' own time on their workers (``wall_seconds``: build, simulation, metrics), over the
+runs. It is what Dask adds plus, with 2 workers, the tail where one worker has finished
+and the other still runs.
 
 Usage::
 
@@ -37,7 +39,8 @@ GOAL = 0.75
 
 
 def measure(workers=(1, 2), runs=RUNS):
-    """Rows ``(workers, runs, running s, total s, runs per second (running), overhead per run s)``."""
+    """Rows ``(workers, runs, running s, total s, runs per second (running), worker time outside
+    the tasks per run s)``."""
     from formation.sweep import run_sweep
 
     text = SWEEP.format(headings=", ".join(f"{1.0 + 0.001 * k:.3f}" for k in range(runs)))
@@ -55,7 +58,7 @@ def measure(workers=(1, 2), runs=RUNS):
 
 def table(rows):
     """A markdown table of :func:`measure`'s rows and the ratio 2 workers / 1 worker."""
-    lines = ["| workers | runs | running (s) | total (s) | runs per second | overhead per run (ms) |",
+    lines = ["| workers | runs | running (s) | total (s) | runs per second | outside tasks per run (ms) |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {n} | {k} | {r:.2f} | {t:.2f} | {rps:.2f} | {1e3 * o:.0f} |"
               for n, k, r, t, rps, o in rows]
