@@ -1,0 +1,83 @@
+"""formation/runner.py: one run, as ``formation-sim run`` and every sweep task compute it."""
+
+import copy
+import warnings
+
+import numpy as np
+import pytest
+
+from formation.engines import build_system
+from formation.metrics import run_metrics
+from formation.runner import RunRefused, run_scenario
+from formation.simulate import simulate
+from graphs import Lemma1Warning, default_scenario, parse_scenario
+
+ROBOT = dict(zeta=0.1, wheel_radius=0.25, half_axle=0.75, omega1=0.1, omega2=1.0)
+
+
+def _three(edges, t_final=0.5):
+    return parse_scenario({
+        "simulation": {"t_final": t_final, "output_step": 0.25, "rtol": 1e-6, "atol": 1e-8},
+        "gains": {"k1": 2.0, "k2": 2.0},
+        "reference": {"rho": ["t", "0"], "a": [1.0, 1.0]},
+        "graph": {"leader": "leader", "edges": edges},
+        "robots": [{"name": n, "pose": [0.0, 2.0 * k, 0.0], "offset": [0.0, -2.0 * k],
+                    "a_hat": [1.0, 1.0], **ROBOT} for k, n in enumerate(("r1", "r2", "r3"))],
+    }, source="three")
+
+
+#: docs/departures.md §11: Lemma 1 fails, "auto" falls back to the valid P and warns.
+COUNTEREXAMPLE = [["r3", "r1"], ["r1", "r2"], ["r3", "r2"], ["leader", "r2"], ["r1", "r3"],
+                  ["r2", "r3"]]
+
+
+@pytest.mark.parametrize("engine", ["blocks", "fused"])
+def test_the_run_is_build_simulate_judge(engine):
+    sc = default_scenario().with_simulation(t_final=0.5, output_step=0.1)
+    run = run_scenario(sc, engine)
+    system = build_system(engine, None, sc)
+    result = simulate(system, progress=False, raise_on_fault=False)
+    expected = run_metrics(result, sc, system.formation.lemma1)
+    assert run.system.engine == engine and run.result.complete
+    for name in ("r1", "r2"):
+        for key in ("final_error", "rms_error", "max_abs_w_r", "max_abs_w_l"):
+            assert run.metrics["robots"][name][key] == expected["robots"][name][key]
+    np.testing.assert_array_equal(run.result.response.states, result.response.states)
+    assert run.metrics["lemma1"] == expected["lemma1"]
+
+
+def test_lemma1_warnings_go_to_on_warning_before_the_run():
+    seen = []
+    run = run_scenario(_three(COUNTEREXAMPLE), on_warning=seen.append)
+    assert [w.category for w in seen] == [Lemma1Warning]
+    assert run.metrics["lemma1"]["holds"] is False
+    with pytest.warns(Lemma1Warning):  # without a callback they are issued as warnings
+        run_scenario(_three(COUNTEREXAMPLE))
+    seen.clear()
+    run_scenario(_three([["leader", "r1"], ["r1", "r2"], ["r2", "r3"]]), on_warning=seen.append)
+    assert seen == []  # a chain: Lemma 1 holds, nothing to say
+
+
+def test_engine_refusals_are_run_refused():
+    chain = [["leader", "r1"], ["r1", "r2"], ["r2", "r3"]]
+    cbf = parse_scenario({**_three(chain).to_document(), "safety": {"avoidance": "cbf"}})
+    with pytest.raises(RunRefused, match="the safety filter runs in the fused engine"):
+        run_scenario(cbf, "blocks")
+    assert run_scenario(cbf, "fused").result.complete  # the fused engine takes it
+    # the paper's robots start 0.2 m apart: closer than the CBF's margins allow
+    paper = default_scenario().with_simulation(t_final=0.5, output_step=0.1)
+    paper = parse_scenario({**paper.to_document(), "safety": {"avoidance": "cbf"}})
+    with pytest.raises(RunRefused, match="unsafe start: robots r1 and r2"):
+        run_scenario(paper, "fused")
+
+
+def test_an_unusable_initial_state_is_run_refused():
+    doc = copy.deepcopy(_three([["leader", "r1"], ["r1", "r2"], ["r2", "r3"]]).to_document())
+    doc["robots"][0]["pose"] = [1e308, 0.5, 0.0]  # a valid number that overflows at t = 0
+    sc = parse_scenario(doc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the overflow itself
+        with pytest.raises(RunRefused) as exc:
+            run_scenario(sc)
+    assert str(exc.value).startswith("(initial state): ") and "t = 0 s" in str(exc.value)
+    assert "\n" not in str(exc.value)
