@@ -276,7 +276,9 @@ def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
     (:func:`sampled_result`)."""
     t0 = time.perf_counter()
     X, Y, kf = eng.run(sample_count(t_final, eng.period), X0)
-    res = sampled_result(eng, t_final, step, X, Y, kf, t0)
+    cbf = eng.formation.scenario.safety.cbf and hasattr(eng, "cbf_seconds")  # the fused loop's
+    res = sampled_result(eng, t_final, step, X, Y, kf, t0,
+                         extra={"cbf_seconds": eng.cbf_seconds} if cbf else None)
     if res.fault is not None and raise_on_fault:
         raise SimulationFault(res)
     return res

@@ -29,6 +29,7 @@ Examples
 """
 
 import collections
+import time
 
 import numpy as np
 
@@ -152,6 +153,8 @@ class SampledFormation:
                       for i in range(fused.n)]
         self.n = fused.n
         self._geo = fused._geo  # the CBF (docs/departures.md §16), or None
+        #: Wall seconds spent in the safety filter since the last :meth:`run` began.
+        self.cbf_seconds = 0.0
         self.floats = fused.kernel == "scalar" and self._geo is None
         self.kernel = fused.kernel
         self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, fused.n)
@@ -214,11 +217,20 @@ class SampledFormation:
             zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], ARRAYS)
             est = None if est_full is None else tuple(est_full)
             safety = (None if self._geo is None else
-                      array_filter(self._geo, sx, sy, hsx, hsy))  # s_bar_j heard like m_j
+                      self._timed(array_filter(self._geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
             out = controller_sample(front, zx, zy, ref, est, self._G, self._est_heading, ARRAYS,
                                     safety)
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
+
+    def _timed(self, safe):
+        """The filter hook, its wall time added to :attr:`cbf_seconds`."""
+        def timed(nu_x, nu_y):
+            t0 = time.perf_counter()
+            out = safe(nu_x, nu_y)
+            self.cbf_seconds += time.perf_counter() - t0
+            return out
+        return timed
 
     def controller_step(self, k, X, link):
         """The controller at sample k: its signals, (len(SAMPLE_SIGNALS), robots).
@@ -347,6 +359,7 @@ class SampledFormation:
         outputs are kept and the state after it is not computed).
         """
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
+        self.cbf_seconds = 0.0
         if self.floats:
             return self._run_floats(n_samples, X.tolist(), stop_on_fault)
         self.noise(n_samples)  # the table drawn once for the run

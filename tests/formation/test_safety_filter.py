@@ -532,3 +532,11 @@ def test_field_plus_cbf_keeps_off_the_fold(rate):
     assert barrier_floors(parse_scenario(_with_obstacle(crossing_doc("field+cbf", rate), 2.0),
                                          source="s2"))[0] < BARRIER_RADIUS
     assert min(float(res.signal(f"{r.name}_det_IJ").min()) for r in sc.robots) > 0.05
+
+
+def test_the_sampled_loop_reports_the_filters_time():
+    """result.extra["cbf_seconds"]: the wall time inside the filter, part of the run's."""
+    sc = crossing("cbf", RATE, t_final=2.0)
+    res = run(sc)
+    assert 0.0 < res.extra["cbf_seconds"] < res.wall_seconds
+    assert "cbf_seconds" not in run(crossing("field", RATE, t_final=0.5)).extra
