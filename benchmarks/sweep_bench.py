@@ -3,7 +3,7 @@
 Eight runs of the paper's scenario (the built-in default) over 1 s of simulated time,
 each about 1 s of CPU (the start is stiff: robot 2's wheels reach about 1,100 rad/s at
 t = 0.1 s), through :func:`formation.sweep.run_sweep` on a ``LocalCluster`` of 1 and then
-2 worker processes (one thread each). The runs differ only in robot 1's initial heading
+2 worker processes (one thread each), twice, interleaved, the faster kept. The runs differ only in robot 1's initial heading
 (1.000 to 1.007 rad), so they cost alike. Two times per cluster:
 
 - **running**: from the submission of the eight tasks to the last result, with the workers
@@ -38,22 +38,29 @@ SWEEP = """base = "default"
 GOAL = 0.75
 
 
-def measure(workers=(1, 2), runs=RUNS):
+def measure(workers=(1, 2), runs=RUNS, repeat=2):
     """Rows ``(workers, runs, running s, total s, runs per second (running), worker time outside
-    the tasks per run s)``."""
+    the tasks per run s)``: the fastest of ``repeat`` interleaved sweeps per worker count.
+
+    Interleaved because the first cluster of a process starts cold: measured once in the
+    order 1, 2 its tasks ran 1.5x slower than later ones, and the ratio read 0.34.
+    """
     from formation.sweep import run_sweep
 
     text = SWEEP.format(headings=", ".join(f"{1.0 + 0.001 * k:.3f}" for k in range(runs)))
-    rows = []
-    for n in workers:
-        t0 = time.perf_counter()
-        table = run_sweep(text, workers=n, progress=False)
-        total = time.perf_counter() - t0
-        assert table["complete"].all() and len(table) == runs, table
-        running = table.attrs["sweep"]["seconds_running"]
-        overhead = (n * running - table["wall_seconds"].sum()) / runs
-        rows.append((n, runs, running, total, runs / running, overhead))
-    return rows
+    best = {}
+    for _ in range(repeat):
+        for n in workers:
+            t0 = time.perf_counter()
+            table = run_sweep(text, workers=n, progress=False)
+            total = time.perf_counter() - t0
+            assert table["complete"].all() and len(table) == runs, table
+            running = table.attrs["sweep"]["seconds_running"]
+            overhead = (n * running - table["wall_seconds"].sum()) / runs
+            row = (n, runs, running, total, runs / running, overhead)
+            if n not in best or running < best[n][2]:
+                best[n] = row
+    return [best[n] for n in workers]
 
 
 def table(rows):

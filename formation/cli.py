@@ -262,6 +262,8 @@ def _run(args):
         return _refuse(f"--out: {out_dir} cannot be created or written ({probe})")
 
     engine = args.engine or "blocks"
+    if args.verbose and args.plant != "irsim":
+        return _refuse("--verbose: shows ir-sim's own log, so it needs --plant irsim")
     if args.plant == "irsim":
         from . import irsim
 

@@ -223,3 +223,11 @@ def test_simulate_refuses_an_oversized_grid():
         simulate(build_formation(), 1e300)
     with pytest.raises(ValueError, match="output_step > 0"):
         simulate(build_formation(), 1.0, output_step=0.0)
+
+
+def test_verbose_without_irsim_is_refused(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "--verbose", "--out", str(out), "--t-final", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--verbose" in err and "--plant irsim" in err
+    assert not out.exists()

@@ -27,27 +27,22 @@ import pytest
 from formation.cli import main
 from graphs.writer import dumps
 
-ROBOT = dict(zeta=0.1, wheel_radius=0.25, half_axle=0.75, omega1=0.1, omega2=1.0)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_faults import trap_doc  # noqa: E402  (the two-robot trap of the fault tests)
+
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
            "max_abs_wheel")
 TRAP, OFF_PATH = [4.0, -3.0], [4.0, -6.0]
 
 
 def base_doc(t_final=1.0):
-    return {
-        "title": "sweep base",
-        "simulation": {"t_final": t_final, "output_step": 0.1, "method": "LSODA",
-                       "rtol": 1e-6, "atol": 1e-8},
-        "gains": {"k1": 2.0, "k2": 2.0},
-        "reference": {"rho": ["t", "0"], "a": [1.0, 1.0]},
-        "graph": {"leader": "leader", "edges": [["leader", "r1"], ["r1", "r2"]]},
-        "robots": [
-            {"name": "r1", "pose": [0.0, 0.5, 0.0], **ROBOT},
-            {"name": "r2", "pose": [-1.0, -3.5, 0.0], "offset": [1.0, 3.0], "a_hat": [1.0, 1.0],
-             "body_radius": 0.2, **ROBOT},
-        ],
-        "obstacles": [{"center": OFF_PATH, "inner_radius": 0.5, "outer_radius": 2.0}],
-    }
+    """tests/formation/test_faults.py's trap, with the obstacle off r2's path (OFF_PATH)."""
+    doc = trap_doc(t_final)
+    doc["title"] = "sweep base"
+    doc["simulation"]["output_step"] = 0.1
+    doc["robots"][1]["body_radius"] = 0.2
+    doc["obstacles"] = [{"center": OFF_PATH, "inner_radius": 0.5, "outer_radius": 2.0}]
+    return doc
 
 
 GRID = """base = "base.toml"
