@@ -3,8 +3,8 @@
 The adapter between a run folder (:func:`formation.run_folder.read_run`) and
 the ROS 2 tools: Foxglove, RViz, ``ros2 bag info`` and ``ros2 bag play``. It
 converts; every number comes from the run's CSV and scenario, the body-frame
-twist from :func:`blocks.robot.unicycle_rates` and the formation error from
-:func:`formation.metrics.formation_error`.
+twist from :func:`blocks.robot.body_velocity` and the formation error from
+:func:`formation.metrics.run_formation_errors`.
 
 The bag is ``<out_dir>/rosbag2/`` (``metadata.yaml`` and ``rosbag2.mcap`` or
 ``rosbag2.db3``), bag format version 8 (ROS 2 Humble), the ROS 2 Humble
@@ -60,9 +60,9 @@ import tempfile
 
 import numpy as np
 
-from blocks.robot import unicycle_rates
+from blocks.robot import body_velocity
 
-from .metrics import formation_error
+from .metrics import run_formation_errors
 
 __all__ = ["BAG_FOLDER", "BAG_VERSION", "DEFAULT_START_TIME", "STORAGES", "BagError",
            "check_output", "topics", "write_bag"]
@@ -292,13 +292,11 @@ def _write_messages(writer, ts, latched, run, stamps):
     TH = {n: run.column(n, "theta") for n in names}
     WR = {n: run.column(n, "w_r") for n in names}
     WL = {n: run.column(n, "w_l") for n in names}
-    rates = {}
-    for r in sc.robots:  # body frame = the world frame at theta = 0: (v, 0, omega)
-        v, vy, omega = unicycle_rates(np.zeros_like(WR[r.name]), WR[r.name], WL[r.name],
-                                      r.wheel_radius, r.half_axle)
-        rates[r.name] = (v, vy, omega)
+    rates = {r.name: body_velocity(WR[r.name], WL[r.name], r.wheel_radius, r.half_axle)
+             for r in sc.robots}  # the body-frame twist (v, 0, 0; 0, 0, omega)
     srx, sry, thr = (run.column(sc.leader, s) for s in ("x", "y", "theta"))
-    errors = np.array([formation_error(X[r.name], Y[r.name], srx, sry, r.offset) for r in sc.robots])
+    err = run_formation_errors(run)
+    errors = np.array([err[r.name] for r in sc.robots])
     robot_edges = [(u, v) for u, v, _ in sc.edges if u != sc.leader]
     pinned = [v for u, v, _ in sc.edges if u == sc.leader]
     xs = np.concatenate([X[n] for n in names] + [srx])
@@ -324,12 +322,12 @@ def _write_messages(writer, ts, latched, run, stamps):
         transforms = []
         for n in names:
             x, y, th = float(X[n][k]), float(Y[n][k]), float(TH[n][k])
-            v, vy, omega = (float(a[k]) for a in rates[n])
+            v, omega = (float(a[k]) for a in rates[n])
             pose = m.pose(x, y, th)
             put(f"/{n}/odom", stamp, Odometry(
                 header=m.header(stamp, MAP), child_frame_id=f"{n}/base_link",
                 pose=PoseCov(pose=pose, covariance=m.zero_cov),
-                twist=TwistCov(twist=Twist(linear=m.Vector3(x=v, y=vy, z=0.0),
+                twist=TwistCov(twist=Twist(linear=m.Vector3(x=v, y=0.0, z=0.0),
                                            angular=m.Vector3(x=0.0, y=0.0, z=omega)),
                                covariance=m.zero_cov)))
             put(f"/{n}/wheel_speeds", stamp, JointState(

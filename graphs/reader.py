@@ -5,25 +5,19 @@
 :class:`graphs.scenario.ScenarioError` that names the file, the key and the reason.
 """
 
-import dataclasses
-import importlib.resources
 import math
-import re
-import tomllib
-from dataclasses import dataclass, field
+
 import networkx as nx
 import numpy as np
-from blocks.expressions import ExpressionError, parse_expression
-from blocks.obstacle_field import Obstacles
-from blocks.transformer import transverse_point
 
-from .scenario import (  # noqa: F401  (the model the reader fills)
+from blocks.expressions import ExpressionError, parse_expression
+
+from .scenario import (  # the model the reader fills
     P_CHOICES,
     METHODS,
     ADAPTATIONS,
     AVOIDANCES,
     _NAME,
-    DEFAULT_SCENARIO,
     ScenarioError,
     MAX_OUTPUT_SAMPLES,
     SimulationSpec,
@@ -34,10 +28,6 @@ from .scenario import (  # noqa: F401  (the model the reader fills)
     RobotSpec,
     ObstacleSpec,
     Scenario,
-    _robot_doc,
-    read_toml,
-    load_scenario,
-    default_scenario,
 )
 
 __all__ = ["parse_scenario", "graph_section"]

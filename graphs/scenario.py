@@ -54,9 +54,7 @@ import tomllib
 from dataclasses import dataclass, field
 
 import networkx as nx
-import numpy as np
 
-from blocks.expressions import ExpressionError, parse_expression
 from blocks.obstacle_field import Obstacles
 from blocks.transformer import transverse_point
 

@@ -18,7 +18,6 @@ import datetime
 import importlib.resources
 import math
 import os
-import re
 import subprocess
 import sys
 import tomllib
@@ -350,9 +349,9 @@ def test_injection_never_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     variants = [INJECTION, f"exec(\"import os; os.system('touch {MARKER}')\")",
                 f"eval(\"__import__('os').system('touch {MARKER}')\")",
-                f"[c for c in ().__class__.__base__.__subclasses__()]", f"sin(t) + {INJECTION}",
+                "[c for c in ().__class__.__base__.__subclasses__()]", f"sin(t) + {INJECTION}",
                 f"(lambda: {INJECTION})()", f"t if {INJECTION} else t", f"t; {INJECTION}",
-                f"t\n{INJECTION}", f"{{}}.__class__", f"globals()", "__builtins__", "breakpoint()"]
+                f"t\n{INJECTION}", "{}.__class__", "globals()", "__builtins__", "breakpoint()"]
     for k, text in enumerate(variants):
         doc = copy.deepcopy(BASE)
         doc["reference"]["rho"] = ["t", text]
