@@ -74,3 +74,32 @@ BASE = tomllib.loads(importlib.resources.files("graphs").joinpath("scenarios", "
 # The library's TOML writer (graphs.writer): the refusal tests, the fuzz and the
 # fault tests write scenario files with it.
 from graphs.writer import dumps as toml_dumps  # noqa: E402,F401
+
+
+# --------------------------------------------------------------------------- refusal harness
+# The refusal tests (tests/graphs/test_scenario_refusals.py, test_scenario_real_robots.py):
+# a bad scenario file, and an output folder that a refused run must leave as it was.
+
+
+def write_scenario_file(tmp_path, doc, name="bad.toml"):
+    """Write ``doc`` as TOML; check the file says what ``doc`` means (as text: nan != nan)."""
+    import tomllib
+
+    path = tmp_path / name
+    path.write_text(toml_dumps(doc), encoding="utf-8")
+    assert toml_dumps(tomllib.loads(path.read_text())) == toml_dumps(doc)
+    return path
+
+
+def sentinel_out(tmp_path, name="out"):
+    """An existing output folder holding one file, SENTINEL."""
+    out = tmp_path / name
+    out.mkdir()
+    (out / "SENTINEL").write_text("keep me\n")
+    return out
+
+
+def assert_untouched(out):
+    """Nothing was written into ``out`` (from :func:`sentinel_out`)."""
+    assert sorted(os.listdir(out)) == ["SENTINEL"]
+    assert (out / "SENTINEL").read_text() == "keep me\n"

@@ -42,7 +42,8 @@ NEEDS_RATE = "needs control.rate (sampled-data control)"
 
 # --------------------------------------------------------------------------- TOML writer
 
-from conftest import toml_dumps  # noqa: E402  (the shared TOML writer)
+from conftest import (  # noqa: E402  (the shared TOML writer and refusal harness)
+    assert_untouched, sentinel_out, toml_dumps, write_scenario_file)
 
 
 
@@ -220,22 +221,11 @@ assert len(set(CASE_IDS)) == len(CASE_IDS)
 
 
 def _write(tmp_path, doc, name="bad.toml"):
-    path = tmp_path / name
-    path.write_text(toml_dumps(doc), encoding="utf-8")
-    assert toml_dumps(tomllib.loads(path.read_text())) == toml_dumps(doc)  # nan != nan: as text
-    return path
+    return write_scenario_file(tmp_path, doc, name)
 
 
 def _sentinel_out(tmp_path):
-    out = tmp_path / "kept"
-    out.mkdir()
-    (out / "SENTINEL").write_text("keep me\n")
-    return out
-
-
-def _assert_untouched(out):
-    assert sorted(os.listdir(out)) == ["SENTINEL"]
-    assert (out / "SENTINEL").read_text() == "keep me\n"
+    return sentinel_out(tmp_path, "kept")
 
 
 def _cli_refuses(argv, capsys, message):
@@ -274,7 +264,7 @@ def test_refused(case_id, doc, key, reason, tmp_path, capsys, monkeypatch):
     # ... and an existing one left as it was
     kept = _sentinel_out(tmp_path)
     _cli_refuses(["run", str(path), "--out", str(kept), "--quiet"], capsys, expected)
-    _assert_untouched(kept)
+    assert_untouched(kept)
     assert sorted(os.listdir(tmp_path)) == ["bad.toml", "kept"]  # no default out/<stem> either
 
 

@@ -36,7 +36,8 @@ MARKER = "MARKER"
 INJECTION = f"__import__('os').system('touch {MARKER}')"
 
 
-from conftest import toml_dumps  # noqa: E402  (the shared TOML writer)
+from conftest import (  # noqa: E402  (the shared TOML writer and refusal harness)
+    assert_untouched, sentinel_out, toml_dumps, write_scenario_file)
 
 
 def test_writer_round_trips_the_default_scenario():
@@ -257,23 +258,7 @@ assert len(set(CASE_IDS)) == len(CASE_IDS)
 def _write_case(tmp_path, mutate):
     doc = copy.deepcopy(BASE)
     mutate(doc)
-    path = tmp_path / "bad.toml"
-    path.write_text(toml_dumps(doc), encoding="utf-8")
-    # the file says what the case means (compared as text: nan != nan)
-    assert toml_dumps(tomllib.loads(path.read_text())) == toml_dumps(doc)
-    return path
-
-
-def _sentinel_out(tmp_path):
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "SENTINEL").write_text("keep me\n")
-    return out
-
-
-def _assert_untouched(out):
-    assert sorted(os.listdir(out)) == ["SENTINEL"]
-    assert (out / "SENTINEL").read_text() == "keep me\n"
+    return write_scenario_file(tmp_path, doc)
 
 
 def _assert_one_line(msg, path, key, fragments):
@@ -309,9 +294,9 @@ def test_refused(case_id, mutate, key, fragments, tmp_path, capsys, monkeypatch)
         parse_scenario(tomllib.loads(path.read_text()), source=str(path))
     assert str(exc2.value) == msg
     # (b) CLI, (c) an existing --out folder is left alone
-    out = _sentinel_out(tmp_path)
+    out = sentinel_out(tmp_path)
     _cli_refuses(["run", str(path), "--out", str(out), "--quiet"], capsys, msg)
-    _assert_untouched(out)
+    assert_untouched(out)
     assert not (tmp_path / MARKER).exists()
 
 
@@ -444,9 +429,9 @@ def test_file_refused(case_id, make, key, fragments, tmp_path, capsys):
         load_scenario(path)
     msg = str(exc.value)
     _assert_one_line(msg, path, key, fragments)
-    out = _sentinel_out(tmp_path)
+    out = sentinel_out(tmp_path)
     _cli_refuses(["run", str(path), "--out", str(out), "--quiet"], capsys, msg)
-    _assert_untouched(out)
+    assert_untouched(out)
     if case_id != "empty-file":  # graph reads the same file the same way
         _cli_refuses(["graph", str(path)], capsys, msg)
 
@@ -488,9 +473,9 @@ def test_unreadable_file_permission_denied(tmp_path, capsys, monkeypatch):
         msg = str(exc.value)
         _assert_one_line(msg, path, "(file)", ["cannot be read", "Permission denied"])
         assert exc.value.key == "(file)" and exc.value.source == str(path)
-        out = _sentinel_out(tmp_path)
+        out = sentinel_out(tmp_path)
         _cli_refuses(["run", str(path), "--out", str(out)], capsys, msg)
-        _assert_untouched(out)
+        assert_untouched(out)
         _cli_refuses(["run", str(path)], capsys, msg)  # no default out/<stem> either
         _cli_refuses(["graph", str(path)], capsys, msg)
         assert os.listdir(cwd) == []
@@ -516,14 +501,14 @@ SUBPROCESS_CASES = ["rho-injection", "nan-omega2", "not-rooted-cycle", "huge-int
 def test_subprocess_run_refuses_without_traceback(case_id, tmp_path):
     _, mutate, key, fragments = CASES[CASE_IDS.index(case_id)]
     path = _write_case(tmp_path, mutate)
-    out = _sentinel_out(tmp_path)
+    out = sentinel_out(tmp_path)
     proc = _cli(["run", str(path), "--out", str(out)], cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert proc.stderr.count("\n") == 1 and f"{path}: {key}: " in proc.stderr
     for frag in fragments:
         assert frag in proc.stderr
-    _assert_untouched(out)
+    assert_untouched(out)
     assert not (tmp_path / MARKER).exists()
 
 
@@ -556,22 +541,22 @@ def test_subprocess_graph_unrooted_names_robots(tmp_path):
     (["run", "--t-final", "-3"], "--t-final"),
 ], ids=["t-final-nan", "t-final-inf", "t-final-zero", "t-final-negative"])
 def test_bad_run_arguments(argv, fragment, tmp_path, capsys):
-    out = _sentinel_out(tmp_path)
+    out = sentinel_out(tmp_path)
     _cli_refuses(argv + ["--out", str(out)], capsys, fragment)
-    _assert_untouched(out)
+    assert_untouched(out)
 
 
 @pytest.mark.parametrize("argv", [["run", "--method", "Euler"], ["run", "--engine", "warp"],
                                   ["graph"], ["frobnicate"], ["run", "--t-final", "soon"]],
                          ids=["method", "engine", "graph-no-file", "unknown-command", "t-final-text"])
 def test_argparse_errors_are_one_line(argv, tmp_path, capsys):
-    out = _sentinel_out(tmp_path)
+    out = sentinel_out(tmp_path)
     with pytest.raises(SystemExit) as exc:
         main(argv + ["--out", str(out)] if argv[0] == "run" else argv)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
-    _assert_untouched(out)
+    assert_untouched(out)
 
 
 def test_out_is_a_file(tmp_path, capsys):
