@@ -50,6 +50,47 @@ def sinc_cosc(u):
     return s / u, (u * c - s) / u**2, (1 - c) / u, (u * s - (1 - c)) / u**2
 
 
+def front(rb, x, y, theta, zeta, obstacles):
+    """The transverse function (3), the transformed point (5) and the field (7)-(8) of one robot.
+
+    ``rb`` holds the robot's ``w1``, ``w2`` (omega1, omega2) and offset ``q``;
+    ``obstacles`` is a list of (centre, r_o, R_o, strength). Returns a dict with
+    the transformed point's pieces, J_E, m = s_bar + q - E and ``inside``: True
+    if s_bar lies within an inner radius (that obstacle then adds nothing).
+    """
+    h3 = rb["w2"] * math.cos(zeta)
+    dh3 = -rb["w2"] * math.sin(zeta)
+    S, dS, C, dC = sinc_cosc(h3)
+    amp, damp = rb["w1"] * math.sin(zeta), rb["w1"] * math.cos(zeta)
+    h12 = np.array([amp * S, amp * C])
+    dh12 = np.array([damp * S + amp * dS * dh3, damp * C + amp * dC * dh3])
+    theta_bar = theta - h3
+    c, sn = math.cos(theta_bar), math.sin(theta_bar)
+    R = np.array([[c, -sn], [sn, c]])
+    s_bar = np.array([x, y]) + R @ h12
+    E = np.zeros(2)
+    J = np.zeros((2, 2))
+    inside = False
+    for centre, r_in, r_out, strength in obstacles:
+        dvec = s_bar - centre
+        L = math.hypot(dvec[0], dvec[1])
+        if L <= r_in:
+            inside = True
+            continue
+        if L < r_out:
+            expo = strength * (L - r_in) / (L - r_out)
+            B = math.exp(expo)
+            one_minus_B = -math.expm1(expo)
+            En = B / one_minus_B
+            dEn = En / one_minus_B * strength * (r_in - r_out) / (L - r_out) ** 2
+            n = dvec / L
+            nn = np.outer(n, n)
+            E += En * n
+            J += dEn * nn + En / L * (np.eye(2) - nn)
+    return dict(theta=theta, theta_bar=theta_bar, R=R, h12=h12, dh12=dh12, dh3=dh3,
+                J=J, inside=inside, m=s_bar + rb["q"] - E)
+
+
 class PlainLoop:
     """The closed loop of a scenario as ``rhs(t, x)``, one robot at a time.
 
@@ -103,37 +144,10 @@ class PlainLoop:
         pts = []
         for rb in self.robots:
             o = rb["offset"]
-            s = x[o:o + 2]
-            theta, zeta = x[o + 2], x[o + 3]
-            h3 = rb["w2"] * math.cos(zeta)
-            dh3 = -rb["w2"] * math.sin(zeta)
-            S, dS, C, dC = sinc_cosc(h3)
-            amp, damp = rb["w1"] * math.sin(zeta), rb["w1"] * math.cos(zeta)
-            h12 = np.array([amp * S, amp * C])
-            dh12 = np.array([damp * S + amp * dS * dh3, damp * C + amp * dC * dh3])
-            theta_bar = theta - h3
-            c, sn = math.cos(theta_bar), math.sin(theta_bar)
-            R = np.array([[c, -sn], [sn, c]])
-            s_bar = s + R @ h12
-            E = np.zeros(2)
-            J = np.zeros((2, 2))
-            for centre, r_in, r_out, strength in self.obstacles:
-                dvec = s_bar - centre
-                L = np.linalg.norm(dvec)
-                if L <= r_in:
-                    raise RuntimeError(f"robot {rb['name']} collided at t = {t}")
-                if L < r_out:
-                    B = math.exp(strength * (L - r_in) / (L - r_out))
-                    one_minus_B = -math.expm1(strength * (L - r_in) / (L - r_out))
-                    En = B / one_minus_B
-                    dEn = En / one_minus_B * strength * (r_in - r_out) / (L - r_out) ** 2
-                    n = dvec / L
-                    nn = np.outer(n, n)
-                    E += En * n
-                    J += dEn * nn + En / L * (np.eye(2) - nn)
-            m = s_bar + rb["q"] - E
-            pts.append(dict(theta=theta, theta_bar=theta_bar, R=R, h12=h12, dh12=dh12,
-                            dh3=dh3, J=J, m=m))
+            pt = front(rb, x[o], x[o + 1], x[o + 2], x[o + 3], self.obstacles)
+            if pt["inside"]:
+                raise RuntimeError(f"robot {rb['name']} collided at t = {t}")
+            pts.append(pt)
 
         # second pass: the control law (13) and the state equations
         xdot = np.zeros_like(x)

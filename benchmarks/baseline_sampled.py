@@ -44,7 +44,7 @@ import numpy as np
 from graphs.lemma1 import lemma1_report
 from graphs.topology import topology
 
-from benchmarks.baseline_numpy import sinc_cosc  # the baselines' own (3), not blocks/
+from benchmarks.baseline_numpy import front  # the baselines' own (3), (5), (7)-(8), not blocks/
 
 __all__ = ["PlainSampledLoop", "SampledRun", "run_plain_sampled", "CAUSES"]
 
@@ -171,41 +171,6 @@ class PlainSampledLoop:
         theta_r_dot = (v_r[0] * acc_r[1] - v_r[1] * acc_r[0]) / speed2 if speed2 > 0 else 0.0
         return self.a * rho + self.d, v_r, theta_r, theta_r_dot, rho, rho_d
 
-    def _front(self, rb, pose, zeta):
-        """Transformed pose (5) and the field (7)-(8) at the measured pose: a dict with m."""
-        x, y, theta = pose
-        h3 = rb["w2"] * math.cos(zeta)
-        dh3 = -rb["w2"] * math.sin(zeta)
-        S, dS, C, dC = sinc_cosc(h3)
-        amp, damp = rb["w1"] * math.sin(zeta), rb["w1"] * math.cos(zeta)
-        h12 = np.array([amp * S, amp * C])
-        dh12 = np.array([damp * S + amp * dS * dh3, damp * C + amp * dC * dh3])
-        theta_bar = theta - h3
-        c, sn = math.cos(theta_bar), math.sin(theta_bar)
-        R = np.array([[c, -sn], [sn, c]])
-        s_bar = np.array([x, y]) + R @ h12
-        E = np.zeros(2)
-        J = np.zeros((2, 2))
-        inside = False
-        for centre, r_in, r_out, strength in self.obstacles:
-            dvec = s_bar - centre
-            L = math.hypot(dvec[0], dvec[1])
-            if L <= r_in:
-                inside = True
-                continue
-            if L < r_out:
-                expo = strength * (L - r_in) / (L - r_out)
-                B = math.exp(expo)
-                one_minus_B = -math.expm1(expo)
-                En = B / one_minus_B
-                dEn = En / one_minus_B * strength * (r_in - r_out) / (L - r_out) ** 2
-                n = dvec / L
-                nn = np.outer(n, n)
-                E += En * n
-                J += dEn * nn + En / L * (np.eye(2) - nn)
-        return dict(theta=theta, theta_bar=theta_bar, R=R, h12=h12, dh12=dh12, dh3=dh3,
-                    J=J, inside=inside, m=s_bar + rb["q"] - E)
-
     def _law(self, rb, pt, z, ref, est):
         """(13) and (15) for one robot: (w_r, w_l, zeta_dot, a_hat_dot, d_hat_dot, c, cause)."""
         s_r, v_r, theta_r, theta_r_dot, rho, rho_d = ref
@@ -277,7 +242,7 @@ class PlainSampledLoop:
             for i, rb in enumerate(self.robots):
                 o = rb["offset"]
                 pose = x[o:o + 3] + noise[k, i]
-                pts.append(self._front(rb, pose, x[o + 3]))
+                pts.append(front(rb, *pose, x[o + 3], self.obstacles))
             for i, pt in enumerate(pts):
                 sent[i, k] = pt["m"]
             k_heard = k if d == 0 else max(k - d, 0)
