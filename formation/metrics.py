@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from blocks.safety import margin
+
 from .engines.barriers import geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
@@ -248,7 +250,7 @@ def run_metrics(result, scenario, lemma1=None):
             "rms_error": _rms(e),
             "rms_error_second_half": _rms(e[half]),
             "max_error_second_half": float(e[half].max()) if np.any(half) else float("nan"),
-            "offset_bound": math.sqrt(2.0) * r.omega1,  # |s - s_bar| <= sqrt(2) omega1, (21)
+            "offset_bound": margin(r.omega1),  # |s - s_bar| <= sqrt(2) omega1, (21)
             "min_clearance_to_obstacles": clear,
             "min_distance_to_other_robots": float(min(o.min() for o in others)) if others else None,
             "max_abs_w_r": float(np.abs(wr).max()),

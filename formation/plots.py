@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from blocks.safety import margin
+
 from .animate import animate
 
 __all__ = ["plot_trajectories", "plot_errors", "plot_estimates", "plot_wheels", "plot_safety",
@@ -91,7 +93,7 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None
         axes[0].plot(t, ex, lw=1.2, label=r.name)
         axes[1].plot(t, ey, lw=1.2, label=r.name)
     if bound and scenario.robots:
-        b = max(math.sqrt(2) * r.omega1 for r in scenario.robots)
+        b = max(margin(r.omega1) for r in scenario.robots)
         for ax in axes:
             ax.axhline(b, color="grey", ls=":", lw=1, label=r"offset bound $\pm\sqrt{2}\,\omega_1$ of (21)")
             ax.axhline(-b, color="grey", ls=":", lw=1)
@@ -203,8 +205,6 @@ def plot_safety(run):
     robots), drawn dotted. A symmetric-log axis: metres far away, centimetres
     close. Returns the Figure.
     """
-    from blocks.safety import margin
-
     run = _run(run)
     sc = run.scenario
     robots = sc.robots
