@@ -10,7 +10,8 @@ It reads only what ``formation-sim run`` wrote (:func:`formation.run_folder.read
 - the communication digraph: an arrow from sender to receiver for each edge
   between robots, and from s_r to each pinned robot;
 - the obstacles: r_o filled, R_o as a ring, and with ``[safety]`` CBF the
-  margin ``r_o + ρ_i + δ_i`` that s̄_i is kept out of (docs/departures.md §16);
+  radius that s̄_i is kept out of, ``r_o + ρ_i + δ_i`` or, with the field on
+  too, the fold floor where it is larger (docs/departures.md §16);
 - the simulated time, and a panel with the formation errors |s_i − s_r + q_i|.
 
 The view follows the formation (the mean of the robots and s_r) at one
@@ -41,6 +42,9 @@ import shutil
 import tempfile
 
 import numpy as np
+
+from blocks.safety import margin, obstacle_clearance
+from graphs.builder import barrier_floors
 
 __all__ = ["AnimationError", "FORMATS", "OBSTACLE_COLOR", "frame_rows", "Scene", "animate",
            "draw_frame", "save_animation", "find_ffmpeg"]
@@ -176,7 +180,6 @@ class Scene:
         from matplotlib.lines import Line2D
         from matplotlib.patches import Circle, FancyArrowPatch
 
-        from blocks.safety import margin
         from blocks.transformer import transverse_point
         from .metrics import run_formation_errors
 
@@ -234,19 +237,22 @@ class Scene:
 
         ax.plot(srx, sry, color="0.55", ls="--", lw=0.8, zorder=1)
         handles = []
-        # obstacles: R_o ring, r_o filled, the CBF margin of each distinct robot margin
+        # obstacles: R_o ring, r_o filled, each distinct radius the CBF keeps s_bar out of:
+        # r_o + rho_i + delta_i, or with field+cbf the fold floor where it is larger (§16)
         cbf = sc.safety.cbf
-        margins = sorted({round(float(r.body_radius + margin(r.omega1)), 12) for r in robots})
+        pads = {float(r.body_radius + margin(r.omega1)) for r in robots}
+        floors = barrier_floors(sc)
         field = sc.safety.field  # R_o means something only where the field acts
-        for o in sc.obstacles:
+        for o, floor in zip(sc.obstacles, floors):
             if field:
                 ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5", alpha=0.08,
                                     edgecolor="none", zorder=2))
                 ax.add_patch(Circle(o.center, o.outer_radius, fill=False, edgecolor="0.35",
                                     ls="--", lw=0.9, zorder=2))
             if cbf:
-                for m in margins:
-                    ax.add_patch(Circle(o.center, o.inner_radius + m, fill=False,
+                for radius in sorted({round(float(obstacle_clearance(o.inner_radius, p, floor)), 12)
+                                      for p in pads}):
+                    ax.add_patch(Circle(o.center, radius, fill=False,
                                         edgecolor="#c00000", ls=":", lw=1.0, zorder=3))
             ax.add_patch(Circle(o.center, o.inner_radius, facecolor=OBSTACLE_COLOR,
                                 edgecolor=OBSTACLE_COLOR, lw=0.5, zorder=3))
@@ -256,8 +262,9 @@ class Scene:
             if field:
                 handles.append(Line2D([], [], ls="--", color="0.35", label="field $R_o$"))
             if cbf:
-                handles.append(Line2D([], [], ls=":", color="#c00000",
-                                      label=r"CBF margin $r_o+\rho_i+\delta_i$"))
+                label = (r"CBF margin $r_o+\rho_i+\delta_i$" if not any(floors) else
+                         r"CBF margin $\max(r_o+\rho_i+\delta_i$, fold floor$)$")
+                handles.append(Line2D([], [], ls=":", color="#c00000", label=label))
 
         # the digraph: sender -> receiver; the leader's arrows start at s_r
         index = {r.name: i for i, r in enumerate(robots)}
@@ -321,7 +328,7 @@ class Scene:
         floor = 1e-4
         for i, r in enumerate(robots):
             panel.semilogy(t, np.maximum(errs[r.name], floor), color=self.colors[i], lw=0.9)
-        bound = math.sqrt(2.0) * max(r.omega1 for r in robots)
+        bound = margin(max(r.omega1 for r in robots))  # the offset bound of (21)
         panel.axhline(bound, color="0.4", ls=":", lw=0.8)
         panel.set_title(r"$|s_i - s_r + q_i|$ (m)", fontsize=8)
         panel.tick_params(labelsize=7)

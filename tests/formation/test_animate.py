@@ -178,3 +178,33 @@ def test_run_animate_writes_the_gif(tmp_path):
     assert main(["run", "--out", str(out), "--t-final", "1", "--quiet", "--no-plots",
                  "--animate"]) == 0
     assert Image.open(out / "animation.gif").n_frames == 21  # 1 s at 20 fps, both ends
+
+
+def test_the_cbf_ring_is_the_fold_floor_with_field_and_cbf(tmp_path):
+    """With field+cbf the obstacle's barrier keeps s_bar beyond the fold floor where that is
+    larger than r_o + rho + delta (docs/departures.md §16): the ring drawn is that radius."""
+    import math
+    import sys
+    from pathlib import Path
+
+    import matplotlib.patches as mpatches
+
+    from formation.animate import animate
+    from formation.cli import main
+    from graphs.builder import barrier_floors
+    from graphs.scenario import load_scenario
+    from graphs.writer import dumps
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_safety_filter import _with_obstacle, crossing_doc
+
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(_with_obstacle(crossing_doc("field+cbf", 50.0, t_final=0.5), 1.0)))
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots",
+                 "--engine", "fused"]) == 0
+    floor = barrier_floors(load_scenario(path))[0]
+    assert floor > 0.5 + 0.25 + math.sqrt(2.0) * 0.1  # r_o + rho + delta: the floor is larger
+    anim = animate(tmp_path / "o", max_frames=2)
+    rings = {round(p.radius, 9) for p in anim.scene.fig.axes[0].patches
+             if isinstance(p, mpatches.Circle) and not p.get_fill() and p.get_linestyle() == ":"}
+    assert rings == {round(floor, 9)}
