@@ -189,8 +189,9 @@ def test_the_cbf_ring_is_the_fold_floor_with_field_and_cbf(tmp_path):
 
     import matplotlib.patches as mpatches
 
-    from formation.animate import animate
+    from formation.animate import Scene
     from formation.cli import main
+    from formation.run_folder import read_run
     from graphs.builder import barrier_floors
     from graphs.scenario import load_scenario
     from graphs.writer import dumps
@@ -204,7 +205,7 @@ def test_the_cbf_ring_is_the_fold_floor_with_field_and_cbf(tmp_path):
                  "--engine", "fused"]) == 0
     floor = barrier_floors(load_scenario(path))[0]
     assert floor > 0.5 + 0.25 + math.sqrt(2.0) * 0.1  # r_o + rho + delta: the floor is larger
-    anim = animate(tmp_path / "o", max_frames=2)
-    rings = {round(p.radius, 9) for p in anim.scene.fig.axes[0].patches
+    scene = Scene(read_run(tmp_path / "o"))  # the figure every frame of the animation moves
+    rings = {round(p.radius, 9) for p in scene.fig.axes[0].patches
              if isinstance(p, mpatches.Circle) and not p.get_fill() and p.get_linestyle() == ":"}
     assert rings == {round(floor, 9)}
