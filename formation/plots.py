@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from blocks.safety import margin
+from blocks.safety import margin, obstacle_clearance
+from graphs.builder import barrier_floors
 
 from .animate import animate
 
@@ -202,7 +203,8 @@ def plot_safety(run):
     to robot j, ``|s_i - s_j| - rho_i - rho_j`` (rho: ``body_radius``). Below
     0 is a collision. With the CBF (§16), the transformed point keeps the
     margin ``delta_i = sqrt(2) omega1_i`` more (``delta_i + delta_j`` between
-    robots), drawn dotted. A symmetric-log axis: metres far away, centimetres
+    robots), drawn dotted; with ``field+cbf`` an obstacle's line is its fold
+    floor where that is larger (:func:`graphs.builder.barrier_floors`). A symmetric-log axis: metres far away, centimetres
     close. Returns the Figure.
     """
     run = _run(run)
@@ -234,7 +236,12 @@ def plot_safety(run):
             for o in sc.obstacles:
                 d = np.hypot(X - o.center[0], Y - o.center[1]) - o.inner_radius - rho[:, None]
                 gap = np.minimum(gap, d)
-            margins = sorted(set(np.round(delta, 12)))
+            # s_bar is kept at max(r_o + rho_i + delta_i, fold floor) (§16): in this
+            # panel's gap, that less r_o + rho_i
+            margins = sorted({round(float(obstacle_clearance(o.inner_radius, rho[i] + delta[i], f)
+                                          - o.inner_radius - rho[i]), 12)
+                              for o, f in zip(sc.obstacles, barrier_floors(sc))
+                              for i in range(len(robots))})
             title = r"clearance to the nearest obstacle $|s_i - c_k| - r_{o,k} - \rho_i$"
         else:
             gap = np.empty(X.shape)

@@ -97,3 +97,35 @@ def test_safety_thresholds_and_clearances(swap_run):
             - o.body_radius for o in sc.robots[1:]]
     curve = next(line for line in robots.get_lines() if line.get_label() == "r1")
     np.testing.assert_allclose(curve.get_ydata(), np.min(gaps, axis=0), rtol=1e-12)
+
+
+def test_safety_obstacle_line_is_the_fold_floor_with_field_and_cbf(tmp_path):
+    """With field+cbf the barrier keeps s_bar at max(r_o + rho + delta, fold floor) from an
+    obstacle (docs/departures.md §16); in the clearance panel (|s - c| - r_o - rho) the
+    dotted line is that radius less r_o + rho, here the floor's."""
+    import sys
+
+    from blocks.obstacle_field import potential
+    from graphs.writer import dumps
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+    from test_safety_filter import _with_obstacle, crossing_doc
+
+    path = tmp_path / "s.toml"
+    path.write_text(dumps(_with_obstacle(crossing_doc("field+cbf", 50.0, t_final=0.5), 1.0)))
+    assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet", "--no-plots",
+                 "--engine", "fused"]) == 0
+    run = read_run(tmp_path / "o")
+    r = run.scenario.robots[0]
+    o = run.scenario.obstacles[0]
+    # the floor from its definition: 1 - E(L)/L = 1/2, by bisection here
+    lo, hi = o.inner_radius, o.outer_radius
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if float(potential(mid, o.inner_radius, o.outer_radius,
+                                                o.strength)[0]) / mid > 0.5 else (lo, mid)
+    delta = math.sqrt(2) * r.omega1
+    assert hi > o.inner_radius + r.body_radius + delta  # the floor is the larger one
+    obstacles = plot_safety(run).axes[0]
+    assert sorted(_hlines(obstacles)) == pytest.approx(
+        [0.0, hi - o.inner_radius - r.body_radius], abs=1e-9)
