@@ -33,7 +33,9 @@ import types
 
 import numpy as np
 
-__all__ = ["FLOATS", "ARRAYS", "namespace"]
+from .trace import TRACE, Var
+
+__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -84,5 +86,9 @@ ARRAYS = types.SimpleNamespace(
 
 
 def namespace(*values):
-    """``ARRAYS`` if any value is a numpy array, else ``FLOATS``."""
-    return ARRAYS if np.ndarray in map(type, values) else FLOATS
+    """``ARRAYS`` if any value is a numpy array, ``TRACE`` if any is traced
+    (:class:`blocks.trace.Var`), else ``FLOATS``."""
+    kinds = tuple(map(type, values))
+    if np.ndarray in kinds:
+        return ARRAYS
+    return TRACE if Var in kinds else FLOATS

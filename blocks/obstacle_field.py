@@ -238,14 +238,16 @@ def field_sums(px, py, obstacles, xp=None):
     >>> bool(np.allclose([v[0] for v in many], one, rtol=1e-13, atol=0)), float(many[0][1])
     (True, 0.0)
     """
-    if (xp or namespace(px, py)) is FLOATS:
+    xp = xp or namespace(px, py)
+    if xp is not ARRAYS:  # one point (floats, or traced: blocks.trace)
+        floats = xp is FLOATS
         Ex = Ey = Jxx = Jxy = Jyy = 0.0
         inside = 0
         for cx, cy, r, R, z in obstacles.rows:
             dx, dy = px - cx, py - cy
-            if dx * dx + dy * dy >= R * R:  # beyond R_o every term is exactly 0, (7)
+            if floats and dx * dx + dy * dy >= R * R:  # beyond R_o every term is exactly 0, (7)
                 continue
-            ex, ey, jxx, jxy, jyy, ins = obstacle_terms(dx, dy, r, R, z, FLOATS)
+            ex, ey, jxx, jxy, jyy, ins = obstacle_terms(dx, dy, r, R, z, xp)
             Ex += ex
             Ey += ey
             Jxx += jxx

@@ -16,16 +16,19 @@ block diagram's names in its order, so a state vector or a
 
 Kernels
 -------
-One state is evaluated by one of two kernels (``kernel=``):
+One state is evaluated by one of three kernels (``kernel=``):
 
 - ``"numpy"``: the functions above on (N,) arrays;
 - ``"scalar"``: the same functions on Python floats, robot by robot
   (:class:`formation.engines.scalar.ScalarKernel`): with a few robots a numpy
-  call costs more than the arithmetic in it.
+  call costs more than the arithmetic in it;
+- ``"compiled"``: the scalar kernel traced once into straight-line code and
+  compiled by numba (:mod:`formation.engines.compiled`), with its Jacobian.
 
-``"auto"`` takes the scalar kernel up to :data:`SCALAR_MAX_ROBOTS` robots
-(and its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`), numpy beyond;
-``benchmarks/crossover.py`` measures the crossover.
+``"auto"`` takes the compiled kernel up to :data:`SCALAR_MAX_ROBOTS` robots
+(the scalar one, with its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`, when
+numba is missing), numpy beyond; ``benchmarks/crossover.py`` measures the
+crossover. With the safety filter every kernel is numpy's.
 
 Jacobian
 --------
@@ -60,13 +63,15 @@ from graphs.scenario import default_scenario
 
 from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
+from .compiled import ContinuousKernel
+from .compiled import available as compiled_available
 from .scalar import ScalarKernel
 
 __all__ = ["FusedFormation", "build_fused", "KERNELS", "LSODA_MAX_STATES",
            "SCALAR_MAX_ROBOTS", "SCALAR_JAC_MAX_ROBOTS"]
 
 #: Single-state kernels: ``"auto"``, ``"scalar"`` or ``"numpy"`` (module docstring).
-KERNELS = ("auto", "scalar", "numpy")
+KERNELS = ("auto", "scalar", "numpy", "compiled")
 #: ``kernel="auto"`` evaluates one state robot by robot in floats up to this many robots ...
 SCALAR_MAX_ROBOTS = 10
 #: ... and its Jacobian column by column up to this many.
@@ -140,15 +145,25 @@ class FusedFormation:
         self.ncolours = self._plan.ncolours
         #: The safety filter's geometry (docs/departures.md §16), or None without the CBF.
         self._geo = geometry(sc, robots)
-        use = kernel if kernel != "auto" else ("scalar" if N <= SCALAR_MAX_ROBOTS else "numpy")
+        if kernel == "compiled" and not compiled_available():
+            raise ValueError('kernel="compiled" needs numba (pip install numba)')
+        use = kernel
+        if kernel == "auto":
+            use = ("numpy" if N > SCALAR_MAX_ROBOTS else
+                   "compiled" if compiled_available() else "scalar")
         if self._geo is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
         self.kernel = use
-        self._scalar = ScalarKernel(self) if use == "scalar" else None
+        self._scalar = ScalarKernel(self) if use in ("scalar", "compiled") else None
+        #: The compiled kernel of continuous time (formation.engines.compiled), or None
+        #: (a sampled scenario compiles its own, per sample).
+        self._compiled = (ContinuousKernel(self._scalar)
+                          if use == "compiled" and sc.control.rate is None else None)
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
         #: How the Jacobian is filled: ``"scalar"`` (column by column on floats) or
         #: ``"batched"`` (all column groups in one call on an (N, K) array).
-        self.jac_kernel = "scalar" if self._scalar_jac else "batched"
+        self.jac_kernel = ("compiled" if self._compiled is not None else
+                           "scalar" if self._scalar_jac else "batched")
         #: The column group of each state in the batched Jacobian (-1: an empty column).
         self.jac_groups = self._plan.group
         self.nfev = 0
@@ -285,7 +300,10 @@ class FusedFormation:
         # the cache first, without a call (the solver's t is a float)
         ref = (self._ref_cache.get(t) if type(t) is float else None) or self.reference(t)
         X = np.asarray(x, dtype=float)
-        if self._scalar is not None:
+        if self._compiled is not None:
+            if np.isfinite(X).all():
+                return self._compiled.rhs(ref, X)
+        elif self._scalar is not None:
             xl = X.tolist()
             if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
                 return np.array(self._scalar.rhs(ref, xl, key=X.tobytes()))
@@ -307,6 +325,12 @@ class FusedFormation:
         ([[0.0], [0.0]], [[1.0], [1.0]])
         """
         t, X = self._columns(t, X)
+        if self._compiled is not None and np.isfinite(X).all():
+            codes, cache = self._compiled.fault_codes, self._ref_cache
+            cols = [codes(cache.get(tk) or self.reference(tk), xk)
+                    for tk, xk in zip(t.tolist(), X.T)]
+            return (np.array([c for c, _ in cols]).T.reshape(self.n, t.size),
+                    np.array([d for _, d in cols]).T.reshape(self.n, t.size))
         if self._scalar is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
             codes, cache = self._scalar.fault_codes, self._ref_cache
@@ -329,7 +353,11 @@ class FusedFormation:
     def jac(self, t, x):
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
         self.njev += 1
-        if self._scalar_jac:
+        if self._compiled is not None:
+            J = self._compiled.jac(self.reference(t), x, dense=False)
+            if J is not None:
+                return sp.csc_array(J, shape=(self.nstates,) * 2)
+        elif self._scalar_jac:
             J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
             if J is not None:
                 return sp.csc_array(J, shape=(self.nstates,) * 2)
@@ -338,7 +366,11 @@ class FusedFormation:
     def jac_dense(self, t, x):
         """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
         self.njev += 1
-        if self._scalar_jac:
+        if self._compiled is not None:
+            J = self._compiled.jac(self.reference(t), x, dense=True)
+            if J is not None:
+                return J
+        elif self._scalar_jac:
             J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
             if J is not None:
                 return J
@@ -419,7 +451,7 @@ def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="form
     >>> fz.formation.robots, fz.formation.estimating, fz.formation.P
     (('r1', 'r2'), ('r2',), {'r1': 1.0, 'r2': 0.5})
     >>> fz.jac_sparsity.shape, fz.ncolours, fz.kernel
-    ((12, 12), 2, 'scalar')
+    ((12, 12), 2, 'compiled')
     """
     sc = default_scenario() if scenario is None else scenario
     sc, topo, report, pvec = prepare(graph, sc, obstacles=obstacles, P=P)

@@ -43,6 +43,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
 from .barriers import array_filter
+from .compiled import SampleKernel
 from .fused import build_fused
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -98,6 +99,11 @@ class Link:
         if self.delay and k:
             return self._sent[0] if k >= self.delay else self._first
         return None
+
+    def hear(self, k, own):
+        """What arrives at sample k: :meth:`heard`, or ``own`` (this sample's message) for None."""
+        heard = self.heard(k)
+        return own if heard is None else heard
 
     def send(self, k, m):
         """Sample k's message."""
@@ -155,7 +161,7 @@ class SampledFormation:
         self._geo = fused._geo  # the CBF (docs/departures.md §16), or None
         #: Wall seconds spent in the safety filter since the last :meth:`run` began.
         self.cbf_seconds = 0.0
-        self.floats = fused.kernel == "scalar" and self._geo is None
+        self.floats = fused.kernel in ("scalar", "compiled") and self._geo is None
         self.kernel = fused.kernel
         self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, fused.n)
         self._idx = fused._idx
@@ -168,6 +174,9 @@ class SampledFormation:
         self._float_robots = list(zip(range(self.n), self.gains, self._w1.tolist(),
                                       self._w2.tolist(), ix["x"], ix["y"], ix["theta"], ix["zeta"],
                                       est_of))
+        #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
+        self.sample_kernel = (SampleKernel(self) if self.floats and fused.kernel == "compiled"
+                              else None)
 
     def noise(self, n_samples):
         """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""
@@ -181,7 +190,7 @@ class SampledFormation:
         ``(L + U)(heard - s_r) + diag(L + U)(m - heard)``: row i is
         ``mu_i (m_i - s_r) + sum_j a_ij (m_i - heard_j)``.
         """
-        if xp is FLOATS:
+        if xp is not ARRAYS:  # lists over robots: floats, or traced (blocks.trace)
             zx, zy = consensus_error(hx, hy, sr_x, sr_y, self._rows)
             for i, dii in enumerate(self._diag_list):
                 zx[i] += dii * (mx[i] - hx[i])
@@ -293,38 +302,52 @@ class SampledFormation:
         Y[rows["ref"]] = np.array(refs).T.reshape(-1, len(ts))
         return Y
 
-    def _sample_floats(self, k, x, nk, link):
+    def _sample_floats(self, k, x, nk, link, xp=FLOATS, ref=None):
         """:meth:`controller_step` on Python floats: ``(ref, signals)``, one tuple per robot.
 
-        ``x`` is the state as a list, ``nk`` sample k's noise as lists.
+        ``x`` is the state as a list, ``nk`` sample k's noise as lists. With
+        ``xp=TRACE`` the same on traced values (:mod:`formation.engines.compiled`);
+        ``ref`` is then the traced reference.
         """
-        ref = self.reference(k * self.period)
+        ref = self.reference(k * self.period) if ref is None else ref
         robots = self._float_robots
         fronts = [controller_front(x[ox] + nk[i][0], x[oy] + nk[i][1], x[ot] + nk[i][2],
-                                   x[oz], a, b, g, self.obstacles, FLOATS)
+                                   x[oz], a, b, g, self.obstacles, xp)
                   for i, g, a, b, ox, oy, ot, oz, _ in robots]
         mx = [f[0] for f in fronts]
         my = [f[1] for f in fronts]
-        heard = link.heard(k)
-        hx, hy = (mx, my) if heard is None else heard
-        zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], FLOATS)
+        hx, hy = link.hear(k, (mx, my))
+        zx, zy = self._consensus(mx, my, hx, hy, ref[0], ref[1], xp)
         link.send(k, (mx, my))
         return ref, [controller_sample(fronts[i], zx[i], zy[i], ref,
                                        None if (e is None or g.pinned) else [x[j] for j in e], g,
-                                       self._est_heading, FLOATS)
+                                       self._est_heading, xp)
                      for i, g, a, b, ox, oy, ot, oz, e in robots]
+
+    def _advance_floats(self, x, out, T, xp=FLOATS):
+        """The state list ``x`` one period T after a sample whose signals are ``out``
+        (:meth:`_sample_floats`): the exact arcs, zeta and the estimates (§14)."""
+        iz = SAMPLE_SIGNALS.index
+        jwr, jwl, jzd = iz("w_r"), iz("w_l"), iz("zeta_dot")
+        jad = [iz(s_.replace("_hat_", "_hat_dot_")) for s_ in ESTIMATOR_STATES]
+        x = list(x)
+        for (i, g, a, b, ox, oy, ot, oz, e), o in zip(self._float_robots, out):
+            x[ox], x[oy], x[ot] = exact_arc(x[ox], x[oy], x[ot], o[jwr], o[jwl], g.r, g.b, T, xp)
+            x[oz] = x[oz] + T * o[jzd]
+            if e is not None:
+                for j, js in zip(e, jad):
+                    x[j] = x[j] + T * o[js]
+        return x
 
     def _run_floats(self, n_samples, X0, stop_on_fault):
         """:meth:`run` robot by robot on Python floats (a few robots, no CBF)."""
         noise = self.noise(n_samples).tolist()
         T = self.period
         x = list(X0)
-        robots = self._float_robots
         states, sigs, refs, fault = [list(x)], [], [], None
         link = Link(self.delay)
-        iz = SAMPLE_SIGNALS.index
-        jf, jwr, jwl, jzd = iz("fault"), iz("w_r"), iz("w_l"), iz("zeta_dot")
-        jad = [iz(s_.replace("_hat_", "_hat_dot_")) for s_ in ESTIMATOR_STATES]
+        jf = SAMPLE_SIGNALS.index("fault")
+        advance = self._advance_floats
         for k in range(n_samples):
             ref, out = self._sample_floats(k, x, noise[k], link)
             refs.append(ref)
@@ -333,14 +356,7 @@ class SampledFormation:
                 fault = k
                 if stop_on_fault:
                     break
-            x = list(x)
-            for (i, g, a, b, ox, oy, ot, oz, e), o in zip(robots, out):
-                x[ox], x[oy], x[ot] = exact_arc(x[ox], x[oy], x[ot], o[jwr], o[jwl], g.r, g.b,
-                                                T, FLOATS)
-                x[oz] = x[oz] + T * o[jzd]
-                if e is not None:
-                    for j, js in zip(e, jad):
-                        x[j] = x[j] + T * o[js]
+            x = advance(x, out, T)
             states.append(x)
         X = np.array(states, dtype=float).T
         if not sigs:
@@ -348,6 +364,35 @@ class SampledFormation:
         S = np.array(sigs, dtype=float).transpose(2, 1, 0)  # (signals, robots, samples)
         K = S.shape[2]
         return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], S, refs), fault
+
+    def _run_compiled(self, n_samples, X0, stop_on_fault):
+        """:meth:`_run_floats` through :attr:`sample_kernel`: the same samples, compiled."""
+        kern = self.sample_kernel
+        noise = self.noise(n_samples).reshape(n_samples, -1)
+        T, n, ns, nsig = self.period, self.n, self.nstates, kern.nsig
+        X = np.empty((ns, n_samples + 1))
+        X[:, 0] = X0
+        S = np.empty((n_samples, n * nsig))
+        refs, fault, link = [], None, Link(self.delay)
+        faults = np.arange(n) * nsig + SAMPLE_SIGNALS.index("fault")
+        x, k = X[:, 0], 0
+        for k in range(n_samples):
+            ref = self.reference(k * T)
+            refs.append(ref)
+            out = kern(x, noise[k], ref, link.heard(k))
+            S[k] = out[:n * nsig]
+            link.send(k, out[n * nsig + ns:].copy())
+            if out[faults].any():
+                fault = k
+                if stop_on_fault:
+                    break
+            x = X[:, k + 1] = out[n * nsig:n * nsig + ns]
+        K = len(refs)
+        X = X[:, :K + 1 if fault is None or not stop_on_fault else K]
+        if not K:
+            return X, np.zeros((self.noutputs, 0)), fault
+        Sig = S[:K].reshape(K, n, nsig).transpose(2, 1, 0)  # (signals, robots, samples)
+        return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], Sig, refs), fault
 
     def run(self, n_samples, X0=None, stop_on_fault=True):
         """Samples 0..n_samples-1: ``(X, Y, fault_index)``.
@@ -360,6 +405,8 @@ class SampledFormation:
         """
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
         self.cbf_seconds = 0.0
+        if self.sample_kernel is not None:
+            return self._run_compiled(n_samples, X, stop_on_fault)
         if self.floats:
             return self._run_floats(n_samples, X.tolist(), stop_on_fault)
         self.noise(n_samples)  # the table drawn once for the run

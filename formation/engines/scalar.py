@@ -46,7 +46,13 @@ class ScalarKernel:
     fused : FusedFormation
         Supplies the gains, amplitudes, obstacles, L + U and the state
         layout; nothing is read from the scenario a second time.
+
+    :attr:`xp` is the namespace of :mod:`blocks.numerics` the equations get:
+    ``FLOATS``, or ``TRACE`` on a copy that :mod:`formation.engines.compiled`
+    traces.
     """
+
+    xp = FLOATS
 
     def __init__(self, fused):
         N = self.n = fused.n
@@ -96,7 +102,7 @@ class ScalarKernel:
     def transverse(self, k, x):
         """Robot k's transverse function (3) at the state list ``x``."""
         o, w1, w2, _g, _ie = self.robots[k]
-        return transverse_function(x[o + 3], w1, w2, FLOATS)
+        return transverse_function(x[o + 3], w1, w2, self.xp)
 
     def front(self, k, x, tf=None):
         """Robot k's transformer (3), (5), field (7)-(8) and m_k at the state list ``x``.
@@ -107,9 +113,10 @@ class ScalarKernel:
         """
         o, w1, w2, g, _ie = self.robots[k]
         th = x[o + 2]
-        h1, h2, h3, dh1, dh2, dh3 = tf or transverse_function(x[o + 3], w1, w2, FLOATS)
-        sx, sy, tb = transformed_pose(x[o], x[o + 1], th, h1, h2, h3, FLOATS)
-        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles, FLOATS)
+        xp = self.xp
+        h1, h2, h3, dh1, dh2, dh3 = tf or transverse_function(x[o + 3], w1, w2, xp)
+        sx, sy, tb = transformed_pose(x[o], x[o + 1], th, h1, h2, h3, xp)
+        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles, xp)
         mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
         return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my
 
@@ -133,15 +140,16 @@ class ScalarKernel:
         """Robot k's :func:`blocks.controller.control_law` (13), (15) from its :meth:`front`."""
         ie = self.robots[k][4]
         return control_law(*front, zx, zy, ref, None if ie is None else x[ie:ie + 4],
-                           self.robots[k][3], self.estimated_heading, FLOATS)
+                           self.robots[k][3], self.estimated_heading, self.xp)
 
     def back(self, k, front, zx, zy, ref, x, out):
         """Robot k's control law (13), (15) and state equations, written into ``out``."""
         o, _w1, _w2, g, ie = self.robots[k]
+        xp = self.xp
         wr, wl, zd, adx, ady, ddx, ddy = control_law(
             *front, zx, zy, ref, None if ie is None else x[ie:ie + 4], g,
-            self.estimated_heading, FLOATS)[:7]  # a slice: cheaper than *_
-        out[o], out[o + 1], out[o + 2] = unicycle_rates(front[0], wr, wl, g.r, g.b, FLOATS)
+            self.estimated_heading, xp)[:7]  # a slice: cheaper than *_
+        out[o], out[o + 1], out[o + 2] = unicycle_rates(front[0], wr, wl, g.r, g.b, xp)
         out[o + 3] = zd
         if ie is not None:
             out[ie], out[ie + 1], out[ie + 2], out[ie + 3] = adx, ady, ddx, ddy
@@ -152,10 +160,11 @@ class ScalarKernel:
         zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
         codes, dets = [], []
         law = self.law
+        where = self.xp.where
         for k in range(self.n):
             code, det_ij = law(k, fronts[k], zx[k], zy[k], ref, x)[9:11]
             codes.append(code)
-            dets.append(det_ij if code != 4.0 else 0.0)
+            dets.append(where(code == 4.0, 0.0, det_ij))
         return codes, dets
 
     def rhs(self, ref, x, fronts=None, key=None):

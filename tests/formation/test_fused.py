@@ -240,15 +240,30 @@ def test_kernels_pick_by_size_and_refuse_unknown():
     from benchmarks.cases import grid_scenario
 
     fz = build_fused()
-    assert (fz.kernel, fz.jac_kernel) == ("scalar", "scalar")  # 2 robots
+    assert (fz.kernel, fz.jac_kernel) == ("compiled", "compiled")  # 2 robots
+    assert (build_fused(kernel="scalar").jac_kernel) == "scalar"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        mid = build_fused(*grid_scenario(SCALAR_JAC_MAX_ROBOTS + 1, "chain"))
+        mid = build_fused(*grid_scenario(SCALAR_JAC_MAX_ROBOTS + 1, "chain"), kernel="scalar")
+        top = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS, "chain"))
         big = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS + 1, "chain"))
-    assert (mid.kernel, mid.jac_kernel) == ("scalar", "batched")
+    assert (mid.kernel, mid.jac_kernel) == ("scalar", "scalar")  # asked for: its own Jacobian
+    assert (top.kernel, top.jac_kernel) == ("compiled", "compiled")
     assert (big.kernel, big.jac_kernel) == ("numpy", "batched")
-    with pytest.raises(ValueError, match="kernel must be one of auto, scalar, numpy; got 'fast'"):
+    with pytest.raises(ValueError,
+                       match="kernel must be one of auto, scalar, numpy, compiled; got 'fast'"):
         build_fused(kernel="fast")
+
+
+def test_auto_takes_the_scalar_kernel_without_numba(monkeypatch):
+    """numba missing: "auto" falls back to the scalar kernel, "compiled" is refused."""
+    import formation.engines.fused as fused
+
+    monkeypatch.setattr(fused, "compiled_available", lambda: False)
+    fz = build_fused()
+    assert (fz.kernel, fz.jac_kernel) == ("scalar", "scalar")
+    with pytest.raises(ValueError, match="needs numba"):
+        build_fused(kernel="compiled")
 
 
 def test_kernels_agree_everywhere_including_faults():
@@ -549,4 +564,4 @@ def test_fused_engine_simulate_result():
     assert r.complete and r.engine == "fused" and r.method == "LSODA"
     assert r.response.time.tolist() == [0.0, 0.5, 1.0, 1.5, 2.0]
     assert r.response.outputs.shape == (len(r.response.output_labels), 5)
-    assert r.extra["kernel"] == "scalar" and r.nfev > 0
+    assert r.extra["kernel"] == "compiled" and r.nfev > 0

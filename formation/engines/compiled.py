@@ -1,0 +1,288 @@
+"""The fused engine's compiled kernel: the engines' own float code, traced once and compiled.
+
+``kernel="compiled"`` evaluates the closed loop with the same composition of
+:mod:`blocks` functions as ``kernel="scalar"`` (robot by robot), recorded
+once with :data:`blocks.trace.TRACE` into a straight-line function and
+compiled by numba (:func:`blocks.trace.compile_kernel`). No formula is
+written here: a kernel is what :class:`formation.engines.scalar.ScalarKernel`
+(continuous time) or :meth:`SampledFormation._sample_floats
+<formation.engines.sampled.SampledFormation>` (one sample, §14) records when
+it runs on traced values.
+
+Only the structure is traced: the number of robots, which are pinned, the
+graph's edges, the number of obstacles and the options (wheel limits,
+adaptation, heading). Gains, offsets, wheel geometry, amplitudes,
+obstacle positions and radii, edge weights and the period are inputs of
+the kernel. Scenarios that differ only in those numbers (a sweep over
+gains, starts or obstacle positions) share one compiled kernel, and
+numba's cache keeps it across processes (``~/.cache/formation-tf``, or
+``$FORMATION_TF_CACHE``).
+
+- :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
+  call, and the forward-difference Jacobian of
+  :meth:`ScalarKernel.jac <formation.engines.scalar.ScalarKernel.jac>` (the
+  same steps) in another.
+- :class:`SampleKernel`: one sample of a sampled loop: from the true state,
+  the sample's noise, the reference and the neighbours' messages to the held
+  signals, the state one period later and the messages sent.
+
+Examples
+--------
+>>> from formation.engines.fused import build_fused
+>>> fs, fc = build_fused(kernel="scalar"), build_fused(kernel="compiled")
+>>> bool(np.allclose(fc.rhs(1.0, fc.x0), fs.rhs(1.0, fs.x0), rtol=1e-12, atol=1e-14))
+True
+>>> from graphs.scenario import default_scenario, parse_scenario
+>>> from formation.engines.sampled import build_sampled
+>>> doc = default_scenario().to_document()
+>>> doc["control"] = {"rate": 50.0}
+>>> sc = parse_scenario(doc, source="50 Hz")
+>>> (X, Y, _), (Xc, Yc, _) = (build_sampled(scenario=sc, kernel=k).run(500)
+...                           for k in ("scalar", "compiled"))
+>>> bool(np.allclose(Xc, X, rtol=1e-12, atol=1e-12) and np.allclose(Yc, Y, rtol=1e-9, atol=1e-9))
+True
+"""
+
+import copy
+
+import numpy as np
+
+from blocks.controller import ControllerGains
+from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
+
+__all__ = ["ContinuousKernel", "SampleKernel", "available"]
+
+#: The float fields of :class:`blocks.controller.ControllerGains` that are kernel
+#: inputs; the others (pinned, limited, normalized) are structure.
+_STRUCTURE = ("pinned", "limited", "normalized")
+
+
+def available():
+    """Whether ``kernel="compiled"`` can be used (numba imports)."""
+    return numba_available()
+
+
+class _Params:
+    """The numbers of a formation as kernel inputs, from entry ``start`` of the input array."""
+
+    def __init__(self, tape, start):
+        self.tape, self.start, self.values = tape, start, []
+
+    def var(self, value):
+        self.values.append(float(value))
+        return self.tape.input(self.start + len(self.values) - 1)
+
+    def gains(self, g):
+        out = object.__new__(ControllerGains)
+        for name in ControllerGains.__slots__:
+            v = getattr(g, name)
+            setattr(out, name, v if name in _STRUCTURE else self.var(v))
+        return out
+
+    def obstacles(self, obstacles):
+        return _Obstacles(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
+
+    def rows(self, rows):
+        return [tuple((j, self.var(w)) for j, w in row) for row in rows]
+
+
+class _Obstacles:
+    """What :func:`blocks.obstacle_field.field_sums` reads of an obstacle set, traced."""
+
+    def __init__(self, rows):
+        self.rows = rows
+
+    def __len__(self):
+        return len(self.rows)
+
+
+# ---------------------------------------------------------------------- continuous time
+
+_JAC = '''def {name}(i, o, f0, cols, ns, J):
+    {rhs}(i, f0)
+    for k in range(cols.shape[0]):
+        c = cols[k]
+        xc = i[c]
+        xq = xc + {eps!r} * max(1.0, abs(xc))
+        h = xq - xc
+        i[c] = xq
+        {rhs}(i, o)
+        i[c] = xc
+        for r in range(ns):
+            J[k, r] = (o[r] - f0[r]) / h
+'''
+_JAC_SIGNATURE = "void(float64[::1], float64[::1], float64[::1], intp[::1], intp, float64[:, ::1])"
+
+
+class ContinuousKernel:
+    """:class:`formation.engines.scalar.ScalarKernel` compiled.
+
+    Inputs: the state, the 12 reference signals, then the formation's
+    numbers. Outputs: dx/dt, each robot's fault code, each robot's
+    det(I - J_E) (0 after a non-finite value), as
+    :meth:`ScalarKernel.rhs <formation.engines.scalar.ScalarKernel.rhs>` and
+    :meth:`ScalarKernel.fault_codes <formation.engines.scalar.ScalarKernel.fault_codes>`
+    give them.
+    """
+
+    def __init__(self, scalar):
+        from .scalar import _EPS
+
+        ns, n = scalar.nstates, scalar.n
+        tape = Tape()
+        x = tape.inputs(0, ns)
+        ref = tuple(tape.inputs(ns, 12))
+        par = _Params(tape, ns + 12)
+        view = copy.copy(scalar)
+        view.xp = TRACE
+        view.robots = [(o, par.var(w1), par.var(w2), par.gains(g), ie)
+                       for o, w1, w2, g, ie in scalar.robots]
+        view.obstacles = par.obstacles(scalar.obstacles)
+        view.LU = par.rows(scalar.LU)
+        view._last = None
+        tape.output(view.rhs(ref, x))
+        codes, dets = view.fault_codes(ref, x)
+        tape.output(codes)
+        tape.output(dets)
+        self.n, self.nstates = n, ns
+        self.source = tape.source("rhs_kernel")
+        fns = compile_kernel([
+            (self.source, "rhs_kernel", KERNEL_SIGNATURE),
+            (_JAC.format(name="jac_kernel", rhs="rhs_kernel", eps=_EPS), "jac_kernel",
+             _JAC_SIGNATURE)])
+        self._rhs, self._jac = fns["rhs_kernel"], fns["jac_kernel"]
+        self._inp = np.empty(ns + 12 + len(par.values))
+        self._inp[ns + 12:] = par.values
+        self._out = np.empty(ns + 2 * n)
+        self._f0 = np.empty(ns + 2 * n)
+        plan = scalar._jplan
+        self._cols = np.array([c for c, *_ in plan], dtype=np.intp)
+        self._J = np.empty((len(plan), ns))
+        self._scalar = scalar
+        self._ref = None
+
+    def _load(self, ref, x):
+        ns = self.nstates
+        inp = self._inp
+        inp[:ns] = x
+        if ref is not self._ref:  # the solver asks at one t several times
+            inp[ns:ns + 12] = ref
+            self._ref = ref
+        return inp
+
+    def rhs(self, ref, x):
+        """dx/dt at the finite state ``x`` (a new array)."""
+        out = self._out
+        self._rhs(self._load(ref, x), out)
+        return out[:self.nstates].copy()
+
+    def fault_codes(self, ref, x):
+        """``(codes, det_IJ)`` at the finite state ``x``, as two lists over robots."""
+        out = self._out
+        self._rhs(self._load(ref, x), out)
+        ns, n = self.nstates, self.n
+        return out[ns:ns + n].tolist(), out[ns + n:].tolist()
+
+    def jac(self, ref, x, dense=True):
+        """The forward-difference Jacobian of :meth:`ScalarKernel.jac
+        <formation.engines.scalar.ScalarKernel.jac>` (the same columns and steps), or
+        None if x or an entry is not finite."""
+        x = np.asarray(x, dtype=float)
+        if not np.isfinite(x).all():
+            return None
+        J = self._J
+        self._jac(self._load(ref, x), self._out, self._f0, self._cols, self.nstates, J)
+        s = self._scalar
+        data = J.ravel()[s._jtake]
+        if not np.isfinite(data).all():
+            return None
+        if not dense:
+            return data, s._jindices, s._jindptr
+        n = self.nstates
+        D = np.zeros((n, n))
+        D.flat[s._jflat] = data
+        return D
+
+
+# ---------------------------------------------------------------------- sampled
+
+
+class SampleKernel:
+    """One sample of :class:`formation.engines.sampled.SampledFormation`, compiled.
+
+    Inputs: the state, each robot's noise (x, y, theta), the 12 reference
+    signals, the messages heard (m_x, then m_y, per robot), a flag (1:
+    hear this sample's own messages, as without delay and at sample 0), then
+    the formation's numbers. Outputs: the signals (robot by robot,
+    ``SAMPLE_SIGNALS`` each), the state one period later and the messages
+    sent (m_x, then m_y).
+    """
+
+    def __init__(self, sf):
+        from .sampled import SAMPLE_SIGNALS
+
+        n, ns = sf.n, sf.nstates
+        tape = Tape()
+        x = tape.inputs(0, ns)
+        nk = [tape.inputs(ns + 3 * i, 3) for i in range(n)]
+        base = ns + 3 * n
+        ref = tuple(tape.inputs(base, 12))
+        hx, hy = tape.inputs(base + 12, n), tape.inputs(base + 12 + n, n)
+        own = tape.input(base + 12 + 2 * n) > 0.5
+        par = _Params(tape, base + 13 + 2 * n)
+        view = copy.copy(sf)
+        view._float_robots = [(i, par.gains(g), par.var(a), par.var(b), ox, oy, ot, oz, e)
+                              for i, g, a, b, ox, oy, ot, oz, e in sf._float_robots]
+        view.obstacles = par.obstacles(sf.obstacles)
+        view._rows = par.rows(sf._rows)
+        view._diag_list = [par.var(d) for d in sf._diag_list]
+        link = _OwnOrHeard(hx, hy, own)
+        _, out = view._sample_floats(0, x, nk, link, xp=TRACE, ref=ref)
+        x_next = view._advance_floats(x, out, par.var(sf.period), xp=TRACE)
+        for o in out:
+            tape.output(o)
+        tape.output(x_next)
+        tape.output(link.sent[0])
+        tape.output(link.sent[1])
+        self.n, self.nstates, self.nsig = n, ns, len(SAMPLE_SIGNALS)
+        self.source = tape.source("sample_kernel")
+        self.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
+            "sample_kernel"]
+        self.inp = np.empty(base + 13 + 2 * n + len(par.values))
+        self.inp[base + 13 + 2 * n:] = par.values
+        self.out = np.empty(len(tape.outputs))
+        self._ref_at, self._heard_at, self._flag = base, base + 12, base + 12 + 2 * n
+
+    def __call__(self, x, noise_k, ref, heard):
+        """The outputs at one sample (a work array, overwritten by the next call).
+
+        ``heard``: the messages as received (2 n floats), or None for this
+        sample's own.
+        """
+        ns, n, inp = self.nstates, self.n, self.inp
+        inp[:ns] = x
+        inp[ns:ns + 3 * n] = noise_k
+        inp[self._ref_at:self._heard_at] = ref
+        if heard is None:
+            inp[self._flag] = 1.0
+        else:
+            inp[self._heard_at:self._flag] = heard
+            inp[self._flag] = 0.0
+        self.fn(inp, self.out)
+        return self.out
+
+
+class _OwnOrHeard:
+    """The traced link: this sample's own messages where the flag says so, else the inputs."""
+
+    def __init__(self, hx, hy, own):
+        self.hx, self.hy, self.own, self.sent = hx, hy, own, None
+
+    def hear(self, k, own):
+        mx, my = own
+        w = TRACE.where
+        return ([w(self.own, a, b) for a, b in zip(mx, self.hx)],
+                [w(self.own, a, b) for a, b in zip(my, self.hy)])
+
+    def send(self, k, m):
+        self.sent = m

@@ -1,0 +1,148 @@
+"""blocks.trace: the equations traced into straight-line code give the float path's values.
+
+Each equation runs once on traced values (blocks.numerics namespace TRACE, the
+array semantics) and the recorded code is replayed on inputs that take each
+branch of the float path: below and above the series threshold of sinc_cosc,
+inside, in the ring and beyond R_o of an obstacle, angles past pi.
+"""
+
+import ast
+import math
+
+import numpy as np
+import pytest
+
+from blocks.numerics import FLOATS
+from blocks.obstacle_field import Obstacles, field_sums, potential
+from blocks.robot import exact_arc
+from blocks.trace import OPS, TRACE, Tape, TraceError, compile_kernel
+from blocks.transformer import sinc_cosc, transformed_pose, transverse_function
+
+
+def replay(fn, n_inputs, *points):
+    """Trace ``fn`` on n traced inputs; the replayed outputs at each point, and the float path's."""
+    tape = Tape()
+    args = tape.inputs(0, n_inputs)
+    tape.output(fn(*args, TRACE))
+    kern = tape.function()
+    for p in points:
+        want = [float(v) for v in fn(*p, None)]
+        got = [0.0] * len(tape.outputs)
+        kern(list(p), got)
+        yield got, want
+
+
+@pytest.mark.parametrize("u", [0.0, 1e-3, -0.049, 0.0501, 0.3, -2.0, 3.1])
+def test_sinc_cosc_both_branches(u):
+    for got, want in replay(lambda v, xp: sinc_cosc(v, xp), 1, (u,)):
+        assert got == want  # bit for bit: the same operations in the same order
+
+
+def test_transverse_and_pose_chain():
+    def chain(x, y, theta, zeta, xp):
+        h = transverse_function(zeta, 0.13, 1.1, xp)
+        return transformed_pose(x, y, theta, h[0], h[1], h[2], xp) + h
+
+    pts = [(1.0, -2.0, 0.7, 0.3), (-3.0, 4.0, -2.9, 5.0), (0.0, 0.0, 3.0, -1.2)]
+    for got, want in replay(chain, 4, *pts):
+        assert got == want
+
+
+OBS = Obstacles([[0.0, 0.0], [3.0, 1.0], [-2.0, 2.0]], [0.5, 0.3, 0.4], [2.0, 1.5, 1.0],
+                [1.0, 2.0, 0.5])
+
+
+@pytest.mark.parametrize("p", [(1.0, 0.5), (0.2, 0.1), (2.6, 0.9), (9.0, 9.0), (-1.5, 1.4),
+                               (0.0, 0.0)])
+def test_field_sums_inside_ring_and_beyond(p):
+    for got, want in replay(lambda x, y, xp: field_sums(x, y, OBS, xp), 2, p):
+        assert got == pytest.approx(want, rel=0, abs=0)
+
+
+@pytest.mark.parametrize("L", [0.4, 0.5, 0.5000001, 1.0, 1.999, 2.0, 5.0])
+def test_potential_every_region(L):
+    for got, want in replay(lambda v, xp: potential(v, 0.5, 2.0, 1.5, xp), 1, (L,)):
+        assert got == want
+
+
+def test_exact_arc_straight_and_turning():
+    pts = [(1.0, 2.0, 0.3, 4.0, 4.0), (1.0, 2.0, 0.3, 5.0, -3.0), (0.0, 0.0, -3.0, 1e-9, 0.0)]
+    for got, want in replay(lambda x, y, th, wr, wl, xp: exact_arc(x, y, th, wr, wl, 0.25,
+                                                                   0.75, 0.02, xp), 5, *pts):
+        assert got == want
+
+
+def test_wrap_matches_math_remainder():
+    tape = Tape()
+    tape.output(TRACE.wrap(tape.input(0)))
+    kern = tape.function()
+    for a in (0.0, 3.2, -3.2, 7 * math.pi / 2, -100.0, math.pi, -math.pi):
+        o = [0.0]
+        kern([a], o)
+        assert o[0] == math.remainder(a, 2 * math.pi)
+
+
+def test_a_branch_on_a_traced_value_is_refused():
+    tape = Tape()
+    v = tape.input(0)
+    with pytest.raises(TraceError):
+        if v > 0.0:
+            pass
+    with pytest.raises(TraceError):
+        float(v)
+    # the float path of an equation branches on its values: traced, it must not be taken
+    with pytest.raises(TraceError):
+        sinc_cosc(v, FLOATS)
+
+
+def test_common_subexpressions_are_recorded_once_and_constants_fold():
+    tape = Tape()
+    x = tape.input(0)
+    a = math.sin(0.5) * 2.0 + x  # the constant part is computed, not recorded
+    b = math.sin(0.5) * 2.0 + x
+    assert a.i == b.i
+    tape.output([a, TRACE.where(True, a, 0.0), TRACE.where(x > 1.0, a, a)])
+    assert tape.source().count("math.sin") == 0
+    assert sum(op != "in" for op, _ in tape.ops) == 2  # the add and the comparison
+
+
+def test_the_source_holds_only_numbers_and_the_listed_operations():
+    """Nothing but arithmetic on the inputs: the code written from a tape can run nothing else."""
+    tape = Tape()
+    zeta, x, y = tape.inputs(0, 3)
+    h = transverse_function(zeta, 0.1, 1.0, TRACE)
+    tape.output(field_sums(x + h[0], y + h[1], OBS, TRACE))
+    tree = ast.parse(tape.source())
+    allowed_calls = {"abs", "min", "max", "math.sin", "math.cos", "math.exp", "math.expm1",
+                     "math.sqrt", "math.hypot", "math.atan2", "math.isfinite", "np.fmod"}
+    assert {f.split("(")[0] for f in OPS.values() if "(" in f and not f.startswith("(")} \
+        <= allowed_calls
+    fn = tree.body[0]
+    assert isinstance(fn, ast.FunctionDef) and len(tree.body) == 1
+    for node in ast.walk(fn):
+        if isinstance(node, ast.Call):
+            assert ast.unparse(node.func) in allowed_calls, ast.unparse(node)
+        assert not isinstance(node, (ast.Import, ast.ImportFrom, ast.Attribute)) or \
+            ast.unparse(node).split(".")[0] in ("math", "np"), ast.unparse(node)
+        if isinstance(node, ast.Name):
+            assert node.id in ("i", "o", "math", "np", "abs", "min", "max", "inf", "nan") or \
+                node.id.startswith("v"), node.id
+
+
+def test_numba_compiles_the_same_values(tmp_path, monkeypatch):
+    monkeypatch.setenv("FORMATION_TF_CACHE", str(tmp_path))
+    tape = Tape()
+    zeta, x, y, th = tape.inputs(0, 4)
+    h = transverse_function(zeta, 0.1, 1.0, TRACE)
+    s = transformed_pose(x, y, th, h[0], h[1], h[2], TRACE)
+    tape.output(field_sums(s[0], s[1], OBS, TRACE) + s)
+    fn = compile_kernel([(tape.source("k"), "k", "void(float64[::1], float64[::1])")])["k"]
+    assert list(tmp_path.glob("kernels/formation_kernel_*.py"))
+    plain = tape.function("k")
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        p = rng.uniform(-3, 3, 4)
+        a, b = np.empty(len(tape.outputs)), [0.0] * len(tape.outputs)
+        fn(p, a)
+        plain(p.tolist(), b)
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
