@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.integrate
+import scipy.sparse
 from control import TimeResponseData
 
 from blocks.robot import exact_arc
@@ -167,6 +168,25 @@ def _nonfinite_state(eng, t, x):
     bad = [eng.state_labels[k] for k in np.flatnonzero(~np.isfinite(x))]
     return Fault(t, None, Cause.NON_FINITE_STATE,
                  f"non-finite state at t = {t:.6g} s: {', '.join(bad[:5])}")
+
+
+def _use_linear_solver(eng, solver):
+    """BDF's LU through the engine's own linear solver, where it offers one
+    (:meth:`formation.engines.fused.FusedFormation.linear_solver`)."""
+    make = getattr(eng, "linear_solver", None)
+    if (make is None or not isinstance(solver, scipy.integrate.BDF)
+            or not scipy.sparse.issparse(getattr(solver, "J", None))):
+        return
+    lin = make()
+    if lin is None:
+        return
+
+    def lu(A):
+        solver.nlu += 1
+        return lin.factor(A)
+
+    solver.lu = lu
+    solver.solve_lu = lambda LU, b: LU.solve(b)
 
 
 def _first_fault(eng, ts, Y):
@@ -386,6 +406,7 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
 
     if fault is None:
         solver = cls(rhs, 0.0, X0, t_final, **kwargs)
+        _use_linear_solver(eng, solver)
         while solver.status == "running":
             t_prev = solver.t
             try:

@@ -63,6 +63,7 @@ from graphs.scenario import default_scenario
 
 from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
+from .linsolve import BlockTriangularLU
 from .compiled import ContinuousKernel
 from .compiled import available as compiled_available
 from .scalar import ScalarKernel
@@ -81,7 +82,8 @@ SCALAR_JAC_MAX_ROBOTS = 4
 #: (scipy's LSODA only takes a dense Jacobian).
 LSODA_MAX_STATES = 200
 
-_OUTPUT_BLOCK = 1 << 15  # robots x output times evaluated at once by outputs()
+_OUTPUT_BLOCK = 1 << 18  # robots x output times evaluated at once by outputs(): temporaries
+# of about 150 MB; at 1 << 15 the scattered row writes of 10,000 robots x 3 times cost 3x more
 _REF_CACHE = 256  # reference values kept by FusedFormation.reference
 
 
@@ -168,6 +170,7 @@ class FusedFormation:
         self.jac_groups = self._plan.group
         self.nfev = 0
         self.njev = 0
+        self._block_lu = None
 
     def _layout(self, robots, topo):
         """State and output labels, exactly as :func:`graphs.builder.build_formation` orders them."""
@@ -375,6 +378,16 @@ class FusedFormation:
             if J is not None:
                 return J
         return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()
+
+    def linear_solver(self):
+        """:class:`formation.engines.linsolve.BlockTriangularLU` for BDF's Newton systems when
+        the robots' graph has no cycle, else None (SuperLU)."""
+        if self._block_lu is None:
+            sizes = np.full(self.n, 4, dtype=np.intp)
+            sizes[self._est] += len(ESTIMATOR_STATES)
+            lu = BlockTriangularLU(self._idx["x"], sizes, self._plan.senders)
+            self._block_lu = lu if lu.levels is not None else False
+        return self._block_lu or None
 
     def solver_options(self, method, jac_sparsity=None):
         """The Jacobian handed to the solver: dense for LSODA, sparse for BDF and Radau.
