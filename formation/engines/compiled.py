@@ -50,7 +50,19 @@ import numpy as np
 from blocks.controller import ControllerGains
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
-__all__ = ["ContinuousKernel", "SampleKernel", "available"]
+__all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES"]
+
+#: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
+#: compile time grows faster than the code: measured 4 s for the paper's 780 lines
+#: (2 robots, 2 obstacles), 18 s for 2,050 (4 robots, 4 obstacles), 23 s for 2,670
+#: (10 robots); 10 robots among 20 obstacles did not finish in 10 minutes. Longer
+#: kernels are compiled only when asked for (``kernel="compiled"``).
+AUTO_MAX_LINES = 1200
+
+
+class KernelTooLarge(Exception):
+    """A traced kernel is longer than the limit it was built with (``max_lines``)."""
+
 
 #: The float fields of :class:`blocks.controller.ControllerGains` that are kernel
 #: inputs; the others (pinned, limited, normalized) are structure.
@@ -125,7 +137,7 @@ class ContinuousKernel:
     give them.
     """
 
-    def __init__(self, scalar):
+    def __init__(self, scalar, max_lines=None):
         from .scalar import _EPS
 
         ns, n = scalar.nstates, scalar.n
@@ -146,6 +158,7 @@ class ContinuousKernel:
         tape.output(dets)
         self.n, self.nstates = n, ns
         self.source = tape.source("rhs_kernel")
+        _check_size(self.source, max_lines)
         fns = compile_kernel([
             (self.source, "rhs_kernel", KERNEL_SIGNATURE),
             (_JAC.format(name="jac_kernel", rhs="rhs_kernel", eps=_EPS), "jac_kernel",
@@ -218,7 +231,7 @@ class SampleKernel:
     sent (m_x, then m_y).
     """
 
-    def __init__(self, sf):
+    def __init__(self, sf, max_lines=None):
         from .sampled import SAMPLE_SIGNALS
 
         n, ns = sf.n, sf.nstates
@@ -246,6 +259,7 @@ class SampleKernel:
         tape.output(link.sent[1])
         self.n, self.nstates, self.nsig = n, ns, len(SAMPLE_SIGNALS)
         self.source = tape.source("sample_kernel")
+        _check_size(self.source, max_lines)
         self.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
             "sample_kernel"]
         self.inp = np.empty(base + 13 + 2 * n + len(par.values))
@@ -270,6 +284,12 @@ class SampleKernel:
             inp[self._flag] = 0.0
         self.fn(inp, self.out)
         return self.out
+
+
+def _check_size(source, max_lines):
+    lines = source.count("\n")
+    if max_lines is not None and lines > max_lines:
+        raise KernelTooLarge(f"the traced kernel has {lines} lines, more than {max_lines}")
 
 
 class _OwnOrHeard:

@@ -64,7 +64,7 @@ from graphs.scenario import default_scenario
 from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
 from .linsolve import BlockTriangularLU
-from .compiled import ContinuousKernel
+from .compiled import AUTO_MAX_LINES, ContinuousKernel, KernelTooLarge
 from .compiled import available as compiled_available
 from .scalar import ScalarKernel
 
@@ -155,12 +155,18 @@ class FusedFormation:
                    "compiled" if compiled_available() else "scalar")
         if self._geo is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
-        self.kernel = use
         self._scalar = ScalarKernel(self) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
-        self._compiled = (ContinuousKernel(self._scalar)
-                          if use == "compiled" and sc.control.rate is None else None)
+        self._compiled = None
+        limit = AUTO_MAX_LINES if kernel == "auto" else None
+        self._sample_kernel_limit = limit  # for build_sampled's kernel
+        if use == "compiled" and sc.control.rate is None:
+            try:
+                self._compiled = ContinuousKernel(self._scalar, max_lines=limit)
+            except KernelTooLarge:
+                use = "scalar"  # auto: too long to compile in a few seconds
+        self.kernel = use
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
         #: How the Jacobian is filled: ``"scalar"`` (column by column on floats) or
         #: ``"batched"`` (all column groups in one call on an (N, K) array).

@@ -43,7 +43,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
 from .barriers import array_filter
-from .compiled import SampleKernel
+from .compiled import KernelTooLarge, SampleKernel
 from .fused import build_fused
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -175,8 +175,12 @@ class SampledFormation:
                                       self._w2.tolist(), ix["x"], ix["y"], ix["theta"], ix["zeta"],
                                       est_of))
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
-        self.sample_kernel = (SampleKernel(self) if self.floats and fused.kernel == "compiled"
-                              else None)
+        self.sample_kernel = None
+        if self.floats and fused.kernel == "compiled":
+            try:
+                self.sample_kernel = SampleKernel(self, max_lines=fused._sample_kernel_limit)
+            except KernelTooLarge:  # auto: too long to compile in a few seconds
+                self.kernel = fused.kernel = "scalar"
 
     def noise(self, n_samples):
         """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""

@@ -125,3 +125,18 @@ def test_scenarios_that_differ_in_numbers_share_one_kernel():
         Xc, Yc, _ = eng.run(200)
         np.testing.assert_allclose(Xc, X, rtol=0, atol=1e-10)
     assert not np.allclose(a.run(200)[0], b.run(200)[0])
+
+
+def test_auto_compiles_only_short_kernels(monkeypatch):
+    """numba's compile time grows faster than the code: "auto" compiles a traced kernel
+    only up to AUTO_MAX_LINES lines and keeps the scalar kernel beyond."""
+    import formation.engines.fused as fused
+
+    assert build_fused().kernel == "compiled"  # the paper: about 780 lines
+    monkeypatch.setattr(fused, "AUTO_MAX_LINES", 100)
+    fz = build_fused()
+    assert (fz.kernel, fz.jac_kernel) == ("scalar", "scalar")
+    doc = default_scenario().to_document()
+    doc["control"] = {"rate": 50.0}
+    assert build_sampled(scenario=parse_scenario(doc, source="50 Hz")).kernel == "scalar"
+    assert build_fused(kernel="compiled").kernel == "compiled"  # asked for: no limit

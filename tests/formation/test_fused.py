@@ -248,7 +248,8 @@ def test_kernels_pick_by_size_and_refuse_unknown():
         top = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS, "chain"))
         big = build_fused(*grid_scenario(SCALAR_MAX_ROBOTS + 1, "chain"))
     assert (mid.kernel, mid.jac_kernel) == ("scalar", "scalar")  # asked for: its own Jacobian
-    assert (top.kernel, top.jac_kernel) == ("compiled", "compiled")
+    # 10 robots trace to about 2,700 lines, beyond what auto compiles (AUTO_MAX_LINES)
+    assert (top.kernel, top.jac_kernel) == ("scalar", "batched")
     assert (big.kernel, big.jac_kernel) == ("numpy", "batched")
     with pytest.raises(ValueError,
                        match="kernel must be one of auto, scalar, numpy, compiled; got 'fast'"):
