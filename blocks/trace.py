@@ -32,6 +32,7 @@ import hashlib
 import math
 import os
 import sys
+import tempfile
 import types
 from pathlib import Path
 
@@ -331,11 +332,21 @@ def numba_available():
 
 
 def _cache_dir():
+    """``$FORMATION_TF_CACHE/kernels``, else ``~/.cache/formation-tf/kernels``; a folder
+    in the temporary directory where neither can be written."""
     root = os.environ.get("FORMATION_TF_CACHE") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache"), "formation-tf")
-    path = Path(root) / "kernels"
-    path.mkdir(parents=True, exist_ok=True)
-    return path
+    for path in (Path(root) / "kernels",
+                 Path(tempfile.gettempdir()) / f"formation-tf-kernels-{os.getuid()}"):
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            probe = path / f".probe-{os.getpid()}"
+            probe.write_text("")
+            probe.unlink()
+            return path
+        except OSError:
+            continue
+    raise OSError(f"no writable folder for compiled kernels ({root} nor the temporary directory)")
 
 
 _LOADED = {}

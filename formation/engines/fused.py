@@ -69,7 +69,7 @@ from .compiled import available as compiled_available
 from .scalar import ScalarKernel
 
 __all__ = ["FusedFormation", "build_fused", "KERNELS", "LSODA_MAX_STATES",
-           "SCALAR_MAX_ROBOTS", "SCALAR_JAC_MAX_ROBOTS"]
+           "SCALAR_MAX_ROBOTS", "SCALAR_JAC_MAX_ROBOTS", "BLOCK_LU_MIN_WIDTH"]
 
 #: Single-state kernels: ``"auto"``, ``"scalar"`` or ``"numpy"`` (module docstring).
 KERNELS = ("auto", "scalar", "numpy", "compiled")
@@ -81,6 +81,12 @@ SCALAR_JAC_MAX_ROBOTS = 4
 #: engine with BDF and the sparse Jacobian when no method is asked for
 #: (scipy's LSODA only takes a dense Jacobian).
 LSODA_MAX_STATES = 200
+
+#: BDF's Newton systems go to :class:`formation.engines.linsolve.BlockTriangularLU` when the
+#: robots' graph is acyclic with at least this many robots per level on average (a binary
+#: tree of 1,000 robots has 10 levels, a chain one level per robot): measured on the
+#: binary tree, the block solver is twice as fast as SuperLU at 1,000 robots.
+BLOCK_LU_MIN_WIDTH = 64
 
 _OUTPUT_BLOCK = 1 << 18  # robots x output times evaluated at once by outputs(): temporaries
 # of about 150 MB; at 1 << 15 the scattered row writes of 10,000 robots x 3 times cost 3x more
@@ -387,12 +393,15 @@ class FusedFormation:
 
     def linear_solver(self):
         """:class:`formation.engines.linsolve.BlockTriangularLU` for BDF's Newton systems when
-        the robots' graph has no cycle, else None (SuperLU)."""
+        the robots' graph has no cycle and its levels are wide (at least
+        :data:`BLOCK_LU_MIN_WIDTH` robots on average: each level costs a few numpy
+        calls), else None (SuperLU)."""
         if self._block_lu is None:
             sizes = np.full(self.n, 4, dtype=np.intp)
             sizes[self._est] += len(ESTIMATOR_STATES)
             lu = BlockTriangularLU(self._idx["x"], sizes, self._plan.senders)
-            self._block_lu = lu if lu.levels is not None else False
+            wide = lu.levels is not None and self.n >= BLOCK_LU_MIN_WIDTH * len(lu.levels)
+            self._block_lu = lu if wide else False
         return self._block_lu or None
 
     def solver_options(self, method, jac_sparsity=None):

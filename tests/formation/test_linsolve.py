@@ -81,9 +81,28 @@ def test_a_cycle_and_a_bad_block_go_to_superlu():
             lu.factor(sp.csc_array(D))
 
 
-def test_the_engines_newton_matrix():
+def test_which_graphs_get_the_block_solver():
+    """Acyclic graphs with wide levels (at least BLOCK_LU_MIN_WIDTH robots per level on
+    average); a chain (one robot per level) and a graph with a cycle keep SuperLU."""
     from benchmarks.cases import grid_scenario
+    from formation.engines.fused import BLOCK_LU_MIN_WIDTH
 
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tree = build_fused(*grid_scenario(1000, "binary_tree", 0, 1.0))
+        chain = build_fused(*grid_scenario(300, "chain", 0, 1.0))
+        small = build_fused(*grid_scenario(300, "binary_tree", 0, 1.0))
+        loops = build_fused(*grid_scenario(1000, "random", 0, 1.0))
+    assert len(tree.linear_solver().levels) == 10 and 1000 >= 10 * BLOCK_LU_MIN_WIDTH
+    assert chain.linear_solver() is None and small.linear_solver() is None  # 9 levels of 300
+    assert loops.linear_solver() is None
+
+
+def test_the_engines_newton_matrix(monkeypatch):
+    from benchmarks.cases import grid_scenario
+    import formation.engines.fused as fused
+
+    monkeypatch.setattr(fused, "BLOCK_LU_MIN_WIDTH", 1)  # the block solver at 300 robots
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fz = build_fused(*grid_scenario(300, "binary_tree", 6, 5.0))
@@ -98,10 +117,14 @@ def test_the_engines_newton_matrix():
 
 def test_a_stiff_run_equals_superlu(monkeypatch):
     from benchmarks.cases import grid_scenario
+    import formation.engines.fused as fused
+
+    monkeypatch.setattr(fused, "BLOCK_LU_MIN_WIDTH", 1)  # the block solver at 300 robots
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         args = grid_scenario(300, "binary_tree", 6, 5.0)
+    assert build_fused(*args).linear_solver() is not None
     fast = simulate(build_fused(*args), 5.0, raise_on_fault=False)
     monkeypatch.setattr(type(build_fused(*args)), "linear_solver", lambda self: None)
     slow = simulate(build_fused(*args), 5.0, raise_on_fault=False)
