@@ -489,6 +489,10 @@ def law_actuation(stage, nu_x, nu_y, active, g, xp=None, filtered=True):
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
     speed = xp.hypot(sdx, sdy)
     speed_nom = xp.hypot(nom_x, nom_y) if filtered else speed  # the same without a filter
+    if not floats or code == 4.0:  # after a non-finite value nothing is reported: 0
+        live = code != 4.0
+        speed, speed_nom = where(live, speed, 0.0), where(live, speed_nom, 0.0)
+        active = where(live, active, 0.0)
     return (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale,
             active, speed, speed_nom)
 

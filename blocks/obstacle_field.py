@@ -217,8 +217,12 @@ def obstacle_terms(dx, dy, inner_radius, outer_radius, strength, xp=None):
     nx, ny = dx / Ls, dy / Ls
     eL = e / Ls
     nxx, nxy, nyy = nx * nx, nx * ny, ny * ny
-    return (e * nx, e * ny, de * nxx + eL * (1.0 - nxx), de * nxy + eL * (0.0 - nxy),
-            de * nyy + eL * (1.0 - nyy), inside)
+    terms = (e * nx, e * ny, de * nxx + eL * (1.0 - nxx), de * nxy + eL * (0.0 - nxy),
+             de * nyy + eL * (1.0 - nyy))
+    if xp is not FLOATS:  # no field: exactly 0, as for a float (even where n is not finite)
+        zero = (e == 0.0) & (de == 0.0)
+        terms = tuple(xp.where(zero, 0.0, v) for v in terms)
+    return terms + (inside,)
 
 
 def field_sums(px, py, obstacles, xp=None):

@@ -29,10 +29,12 @@ True
 """
 
 import hashlib
+import importlib.util
 import math
 import os
 import sys
 import tempfile
+import threading
 import types
 from pathlib import Path
 
@@ -171,7 +173,7 @@ class Tape:
         for a in args:
             if isinstance(a, Var) and a.tape is not self:
                 raise TraceError("values of two tapes mixed")
-        enc = tuple(("v", a.i) if isinstance(a, Var) else ("c", float(a)) for a in args)
+        enc = tuple(_enc(a) for a in args)
         kind = "b" if name in _BOOL_OPS else "f"
         return self._new(name, enc, kind)
 
@@ -181,8 +183,7 @@ class Tape:
             return a if c else b
         if a is b:
             return a
-        return self._new("where", tuple(("v", x.i) if isinstance(x, Var) else ("c", float(x))
-                                        for x in (c, a, b)),
+        return self._new("where", tuple(_enc(x) for x in (c, a, b)),
                          "b" if all(_kind(x) == "b" for x in (a, b)) else "f")
 
     def output(self, values):
@@ -242,17 +243,19 @@ def _kind(x):
 
 
 def _enc(v):
-    return ("v", v.i) if isinstance(v, Var) else ("c", float(v))
+    # constants keyed by their bits: 0.0 and -0.0 are equal as floats, not as constants
+    return ("v", v.i) if isinstance(v, Var) else ("c", float(v).hex())
 
 
 def _arg(a, kinds, want_float):
     tag, val = a
     if tag == "c":
+        val = float.fromhex(val)
         if math.isnan(val):
             return "nan"
         if math.isinf(val):
             return "inf" if val > 0 else "(-inf)"
-        return f"({val!r})" if val < 0 else repr(val)
+        return f"({val!r})" if math.copysign(1.0, val) < 0 else repr(val)
     if want_float and kinds[val] == "b":
         return f"(1.0 if v{val} else 0.0)"  # numba has no float(bool)
     return f"v{val}"
@@ -334,10 +337,16 @@ def numba_available():
 def _cache_dir():
     """``$FORMATION_TF_CACHE/kernels``, else ``~/.cache/formation-tf/kernels``; a folder
     in the temporary directory where neither can be written."""
-    root = os.environ.get("FORMATION_TF_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache"), "formation-tf")
-    for path in (Path(root) / "kernels",
-                 Path(tempfile.gettempdir()) / f"formation-tf-kernels-{os.getuid()}"):
+    roots = []
+    try:
+        roots.append(Path(os.environ.get("FORMATION_TF_CACHE") or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache"),
+            "formation-tf")) / "kernels")
+    except (RuntimeError, KeyError, OSError):  # no home directory
+        pass
+    user = getattr(os, "getuid", lambda: "user")()
+    roots.append(Path(tempfile.gettempdir()) / f"formation-tf-kernels-{user}")
+    for path in roots:
         try:
             path.mkdir(parents=True, exist_ok=True)
             probe = path / f".probe-{os.getpid()}"
@@ -346,10 +355,11 @@ def _cache_dir():
             return path
         except OSError:
             continue
-    raise OSError(f"no writable folder for compiled kernels ({root} nor the temporary directory)")
+    raise OSError(f"no writable folder for compiled kernels (tried {', '.join(map(str, roots))})")
 
 
 _LOADED = {}
+_LOCK = threading.Lock()
 
 #: The signature of a :meth:`Tape.source` kernel: two contiguous float arrays.
 KERNEL_SIGNATURE = "void(float64[::1], float64[::1])"
@@ -367,8 +377,6 @@ def compile_kernel(functions):
     numba's cache finds them again in the next process: a new kernel
     compiles in seconds, a known one loads in a fraction of a second.
     """
-    import importlib.util
-
     parts = ["import math", "from math import inf, nan", "", "import numba",
              "import numpy as np", ""]
     for source, name, signature in functions:
@@ -376,14 +384,20 @@ def compile_kernel(functions):
                   source.rstrip("\n"), ""]
     text = "\n".join(parts) + "\n"
     digest = hashlib.sha256(text.encode()).hexdigest()[:24]
+    with _LOCK:
+        return _load(digest, text, functions)
+
+
+def _load(digest, text, functions):
     mod = _LOADED.get(digest)
     if mod is None:
         module = f"formation_kernel_{digest}"
         path = _cache_dir() / f"{module}.py"
         if not path.exists() or path.read_text() != text:
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(text)
-            os.replace(tmp, path)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")  # unique per writer
+            with os.fdopen(fd, "w") as fh:
+                fh.write(text)
+            os.replace(tmp, path)  # atomic: a reader sees the old file or the new one
         spec = importlib.util.spec_from_file_location(module, path)
         mod = importlib.util.module_from_spec(spec)
         sys.modules[module] = mod

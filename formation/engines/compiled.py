@@ -44,13 +44,15 @@ True
 """
 
 import copy
+import warnings
 
 import numpy as np
 
 from blocks.controller import ControllerGains
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
-__all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES"]
+__all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES",
+           "CompileWarning", "compile_failed"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
 #: compile time grows faster than the code: measured 4 s for the paper's 780 lines
@@ -284,6 +286,17 @@ class SampleKernel:
             inp[self._flag] = 0.0
         self.fn(inp, self.out)
         return self.out
+
+
+class CompileWarning(UserWarning):
+    """``kernel="auto"`` could not compile its kernel and runs the scalar one."""
+
+
+def compile_failed(exc):
+    """Say that ``kernel="auto"`` falls back to the scalar kernel, and why."""
+    warnings.warn(f"the compiled kernel is not available ({type(exc).__name__}: "
+                  f"{' '.join(str(exc).split())[:200]}); using the scalar kernel",
+                  CompileWarning, stacklevel=3)
 
 
 def _check_size(source, max_lines):

@@ -64,7 +64,7 @@ from graphs.scenario import default_scenario
 from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
 from .linsolve import BlockTriangularLU
-from .compiled import AUTO_MAX_LINES, ContinuousKernel, KernelTooLarge
+from .compiled import AUTO_MAX_LINES, ContinuousKernel, KernelTooLarge, compile_failed
 from .compiled import available as compiled_available
 from .scalar import ScalarKernel
 
@@ -85,7 +85,7 @@ LSODA_MAX_STATES = 200
 #: BDF's Newton systems go to :class:`formation.engines.linsolve.BlockTriangularLU` when the
 #: robots' graph is acyclic with at least this many robots per level on average (a binary
 #: tree of 1,000 robots has 10 levels, a chain one level per robot): measured on the
-#: binary tree, the block solver is twice as fast as SuperLU at 1,000 robots.
+#: binary tree of 1,000 robots it factors twice as fast as SuperLU and solves 1.6 times as fast.
 BLOCK_LU_MIN_WIDTH = 64
 
 _OUTPUT_BLOCK = 1 << 18  # robots x output times evaluated at once by outputs(): temporaries
@@ -172,6 +172,11 @@ class FusedFormation:
                 self._compiled = ContinuousKernel(self._scalar, max_lines=limit)
             except KernelTooLarge:
                 use = "scalar"  # auto: too long to compile in a few seconds
+            except Exception as exc:  # noqa: BLE001 - auto never fails for want of a compiler
+                if kernel != "auto":
+                    raise
+                compile_failed(exc)
+                use = "scalar"
         self.kernel = use
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
         #: How the Jacobian is filled: ``"scalar"`` (column by column on floats) or

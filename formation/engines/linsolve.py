@@ -19,8 +19,9 @@ pivoting), in O(states + non-zeros); SuperLU, general-purpose, costs
 12-15 times more at 10,000 robots than at 1,000 for 10 times the
 non-zeros (``benchmarks/results.md``).
 
-A diagonal block that is singular or not finite falls back to SuperLU for
-that factorisation. A graph with a cycle uses SuperLU throughout.
+A diagonal block that is singular or not finite, or an entry outside the
+block triangle, falls back to SuperLU for that factorisation. A graph with a
+cycle uses SuperLU throughout.
 
 Examples
 --------
@@ -100,6 +101,9 @@ class BlockTriangularLU:
                 rows.append((starts[g][:, None] + np.arange(size)[None, :]).ravel())
             self._plan.append((groups, np.concatenate(rows)))
         self._sizes, self._starts = sizes, starts
+        self._level_of = np.empty(n_rob, dtype=np.intp)
+        for n_l, lv in enumerate(self.levels):
+            self._level_of[lv] = n_l
         self._last = None
 
     def factor(self, A):
@@ -107,7 +111,10 @@ class BlockTriangularLU:
         if self.levels is None:
             return splu(sp.csc_matrix(A))
         A = sp.csc_array(A)  # BDF's I - c J is CSC already: no copy
+        A.sum_duplicates()  # (a no-op on scipy's results: they are canonical)
         plan = self._structure(A)
+        if plan.upward:  # an entry outside the block triangle: not this solver's matrix
+            return splu(sp.csc_matrix(A))
         d = A.data
         if not np.isfinite(d).all():
             return splu(sp.csc_matrix(A))
@@ -158,6 +165,9 @@ class BlockTriangularLU:
                 slot[g] = -1
             plan.dpos.append(per)
         off = np.flatnonzero(~own)
+        # every coupling must come from a robot of an earlier level, or the substitution
+        # would use an unsolved value: anything else goes to SuperLU
+        plan.upward = bool((self._level_of[rob_c[off]] >= self._level_of[rob_r[off]]).any())
         # the coupling entries, each holding its position in A.data (+ 1: never 0), so
         # that each level's rows can be gathered from A.data at every factorisation
         C = sp.csr_array((off.astype(float) + 1.0, (r[off], c[off])), shape=(self.n, self.n))

@@ -43,7 +43,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
 from .barriers import array_filter
-from .compiled import KernelTooLarge, SampleKernel
+from .compiled import KernelTooLarge, SampleKernel, compile_failed
 from .fused import build_fused
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -177,9 +177,15 @@ class SampledFormation:
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
+            auto = fused._sample_kernel_limit is not None
             try:
                 self.sample_kernel = SampleKernel(self, max_lines=fused._sample_kernel_limit)
             except KernelTooLarge:  # auto: too long to compile in a few seconds
+                self.kernel = fused.kernel = "scalar"
+            except Exception as exc:  # noqa: BLE001 - auto never fails for want of a compiler
+                if not auto:
+                    raise
+                compile_failed(exc)
                 self.kernel = fused.kernel = "scalar"
 
     def noise(self, n_samples):
@@ -357,7 +363,7 @@ class SampledFormation:
             refs.append(ref)
             sigs.append(out)
             if any(o[jf] for o in out):
-                fault = k
+                fault = k if fault is None else fault  # the first
                 if stop_on_fault:
                     break
             x = advance(x, out, T)
@@ -387,7 +393,7 @@ class SampledFormation:
             S[k] = out[:n * nsig]
             link.send(k, out[n * nsig + ns:].copy())
             if out[faults].any():
-                fault = k
+                fault = k if fault is None else fault  # the first
                 if stop_on_fault:
                     break
             x = X[:, k + 1] = out[n * nsig:n * nsig + ns]
@@ -421,7 +427,7 @@ class SampledFormation:
             sig = self.controller_step(k, X, link)
             sigs.append(sig)
             if sig[SAMPLE_SIGNALS.index("fault")].any():
-                fault = k
+                fault = k if fault is None else fault  # the first
                 if stop_on_fault:
                     break
             X = self.advance(X, sig, T)

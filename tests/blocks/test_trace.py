@@ -146,3 +146,18 @@ def test_numba_compiles_the_same_values(tmp_path, monkeypatch):
         fn(p, a)
         plain(p.tolist(), b)
         np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-15)
+
+
+def test_signed_zeros_stay_apart():
+    """0.0 == -0.0 as floats, but x * 0.0 and x * -0.0 differ in sign: two operations; and
+    (-0.0) ** x is written with its parentheses (-0.0 ** x would be -(0.0 ** x))."""
+    tape = Tape()
+    x = tape.input(0)
+    a, b = x * 0.0, x * -0.0
+    assert a.i != b.i
+    tape.output([a, b, (-0.0) ** x])
+    o = [1.0, 1.0, 1.0]
+    tape.function()([2.0], o)
+    assert [math.copysign(1.0, v) for v in o] == [1.0, -1.0, 1.0]
+    assert [math.copysign(1.0, v) for v in (2.0 * 0.0, 2.0 * -0.0, (-0.0) ** 2.0)] == \
+        [1.0, -1.0, 1.0]

@@ -140,3 +140,41 @@ def test_auto_compiles_only_short_kernels(monkeypatch):
     doc["control"] = {"rate": 50.0}
     assert build_sampled(scenario=parse_scenario(doc, source="50 Hz")).kernel == "scalar"
     assert build_fused(kernel="compiled").kernel == "compiled"  # asked for: no limit
+
+
+def test_a_compiler_failure_falls_back_with_a_warning(monkeypatch):
+    import formation.engines.compiled as compiled
+
+    def broken(functions):
+        raise OSError("no space left on device")
+
+    monkeypatch.setattr(compiled, "compile_kernel", broken)
+    with pytest.warns(compiled.CompileWarning, match="no space left on device"):
+        fz = build_fused()
+    assert fz.kernel == "scalar"
+    doc = default_scenario().to_document()
+    doc["control"] = {"rate": 50.0}
+    with pytest.warns(compiled.CompileWarning):
+        assert build_sampled(scenario=parse_scenario(doc, source="50 Hz")).kernel == "scalar"
+    with pytest.raises(OSError):
+        build_fused(kernel="compiled")  # asked for: the failure is the answer
+
+
+def test_a_non_finite_pose_reports_the_same_signals_in_both_kernels():
+    """Fault 4 at sample 0 (a NaN heading), the run kept going: every output the same,
+    speeds and flags 0 as the float path reports them, not NaN."""
+    doc = default_scenario().to_document()
+    doc["control"] = {"rate": 50.0}
+    sc = parse_scenario(doc, source="50 Hz")
+    runs = []
+    for k in ("scalar", "compiled"):
+        sf = build_sampled(scenario=sc, kernel=k)
+        X0 = sf.x0.copy()
+        X0[sf.state_labels.index("robot_r1_theta")] = np.nan
+        runs.append((sf, sf.run(3, X0=X0, stop_on_fault=False)))
+    (sf, (X, Y, f)), (_, (Xc, Yc, fc)) = runs
+    assert f == fc == 0
+    np.testing.assert_array_equal(Yc, Y)  # NaN where NaN, the rest equal
+    for name in ("speed", "speed_nom", "cbf_active"):
+        row = sf.output_labels.index(f"r1_{name}")
+        assert Y[row].tolist() == [0.0, 0.0, 0.0], name

@@ -130,3 +130,17 @@ def test_a_stiff_run_equals_superlu(monkeypatch):
     slow = simulate(build_fused(*args), 5.0, raise_on_fault=False)
     assert fast.complete and slow.complete and fast.method == slow.method == "BDF"
     np.testing.assert_allclose(fast.response.states, slow.response.states, rtol=0, atol=1e-6)
+
+
+def test_an_entry_outside_the_block_triangle_goes_to_superlu():
+    """A matrix that does not fit the graph given (a robot depending on a later one) is
+    solved exactly all the same, by SuperLU."""
+    starts, sizes, senders, A = random_system(6)
+    lu = BlockTriangularLU(starts, sizes, senders)
+    first, last = lu.levels[0][0], lu.levels[-1][0]
+    D = A.toarray()
+    D[starts[first], starts[last]] = 0.7  # the root hears the last level
+    A2 = sp.csc_array(D)
+    b = np.random.default_rng(1).normal(size=A.shape[0])
+    np.testing.assert_allclose(lu.factor(A2).solve(b), spsolve(sp.csc_matrix(A2), b),
+                               rtol=1e-10, atol=1e-12)
