@@ -207,16 +207,7 @@ class ContinuousKernel:
             return None
         J = self._J
         self._jac(self._load(ref, x), self._out, self._f0, self._cols, self.nstates, J)
-        s = self._scalar
-        data = J.ravel()[s._jtake]
-        if not np.isfinite(data).all():
-            return None
-        if not dense:
-            return data, s._jindices, s._jindptr
-        n = self.nstates
-        D = np.zeros((n, n))
-        D.flat[s._jflat] = data
-        return D
+        return self._scalar.on_pattern(J, dense)
 
 
 # ---------------------------------------------------------------------- sampled

@@ -239,6 +239,11 @@ class ScalarKernel:
         # (quiet, as the float arithmetic it replaces: an overflow gives inf, then None)
         with np.errstate(all="ignore"):
             D = (np.array(cols) - np.array(f0)) / np.array(steps)[:, None]
+        return self.on_pattern(D, dense)
+
+    def on_pattern(self, D, dense=True):
+        """The Jacobian from ``D`` (columns of the plan, states): dense, or ``(data,
+        indices, indptr)`` of the pattern in CSC order; None if an entry is not finite."""
         data = D.ravel()[self._jtake]
         if not np.isfinite(data).all():
             return None

@@ -124,10 +124,12 @@ def test_a_stiff_run_equals_superlu(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         args = grid_scenario(300, "binary_tree", 6, 5.0)
-    assert build_fused(*args).linear_solver() is not None
-    fast = simulate(build_fused(*args), 5.0, raise_on_fault=False)
-    monkeypatch.setattr(type(build_fused(*args)), "linear_solver", lambda self: None)
-    slow = simulate(build_fused(*args), 5.0, raise_on_fault=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Lemma 1's note on the tree
+        assert build_fused(*args).linear_solver() is not None
+        fast = simulate(build_fused(*args), 5.0, raise_on_fault=False)
+        monkeypatch.setattr(type(build_fused(*args)), "linear_solver", lambda self: None)
+        slow = simulate(build_fused(*args), 5.0, raise_on_fault=False)
     assert fast.complete and slow.complete and fast.method == slow.method == "BDF"
     np.testing.assert_allclose(fast.response.states, slow.response.states, rtol=0, atol=1e-6)
 
