@@ -23,9 +23,11 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed-test
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
-# about 20-25 minutes on 2 idle cores; `make bench BENCH_ARGS=--quick` for a smoke run
+# about 11 minutes on 2 idle cores, BLAS on one thread (its threads busy-wait on shared
+# cores); `make bench BENCH_ARGS=--quick` for a smoke run
 bench: $(VENV)/.installed-test
-	MPLBACKEND=Agg $(BIN)/python benchmarks/run.py $(BENCH_ARGS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 MPLBACKEND=Agg \
+		$(BIN)/python benchmarks/run.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -602,6 +602,7 @@ def main(argv=None):
     run_crossover = not args.only or re.search(args.only, "crossover")
     started = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     load0 = os.getloadavg()
+    machine = _machine()  # now: the sweeps' Dask nannies set the BLAS variables later
     t0 = time.perf_counter()
     rows, best, elapsed = [], {}, {}
     for rep in range(repeat):  # interleaved, so that a busy moment hits every engine
@@ -668,7 +669,7 @@ def main(argv=None):
 
 Command: {_command(argv)}, started {started}, {total / 60:.1f} min in all
 ({durations}, crossover {cross_s / 60:.1f} min).
-Machine: {_machine()}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end
+Machine: {machine}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end
 (other processes share these cores, so compare the CPU column too).
 
 How to read this: `benchmarks/README.md`. In short: wall and CPU time are of the run alone
