@@ -15,9 +15,10 @@ solves it level by level (the robots whose senders are all solved), each
 level in a few numpy calls. Factoring is inverting the diagonal blocks.
 This is exact Gaussian elimination in that order, without fill and
 without pivoting between robots (each block is inverted with partial
-pivoting), in O(states + non-zeros); SuperLU, general-purpose, costs
+pivoting), in O(states + non-zeros). SuperLU, general-purpose, costs
 12-15 times more at 10,000 robots than at 1,000 for 10 times the
-non-zeros (``benchmarks/results.md``).
+non-zeros (measured on the benchmark's binary-tree Newton matrices:
+factorisation 4.5 and 55 ms, solve 0.27 and 3.0 ms; docs/speed.md).
 
 A diagonal block that is singular or not finite, or an entry outside the
 block triangle, falls back to SuperLU for that factorisation. A graph with a
