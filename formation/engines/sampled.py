@@ -53,6 +53,11 @@ SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_
                   "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q",
                   "scale", "cbf_active", "speed", "speed_nom", "z_x", "z_y", "sx", "sy",
                   "theta_bar", "Ex", "Ey", "inside")
+# where the state's rates and the fault code sit in SAMPLE_SIGNALS
+_W_R, _W_L, _ZETA_DOT, _FAULT = (SAMPLE_SIGNALS.index(s) for s in ("w_r", "w_l", "zeta_dot",
+                                                                     "fault"))
+_ESTIMATE_RATES = tuple(SAMPLE_SIGNALS.index(s.replace("_hat_", "_hat_dot_"))
+                        for s in ESTIMATOR_STATES)  # a_hat_dot_x, ..., d_hat_dot_y
 
 
 def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
@@ -272,20 +277,19 @@ class SampledFormation:
     def advance_controller(self, X, sig, T):
         """X with the controller's states (zeta, a_hat, d_hat) moved T seconds past a
         sample whose held signals are ``sig``; the poses are left as they are."""
-        ix, S = self._idx, SAMPLE_SIGNALS
+        ix = self._idx
         out = X.copy()
-        out[ix["zeta"]] = X[ix["zeta"]] + T * sig[S.index("zeta_dot")]
+        out[ix["zeta"]] = X[ix["zeta"]] + T * sig[_ZETA_DOT]
         if self._est.size:
-            for s in ESTIMATOR_STATES:
-                rate = sig[S.index(s.replace("_hat_", "_hat_dot_"))][self._est]
-                out[ix[s]] = X[ix[s]] + T * rate
+            for s, j in zip(ESTIMATOR_STATES, _ESTIMATE_RATES):
+                out[ix[s]] = X[ix[s]] + T * sig[j][self._est]
         return out
 
     def advance(self, X, sig, T):
         """The true state T seconds after a sample whose held signals are ``sig``:
         the robots along the exact arcs of the held wheel speeds."""
-        ix, S = self._idx, SAMPLE_SIGNALS
-        wr, wl = sig[S.index("w_r")], sig[S.index("w_l")]
+        ix = self._idx
+        wr, wl = sig[_W_R], sig[_W_L]
         out = self.advance_controller(X, sig, T)
         G = self._G
         x, y, th = exact_arc(X[ix["x"]], X[ix["y"]], X[ix["theta"]], wr, wl, G.r, G.b, T, ARRAYS)
@@ -337,15 +341,13 @@ class SampledFormation:
     def _advance_floats(self, x, out, T, xp=FLOATS):
         """The state list ``x`` one period T after a sample whose signals are ``out``
         (:meth:`_sample_floats`): the exact arcs, zeta and the estimates (§14)."""
-        iz = SAMPLE_SIGNALS.index
-        jwr, jwl, jzd = iz("w_r"), iz("w_l"), iz("zeta_dot")
-        jad = [iz(s_.replace("_hat_", "_hat_dot_")) for s_ in ESTIMATOR_STATES]
         x = list(x)
         for (i, g, a, b, ox, oy, ot, oz, e), o in zip(self._float_robots, out):
-            x[ox], x[oy], x[ot] = exact_arc(x[ox], x[oy], x[ot], o[jwr], o[jwl], g.r, g.b, T, xp)
-            x[oz] = x[oz] + T * o[jzd]
+            x[ox], x[oy], x[ot] = exact_arc(x[ox], x[oy], x[ot], o[_W_R], o[_W_L], g.r, g.b, T,
+                                            xp)
+            x[oz] = x[oz] + T * o[_ZETA_DOT]
             if e is not None:
-                for j, js in zip(e, jad):
+                for j, js in zip(e, _ESTIMATE_RATES):
                     x[j] = x[j] + T * o[js]
         return x
 
@@ -356,13 +358,12 @@ class SampledFormation:
         x = list(X0)
         states, sigs, refs, fault = [list(x)], [], [], None
         link = Link(self.delay)
-        jf = SAMPLE_SIGNALS.index("fault")
         advance = self._advance_floats
         for k in range(n_samples):
             ref, out = self._sample_floats(k, x, noise[k], link)
             refs.append(ref)
             sigs.append(out)
-            if any(o[jf] for o in out):
+            if any(o[_FAULT] for o in out):
                 fault = k if fault is None else fault  # the first
                 if stop_on_fault:
                     break
@@ -384,7 +385,7 @@ class SampledFormation:
         X[:, 0] = X0
         S = np.empty((n_samples, n * nsig))
         refs, fault, link = [], None, Link(self.delay)
-        faults = np.arange(n) * nsig + SAMPLE_SIGNALS.index("fault")
+        faults = np.arange(n) * nsig + _FAULT
         x, k = X[:, 0], 0
         for k in range(n_samples):
             ref = self.reference(k * T)
@@ -426,7 +427,7 @@ class SampledFormation:
         for k in range(n_samples):
             sig = self.controller_step(k, X, link)
             sigs.append(sig)
-            if sig[SAMPLE_SIGNALS.index("fault")].any():
+            if sig[_FAULT].any():
                 fault = k if fault is None else fault  # the first
                 if stop_on_fault:
                     break
