@@ -52,7 +52,7 @@ from blocks.controller import ControllerGains
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
 __all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES",
-           "CompileWarning", "compile_failed"]
+           "CompileWarning", "compiled_or_none"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
 #: compile time grows faster than the code: measured 4 s for the paper's 780 lines
@@ -283,11 +283,24 @@ class CompileWarning(UserWarning):
     """``kernel="auto"`` could not compile its kernel and runs the scalar one."""
 
 
-def compile_failed(exc):
-    """Say that ``kernel="auto"`` falls back to the scalar kernel, and why."""
-    warnings.warn(f"the compiled kernel is not available ({type(exc).__name__}: "
-                  f"{' '.join(str(exc).split())[:200]}); using the scalar kernel",
-                  CompileWarning, stacklevel=3)
+def compiled_or_none(make, auto):
+    """``make()``, a compiled kernel; or None where the scalar kernel is to run instead.
+
+    None when the trace is longer than ``make``'s limit (:class:`KernelTooLarge`),
+    and, for ``auto``, when compiling fails for any reason, with a
+    :class:`CompileWarning` saying why; asked for by name, the failure is raised.
+    """
+    try:
+        return make()
+    except KernelTooLarge:  # auto: too long to compile in a few seconds
+        return None
+    except Exception as exc:  # noqa: BLE001 - auto never fails for want of a compiler
+        if not auto:
+            raise
+        warnings.warn(f"the compiled kernel is not available ({type(exc).__name__}: "
+                      f"{' '.join(str(exc).split())[:200]}); using the scalar kernel",
+                      CompileWarning, stacklevel=4)
+        return None
 
 
 def _check_size(source, max_lines):

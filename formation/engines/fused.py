@@ -64,7 +64,7 @@ from graphs.scenario import default_scenario
 from .barriers import array_filter, geometry
 from .jacobian import JacobianPlan
 from .linsolve import BlockTriangularLU
-from .compiled import AUTO_MAX_LINES, ContinuousKernel, KernelTooLarge, compile_failed
+from .compiled import AUTO_MAX_LINES, ContinuousKernel, compiled_or_none
 from .compiled import available as compiled_available
 from .scalar import ScalarKernel
 
@@ -168,17 +168,16 @@ class FusedFormation:
         limit = AUTO_MAX_LINES if kernel == "auto" else None
         self._sample_kernel_limit = limit  # for build_sampled's kernel
         if use == "compiled" and sc.control.rate is None:
-            try:
-                self._compiled = ContinuousKernel(self._scalar, max_lines=limit)
-            except KernelTooLarge:
-                use = "scalar"  # auto: too long to compile in a few seconds
-            except Exception as exc:  # noqa: BLE001 - auto never fails for want of a compiler
-                if kernel != "auto":
-                    raise
-                compile_failed(exc)
-                use = "scalar"
+            self._compiled = compiled_or_none(
+                lambda: ContinuousKernel(self._scalar, max_lines=limit), auto=kernel == "auto")
+            use = "compiled" if self._compiled is not None else "scalar"
         self.kernel = use
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)
+        # the kernel that evaluates one state on floats (it decides faults, to the last ulp),
+        # and the one that fills the Jacobian column by column, or None (numpy, batched)
+        self._one = self._compiled if self._compiled is not None else self._scalar
+        self._jac_one = self._compiled if self._compiled is not None else (
+            self._scalar if self._scalar_jac else None)
         #: How the Jacobian is filled: ``"scalar"`` (column by column on floats) or
         #: ``"batched"`` (all column groups in one call on an (N, K) array).
         self.jac_kernel = ("compiled" if self._compiled is not None else
@@ -345,15 +344,9 @@ class FusedFormation:
         ([[0.0], [0.0]], [[1.0], [1.0]])
         """
         t, X = self._columns(t, X)
-        if self._compiled is not None and np.isfinite(X).all():
-            codes, cache = self._compiled.fault_codes, self._ref_cache
-            cols = [codes(cache.get(tk) or self.reference(tk), xk)
-                    for tk, xk in zip(t.tolist(), X.T)]
-            return (np.array([c for c, _ in cols]).T.reshape(self.n, t.size),
-                    np.array([d for _, d in cols]).T.reshape(self.n, t.size))
-        if self._scalar is not None and np.isfinite(X).all():
+        if self._one is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
-            codes, cache = self._scalar.fault_codes, self._ref_cache
+            codes, cache = self._one.fault_codes, self._ref_cache
             cols = [codes(cache.get(tk) or self.reference(tk), xk)
                     for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
@@ -373,12 +366,8 @@ class FusedFormation:
     def jac(self, t, x):
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
         self.njev += 1
-        if self._compiled is not None:
-            J = self._compiled.jac(self.reference(t), x, dense=False)
-            if J is not None:
-                return sp.csc_array(J, shape=(self.nstates,) * 2)
-        elif self._scalar_jac:
-            J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
+        if self._jac_one is not None:
+            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
             if J is not None:
                 return sp.csc_array(J, shape=(self.nstates,) * 2)
         return self._plan.batched(self, t, np.asarray(x, dtype=float))
@@ -386,12 +375,8 @@ class FusedFormation:
     def jac_dense(self, t, x):
         """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
         self.njev += 1
-        if self._compiled is not None:
-            J = self._compiled.jac(self.reference(t), x, dense=True)
-            if J is not None:
-                return J
-        elif self._scalar_jac:
-            J = self._scalar.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
+        if self._jac_one is not None:
+            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
             if J is not None:
                 return J
         return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()

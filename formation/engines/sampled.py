@@ -43,7 +43,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, controller_gains
 
 from .barriers import array_filter
-from .compiled import KernelTooLarge, SampleKernel, compile_failed
+from .compiled import SampleKernel, compiled_or_none
 from .fused import build_fused
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -182,15 +182,10 @@ class SampledFormation:
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
-            auto = fused._sample_kernel_limit is not None
-            try:
-                self.sample_kernel = SampleKernel(self, max_lines=fused._sample_kernel_limit)
-            except KernelTooLarge:  # auto: too long to compile in a few seconds
-                self.kernel = fused.kernel = "scalar"
-            except Exception as exc:  # noqa: BLE001 - auto never fails for want of a compiler
-                if not auto:
-                    raise
-                compile_failed(exc)
+            limit = fused._sample_kernel_limit  # None: asked for by name
+            self.sample_kernel = compiled_or_none(lambda: SampleKernel(self, max_lines=limit),
+                                                  auto=limit is not None)
+            if self.sample_kernel is None:
                 self.kernel = fused.kernel = "scalar"
 
     def noise(self, n_samples):
