@@ -66,7 +66,6 @@ class BlockTriangularLU:
         starts = np.asarray(starts, dtype=np.intp)
         sizes = np.asarray(sizes, dtype=np.intp)
         self.n = int(sizes.sum())
-        B = self.width = int(sizes.max()) if n_rob else 1
         self.robot_of = np.repeat(np.arange(n_rob), sizes)
         self.local = np.arange(self.n) - np.repeat(starts, sizes)
         # levels by Kahn's algorithm on "i hears j"
@@ -92,19 +91,24 @@ class BlockTriangularLU:
             return
         # each level's robots grouped by block size (pinned robots have fewer states), the
         # rows of a level in that order: robot by robot, each robot's states in turn
+        # (groups are numbered in this order; each robot has its group and its slot in it)
         self._plan = []
-        for lv in self.levels:
+        self._level_of = np.empty(n_rob, dtype=np.intp)
+        self._group_of = np.empty(n_rob, dtype=np.intp)
+        self._slot = np.empty(n_rob, dtype=np.intp)
+        group_sizes = []
+        for n_l, lv in enumerate(self.levels):
             lv = np.asarray(lv, dtype=np.intp)
+            self._level_of[lv] = n_l
             groups, rows = [], []
             for size in np.unique(sizes[lv]).tolist():
                 g = lv[sizes[lv] == size]
+                self._group_of[g], self._slot[g] = len(group_sizes), np.arange(len(g))
+                group_sizes.append(size)
                 groups.append((g, size, len(rows) and sum(len(r) for r in rows)))
                 rows.append((starts[g][:, None] + np.arange(size)[None, :]).ravel())
             self._plan.append((groups, np.concatenate(rows)))
-        self._sizes, self._starts = sizes, starts
-        self._level_of = np.empty(n_rob, dtype=np.intp)
-        for n_l, lv in enumerate(self.levels):
-            self._level_of[lv] = n_l
+        self._group_sizes = np.asarray(group_sizes, dtype=np.intp)
         self._last = None
 
     def factor(self, A):
@@ -152,19 +156,20 @@ class BlockTriangularLU:
         plan = _Structure()
         plan.indptr, plan.indices = A.indptr.copy(), A.indices.copy()
         own = rob_r == rob_c
-        # diagonal blocks: for each group, (positions in A.data, positions in its block stack)
-        slot = np.full(len(self._sizes), -1, dtype=np.intp)  # robot -> index in its group
-        plan.dpos = []
+        # diagonal blocks: for each group, (positions in A.data, positions in its block
+        # stack), in one pass over the entries sorted by group
+        keep = np.flatnonzero(own)
+        gid = self._group_of[rob_r[keep]]
+        order = np.argsort(gid, kind="stable")
+        keep, gid = keep[order], gid[order]
+        size = self._group_sizes[gid]
+        flat = (self._slot[rob_r[keep]] * size + self.local[r[keep]]) * size + self.local[c[keep]]
+        bounds = np.searchsorted(gid, np.arange(len(self._group_sizes) + 1))
+        plan.dpos, q = [], 0
         for groups, _rows in self._plan:
-            per = []
-            for g, size, _at in groups:
-                slot[g] = np.arange(len(g))
-                keep = np.flatnonzero(own & (slot[rob_r] >= 0))
-                keep = keep[np.isin(rob_r[keep], g)]
-                per.append((keep, (slot[rob_r[keep]] * size + self.local[r[keep]]) * size
-                            + self.local[c[keep]]))
-                slot[g] = -1
-            plan.dpos.append(per)
+            plan.dpos.append([(keep[bounds[q + k]:bounds[q + k + 1]],
+                               flat[bounds[q + k]:bounds[q + k + 1]]) for k in range(len(groups))])
+            q += len(groups)
         off = np.flatnonzero(~own)
         # every coupling must come from a robot of an earlier level, or the substitution
         # would use an unsolved value: anything else goes to SuperLU
