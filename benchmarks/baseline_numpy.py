@@ -10,7 +10,7 @@ builds its own by finite differences (one evaluation per state).
 
 It is written from the equations, independently of ``blocks/`` (it shares
 only the scenario, the graph and the Lemma 1 P), so that reproducing the
-block diagram's trajectory (``tests/formation/test_fused.py``) is an independent check
+block diagram's trajectory (``tests/test_formation/test_fused.py``) is an independent check
 as well as an honest comparison.
 
 Per robot i (docs/departures.md §1-§7, §10):

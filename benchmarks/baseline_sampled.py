@@ -8,7 +8,7 @@ over the obstacles), stepped sample by sample instead of handed to a solver.
 
 It is written from docs/departures.md §13-§15, independently of ``blocks/``
 and ``formation/`` (it shares only the scenario reader, the topology and the
-Lemma 1 P of ``graphs/``), so that ``tests/formation/test_sampled.py`` reproducing the
+Lemma 1 P of ``graphs/``), so that ``tests/test_formation/test_sampled.py`` reproducing the
 fused sampled loop and the discrete-time block diagram with it is an
 independent check as well as an honest benchmark.
 

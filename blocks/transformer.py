@@ -16,7 +16,7 @@ and the *exact* input matrix of (6) (docs/departures.md §3)
     Q = [ (cos theta, sin theta)^T ,  R(theta_bar) dh12/dzeta ].
 
 The printed first column (cos theta_bar, sin theta_bar) makes Q singular four
-times per turn of zeta; ``tests/blocks/test_transformer.py`` documents that.
+times per turn of zeta; ``tests/test_blocks/test_transformer.py`` documents that.
 
 Signals
 -------

@@ -15,7 +15,7 @@ it cannot do:
   to the last good step and returns it, marked incomplete.
 
 The trajectory is the same as ``control.input_output_response`` with the same
-method and tolerances (``tests/formation/test_simulate.py`` checks that). The fault
+method and tolerances (``tests/test_formation/test_simulate.py`` checks that). The fault
 codes are asked for 32 accepted steps at a time; on a fault the steps after
 the first faulty one are dropped, so the result is that of checking after
 every step. The output grid is filled from each step's interpolant as the

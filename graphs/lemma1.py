@@ -64,7 +64,7 @@ array; on the same tree both together take 0.4 s and peak at 9 MB
   pass the inertia test.
 
 Both methods agree on the verdict, and on lambda_min to about 1e-12 *
-||Q||_2 (``tests/graphs/test_lemma1.py``). The sparse method costs what its
+||Q||_2 (``tests/test_graphs/test_lemma1.py``). The sparse method costs what its
 sparse LDL^T factorisations of Q - s I cost: O(N) for trees, chains and
 cycles, but on random graphs they fill in (N = 3,000, mean degree 3:
 2 million nonzeros, about 5 s for the whole report).

@@ -77,7 +77,7 @@ from graphs.writer import dumps as toml_dumps  # noqa: E402,F401
 
 
 # --------------------------------------------------------------------------- refusal harness
-# The refusal tests (tests/graphs/test_scenario_refusals.py, test_scenario_real_robots.py):
+# The refusal tests (tests/test_graphs/test_scenario_refusals.py, test_scenario_real_robots.py):
 # a bad scenario file, and an output folder that a refused run must leave as it was.
 
 

@@ -15,7 +15,7 @@ inputs (``feedthrough_inputs = []``: the robot, the estimator) are
 evaluated first, and a block that declares which inputs reach its outputs
 (the transformer: ``x, y, theta`` but not ``zeta_dot``) only waits for those. If the block graph has a cycle through feed-through
 blocks, the system falls back to python-control's iteration. The result
-is identical (``tests/formation/test_ordered.py`` compares both on random states), and
+is identical (``tests/test_formation/test_ordered.py`` compares both on random states), and
 the object is still a ``control.InterconnectedSystem``: it can be inspected,
 simulated with ``control.input_output_response`` and interconnected further.
 

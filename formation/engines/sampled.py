@@ -15,7 +15,7 @@ composes them once in :func:`controller_sample`, which runs on one robot's
 floats (a few robots: a numpy call costs more than the arithmetic in it) or
 on arrays over all robots. The block diagram of
 :func:`graphs.builder.build_formation` for a sampled scenario is the same
-loop as discrete-time python-control blocks; ``tests/formation/test_sampled.py``
+loop as discrete-time python-control blocks; ``tests/test_formation/test_sampled.py``
 checks that both give the same trajectory to 1e-9.
 
 Examples

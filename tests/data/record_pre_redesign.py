@@ -4,7 +4,7 @@
     cd /tmp/old && PYTHONPATH=/tmp/old python /path/to/this/file OUT.json
 
 Tight tolerances (rtol 1e-10, atol 1e-12), so that the solver's own error is
-far below the 1e-6 that tests/formation/test_regression.py allows: a difference above
+far below the 1e-6 that tests/test_formation/test_regression.py allows: a difference above
 it is a change of behaviour, not of rounding.
 """
 import json

@@ -3,7 +3,7 @@
 
 Without them a scenario is exactly today's (the paper's continuous-time run);
 with them every value is checked. Each refusal is checked through two doors,
-as in tests/graphs/test_scenario_refusals.py (the TOML writer is the shared one of
+as in tests/test_graphs/test_scenario_refusals.py (the TOML writer is the shared one of
 tests/conftest.py):
 
 (a) the Python API: ``parse_scenario`` / ``load_scenario`` raise

@@ -267,7 +267,7 @@ def test_paper_formation_error_without_obstacles(paper_long):
         worst[n] = float(err[w].max())
     print(f"max |s_i - s_r + q_i| on [50, 100]: r1 {worst['r1']:.4f}, r2 {worst['r2']:.4f}")
     assert worst["r1"] <= 0.15
-    assert worst["r2"] <= 0.26  # README: 0.2529 (tests/formation/test_published_figures.py pins it)
+    assert worst["r2"] <= 0.26  # README: 0.2529 (tests/test_formation/test_published_figures.py pins it)
     # bound (21): the real robot stays within omega1 of s_bar, so r1's error is omega1-sized
     assert worst["r1"] >= 0.05
 

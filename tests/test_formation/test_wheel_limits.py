@@ -3,7 +3,7 @@
 The law's factor c = min(1, w_max / max(|w_r|, |w_l|)) (and, in sampled time,
 zeta_step rate / |zeta_dot|) multiplies w_r, w_l and zeta_dot. What the
 robot does with the scaled wheel speeds is reconstructed here from (2) and
-the derivative of (5), as tests/graphs/test_parameters.py does: the transformed
+the derivative of (5), as tests/test_graphs/test_parameters.py does: the transformed
 point's velocity (s_bar_dot, theta_bar_dot) must be c times the unlimited
 one, so the direction is kept and every safety condition a . nu >= -beta
 (beta >= 0) survives the scaling. Then the paper's data with 20 and 10 rad/s

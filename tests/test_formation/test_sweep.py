@@ -7,7 +7,7 @@ hand (dict surgery on the base, not the sweep module's own path walker), through
 
 The base is two robots on s_r(t) = (t, 0) that start near their targets (about 0.1 s
 of CPU per simulated second). An obstacle on r2's target path at (4, -3) drives r2 into
-the field's fold at t = 5 s (tests/formation/test_faults.py explains the trap); at
+the field's fold at t = 5 s (tests/test_formation/test_faults.py explains the trap); at
 (4, -6) it stays 3 m off the path.
 """
 
@@ -36,7 +36,7 @@ TRAP, OFF_PATH = [4.0, -3.0], [4.0, -6.0]
 
 
 def base_doc(t_final=1.0):
-    """tests/formation/test_faults.py's trap, with the obstacle off r2's path (OFF_PATH)."""
+    """tests/test_formation/test_faults.py's trap, with the obstacle off r2's path (OFF_PATH)."""
     doc = trap_doc(t_final)
     doc["title"] = "sweep base"
     doc["simulation"]["output_step"] = 0.1
