@@ -1,0 +1,51 @@
+"""One-line refusals of the command line, and the optional extras' import guard.
+
+Every verb refuses bad input the same way: one line on stderr, naming the file,
+the key and the reason, exit code 2, nothing written. An adapter whose extra
+is not installed raises :class:`MissingExtra`, which the command line turns
+into such a line naming the ``pip install`` to run.
+
+Examples
+--------
+>>> import io, contextlib
+>>> buf = io.StringIO()
+>>> with contextlib.redirect_stderr(buf):
+...     code = refuse("s.toml: gains.k1: must be > 0, got -1")
+>>> code, buf.getvalue()
+(2, 'formation-sim: s.toml: gains.k1: must be > 0, got -1\\n')
+>>> require("a_module_that_does_not_exist", "sweep", "formation-sim sweep")
+Traceback (most recent call last):
+...
+formation.refusal.MissingExtra: formation-sim sweep needs the [sweep] extra: pip install 'formation-tf[sweep]'
+"""
+
+import importlib
+import sys
+
+__all__ = ["PROG", "MissingExtra", "refuse", "require", "warn_line"]
+
+PROG = "formation-sim"
+
+
+class MissingExtra(ImportError):
+    """An optional extra that a verb or an adapter needs is not installed."""
+
+
+def refuse(message):
+    """Write ``formation-sim: <message>`` as one line on stderr; return exit code 2."""
+    sys.stderr.write(f"{PROG}: {' '.join(str(message).split())}\n")
+    return 2
+
+
+def warn_line(message):
+    """Write ``formation-sim: warning: <message>`` as one line on stderr."""
+    sys.stderr.write(f"{PROG}: warning: {' '.join(str(message).split())}\n")
+
+
+def require(module, extra, what):
+    """Import ``module``, or raise :class:`MissingExtra` naming ``extra`` for ``what``."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as exc:
+        raise MissingExtra(f"{what} needs the [{extra}] extra: "
+                           f"pip install 'formation-tf[{extra}]'") from exc
