@@ -23,7 +23,7 @@ __all__ = ["lyapunov"]
 
 
 def lyapunov(e_x, e_y, xi_theta, a_err_x, a_err_y, d_err_x, d_err_y, k1, P, gamma, estimates):
-    """V of (16): the sum of each robot's term.
+    """Each robot's term of V in (16); V is their sum over the robots.
 
     Parameters
     ----------
@@ -47,9 +47,9 @@ def lyapunov(e_x, e_y, xi_theta, a_err_x, a_err_y, d_err_x, d_err_y, k1, P, gamm
 
     Returns
     -------
-    float or array
-        V: the robot's own term for floats, the sum over the first axis for
-        arrays (a float for shape (N,), shape (K,) for (N, K)).
+    float or numpy.ndarray
+        Robot i's term, elementwise: a float for floats, an array of the
+        shape of ``e_x`` for arrays. V itself is ``terms.sum(axis=0)``.
 
     Examples
     --------
@@ -62,8 +62,11 @@ def lyapunov(e_x, e_y, xi_theta, a_err_x, a_err_y, d_err_x, d_err_y, k1, P, gamm
     0.14500000000000002
     >>> e = np.array([[0.3, 0.0], [0.1, 0.0]])      # two robots, two instants
     >>> z = np.zeros((2, 2))
-    >>> lyapunov(e, z, z, z, z, z, z, 2.0, np.array([1.0, 0.5]), np.array([1.0, 4.0]),
-    ...          np.array([False, True])).round(12).tolist()
+    >>> terms = lyapunov(e, z, z, z, z, z, z, 2.0, np.array([1.0, 0.5]), np.array([1.0, 4.0]),
+    ...                  np.array([False, True]))
+    >>> terms.round(12).tolist()                     # robot by robot
+    [[0.045, 0.0], [0.005, 0.0]]
+    >>> terms.sum(axis=0).round(12).tolist()         # V at each instant
     [0.05, 0.0]
     """
     xp = namespace(e_x, e_y, xi_theta)
@@ -81,5 +84,5 @@ def lyapunov(e_x, e_y, xi_theta, a_err_x, a_err_y, d_err_x, d_err_y, k1, P, gamm
     # where(): a pinned robot's placeholders never enter, even if they are not finite
     terms = 0.5 * (e_x * e_x + e_y * e_y + xi_theta * xi_theta) + np.where(weight > 0, weight * est,
                                                                              0.0)
-    return terms.sum(axis=0) if terms.ndim > 1 else float(terms.sum())
+    return terms
 

@@ -38,7 +38,17 @@ def arrays():
 
 
 def test_arrays_sum_the_hand_computation():
-    assert lyapunov(*arrays()) == pytest.approx(by_hand(), rel=1e-14)
+    terms = lyapunov(*arrays())
+    assert terms.shape == (3,)  # one term per robot, never summed inside
+    assert terms.sum() == pytest.approx(by_hand(), rel=1e-14)
+
+
+def test_arrays_are_the_float_terms_elementwise():
+    """One meaning for floats and arrays: robot i's term, at every entry."""
+    terms = lyapunov(*arrays())
+    for i in range(3):
+        one = lyapunov(E_X[i], E_Y[i], XI[i], *A_ERR[i], *D_ERR[i], K1, P[i], GAMMA[i], EST[i])
+        assert terms[i] == pytest.approx(one, rel=1e-15)
 
 
 def test_floats_give_each_robot_its_term():
@@ -50,7 +60,7 @@ def test_floats_give_each_robot_its_term():
 def test_a_pinned_robot_has_no_estimation_term():
     args = list(arrays())
     args[3] = np.array([np.nan, 0.2, -0.35])  # a pinned robot's placeholder never enters
-    assert math.isfinite(lyapunov(*args))
+    assert np.all(np.isfinite(lyapunov(*args)))
     pinned_only = lyapunov(E_X[0], E_Y[0], XI[0], 1e3, 1e3, 1e3, 1e3, K1, P[0], GAMMA[0], False)
     assert pinned_only == pytest.approx((E_X[0] ** 2 + E_Y[0] ** 2 + XI[0] ** 2) / 2, rel=1e-15)
 
@@ -58,8 +68,9 @@ def test_a_pinned_robot_has_no_estimation_term():
 def test_time_series_shape_and_values():
     ex, ey, xi, ax, ay, dx, dy, k1, p, g, est = arrays()
     scale = np.array([1.0, 0.5, 2.0])  # the same robots at three instants, errors scaled
-    series = lyapunov(*(v[:, None] * scale for v in (ex, ey, xi, ax, ay, dx, dy)), k1, p, g, est)
-    assert series.shape == (3,)
+    terms = lyapunov(*(v[:, None] * scale for v in (ex, ey, xi, ax, ay, dx, dy)), k1, p, g, est)
+    assert terms.shape == (3, 3)  # robots x instants
+    series = terms.sum(axis=0)
     np.testing.assert_allclose(series, by_hand() * scale**2, rtol=1e-14)
 
 
@@ -89,7 +100,7 @@ def test_derivative_along_the_error_dynamics_is_19():
     def V(state):
         e, at, dt, th = state
         return lyapunov(e[:, 0], e[:, 1], th, at[:, 0], at[:, 1], dt[:, 0], dt[:, 1], k1, Pv,
-                        gam, est)
+                        gam, est).sum()
 
     state = (np.array([[0.4, -0.3], [1.1, 0.6]]), np.array([[0.0, 0.0], [0.25, -2.0]]),
              np.array([[0.0, 0.0], [0.5, 0.3]]), np.array([0.2, -0.4]))
