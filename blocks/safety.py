@@ -93,6 +93,8 @@ __all__ = [
     "PAD",
     "FOLD_MARGIN",
     "margin",
+    "barrier_pad",
+    "in_contact",
     "obstacle_clearance",
     "obstacle_barriers",
     "robot_barriers",
@@ -134,6 +136,42 @@ def margin(omega1):
     0.14142135623730953
     """
     return _SQRT2 * omega1
+
+
+def barrier_pad(body_radius, omega1):
+    """``rho_i + delta_i``: what robot i's barriers add to the distances they keep (§16).
+
+    The body radius and the bound :func:`margin` on |s - s_bar|: an obstacle's
+    barrier keeps s_bar at ``r_o + pad`` (:func:`obstacle_clearance`), two
+    robots' at ``pad_i + pad_j``. Floats or arrays.
+
+    Examples
+    --------
+    >>> round(barrier_pad(0.2, 0.1), 12)
+    0.341421356237
+    >>> barrier_pad(np.array([0.0, 0.2]), np.array([0.1, 0.0])).round(6).tolist()
+    [0.141421, 0.2]
+    """
+    return body_radius + margin(omega1)
+
+
+def in_contact(distance, reach):
+    """The contact test of docs/departures.md §17: True while ``distance < reach``.
+
+    ``distance`` is between real positions s (not s_bar): to an obstacle's
+    centre with ``reach = r_o + rho_i``, to another robot with ``reach = rho_i +
+    rho_j``. Touching (equality) is not a contact; with ``body_radius`` 0 two
+    robots are in contact only at a distance below 0, never. A NaN distance
+    is not a contact. Floats or arrays (elementwise).
+
+    Examples
+    --------
+    >>> in_contact(0.29, 0.3), in_contact(0.3, 0.3)
+    (True, False)
+    >>> in_contact(np.array([0.1, np.nan, 0.0]), np.array([0.2, 0.2, 0.0])).tolist()
+    [True, False, False]
+    """
+    return distance < reach
 
 
 def obstacle_clearance(inner_radius, pad, floor=0.0, xp=None):

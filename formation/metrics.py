@@ -12,20 +12,40 @@ import math
 
 import numpy as np
 
-from blocks.safety import margin
+from scipy.spatial import cKDTree
+
+from blocks.safety import in_contact, margin
 
 from .engines.barriers import geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
-           "collisions", "deadlocks", "run_metrics", "trajectory_columns"]
+           "collisions", "deadlocks", "nearest_robots", "pairwise_distances", "run_metrics", "trajectory_columns",
+           "PAIRWISE_MAX_ROBOTS"]
 
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
 DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
 
 
-def _sig(resp, label):
-    return np.asarray(resp.outputs)[resp.output_labels.index(label)]
+#: ``run_metrics(..., pairwise=True)`` (``formation-sim run --pairwise-distances``) writes
+#: every robot's minimum distance to every other robot, N^2 numbers: only up to this N.
+PAIRWISE_MAX_ROBOTS = 500
+
+
+class _Signals:
+    """A response's outputs by label: one index built once (``list.index`` per label is O(N))."""
+
+    def __init__(self, resp):
+        self.Y = np.asarray(resp.outputs)
+        self.time = resp.time
+        self.row = {label: k for k, label in enumerate(resp.output_labels)}
+
+    def __call__(self, label):
+        return self.Y[self.row[label]]
+
+    def stack(self, names, signal):
+        """``(N, T)``: ``<name>_<signal>`` of each name, one row per robot."""
+        return self.Y[[self.row[f"{n}_{signal}"] for n in names]].reshape(len(names), -1)
 
 
 def formation_errors(response, scenario):
@@ -41,9 +61,10 @@ def formation_errors(response, scenario):
     >>> sorted(err), err["r1"].shape
     (['r1', 'r2'], (3,))
     """
-    srx, sry = _sig(response, "ref_sr_x"), _sig(response, "ref_sr_y")
-    return {r.name: formation_error(_sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y"),
-                                    srx, sry, r.offset) for r in scenario.robots}
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    srx, sry = sig("ref_sr_x"), sig("ref_sr_y")
+    return {r.name: formation_error(sig(f"{r.name}_x"), sig(f"{r.name}_y"), srx, sry, r.offset)
+            for r in scenario.robots}
 
 
 def formation_error(x, y, sr_x, sr_y, offset):
@@ -67,14 +88,15 @@ def run_formation_errors(run):
 def run_lyapunov(run, parts=False):
     """V(t) of (16) along a run folder's trajectory (:func:`blocks.lyapunov.lyapunov`).
 
-    Everything is recomputed from ``trajectory.csv`` and ``scenario.toml``
-    with the library's equations: the transformed points (5) from x, y,
-    theta, zeta; the field (7) at them where it acts; ``m = s_bar + q - E``;
-    the estimated reference of the robots that estimate (their ``a_hat``,
-    ``d_hat`` columns) and the reference columns of the leader; the P the
-    controllers used (Lemma 1, as the builder chooses it). The heading term
-    is ``wrap(theta_bar_i - theta_r)`` with the heading robot i tracks (its
-    estimate for ``heading = "estimated"``, docs/departures.md §7).
+    The inputs of (16) are the law's own outputs, as ``trajectory.csv`` holds
+    them: each robot's error ``e_i = m_i - s_hat_r,i`` of (14) (columns
+    ``e_x``, ``e_y``), its heading ``theta_bar`` and, for the robots that
+    estimate, ``a_hat``, ``d_hat`` (so ``a - a_hat``, ``d - d_hat``). The
+    heading term is ``wrap(theta_bar_i - theta_r)`` with the heading robot i
+    tracks (:func:`blocks.reference.heading` of its estimate for
+    ``heading = "estimated"``, docs/departures.md §7; the leader's
+    ``theta`` column otherwise). P is the one the controllers used (Lemma 1,
+    as the builder chooses it).
 
     V is non-increasing along the paper's law (docs/departures.md §5); with wheel
     limits, sampling, noise, delays, the normalized adaptation or the safety
@@ -86,17 +108,21 @@ def run_lyapunov(run, parts=False):
         V at the run's output times ``run.time``; with ``parts`` also its
         tracking part ``1/2 sum_i (|e_i|^2 + xi_itheta^2)`` (V less the
         estimation errors' term).
+
+    Raises
+    ------
+    graphs.scenario.ScenarioError
+        If ``trajectory.csv`` lacks a robot's ``e_x``, ``e_y`` or
+        ``theta_bar`` column (a folder written before they were).
     """
     import warnings
 
     from blocks.controller import wrap_angle
-    from blocks.estimator import estimated_reference
     from blocks.lyapunov import lyapunov
-    from blocks.obstacle_field import exchanged_point, field_sums
     from blocks.reference import OUTPUTS, heading, reference_tuple
-    from blocks.transformer import transformed_pose, transverse_function
-    from graphs.builder import prepare, uses_field
+    from graphs.builder import prepare
     from graphs.lemma1 import Lemma1Warning
+    from graphs.scenario import ScenarioError
 
     sc = run.scenario
     with warnings.catch_warnings():  # the run already warned about Lemma 1
@@ -104,57 +130,52 @@ def run_lyapunov(run, parts=False):
         _, topo, _, pvec = prepare(scenario=sc)
     t = run.time
     a, d = sc.reference.a, sc.reference.d
-    ref = np.array([reference_tuple(float(tk), sc.reference.rho, a, d) for tk in t]).T
-    rho_x, rho_y, rho_dx, rho_dy = (ref[OUTPUTS.index(s)] for s in
-                                    ("rho_x", "rho_y", "rho_dot_x", "rho_dot_y"))
-    srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
     th_r = run.column(run.leader, "theta")
-    obstacles = sc.obstacle_set() if uses_field(sc) else None
+    estimated = sc.reference.heading == "estimated"
+    if estimated:
+        ref = np.array([reference_tuple(float(tk), sc.reference.rho, a, d) for tk in t]).T
+        rho_dx, rho_dy = (ref[OUTPUTS.index(s)] for s in ("rho_dot_x", "rho_dot_y"))
+    spec = {r.name: r for r in sc.robots}
     rows = {k: [] for k in ("ex", "ey", "xi", "ax", "ay", "dx", "dy")}
     zero = np.zeros_like(t)
     for name in topo.followers:
-        r = sc.robot(name)
-        h1, h2, h3, *_ = transverse_function(run.column(name, "zeta"), r.omega1, r.omega2)
-        sx, sy, tb = transformed_pose(run.column(name, "x"), run.column(name, "y"),
-                                      run.column(name, "theta"), h1, h2, h3)
-        Ex, Ey = field_sums(sx, sy, obstacles)[:2] if obstacles is not None else (zero, zero)
-        mx, my = exchanged_point(sx, sy, r.offset[0], r.offset[1], Ex, Ey)
+        for sig in ("e_x", "e_y", "theta_bar"):
+            if not run.has(name, sig):
+                raise ScenarioError(run.path, f"trajectory.csv: {name}.{sig}",
+                                    "column missing (a run folder written before V's inputs "
+                                    "were; run the scenario again)")
         heading_r = th_r
         if topo.pinned[topo.index[name]]:
-            shx, shy = srx, sry
             est = (zero, zero, zero, zero)
         else:
             ah = [run.column(name, s) for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
-            shx, shy = estimated_reference(rho_x, rho_y, *ah)
             est = (a[0] - ah[0], a[1] - ah[1], d[0] - ah[2], d[1] - ah[3])
-            if sc.reference.heading == "estimated":
+            if estimated:
                 heading_r = heading(rho_dx * ah[0], rho_dy * ah[1], zero, zero)[0]
-        for key, v in zip(rows, (mx - shx, my - shy, wrap_angle(tb - heading_r), *est)):
+        xi = wrap_angle(run.column(name, "theta_bar") - heading_r)
+        for key, v in zip(rows, (run.column(name, "e_x"), run.column(name, "e_y"), xi, *est)):
             rows[key].append(v)
-    gamma = np.array([sc.robot(n).gamma for n in topo.followers])
+    gamma = np.array([spec[n].gamma for n in topo.followers])
     estimates = ~np.array(topo.pinned, dtype=bool)
-    args = [np.array(rows[k]) for k in rows]
-    V = lyapunov(*args, sc.k1, np.asarray(pvec), gamma, estimates)
+    args = [np.array(rows[k]).reshape(len(topo.followers), t.size) for k in rows]
+    V = lyapunov(*args, sc.k1, np.asarray(pvec), gamma, estimates).sum(axis=0)
     if not parts:
         return V
-    return V, lyapunov(*args, sc.k1, np.asarray(pvec), gamma, np.zeros_like(estimates))
-
-
-def _onsets(t, inside):
-    """Times at which ``inside`` becomes True (a contact episode starts)."""
-    inside = np.asarray(inside, dtype=bool)
-    start = inside & ~np.concatenate([[False], inside[:-1]])
-    return [float(v) for v in np.asarray(t)[start]]
+    return V, lyapunov(*args, sc.k1, np.asarray(pvec), gamma, np.zeros_like(estimates)).sum(axis=0)
 
 
 def collisions(response, scenario):
     """Contacts judged on the real positions s (docs/departures.md §17).
 
-    Robot i hits obstacle k while ``|s_i - c_k| < r_o,k + body_radius_i``,
-    and robot j while ``|s_i - s_j| < body_radius_i + body_radius_j``. One
-    entry ``{t, robot, with}`` per contact episode, at its first row of the
-    output grid; a pair of robots is listed once (``robot`` first in
-    scenario order). ``with`` is ``"obstacle <k>"`` or the other robot's name.
+    Robot i hits obstacle k while :func:`blocks.safety.in_contact` of
+    ``|s_i - c_k|`` and ``r_o,k + body_radius_i``, and robot j while that of
+    ``|s_i - s_j|`` and ``body_radius_i + body_radius_j``. One entry
+    ``{t, robot, with}`` per contact episode, at its first row of the output
+    grid; a pair of robots is listed once (``robot`` first in scenario order).
+    ``with`` is ``"obstacle <k>"`` or the other robot's name.
+
+    The robots near each other are found with a ``scipy.spatial.cKDTree``
+    at each output time: O(N log N) per row, never N x N.
 
     Examples
     --------
@@ -164,22 +185,96 @@ def collisions(response, scenario):
     >>> collisions(res.response, build_formation().formation.scenario)
     []
     """
-    t = np.asarray(response.time)
-    pos = {r.name: (_sig(response, f"{r.name}_x"), _sig(response, f"{r.name}_y"))
-           for r in scenario.robots}
-    out = []
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    t = np.asarray(sig.time)
     robots = list(scenario.robots)
-    for i, r in enumerate(robots):
-        x, y = pos[r.name]
-        for k, o in enumerate(scenario.obstacles):
-            d = np.hypot(x - o.center[0], y - o.center[1])
-            out += [{"t": tk, "robot": r.name, "with": f"obstacle {k}"}
-                    for tk in _onsets(t, d < o.inner_radius + r.body_radius)]
-        for q in robots[i + 1:]:
-            d = np.hypot(x - pos[q.name][0], y - pos[q.name][1])
-            out += [{"t": tk, "robot": r.name, "with": q.name}
-                    for tk in _onsets(t, d < r.body_radius + q.body_radius)]
+    names = [r.name for r in robots]
+    X, Y = sig.stack(names, "x"), sig.stack(names, "y")
+    rho = np.array([r.body_radius for r in robots], dtype=float)
+    out = []
+    for k, o in enumerate(scenario.obstacles):
+        inside = in_contact(np.hypot(X - o.center[0], Y - o.center[1]),
+                            o.inner_radius + rho[:, None])
+        for i, j in zip(*np.nonzero(_starts(inside))):
+            out.append({"t": float(t[j]), "robot": names[i], "with": f"obstacle {k}"})
+    reach = 2.0 * float(rho.max(initial=0.0))
+    if reach > 0.0 and len(robots) > 1:
+        n = len(robots)
+        before = np.zeros(0, dtype=np.int64)
+        for j in range(t.size):
+            i_, k_ = _pairs_within(X[:, j], Y[:, j], reach)
+            d = np.hypot(X[i_, j] - X[k_, j], Y[i_, j] - Y[k_, j])
+            hit = in_contact(d, rho[i_] + rho[k_])
+            now = np.sort(i_[hit].astype(np.int64) * n + k_[hit])
+            for code in np.setdiff1d(now, before, assume_unique=True):
+                out.append({"t": float(t[j]), "robot": names[code // n],
+                            "with": names[code % n]})
+            before = now
     return sorted(out, key=lambda c: (c["t"], c["robot"], c["with"]))
+
+
+def _starts(inside):
+    """``(N, T)`` bool: True where a contact episode starts (inside now, not one row before)."""
+    inside = np.asarray(inside, dtype=bool)
+    return inside & ~np.concatenate([np.zeros_like(inside[:, :1]), inside[:, :-1]], axis=1)
+
+
+def _finite_points(x, y):
+    ok = np.isfinite(x) & np.isfinite(y)
+    return np.flatnonzero(ok), np.column_stack([x[ok], y[ok]])
+
+
+def _pairs_within(x, y, r):
+    """Index arrays ``(i, j)``, ``i < j``, of the points (finite ones) closer than ``r``."""
+    idx, pts = _finite_points(x, y)
+    if idx.size < 2:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    pairs = cKDTree(pts).query_pairs(r, output_type="ndarray")
+    i, j = idx[pairs[:, 0]], idx[pairs[:, 1]]
+    return np.minimum(i, j), np.maximum(i, j)
+
+
+def nearest_robots(X, Y):
+    """Each robot's nearest other robot at each output time, with a ``cKDTree`` per time.
+
+    Parameters
+    ----------
+    X, Y : arrays of shape (N, T)
+        The robots' positions.
+
+    Returns
+    -------
+    distance : array (N, T)
+        ``min_j |s_i - s_j|`` (inf with fewer than two robots, or at a time
+        where robot i's position is not finite).
+    which : array of int (N, T)
+        The j that attains it (-1 where ``distance`` is inf).
+
+    Examples
+    --------
+    >>> X = np.array([[0.0, 0.0], [3.0, 1.0], [0.0, 5.0]])
+    >>> Y = np.array([[0.0, 0.0], [4.0, 0.0], [1.0, 0.0]])
+    >>> d, j = nearest_robots(X, Y)
+    >>> d.round(6).tolist()
+    [[1.0, 1.0], [4.242641, 1.0], [1.0, 4.0]]
+    >>> j.tolist()
+    [[2, 1], [2, 0], [0, 1]]
+    """
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    n, T = X.shape
+    dist = np.full((n, T), np.inf)
+    which = np.full((n, T), -1, dtype=np.intp)
+    for j in range(T):
+        idx, pts = _finite_points(X[:, j], Y[:, j])
+        if idx.size < 2:
+            continue
+        d, k = cKDTree(pts).query(pts, k=2)
+        # column 1 is the nearest other point (column 0 the point itself, or a twin at 0)
+        own = idx[k[:, 0]] == idx
+        other = np.where(own, k[:, 1], k[:, 0])
+        dist[idx, j] = np.where(own, d[:, 1], d[:, 0])
+        which[idx, j] = idx[other]
+    return dist, which
 
 
 def deadlocks(response, scenario):
@@ -191,11 +286,14 @@ def deadlocks(response, scenario):
     limit of reciprocal barriers in symmetric exchanges). One entry
     ``{robot, t_start, t_end}`` per stretch.
     """
-    t = np.asarray(response.time)
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    t = np.asarray(sig.time)
     out = []
     for r in scenario.robots:
-        v, v0 = _sig(response, f"{r.name}_speed"), _sig(response, f"{r.name}_speed_nom")
+        v, v0 = sig(f"{r.name}_speed"), sig(f"{r.name}_speed_nom")
         stuck = (v0 > DEADLOCK_SPEED) & (v < DEADLOCK_SHARE * v0)
+        if not stuck.any():
+            continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], stuck.astype(int), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):
             t0, t1 = float(t[a]), float(t[min(b, t.size - 1)] if b < t.size else t[-1])
@@ -204,47 +302,96 @@ def deadlocks(response, scenario):
     return out
 
 
+def pairwise_distances(response, scenario):
+    """``{robot: {other: min_t |s_i - s_j|}}``: the full table, N^2 numbers, for small N.
+
+    Raises
+    ------
+    ValueError
+        With more than :data:`PAIRWISE_MAX_ROBOTS` robots.
+
+    Examples
+    --------
+    >>> from formation.simulate import simulate
+    >>> from graphs.builder import build_formation
+    >>> sys = build_formation()
+    >>> table = pairwise_distances(simulate(sys, 1.0, output_step=0.5).response, sys.formation.scenario)
+    >>> sorted(table), sorted(table["r1"]), table["r1"]["r2"] == table["r2"]["r1"]
+    (['r1', 'r2'], ['r2'], True)
+    """
+    names = [r.name for r in scenario.robots]
+    if len(names) > PAIRWISE_MAX_ROBOTS:
+        raise ValueError(f"pairwise distances: {len(names)} robots is more than "
+                         f"{PAIRWISE_MAX_ROBOTS} (N^2 numbers)")
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    X, Y = sig.stack(names, "x"), sig.stack(names, "y")
+    table = {n: {} for n in names}
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            d = float(np.min(np.hypot(X[i] - X[j], Y[i] - Y[j]), initial=np.inf))
+            table[names[i]][names[j]] = table[names[j]][names[i]] = d
+    return table
+
+
 def _rms(a):
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
 
 
-def run_metrics(result, scenario, lemma1=None):
+def run_metrics(result, scenario, lemma1=None, pairwise=False):
     """The ``metrics.json`` document of a run (see README, "Outputs").
+
+    Every step is O(N log N) per output time or less: each robot's nearest
+    robot is found with a ``scipy.spatial.cKDTree`` at every output time
+    (:func:`nearest_robots`), never from all pairs.
 
     Parameters
     ----------
     result : formation.simulate.SimulationResult
     scenario : graphs.scenario.Scenario
     lemma1 : graphs.lemma1.Lemma1Report, optional
+    pairwise : bool
+        Also write each robot's ``min_distance_to_each_robot`` (N^2 numbers):
+        at most :data:`PAIRWISE_MAX_ROBOTS` robots.
+
+    Raises
+    ------
+    ValueError
+        With ``pairwise`` and more than :data:`PAIRWISE_MAX_ROBOTS` robots.
     """
+    robots_ = list(scenario.robots)
     resp = result.response
+    sig = _Signals(resp)
     t = np.asarray(resp.time)
-    errs = formation_errors(resp, scenario)
+    errs = formation_errors(sig, scenario)
     half = t >= 0.5 * scenario.simulation.t_final
-    pos = {r.name: (_sig(resp, f"{r.name}_x"), _sig(resp, f"{r.name}_y")) for r in scenario.robots}
+    names = [r.name for r in robots_]
+    X, Y = sig.stack(names, "x"), sig.stack(names, "y")
+    rho = np.array([r.body_radius for r in robots_], dtype=float)
+    near_d, near_j = nearest_robots(X, Y)
+    zd_max = _zeta_dot_max(scenario)
+    dt = np.diff(t)  # each row holds until the next one
     robots = {}
-    for r in scenario.robots:
+    for i, r in enumerate(robots_):
         e = errs[r.name]
-        x, y = pos[r.name]
-        clear = []
+        x, y = X[i], Y[i]
+        clear, gaps = [], []
         for k, o in enumerate(scenario.obstacles):
             d = np.hypot(x - o.center[0], y - o.center[1])
+            kmin = int(np.argmin(d))
             clear.append({
                 "obstacle": k,
-                "min_distance_to_center": float(d.min()),
+                "min_distance_to_center": float(d[kmin]),
                 "inner_radius": o.inner_radius,
                 "outer_radius": o.outer_radius,
-                "t_at_min": float(t[int(np.argmin(d))]),
+                "t_at_min": float(t[kmin]),
             })
-        others = [np.hypot(x - pos[o][0], y - pos[o][1]) for o in pos if o != r.name]
-        to_each = {o: float(np.hypot(x - pos[o][0], y - pos[o][1]).min())
-                   for o in pos if o != r.name}
-        wr, wl = _sig(resp, f"{r.name}_w_r"), _sig(resp, f"{r.name}_w_l")
-        scale = _sig(resp, f"{r.name}_scale")
-        zd_max = _zeta_dot_max(scenario)
-        at_limit = (np.abs(_sig(resp, f"{r.name}_zeta_dot")) >= zd_max * (1.0 - 1e-9)
+            gaps.append(float(d[kmin]) - o.inner_radius - r.body_radius)
+        kn = int(np.argmin(near_d[i])) if t.size else 0
+        has_near = t.size and np.isfinite(near_d[i, kn])
+        wr, wl = sig(f"{r.name}_w_r"), sig(f"{r.name}_w_l")
+        scale = sig(f"{r.name}_scale")
+        at_limit = (np.abs(sig(f"{r.name}_zeta_dot")) >= zd_max * (1.0 - 1e-9)
                     if math.isfinite(zd_max) else np.zeros(t.size, dtype=bool))
-        dt = np.diff(t)  # each row holds until the next one
         robots[r.name] = {
             "final_error": float(e[-1]),
             "rms_error": _rms(e),
@@ -252,27 +399,33 @@ def run_metrics(result, scenario, lemma1=None):
             "max_error_second_half": float(e[half].max()) if np.any(half) else float("nan"),
             "offset_bound": margin(r.omega1),  # |s - s_bar| <= sqrt(2) omega1, (21)
             "min_clearance_to_obstacles": clear,
-            "min_distance_to_other_robots": float(min(o.min() for o in others)) if others else None,
+            "nearest_obstacle": int(np.argmin(gaps)) if gaps else None,
+            "min_gap_to_obstacles": min(gaps) if gaps else None,
+            "min_distance_to_other_robots": float(near_d[i, kn]) if has_near else None,
+            "nearest_robot": names[int(near_j[i, kn])] if has_near else None,
+            "t_at_nearest_robot": float(t[kn]) if has_near else None,
+            "min_gap_to_other_robots": (float(np.min(near_d[i] - rho[i] - rho[near_j[i]]))
+                                        if has_near else None),
             "max_abs_w_r": float(np.abs(wr).max()),
             "max_abs_w_l": float(np.abs(wl).max()),
             "max_wheel_speed": r.max_wheel_speed if math.isfinite(r.max_wheel_speed) else None,
             "body_radius": r.body_radius,
             "saturated_fraction": float(np.mean(scale < 1.0)) if t.size else 0.0,
-            "cbf_active_fraction": float(np.mean(_sig(resp, f"{r.name}_cbf_active") > 0))
+            "cbf_active_fraction": float(np.mean(sig(f"{r.name}_cbf_active") > 0))
             if t.size else 0.0,
-            "min_distance_to_each_robot": to_each,
             "zeta_dot_at_limit_seconds": float(dt[at_limit[:-1]].sum()) if t.size > 1 else 0.0,
         }
-    geo = geometry(scenario, scenario.robots)
+    geo = geometry(scenario, robots_)
     if geo is not None and t.size:  # the smallest barrier value h of each robot over the run
-        names = [r.name for r in scenario.robots]
-        SX = np.array([_sig(resp, f"{n}_sx") for n in names])
-        SY = np.array([_sig(resp, f"{n}_sy") for n in names])
+        SX, SY = sig.stack(names, "sx"), sig.stack(names, "sy")
         worst = np.full(len(names), np.inf)
         for k in range(t.size):
             worst = np.minimum(worst, geo.margins(SX[:, k], SY[:, k], SX[:, k], SY[:, k]))
         for n, h in zip(names, worst):
             robots[n]["min_margin"] = float(h)
+    if pairwise:
+        for n, table in pairwise_distances(sig, scenario).items():
+            robots[n]["min_distance_to_each_robot"] = table
     fault = result.fault
     doc = {
         "scenario": scenario.source,
@@ -286,8 +439,8 @@ def run_metrics(result, scenario, lemma1=None):
         "fault": None if fault is None else fault.to_dict(),
         "control": scenario.describe_control(),
         "plant": result.extra.get("plant", "exact"),
-        "collisions": collisions(resp, scenario),
-        "deadlocks": deadlocks(resp, scenario),
+        "collisions": collisions(sig, scenario),
+        "deadlocks": deadlocks(sig, scenario),
         "wall_seconds": result.wall_seconds,
         "nfev": int(result.nfev),
         "steps": int(result.nsteps),
@@ -309,19 +462,28 @@ def _zeta_dot_max(scenario):
 
 def trajectory_columns(response, scenario, estimating):
     """Column names and data of ``trajectory.csv`` (README, "Outputs")."""
+    sig = _Signals(response)
     names = ["t"]
-    cols = [np.asarray(response.time)]
+    rows = []
     for r in scenario.robots:
-        sigs = ["x", "y", "theta", "zeta", "w_r", "w_l", "scale", "cbf_active"]
-        if r.name in estimating:
-            sigs += ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
-        for s in sigs:
-            names.append(f"{r.name}.{s}")
-            cols.append(_sig(response, f"{r.name}_{s}"))
+        sigs = ROBOT_COLUMNS + (ESTIMATE_COLUMNS if r.name in estimating else ())
+        names += [f"{r.name}.{s}" for s in sigs]
+        rows += [sig.row[f"{r.name}_{s}"] for s in sigs]
     for col, label in REFERENCE_COLUMNS.items():  # the reference s_r, theta_r, as the leader
         names.append(f"{scenario.leader}.{col}")
-        cols.append(_sig(response, label))
-    return names, np.vstack(cols).T
+        rows.append(sig.row[label])
+    data = np.empty((np.size(response.time), len(names)))
+    data[:, 0] = response.time
+    data[:, 1:] = sig.Y[rows].T
+    return names, data
+
+
+#: trajectory.csv's columns of every robot: its pose, zeta, wheels, and the law's own error
+#: e = m - s_hat_r of (14) and heading theta_bar, from which V of (16) is taken.
+ROBOT_COLUMNS = ("x", "y", "theta", "zeta", "w_r", "w_l", "scale", "cbf_active", "e_x", "e_y",
+                 "theta_bar")
+#: and of a robot that estimates the reference (15).
+ESTIMATE_COLUMNS = ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")
 
 
 #: trajectory.csv's ``<leader>.<column>`` columns and the reference outputs they hold.

@@ -51,8 +51,8 @@ def test_formation_errors_of_the_folder_are_those_of_the_response(past_obstacle)
 
 
 def test_V_from_the_csv_is_V_from_the_loop_signals(past_obstacle):
-    """The CSV holds x, y, theta, zeta, the estimates and the reference: recomputing s_bar,
-    the field E and e from them gives the controllers' own e (to the CSV's 10 digits)."""
+    """V from the CSV's columns (the law's own e, theta_bar and estimates, to 10 digits) is
+    (16) written out here from the closed loop's signals, with the field acting."""
     run, res, info = past_obstacle
     E = np.hypot(res.signal("r1_Ex"), res.signal("r1_Ey"))
     assert E.max() > 0.05  # the field acts: E enters e through m = s_bar + q - E
@@ -107,3 +107,104 @@ def test_V_with_estimated_heading_uses_the_heading_each_robot_tracks(tmp_path):
                                                                    heading="broadcast"))
     W = run_lyapunov(dataclasses.replace(run, scenario=broadcast))
     assert np.max(np.diff(W) / W[1:]) > 1e-5
+
+
+def test_V_of_a_folder_without_the_law_outputs_is_refused_naming_the_column(past_obstacle):
+    """A folder written before trajectory.csv held e and theta_bar: one line, not a KeyError."""
+    import dataclasses
+
+    from graphs.scenario import ScenarioError
+
+    run, _, _ = past_obstacle
+    old = {k: v for k, v in run.columns.items() if not k.endswith((".e_x", ".e_y", ".theta_bar"))}
+    with pytest.raises(ScenarioError, match=r"r1\.e_x.*column missing"):
+        run_lyapunov(dataclasses.replace(run, columns=old))
+
+
+# ------------------------------------------------- many robots: the spatial index against all pairs
+
+class _Response:
+    """What the metrics read of a response: time, outputs and their labels."""
+
+    def __init__(self, t, signals):
+        self.time = np.asarray(t)
+        self.output_labels = list(signals)
+        self.outputs = np.array([signals[k] for k in signals])
+
+
+def _crowd(n=40, T=30, seed=3):
+    """n robots random-walking in a 6 m square (many near passes), bodies of three sizes."""
+    rng = np.random.default_rng(seed)
+    X = np.cumsum(rng.normal(0, 0.15, (n, T)), axis=1) + rng.uniform(0, 6, (n, 1))
+    Y = np.cumsum(rng.normal(0, 0.15, (n, T)), axis=1) + rng.uniform(0, 6, (n, 1))
+    rho = rng.choice([0.0, 0.12, 0.3], n)
+    return np.linspace(0, 2.9, T), X, Y, rho
+
+
+def test_nearest_robots_is_the_brute_force_minimum():
+    t, X, Y, _ = _crowd()
+    from formation.metrics import nearest_robots
+
+    X[5, 7] = np.nan  # a robot without a position at one time is nobody's nearest
+    d, j = nearest_robots(X, Y)
+    D = np.hypot(X[:, None, :] - X[None, :, :], Y[:, None, :] - Y[None, :, :])
+    D[np.arange(len(X)), np.arange(len(X)), :] = np.inf
+    D = np.where(np.isnan(D), np.inf, D)
+    np.testing.assert_allclose(d, D.min(axis=1), rtol=1e-12)
+    ok = np.isfinite(d)
+    at = np.take_along_axis(D, j[:, None, :].clip(0), axis=1)[:, 0]  # the distance to j
+    np.testing.assert_allclose(at[ok], d[ok], rtol=1e-12)
+    assert d[5, 7] == np.inf and j[5, 7] == -1 and not np.any(j[:, 7] == 5)
+
+
+def test_collisions_are_the_brute_force_contact_episodes():
+    """Every contact episode (robot-robot and robot-obstacle), each pair once, as all pairs
+    judged with blocks.safety.in_contact would list them."""
+    import types
+
+    from blocks.safety import in_contact
+    from formation.metrics import collisions
+
+    t, X, Y, rho = _crowd()
+    names = [f"r{i}" for i in range(len(X))]
+    sig = {}
+    for i, n in enumerate(names):
+        sig[f"{n}_x"], sig[f"{n}_y"] = X[i], Y[i]
+    obstacles = (types.SimpleNamespace(center=(3.0, 3.0), inner_radius=0.4),)
+    sc = types.SimpleNamespace(robots=[types.SimpleNamespace(name=n, body_radius=float(r))
+                                       for n, r in zip(names, rho)], obstacles=obstacles)
+    got = collisions(_Response(t, sig), sc)
+    want = []
+    for i in range(len(X)):
+        inside = in_contact(np.hypot(X[i] - 3.0, Y[i] - 3.0), 0.4 + rho[i])
+        want += [{"t": float(t[k]), "robot": names[i], "with": "obstacle 0"}
+                 for k in range(len(t)) if inside[k] and (k == 0 or not inside[k - 1])]
+        for j in range(i + 1, len(X)):
+            inside = in_contact(np.hypot(X[i] - X[j], Y[i] - Y[j]), rho[i] + rho[j])
+            want += [{"t": float(t[k]), "robot": names[i], "with": names[j]}
+                     for k in range(len(t)) if inside[k] and (k == 0 or not inside[k - 1])]
+    want.sort(key=lambda c: (c["t"], c["robot"], c["with"]))
+    assert len(want) > 10  # the crowd does collide, robot with robot and with the obstacle
+    assert any(c["with"] == "obstacle 0" for c in want)
+    assert got == want
+
+
+def test_metrics_name_each_robots_nearest_robot_and_obstacle(past_obstacle):
+    """metrics.json per robot: the nearest robot and obstacle, not a table of every pair."""
+    run, res, info = past_obstacle
+    from formation.metrics import pairwise_distances, run_metrics
+
+    m = run_metrics(res, info.scenario)
+    r1, r2 = m["robots"]["r1"], m["robots"]["r2"]
+    assert "min_distance_to_each_robot" not in r1
+    d = np.hypot(res.signal("r1_x") - res.signal("r2_x"), res.signal("r1_y") - res.signal("r2_y"))
+    assert r1["nearest_robot"] == "r2" and r2["nearest_robot"] == "r1"
+    assert r1["min_distance_to_other_robots"] == pytest.approx(d.min(), rel=1e-12)
+    assert r1["t_at_nearest_robot"] == pytest.approx(res.t[int(np.argmin(d))])
+    gaps = [c["min_distance_to_center"] - c["inner_radius"] - r1["body_radius"]
+            for c in r1["min_clearance_to_obstacles"]]
+    assert r1["nearest_obstacle"] == int(np.argmin(gaps))
+    assert r1["min_gap_to_obstacles"] == pytest.approx(min(gaps))
+    full = run_metrics(res, info.scenario, pairwise=True)
+    assert full["robots"]["r1"]["min_distance_to_each_robot"] == {"r2": pytest.approx(d.min())}
+    assert pairwise_distances(res.response, info.scenario)["r2"]["r1"] == pytest.approx(d.min())
