@@ -28,12 +28,12 @@ import warnings
 import numpy as np
 
 from formation.engines import ENGINES
-from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario, graph_section,
-                       load_scenario, read_toml)
+from formation.metrics import PAIRWISE_MAX_ROBOTS
+from formation.refusal import PROG, MissingExtra, refuse, warn_line
+from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
+                             load_scenario)
 
 __all__ = ["main"]
-
-PROG = "formation-sim"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -42,13 +42,8 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _refuse(message):
-    sys.stderr.write(f"{PROG}: {' '.join(str(message).split())}\n")
-    return 2
-
-
 def _warn_line(w):
-    sys.stderr.write(f"{PROG}: warning: {' '.join(str(w.message).split())}\n")
+    warn_line(w.message)
 
 
 def _parser():
@@ -57,7 +52,8 @@ def _parser():
     sub = p.add_subparsers(dest="command", metavar="{graph,run,export,animate,sweep}",
                            parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
-    g.add_argument("scenario", help="scenario TOML file ([graph] and [[robots]] names are read)")
+    g.add_argument("scenario", help="scenario TOML file (checked as run checks it; the report "
+                   "is of its [graph])")
     g.add_argument("--json", action="store_true", help="print the report as JSON")
     r = sub.add_parser("run", help="simulate a scenario (default: the paper's Section 4)")
     r.add_argument("scenario", nargs="?", help="scenario TOML file (default: built-in paper scenario)")
@@ -67,8 +63,13 @@ def _parser():
                    help="blocks: the python-control block diagram (default); fused: one RHS over all robots")
     r.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final (s)")
     r.add_argument("--method", choices=METHODS, default=None, help="override [simulation].method")
-    r.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    r.add_argument("--quiet", action="store_true",
+                   help="no progress bar and no summary on stdout (warnings, collisions and "
+                   "refusals are still written to stderr)")
     r.add_argument("--no-plots", action="store_true", help="write no figures (CSV, JSON and TOML only)")
+    r.add_argument("--pairwise-distances", action="store_true",
+                   help="metrics.json: also each robot's minimum distance to every other robot "
+                   f"(N^2 numbers; at most {PAIRWISE_MAX_ROBOTS} robots)")
     r.add_argument("--bag", action="store_true", help="also write the run as a ROS 2 bag, DIR/rosbag2/")
     r.add_argument("--plant", choices=("exact", "irsim"), default="exact",
                    help="exact: the built-in robot model (default); irsim: ir-sim's robots, driven "
@@ -100,26 +101,18 @@ def _graph_report(args):
     from graphs.lemma1 import Lemma1Warning, lemma1_report
     from graphs.topology import TopologyError, topology
 
-    import networkx as nx
-
-    try:
-        doc = read_toml(args.scenario)
-        leader, names, edges = graph_section(doc, source=args.scenario)
+    try:  # the whole file, as run reads it: a misspelt key or a bad value is refused here too
+        sc = load_scenario(args.scenario)
     except ScenarioError as exc:
-        return _refuse(exc)
-    G = nx.DiGraph()
-    G.add_node(leader)
-    G.add_nodes_from(names)
-    G.add_edges_from((u, v, {"weight": w}) for u, v, w in edges)
-    choice = doc.get("gains", {}).get("P", "auto") if isinstance(doc.get("gains"), dict) else "auto"
-    if choice not in ("auto", "paper", "alternative"):
-        return _refuse(ScenarioError(args.scenario, "gains.P", f"must be auto, paper or alternative, got {choice!r}"))
+        return refuse(exc)
+    leader, edges, choice = sc.leader, sc.edges, sc.P
+    G = sc.graph()
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", Lemma1Warning)
             rep = lemma1_report(topology(G, leader), which=choice)
     except TopologyError as exc:
-        return _refuse(f"{args.scenario}: graph: {exc}")
+        return refuse(f"{args.scenario}: graph: {exc}")
     for w in caught:
         _warn_line(w)
     d = rep.to_dict()
@@ -236,14 +229,14 @@ def _run(args):
     try:
         scenario = default_scenario() if args.scenario is None else load_scenario(args.scenario)
     except ScenarioError as exc:
-        return _refuse(exc)
+        return refuse(exc)
     src = args.scenario or "<default>"
     if args.t_final is not None:
         if not (math.isfinite(args.t_final) and args.t_final > 0):
-            return _refuse(f"--t-final: must be a finite number > 0, got {args.t_final}")
+            return refuse(f"--t-final: must be a finite number > 0, got {args.t_final}")
         step = min(scenario.simulation.output_step, args.t_final)
         if args.t_final / step > MAX_OUTPUT_SAMPLES:
-            return _refuse(f"--t-final: {args.t_final:g} s at {src}'s output_step {step:g} s gives "
+            return refuse(f"--t-final: {args.t_final:g} s at {src}'s output_step {step:g} s gives "
                            f"more than {MAX_OUTPUT_SAMPLES:.0e} output samples; raise "
                            "[simulation].output_step")
         scenario = scenario.with_simulation(t_final=args.t_final, output_step=step)
@@ -254,37 +247,46 @@ def _run(args):
     stem = "paper" if args.scenario is None else os.path.splitext(os.path.basename(args.scenario))[0]
     out_dir = args.out or os.path.join("out", stem)
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        return _refuse(f"--out: {out_dir} exists and is not a folder")
+        return refuse(f"--out: {out_dir} exists and is not a folder")
     probe = os.path.abspath(out_dir)
     while not os.path.exists(probe):  # nearest existing ancestor decides
         probe = os.path.dirname(probe)
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
-        return _refuse(f"--out: {out_dir} cannot be created or written ({probe})")
+        return refuse(f"--out: {out_dir} cannot be created or written ({probe})")
 
+    if args.pairwise_distances and len(scenario.robots) > PAIRWISE_MAX_ROBOTS:
+        return refuse(f"--pairwise-distances: {src} has {len(scenario.robots)} robots, more "
+                      f"than {PAIRWISE_MAX_ROBOTS} (N^2 numbers); metrics.json gives each "
+                      "robot's nearest robot without it")
     engine = args.engine or "blocks"
     if args.verbose and args.plant != "irsim":
-        return _refuse("--verbose: shows ir-sim's own log, so it needs --plant irsim")
+        return refuse("--verbose: shows ir-sim's own log, so it needs --plant irsim")
     if args.plant == "irsim":
         from . import irsim
 
         if engine == "blocks" and args.engine:
-            return _refuse("--engine blocks: --plant irsim runs the fused engine's sampled controller")
+            return refuse("--engine blocks: --plant irsim runs the fused engine's sampled controller")
         engine, problem = "fused", irsim.refusal(scenario, src)
         if problem:
-            return _refuse(problem)
+            return refuse(problem)
     if args.bag:  # refused before the run: nothing is written
         from .rosbag import BagError, check_output
         try:
             check_output(out_dir)
         except BagError as exc:
-            return _refuse(f"--bag: {exc}")
+            return refuse(f"--bag: {exc}")
     progress = not args.quiet and sys.stderr.isatty()
     try:
         run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
                            plant=args.plant, verbose=args.verbose)
     except RunRefused as exc:  # nothing was computed, nothing is written
-        return _refuse(f"{src}: {exc}")
+        return refuse(f"{src}: {exc}")
     result = run.result
+    if args.pairwise_distances:
+        from .metrics import pairwise_distances
+
+        for name, table in pairwise_distances(result.response, scenario).items():
+            run.metrics["robots"][name]["min_distance_to_each_robot"] = table
     metrics = _write_outputs(out_dir, run, scenario, plots=not args.no_plots)
     if args.bag:
         from .rosbag import write_bag
@@ -292,7 +294,7 @@ def _run(args):
         try:
             bag = write_bag(read_run(out_dir), out_dir)
         except (ScenarioError, BagError) as exc:
-            return _refuse(f"--bag: {exc}")
+            return refuse(f"--bag: {exc}")
     if not args.quiet:
         sys.stdout.write(_summary(metrics, out_dir, plots=not args.no_plots)
                          + (f"wrote {bag}/\n" if args.bag else ""))
@@ -316,12 +318,12 @@ def _export(args):
     from .run_folder import read_run
 
     if not args.bag:
-        return _refuse("export: nothing to export: give --bag")
+        return refuse("export: nothing to export: give --bag")
     try:
         bag = write_bag(read_run(args.run_dir), args.out or args.run_dir, storage=args.storage,
                         start_time=args.start_time)
     except (ScenarioError, BagError) as exc:
-        return _refuse(exc)
+        return refuse(exc)
     sys.stdout.write(f"wrote {bag}/\n")
     return 0
 
@@ -332,7 +334,7 @@ def _animate(run_dir, out=None, fps=20.0, speed=1.0, max_frames=400, quiet=False
     try:
         path, frames = save_animation(run_dir, out, fps=fps, speed=speed, max_frames=max_frames)
     except (AnimationError, ScenarioError) as exc:
-        return _refuse(exc)
+        return refuse(exc)
     if not quiet:
         sys.stdout.write(f"wrote {path} ({frames} frames at {fps:g} fps)\n")
     return 0
@@ -356,6 +358,8 @@ def main(argv=None):
 
             return _sweep(args)
         return _run(args)
+    except MissingExtra as exc:  # an optional extra the verb needs is not installed
+        return refuse(exc)
     except KeyboardInterrupt:
         sys.stderr.write(f"{PROG}: interrupted\n")
         return 130

@@ -63,6 +63,7 @@ import numpy as np
 from blocks.robot import body_velocity
 
 from .metrics import run_formation_errors
+from .refusal import require
 
 __all__ = ["BAG_FOLDER", "BAG_VERSION", "DEFAULT_START_TIME", "STORAGES", "BagError",
            "check_output", "topics", "write_bag"]
@@ -80,22 +81,21 @@ MAP = "map"
 #: builtin_interfaces/msg/Time holds seconds in an int32.
 _MAX_SECONDS = 2**31 - 1
 
-_INSTALL = ("the ROS 2 bag export needs the rosbags package: pip install 'rosbags>=0.11' "
-            "(a dependency of formation-tf; reinstall it with pip install -e .)")
-
-
 class BagError(ValueError):
     """A bag cannot be written: a one-line reason naming the path or the option."""
 
 
 def _rosbags():
-    try:
-        from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                        QosReliability, QosTime)
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore
-    except ImportError as exc:
-        raise BagError(f"{_INSTALL} ({exc})") from None
+    """rosbags' writer, storages, ROS 2 typestore and latched QoS; MissingExtra without it."""
+    what = "the ROS 2 bag export (--bag)"
+    interfaces = require("rosbags.interfaces", "ros", what)  # the [ros] extra
+    rosbag2 = require("rosbags.rosbag2", "ros", what)
+    typesys = require("rosbags.typesys", "ros", what)
+    Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime = (
+        getattr(interfaces, n) for n in ("Qos", "QosDurability", "QosHistory", "QosLiveliness",
+                                         "QosReliability", "QosTime"))
+    StoragePlugin, Writer = rosbag2.StoragePlugin, rosbag2.Writer
+    Stores, get_typestore = typesys.Stores, typesys.get_typestore
     infinite = QosTime(2**31 - 1, 4294967295)  # rmw's "infinite" duration, as ros2 bag records it
     latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
                   infinite, infinite, QosLiveliness.AUTOMATIC, infinite, False)
@@ -104,7 +104,7 @@ def _rosbags():
 
 
 def check_output(out_dir):
-    """Refuse early: raise :class:`BagError` if ``out_dir/rosbag2`` exists or rosbags is missing.
+    """Refuse early: :class:`BagError` if ``out_dir/rosbag2`` exists, MissingExtra without rosbags.
 
     ``formation-sim run --bag`` calls it before the run, so a refusal writes nothing.
     """
@@ -170,7 +170,9 @@ def write_bag(run, out_dir, storage="mcap", start_time=DEFAULT_START_TIME):
     ------
     BagError
         ``out_dir/rosbag2`` exists, ``storage`` or ``start_time`` is not
-        valid, or rosbags is not installed; one line.
+        valid; one line.
+    formation.refusal.MissingExtra
+        rosbags (the ``[ros]`` extra) is not installed.
     """
     if storage not in STORAGES:
         raise BagError(f"storage (--storage): must be one of {', '.join(STORAGES)}, got {storage!r}")

@@ -15,20 +15,29 @@ from formation.cli import main
 from formation.engines import build_system
 from graphs import default_scenario
 
-PAPER_GRAPH = """
-[graph]
-leader = "leader"
-edges = [["leader", "r1"], ["r1", "r2"]]
-[[robots]]
-name = "r1"
-[[robots]]
-name = "r2"
-"""
+def _paper_file(tmp_path, name="g.toml", replace=(), append=""):
+    """The paper's scenario as a TOML file, with text replacements and lines appended."""
+    from graphs.writer import write_scenario
+
+    f = tmp_path / name
+    write_scenario(default_scenario(), str(f))
+    text = f.read_text()
+    for old, new in replace:
+        assert old in text
+        text = text.replace(old, new)
+    f.write_text(text + append)
+    return f
+
+
+#: ``graph --json``'s keys: the dense report (N <= 500) and the sparse one (README, "CLI").
+GRAPH_KEYS_DENSE = {"leader", "followers", "laplacian", "pinning", "qbar", "P", "Q",
+                    "Q_eigenvalues", "lambda_min", "holds", "threshold", "tolerance", "P_choice",
+                    "P_used", "P_alternative", "Q_alternative_eigenvalues", "holds_alternative"}
+GRAPH_KEYS_SPARSE = GRAPH_KEYS_DENSE | {"method", "lambda_max"}
 
 
 def test_graph_json_paper(tmp_path, capsys):
-    f = tmp_path / "g.toml"
-    f.write_text(PAPER_GRAPH)
+    f = _paper_file(tmp_path)
     assert main(["graph", str(f), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     for key in ("followers", "laplacian", "pinning", "qbar", "P", "Q", "Q_eigenvalues", "holds", "P_used"):
@@ -41,11 +50,84 @@ def test_graph_json_paper(tmp_path, capsys):
     assert np.allclose(d["Q"], [[2, -0.5], [-0.5, 1]])
     assert d["holds"] is True
     assert np.allclose(d["P_used"], d["P"])
+    assert set(d) == GRAPH_KEYS_DENSE and d["leader"] == "leader"
+
+
+def test_graph_json_keys_of_the_sparse_report(tmp_path, capsys):
+    """Above 500 robots the report is the sparse method's: two more keys, and only then."""
+    from graphs.writer import write_scenario
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
+    from benchmarks.cases import grid_scenario
+
+    f = tmp_path / "big.toml"
+    write_scenario(grid_scenario(600, "binary_tree", 0, 1.0)[1], str(f))
+    assert main(["graph", str(f), "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(d) == GRAPH_KEYS_SPARSE and d["method"] == "sparse"
+
+
+@pytest.mark.parametrize("replace, key", [
+    (("half_axle = 0.75", "half_axel = 0.75"), "half_axel"),   # a misspelt key
+    (("k1 = 2.0", 'k1 = "2.0"'), "gains.k1"),                  # a string where a number goes
+])
+def test_graph_refuses_what_run_refuses(tmp_path, capsys, replace, key):
+    """graph reads the whole file as run does: the same one-line refusal, exit 2."""
+    f = _paper_file(tmp_path, replace=[replace])
+    assert main(["graph", str(f)]) == 2
+    graph_err = capsys.readouterr().err
+    assert main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet", "--no-plots"]) == 2
+    run_err = capsys.readouterr().err
+    assert graph_err == run_err and graph_err.count("\n") == 1
+    assert key in graph_err and str(f) in graph_err
+    assert not (tmp_path / "out").exists()
+
+
+def test_quiet_help_says_what_quiet_does(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "no progress bar and no summary" in out
+
+
+def test_quiet_drops_the_summary_but_not_the_collisions(tmp_path, capsys):
+    """--quiet: nothing on stdout; warnings and collisions still on stderr."""
+    assert main(["run", "--out", str(tmp_path / "q"), "--t-final", "1", "--quiet",
+                 "--no-plots"]) == 0
+    assert capsys.readouterr().out == ""
+    assert main(["run", "--out", str(tmp_path / "v"), "--t-final", "1", "--no-plots"]) == 0
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_run_on_a_core_install(tmp_path):
+    """formation-sim run (with its figures) works when dask, pandas, tqdm, rosbags, ir-sim and
+    imageio-ffmpeg cannot be imported; --bag then is refused in one line naming the extra."""
+    blocker = (
+        "import sys, importlib.abc\n"
+        "class Block(importlib.abc.MetaPathFinder):\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in {'dask', 'distributed', 'pandas', 'tqdm', 'rosbags',\n"
+        "                                  'irsim', 'imageio_ffmpeg'}:\n"
+        "            raise ImportError(f'blocked: {name}')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "from formation.cli import main\n"
+        "raise SystemExit(main(sys.argv[1:]))\n")
+    env = {**__import__("os").environ, "MPLBACKEND": "Agg"}
+    out = tmp_path / "core"
+    proc = subprocess.run([sys.executable, "-c", blocker, "run", "--out", str(out), "--t-final",
+                           "1", "--quiet"], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "metrics.json").exists() and (out / "lyapunov.png").exists()
+    proc = subprocess.run([sys.executable, "-c", blocker, "run", "--out", str(tmp_path / "bag"),
+                           "--t-final", "1", "--quiet", "--bag"], capture_output=True, text=True,
+                          env=env)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "pip install 'formation-tf[ros]'" in proc.stderr
+    assert not (tmp_path / "bag").exists()
 
 
 def test_graph_text_report(tmp_path, capsys):
-    f = tmp_path / "g.toml"
-    f.write_text(PAPER_GRAPH)
+    f = _paper_file(tmp_path)
     assert main(["graph", str(f)]) == 0
     out = capsys.readouterr().out
     assert "Lemma 1 holds" in out and "qbar" in out
@@ -53,9 +135,11 @@ def test_graph_text_report(tmp_path, capsys):
 
 
 def test_graph_unrooted_exits_2_naming_robots(tmp_path, capsys):
-    f = tmp_path / "g.toml"
-    f.write_text(PAPER_GRAPH.replace('["r1", "r2"]', '["r2", "r1"]').replace('["leader", "r1"], ', '["leader", "r1"], ["r3", "r4"], ')
-                 + '[[robots]]\nname = "r3"\n[[robots]]\nname = "r4"\n')
+    robot = ('\n[[robots]]\nname = "{}"\npose = [{}, 0.0, 0.0]\nzeta = 0.1\noffset = [0.0, 0.0]\n'
+             'wheel_radius = 0.25\nhalf_axle = 0.75\nomega1 = 0.1\nomega2 = 1.0\ngamma = 1.0\n'
+             'a_hat = [0.0, 0.0]\nd_hat = [0.0, 0.0]\n')
+    f = _paper_file(tmp_path, replace=[('["r1", "r2", 1.0]', '["r2", "r1", 1.0], ["r3", "r4", 1.0]')],
+                    append=robot.format("r3", 30.0) + robot.format("r4", 40.0))
     assert main(["graph", str(f)]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "r3, r4" in err and "Assumption 2" in err and str(f) in err

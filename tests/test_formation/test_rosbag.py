@@ -321,11 +321,25 @@ def test_a_failure_midway_leaves_nothing(run_dir, tmp_path):
 
 
 def test_rosbags_missing_is_one_line(run_dir, tmp_path, monkeypatch):
+    from formation.refusal import MissingExtra
+
     monkeypatch.setitem(sys.modules, "rosbags.rosbag2", None)  # import raises ImportError
-    with pytest.raises(BagError) as exc:
+    with pytest.raises(MissingExtra) as exc:
         write_bag(read_run(run_dir), tmp_path)
-    assert "\n" not in str(exc.value) and "pip install" in str(exc.value)
+    assert "\n" not in str(exc.value) and "pip install 'formation-tf[ros]'" in str(exc.value)
     assert os.listdir(tmp_path) == []
+
+
+def test_run_bag_without_rosbags_is_refused_before_the_run(tmp_path, monkeypatch, capsys):
+    """formation-sim run --bag on an install without the [ros] extra: one line, exit 2, nothing
+    written."""
+    monkeypatch.setitem(sys.modules, "rosbags.rosbag2", None)
+    out = tmp_path / "run"
+    assert main(["run", "--out", str(out), "--t-final", "1", "--quiet", "--no-plots",
+                 "--bag"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "formation-tf[ros]" in err
+    assert not out.exists()
 
 
 def test_mcap_summary_indexes_every_message(run_dir):
