@@ -3,9 +3,11 @@
 It reads only what ``formation-sim run`` wrote (:func:`formation.run_folder.read_run`:
 ``scenario.toml`` and ``trajectory.csv``) and draws, frame by frame:
 
-- each robot as its body (a circle of ``body_radius``, or of the half axle
-  where that is 0) with a heading mark, its transformed point s̄ (the point
-  the law controls, (5)) and a fading trail;
+- each robot as its body (a circle of ``body_radius``; a robot whose
+  ``body_radius`` is 0 is a point, drawn as a dot, and the legend says so)
+  with a heading mark (its length the body radius, or the half axle for a
+  point robot), its transformed point s̄ (the point the law controls, (5))
+  and a fading trail;
 - the reference s_r (the leader) and each robot's target slot s_r − q_i;
 - the communication digraph: an arrow from sender to receiver for each edge
   between robots, and from s_r to each pinned robot;
@@ -43,7 +45,7 @@ import tempfile
 
 import numpy as np
 
-from blocks.safety import margin, obstacle_clearance
+from blocks.safety import barrier_pad, margin, obstacle_clearance
 from graphs.builder import barrier_floors
 
 __all__ = ["AnimationError", "FORMATS", "OBSTACLE_COLOR", "frame_rows", "Scene", "animate",
@@ -194,7 +196,10 @@ class Scene:
         srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
         self.srx, self.sry = srx, sry
         robots = sc.robots
-        self.radius = np.array([r.body_radius if r.body_radius > 0 else r.half_axle for r in robots])
+        self.radius = np.array([r.body_radius for r in robots], dtype=float)  # as the scenario says
+        # the heading stroke's length: the body radius, or the half axle for a point robot
+        self.glyph = np.where(self.radius > 0, self.radius,
+                              np.array([r.half_axle for r in robots], dtype=float))
         self.q = np.array([r.offset for r in robots], dtype=float).reshape(-1, 2)
         SB = [transverse_point(X[i], Y[i], TH[i], run.column(r.name, "zeta"), r.omega1, r.omega2)
               if run.has(r.name, "zeta") else (X[i], Y[i], TH[i]) for i, r in enumerate(robots)]
@@ -214,7 +219,7 @@ class Scene:
         self.cy = (Y.sum(0) + sry) / (len(robots) + 1)
         px = np.concatenate([X, srx[None], srx[None] - self.q[:, :1]])
         py = np.concatenate([Y, sry[None], sry[None] - self.q[:, 1:]])
-        pad = 1.5 * float(self.radius.max()) + 1.0
+        pad = 1.5 * float(self.glyph.max()) + 1.0
         ex = float(np.abs(px - self.cx).max()) + pad
         ey = float(np.abs(py - self.cy).max()) + pad
         w_in, h_in = figsize[0] * VIEW[2], figsize[1] * VIEW[3]
@@ -240,7 +245,7 @@ class Scene:
         # obstacles: R_o ring, r_o filled, each distinct radius the CBF keeps s_bar out of:
         # r_o + rho_i + delta_i, or with field+cbf the fold floor where it is larger (§16)
         cbf = sc.safety.cbf
-        pads = {float(r.body_radius + margin(r.omega1)) for r in robots}
+        pads = {float(barrier_pad(r.body_radius, r.omega1)) for r in robots}
         floors = barrier_floors(sc)
         field = sc.safety.field  # R_o means something only where the field acts
         for o, floor in zip(sc.obstacles, floors):
@@ -274,8 +279,9 @@ class Scene:
             arrow = FancyArrowPatch((0, 0), (1, 1), arrowstyle="-|>", mutation_scale=9,
                                     lw=0.9, color="black" if from_leader else "0.45",
                                     alpha=0.8, zorder=5,
-                                    shrinkA=4.0 if from_leader else self.radius[index[u]] * points_per_m,
-                                    shrinkB=self.radius[index[v]] * points_per_m)
+                                    shrinkA=4.0 if from_leader else
+                                    max(self.radius[index[u]] * points_per_m, 3.0),
+                                    shrinkB=max(self.radius[index[v]] * points_per_m, 3.0))
             ax.add_patch(arrow)
             self.edges.append((None if from_leader else index[u], index[v], arrow))
         handles += [Line2D([], [], color="black", lw=0.9, marker=">", ms=4,
@@ -294,9 +300,13 @@ class Scene:
             lc = LineCollection([], linewidths=1.6, zorder=4)
             ax.add_collection(lc)
             self.trails.append((lc, c))
-            body = Circle((X[i, 0], Y[i, 0]), self.radius[i], facecolor=(*c, 0.35),
-                          edgecolor=c, lw=1.2, zorder=6)
-            ax.add_patch(body)
+            if self.radius[i] > 0:
+                body = Circle((X[i, 0], Y[i, 0]), self.radius[i], facecolor=(*c, 0.35),
+                              edgecolor=c, lw=1.2, zorder=6)
+                ax.add_patch(body)
+            else:  # body_radius 0: a point, not a disc of some other radius
+                (body,) = ax.plot([X[i, 0]], [Y[i, 0]], ls="none", marker="o", ms=4, color=c,
+                                  zorder=6)
             self.bodies.append(body)
             (mark,) = ax.plot([], [], color=c, lw=1.8, solid_capstyle="round", zorder=7)
             self.marks.append(mark)
@@ -306,6 +316,9 @@ class Scene:
         if len(robots) > 4:
             handles.append(Line2D([], [], ls="none", marker="o", ms=7, mfc=(0.5, 0.5, 0.5, 0.35),
                                   mec="0.3", label=f"{len(robots)} robots, one colour each"))
+        if np.any(self.radius == 0):
+            handles.append(Line2D([], [], ls="-", marker="o", ms=4, color="0.3",
+                                  label="body_radius 0: a point robot and its heading"))
         (self.sbar_pts,) = ax.plot([], [], ls="none", marker=".", ms=4, color="black", zorder=8)
         self.slots = [ax.plot([], [], ls="none", marker="x", ms=6, mew=1.5, color=c,
                               zorder=8)[0] for c in self.colors]
@@ -374,8 +387,11 @@ class Scene:
                 ramp = np.linspace(0.0, 0.9, len(segs)) if len(segs) else np.zeros(0)
             lc.set_segments(segs)
             lc.set_color([(*c, a) for a in ramp])
-            self.bodies[i].center = (X[i], Y[i])
-            R = self.radius[i]
+            if self.radius[i] > 0:
+                self.bodies[i].center = (X[i], Y[i])
+            else:
+                self.bodies[i].set_data([X[i]], [Y[i]])
+            R = self.glyph[i]
             self.marks[i].set_data([X[i], X[i] + R * math.cos(TH[i])],
                                    [Y[i], Y[i] + R * math.sin(TH[i])])
         srx, sry = self.srx[j], self.sry[j]

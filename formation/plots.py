@@ -6,18 +6,25 @@ simulation's response. ``plot_wheels``, ``plot_safety``,
 (:func:`formation.run_folder.read_run`, or its path); :func:`write_run_figures`
 writes them as ``wheels.png``, ``safety.png``, ``estimates.png`` and
 ``lyapunov.png``. :func:`animate` is :func:`formation.animate.animate`.
+
+Many robots: a figure draws at most :data:`FIGURE_MAX_ROBOTS` robots' lines,
+an even sample in scenario order (:func:`robot_sample`), and says so in its
+title; the time series shade the band between the smallest and the largest
+value over *all* robots, and the paths figure draws the density of all
+positions beneath the sample. Nothing in a figure costs more than O(N log N)
+per output time.
 """
 
 import math
 
 import numpy as np
 
-from blocks.safety import margin, obstacle_clearance
+from blocks.safety import barrier_pad, margin, obstacle_clearance
 from graphs.builder import barrier_floors
 
 from .animate import animate
 
-__all__ = ["plot_trajectories", "plot_errors", "plot_estimates", "plot_wheels", "plot_safety",
+__all__ = ["FIGURE_MAX_ROBOTS", "robot_sample", "plot_trajectories", "plot_errors", "plot_estimates", "plot_wheels", "plot_safety",
            "plot_run_estimates", "plot_lyapunov", "write_run_figures", "RUN_FIGURES", "animate"]
 
 #: The figures :func:`write_run_figures` writes, in order.
@@ -30,6 +37,50 @@ def _plt():
     return plt
 
 
+#: A figure draws at most this many robots' lines (an even sample of the rest).
+FIGURE_MAX_ROBOTS = 24
+
+
+def robot_sample(n, most=FIGURE_MAX_ROBOTS):
+    """Indices of the robots a figure draws: all ``n``, or ``most`` evenly spaced.
+
+    Examples
+    --------
+    >>> robot_sample(5).tolist()
+    [0, 1, 2, 3, 4]
+    >>> robot_sample(10_000, 4).tolist()
+    [0, 3333, 6666, 9999]
+    """
+    if n <= most:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, most).round().astype(int))
+
+
+def _sample_note(n, shown, band=True):
+    """The title's note of what is drawn, or "" when every robot is."""
+    if shown >= n:
+        return ""
+    return (f" — {shown} of {n:,} robots drawn (an even sample)"
+            + ("; shaded: min–max over all robots" if band else ""))
+
+
+def _band(ax, t, values, color="0.6"):
+    """Shade min..max over the rows of ``values`` (all robots), with one legend entry."""
+    lo, hi = np.nanmin(values, axis=0), np.nanmax(values, axis=0)
+    ax.fill_between(t, lo, hi, color=color, alpha=0.25, lw=0, label="all robots: min–max")
+
+
+class _Signals:
+    """A response's outputs by label, indexed once (``list.index`` per label is O(N))."""
+
+    def __init__(self, resp):
+        self.Y = np.asarray(resp.outputs)
+        self.row = {label: k for k, label in enumerate(resp.output_labels)}
+
+    def __call__(self, label):
+        return self.Y[self.row[label]]
+
+
 def _sig(resp, label):
     return np.asarray(resp.outputs)[resp.output_labels.index(label)]
 
@@ -39,21 +90,35 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
     """Robot paths, the reference, the targets' offsets and the obstacles.
 
     Obstacles are drawn as a black cross with their r_o (solid) and R_o
-    (dotted) circles; robot markers show the heading at a few times.
+    (dotted) circles; the arrows on each path show the robot's heading at a
+    few times (their size is the figure's, not the robot's body). With more
+    than :data:`FIGURE_MAX_ROBOTS` robots an even sample of paths is drawn
+    over the density of all robots' positions, and the title says so.
     ``xlim``/``ylim`` zoom (for example onto one obstacle). Returns the Axes.
     """
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 5))
+    sig = _Signals(response)
     t = np.asarray(response.time)
-    ax.plot(_sig(response, "ref_sr_x"), _sig(response, "ref_sr_y"), "k--", lw=1, label="reference $s_r$")
+    ax.plot(sig("ref_sr_x"), sig("ref_sr_y"), "k--", lw=1, label="reference $s_r$")
     idx = np.linspace(0, t.size - 1, markers + 1).astype(int) if t.size > 1 else [0]
-    for k, r in enumerate(scenario.robots):
-        x, y, th = (_sig(response, f"{r.name}_{s}") for s in ("x", "y", "theta"))
+    robots = list(scenario.robots)
+    shown = robot_sample(len(robots))
+    if shown.size < len(robots):  # the density of every robot's positions beneath the sample
+        X = sig.Y[[sig.row[f"{r.name}_x"] for r in robots]].ravel()
+        Y = sig.Y[[sig.row[f"{r.name}_y"] for r in robots]].ravel()
+        ok = np.isfinite(X) & np.isfinite(Y)
+        ax.hexbin(X[ok], Y[ok], gridsize=120, bins="log", cmap="Greys", mincnt=1, lw=0,
+                  alpha=0.6, zorder=0)
+        ax.plot([], [], "s", color="0.6", label=f"all {len(robots):,} robots (density)")
+    scale = 0.03 * max(1.0, np.ptp(sig("ref_sr_x")))
+    for k in shown:
+        r = robots[k]
+        x, y, th = (sig(f"{r.name}_{s}") for s in ("x", "y", "theta"))
         (line,) = ax.plot(x, y, lw=1.5, label=f"{r.name}")
         c = line.get_color()
         ax.plot(x[0], y[0], "o", color=c, ms=4)
-        scale = 0.03 * max(1.0, np.ptp(_sig(response, "ref_sr_x")))
         for i in idx:
             ax.arrow(x[i], y[i], scale * math.cos(th[i]), scale * math.sin(th[i]),
                      color=c, width=0.15 * scale, length_includes_head=True)
@@ -70,9 +135,13 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
     if ylim is not None:
         ax.set_ylim(*ylim)
     ax.set_aspect("equal", adjustable="box" if (xlim or ylim) else "datalim")
-    ax.legend(loc="best", fontsize=8)
-    if title:
-        ax.set_title(title)
+    if shown.size == len(robots):
+        ax.legend(loc="best", fontsize=8)
+    else:  # "best" would test every one of the many artists
+        _legend(ax, loc="upper right")
+    note = _sample_note(len(robots), shown.size, band=False)
+    if title or note:
+        ax.set_title((title or "") + note, fontsize=10 if note else None)
     return ax
 
 
@@ -87,10 +156,19 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None
     if axes is None:
         _, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     t = np.asarray(response.time)
-    srx, sry = _sig(response, "ref_sr_x"), _sig(response, "ref_sr_y")
-    for r in scenario.robots:
-        ex = _sig(response, f"{r.name}_x") - srx + r.offset[0]
-        ey = _sig(response, f"{r.name}_y") - sry + r.offset[1]
+    sig = _Signals(response)
+    srx, sry = sig("ref_sr_x"), sig("ref_sr_y")
+    robots = list(scenario.robots)
+    shown = robot_sample(len(robots))
+    if shown.size < len(robots):
+        for ax, axis, ref in ((axes[0], "x", srx), (axes[1], "y", sry)):
+            E = np.array([sig(f"{r.name}_{axis}") - ref + r.offset["xy".index(axis)]
+                          for r in robots])
+            _band(ax, t, E)
+    for k in shown:
+        r = robots[k]
+        ex = sig(f"{r.name}_x") - srx + r.offset[0]
+        ey = sig(f"{r.name}_y") - sry + r.offset[1]
         axes[0].plot(t, ex, lw=1.2, label=r.name)
         axes[1].plot(t, ey, lw=1.2, label=r.name)
     if bound and scenario.robots:
@@ -104,24 +182,36 @@ def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None
     axes[0].set_ylabel("x error (m)")
     axes[1].set_ylabel("y error (m)")
     axes[1].set_xlabel("t (s)")
-    axes[0].legend(loc="best", fontsize=8)
-    if title:
-        axes[0].set_title(title)
+    if shown.size == len(robots):
+        axes[0].legend(loc="best", fontsize=8)
+    else:
+        _legend(axes[0], loc="upper right")
+    note = _sample_note(len(robots), shown.size)
+    if title or note:
+        axes[0].set_title((title or "") + note, fontsize=10 if note else None)
     return axes
 
 
-def _estimate_panels(axes, t, series, scenario):
-    """``series(name, signal)`` -> array; one panel per estimate, the true value dashed."""
+def _estimate_panels(axes, t, series, scenario, band=None):
+    """``series(signal)`` -> [(name, array)]; one panel per estimate, the true value dashed.
+
+    ``band(signal)``, when given, is the (N, T) array of every robot's values, shaded.
+    """
     truth = {"a_hat_x": scenario.reference.a[0], "a_hat_y": scenario.reference.a[1],
              "d_hat_x": scenario.reference.d[0], "d_hat_y": scenario.reference.d[1]}
     label = {"a_hat_x": r"$\hat a_x$", "a_hat_y": r"$\hat a_y$", "d_hat_x": r"$\hat d_x$",
              "d_hat_y": r"$\hat d_y$"}
     for ax, (s, true) in zip(np.ravel(axes), truth.items()):
+        if band is not None:
+            _band(ax, t, band(s))
         for name, values in series(s):
             ax.plot(t, values, label=name)
         ax.axhline(true, color="k", ls="--", lw=1, label="true")
         ax.set_ylabel(label[s])
-    np.ravel(axes)[0].legend(fontsize=8)
+    if band is not None:
+        _legend(np.ravel(axes)[0])
+    else:
+        np.ravel(axes)[0].legend(fontsize=8)
     return axes
 
 
@@ -130,9 +220,17 @@ def plot_estimates(response, scenario, estimating, axes=None):
     plt = _plt()
     if axes is None:
         _, axes = plt.subplots(2, 2, figsize=(9, 5), sharex=True)
-    return _estimate_panels(axes, np.asarray(response.time),
-                            lambda s: [(n, _sig(response, f"{n}_{s}")) for n in estimating],
-                            scenario)
+    sig = _Signals(response)
+    names = list(estimating)
+    shown = [names[k] for k in robot_sample(len(names))]
+    band = (None if len(shown) == len(names) else
+            lambda s: np.array([sig(f"{n}_{s}") for n in names]))
+    axes = _estimate_panels(axes, np.asarray(response.time),
+                            lambda s: [(n, sig(f"{n}_{s}")) for n in shown], scenario, band)
+    if band is not None:
+        np.ravel(axes)[0].set_title(_sample_note(len(names), len(shown)).lstrip(" —"),
+                                    fontsize=8)
+    return axes
 
 
 # ------------------------------------------------------------------ figures of a run folder
@@ -165,8 +263,16 @@ def plot_wheels(run):
     fig = _figure((9, 4))
     ax = fig.add_subplot()
     t = run.time
+    robots = list(run.scenario.robots)
+    shown = robot_sample(len(robots))
     peaks, lows = [], []
-    for k, r in enumerate(run.scenario.robots):
+    if shown.size < len(robots):  # every robot's larger wheel, as a band
+        W = np.array([np.maximum(np.abs(run.column(r.name, "w_r")), np.abs(run.column(r.name, "w_l")))
+                      for r in robots])
+        _band(ax, t, W)
+        peaks.append(float(np.nanmax(W)))
+    for k in shown:
+        r = robots[k]
         c = f"C{k % 10}"
         for sig, ls in (("w_r", "-"), ("w_l", "--")):
             w = np.abs(run.column(r.name, sig))
@@ -185,14 +291,12 @@ def plot_wheels(run):
         ax.set_ylim(bottom=lo / 2)
     ax.set_xlabel("t (s)")
     ax.set_ylabel("wheel speed (rad/s)")
-    ax.set_title("wheel speeds |w_r| (solid), |w_l| (dashed)", fontsize=10)
+    ax.set_title("wheel speeds |w_r| (solid), |w_l| (dashed)"
+                 + _sample_note(len(robots), shown.size).replace("min–max", "min–max of max(|w_r|, |w_l|)"),
+                 fontsize=10)
     ax.grid(True, alpha=0.3)
     _legend(ax, loc="upper right", ncol=2)
     return fig
-
-
-#: Beyond this many robots the robot-to-robot distances (O(N^2) per row) are not drawn.
-SAFETY_MAX_ROBOTS = 300
 
 
 def plot_safety(run):
@@ -205,8 +309,11 @@ def plot_safety(run):
     margin ``delta_i = sqrt(2) omega1_i`` more (``delta_i + delta_j`` between
     robots), drawn dotted; with ``field+cbf`` an obstacle's line is its fold
     floor where that is larger (:func:`graphs.builder.barrier_floors`). A symmetric-log axis: metres far away, centimetres
-    close. Returns the Figure.
+    close. Each robot's nearest robot is found with a ``cKDTree`` per output
+    time (:func:`formation.metrics.nearest_robots`). Returns the Figure.
     """
+    from .metrics import nearest_robots
+
     run = _run(run)
     sc = run.scenario
     robots = sc.robots
@@ -215,16 +322,16 @@ def plot_safety(run):
     Y = np.array([run.column(r.name, "y") for r in robots])
     rho = np.array([r.body_radius for r in robots])
     delta = np.array([margin(r.omega1) for r in robots])
+    pads = np.array([barrier_pad(r.body_radius, r.omega1) for r in robots])
     panels = []
     if sc.obstacles:
         panels.append("obstacles")
-    if 1 < len(robots) <= SAFETY_MAX_ROBOTS:
+    if len(robots) > 1:
         panels.append("robots")
     fig = _figure((9, 2.2 + 2.3 * max(1, len(panels))))
     if not panels:
         ax = fig.add_subplot()
-        ax.text(0.5, 0.5, "no obstacles and "
-                + ("one robot" if len(robots) < 2 else f"{len(robots)} robots (not drawn)"),
+        ax.text(0.5, 0.5, "no obstacles and one robot",
                 ha="center", va="center", transform=ax.transAxes)
         ax.set_axis_off()
         return fig
@@ -238,22 +345,29 @@ def plot_safety(run):
                 gap = np.minimum(gap, d)
             # s_bar is kept at max(r_o + rho_i + delta_i, fold floor) (§16): in this
             # panel's gap, that less r_o + rho_i
-            margins = sorted({round(float(obstacle_clearance(o.inner_radius, rho[i] + delta[i], f)
-                                          - o.inner_radius - rho[i]), 12)
+            kinds = sorted({(float(r_), float(p_)) for r_, p_ in zip(rho, pads)})  # few, not N
+            margins = sorted({round(float(obstacle_clearance(o.inner_radius, p_, f)
+                                          - o.inner_radius - r_), 12)
                               for o, f in zip(sc.obstacles, barrier_floors(sc))
-                              for i in range(len(robots))})
+                              for r_, p_ in kinds})
             title = r"clearance to the nearest obstacle $|s_i - c_k| - r_{o,k} - \rho_i$"
         else:
-            gap = np.empty(X.shape)
-            for i in range(len(robots)):
-                d = np.hypot(X - X[i], Y - Y[i]) - rho[:, None] - rho[i]
-                d[i] = np.inf
-                gap[i] = d.min(axis=0)
-            pairs = delta[:, None] + delta[None, :]
-            margins = sorted(set(np.round(pairs[~np.eye(len(robots), dtype=bool)], 12)))
+            # the nearest robot's gap (with equal bodies the smallest gap; with unequal
+            # ones the gap to the nearest centre)
+            near, which = nearest_robots(X, Y)
+            gap = np.where(which >= 0, near - rho[:, None] - rho[np.maximum(which, 0)], np.inf)
+            ds = sorted(set(np.round(delta, 12)))  # few distinct values, not N^2 pairs
+            margins = sorted({round(a + b, 12) for i, a in enumerate(ds) for b in ds[i:]
+                              if a != b or list(np.round(delta, 12)).count(a) > 1})
             title = r"clearance to the nearest robot $|s_i - s_j| - \rho_i - \rho_j$"
-        for k, r in enumerate(robots):
-            ax.plot(t, gap[k], color=f"C{k % 10}", lw=1.0, label=r.name)
+        shown = robot_sample(len(robots))
+        if shown.size < len(robots):
+            fin = np.where(np.isfinite(gap), gap, np.nan)
+            ax.fill_between(t, np.nanmin(fin, axis=0), np.nanmax(fin, axis=0), color="0.6",
+                            alpha=0.25, lw=0, label="all robots: min–max")
+            title += _sample_note(len(robots), shown.size)
+        for k in shown:
+            ax.plot(t, gap[k], color=f"C{k % 10}", lw=1.0, label=robots[k].name)
         ax.axhline(0.0, color="#c00000", lw=1.2, label="collision (§17)")
         if cbf:
             for m in margins:
@@ -283,11 +397,15 @@ def plot_run_estimates(run):
         ax.set_axis_off()
         return fig
     axes = fig.subplots(2, 2, sharex=True)
-    _estimate_panels(axes, run.time, lambda s: [(n, run.column(n, s)) for n in names],
-                     run.scenario)
+    shown = [names[k] for k in robot_sample(len(names))]
+    band = (None if len(shown) == len(names) else
+            lambda s: np.array([run.column(n, s) for n in names]))
+    _estimate_panels(axes, run.time, lambda s: [(n, run.column(n, s)) for n in shown],
+                     run.scenario, band)
     for ax in axes[1]:
         ax.set_xlabel("t (s)")
-    fig.suptitle("adaptive estimates (15); dashed: the true a, d", fontsize=10)
+    fig.suptitle("adaptive estimates (15); dashed: the true a, d"
+                 + _sample_note(len(names), len(shown)), fontsize=10)
     fig.tight_layout()
     return fig
 
