@@ -1,18 +1,31 @@
-"""The strict TOML reader of scenarios: every check, one-line refusals, nothing executed.
+"""The strict reader of scenarios: every check, one-line refusals, nothing executed.
 
-:func:`parse_scenario` turns a TOML document (a dict) into a
-:class:`graphs.scenario.Scenario`, refusing anything unknown or out of range with a
-:class:`graphs.scenario.ScenarioError` that names the file, the key and the reason.
+:func:`scenario_fields` checks a TOML document (a dict) and returns the fields of a
+:class:`graphs.scenario.Scenario` (filled :mod:`graphs.specs`), refusing anything
+unknown or out of range with a :class:`graphs.scenario.ScenarioError` that names the
+file, the key and the reason. :func:`graphs.scenario.parse_scenario` wraps it; a
+scenario built in Python runs through it too, at construction. The reader imports
+the specs, never the scenario module (which imports the reader).
+
+Examples
+--------
+>>> scenario_fields({"gains": {"k1": 1, "k_2": 2}}, source="s.toml")
+Traceback (most recent call last):
+...
+graphs.scenario.ScenarioError: s.toml: gains.k_2: unknown key (allowed: P, k1, k2); did you mean `k2`?
 """
 
+import difflib
 import math
+import numbers
+import tomllib
 
 import networkx as nx
 import numpy as np
 
-from blocks.expressions import ExpressionError, parse_expression
+from blocks.expressions import Expression, ExpressionError, parse_expression
 
-from .scenario import (  # the model the reader fills
+from .specs import (  # the model the reader fills
     P_CHOICES,
     METHODS,
     ADAPTATIONS,
@@ -27,10 +40,9 @@ from .scenario import (  # the model the reader fills
     ReferenceSpec,
     RobotSpec,
     ObstacleSpec,
-    Scenario,
 )
 
-__all__ = ["parse_scenario", "graph_section"]
+__all__ = ["scenario_fields", "graph_section", "read_toml", "did_you_mean"]
 
 
 class _Reader:
@@ -57,7 +69,8 @@ class _Reader:
         for k in tbl:
             if k not in allowed:
                 where = f"{path}.{k}" if path else k
-                self.fail(where, f"unknown key (allowed: {', '.join(sorted(allowed))})")
+                self.fail(where, f"unknown key (allowed: {', '.join(sorted(allowed))})"
+                          + did_you_mean(k, allowed))
 
     def number(self, tbl, key, path, default=None, lo=None, hi=None, lo_open=True, hi_open=True,
                required=False):
@@ -69,7 +82,8 @@ class _Reader:
         return self.check_number(tbl[key], p, lo, hi, lo_open, hi_open)
 
     def check_number(self, v, p, lo=None, hi=None, lo_open=True, hi_open=True):
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
+        # numbers.Real: a file gives int or float; Python may also give numpy scalars
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
             self.fail(p, f"must be a number, got {_tname(v)}")
         try:
             v = float(v)
@@ -102,9 +116,10 @@ class _Reader:
         if key not in tbl:
             return default
         v = tbl[key]
-        if isinstance(v, bool) or not isinstance(v, int):
-            got = _short(v) if isinstance(v, float) else _tname(v)
+        if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Integral):
+            got = _short(v) if isinstance(v, (float, np.floating)) else _tname(v)
             self.fail(p, f"must be an integer >= {lo}, got {got}")
+        v = int(v)
         if v < lo:
             self.fail(p, f"must be an integer >= {lo}, got {_short(v)}")
         return v
@@ -138,6 +153,20 @@ def _tname(v):
     return {dict: "a table", list: "a list", str: "a string", bool: "a boolean"}.get(
         type(v), type(v).__name__
     )
+
+
+def did_you_mean(key, allowed):
+    """``"; did you mean `half_axle`?"`` for the allowed key closest to a misspelt one, or ``""``.
+
+    Examples
+    --------
+    >>> did_you_mean("half_axel", {"half_axle", "wheel_radius"})
+    '; did you mean `half_axle`?'
+    >>> did_you_mean("colour", {"half_axle", "wheel_radius"})
+    ''
+    """
+    close = difflib.get_close_matches(str(key), sorted(allowed), n=1)
+    return f"; did you mean `{close[0]}`?" if close else ""
 
 
 def _short(v):
@@ -268,8 +297,14 @@ def _parse_graph(rd, doc, names, order):
     return leader, tuple(edges)
 
 
-def parse_scenario(doc, source="<scenario>"):
-    """Validate a TOML document (a dict) and return a :class:`Scenario`.
+def scenario_fields(doc, source="<scenario>"):
+    """Check a TOML document (a dict); return the fields of a :class:`graphs.scenario.Scenario`.
+
+    A document built in Python may give, for ``reference.rho``, an
+    :class:`blocks.expressions.Expression` (probed on the horizon as a parsed
+    string is) or another basis with ``d1`` and ``d2`` (such as
+    :func:`blocks.reference.basis`: your own code, kept as it is and not probed)
+    in place of an expression string.
 
     Raises
     ------
@@ -312,15 +347,18 @@ def parse_scenario(doc, source="<scenario>"):
     if not isinstance(rho_raw, list) or len(rho_raw) != 2:
         rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
     rho = []
+    probe = np.linspace(0.0, t_final, 257)
     for i, text in enumerate(rho_raw):
         key = f"reference.rho[{i}]"
-        if not isinstance(text, str):
+        if _own_basis(text):  # from Python: the caller's own callables, not probed
+            rho.append(text)
+            continue
+        if not isinstance(text, (str, Expression)):
             rd.fail(key, f"must be an expression string, got {_tname(text)}")
         try:
-            f = parse_expression(text)
+            f = text if isinstance(text, Expression) else parse_expression(text)
             # Probe the horizon: a basis that is not finite on [0, t_final]
             # is refused now, not mid-simulation.
-            probe = np.linspace(0.0, t_final, 257)
             f(probe), f.d1(probe), f.d2(probe)
         except ExpressionError as exc:
             rd.fail(key, str(exc))
@@ -332,8 +370,9 @@ def parse_scenario(doc, source="<scenario>"):
         heading=rd.string(ref_t, "heading", "reference", "broadcast",
                           choices=("broadcast", "estimated")),
     )
-    vprobe = np.hypot(reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
-    if np.all(vprobe == 0):
+    moves = None if any(_own_basis(f) for f in rho) else np.hypot(
+        reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
+    if moves is not None and np.all(moves == 0):
         rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
 
     robots, names = [], set()
@@ -396,12 +435,18 @@ def parse_scenario(doc, source="<scenario>"):
     control, noise = _parse_control(rd, doc)
     safety = _parse_safety(rd, doc)
 
-    return Scenario(
+    return dict(
         simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
         control=control, noise=noise, safety=safety,
     )
+
+
+def _own_basis(f):
+    """A basis function built in Python from callables (not text, not a parsed Expression)."""
+    return (not isinstance(f, (str, Expression)) and callable(f)
+            and callable(getattr(f, "d1", None)) and callable(getattr(f, "d2", None)))
 
 
 def _or_inf(v):
@@ -428,3 +473,27 @@ def graph_section(doc, source="<scenario>"):
         names.append(_robot_name(rd, rt, f"robots[{i}]", names))
     leader, edges = _parse_graph(rd, doc, set(names), names)
     return leader, tuple(names), edges
+
+
+def read_toml(path):
+    """Read a TOML file; every failure is a :class:`ScenarioError` naming the file."""
+    path = str(path)
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read()
+    except FileNotFoundError:
+        raise ScenarioError(path, "(file)", "no such file") from None
+    except IsADirectoryError:
+        raise ScenarioError(path, "(file)", "is a directory, not a scenario file") from None
+    except OSError as exc:
+        raise ScenarioError(path, "(file)", f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(path, "(file)", f"is not UTF-8 text (byte {exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
+    except ValueError as exc:  # tomllib lets int('9' * 5000) through: the digit limit
+        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses once per nesting level of arrays/inline tables
+        raise ScenarioError(path, "(toml)", "invalid TOML: arrays or inline tables nested too deeply") from None

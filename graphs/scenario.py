@@ -1,4 +1,4 @@
-"""Scenario files: a strict TOML reader and the paper's built-in default.
+"""Scenarios: from a strict TOML file, from Python, and the paper's built-in default.
 
 A scenario fixes everything a run needs: the horizon and solver, the gains,
 the reference (9), the digraph, the robots and the obstacles. The schema is
@@ -7,6 +7,12 @@ problem raises :class:`ScenarioError` with a one-line message naming the
 file, the key (``robots[1].omega2``) and the reason. Nothing in a file is
 ever executed: the basis functions are parsed by
 :func:`blocks.expressions.parse_expression`, an ``ast`` whitelist.
+
+A scenario built in Python (``Scenario(...)``, :meth:`Scenario.replace`,
+:func:`scenario_for`) is checked exactly as a file is, at construction, by
+the same reader (:mod:`graphs.reader`) and with the same one-line
+:class:`ScenarioError`; expression strings given for ``rho`` are parsed as a
+file's are.
 
 Optional tables describe a real robot rather than the paper's ideal one:
 ``[control]`` (sampled-data control: ``rate``, ``adaptation``,
@@ -49,14 +55,30 @@ graphs.scenario.ScenarioError: inline: control.delay_samples: needs control.rate
 import dataclasses
 import importlib.resources
 import math
-import re
 import tomllib
 from dataclasses import dataclass, field
 
 import networkx as nx
 
 from blocks.obstacle_field import Obstacles
-from blocks.transformer import transverse_point
+
+from .reader import graph_section, read_toml, scenario_fields
+from .specs import (
+    ADAPTATIONS,
+    AVOIDANCES,
+    DEFAULT_SCENARIO,
+    MAX_OUTPUT_SAMPLES,
+    METHODS,
+    P_CHOICES,
+    ControlSpec,
+    NoiseSpec,
+    ObstacleSpec,
+    ReferenceSpec,
+    RobotSpec,
+    SafetySpec,
+    ScenarioError,
+    SimulationSpec,
+)
 
 __all__ = [
     "MAX_OUTPUT_SAMPLES",
@@ -73,6 +95,7 @@ __all__ = [
     "read_toml",
     "graph_section",
     "parse_scenario",
+    "scenario_for",
     "default_scenario",
     "DEFAULT_SCENARIO",
     "P_CHOICES",
@@ -81,205 +104,43 @@ __all__ = [
     "AVOIDANCES",
 ]
 
-P_CHOICES = ("auto", "paper", "alternative")
-METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
-#: ``control.adaptation``: the paper's adaptive law, or its normalized variant.
-ADAPTATIONS = ("paper", "normalized")
-#: ``safety.avoidance``: the potential field (the paper), a control barrier
-#: function, both, or nothing.
-AVOIDANCES = ("field", "cbf", "field+cbf", "none")
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
-
-#: File name of the built-in default (the paper's Section 4 with two obstacles).
-DEFAULT_SCENARIO = "paper.toml"
-
-
-class ScenarioError(ValueError):
-    """A scenario could not be accepted.
-
-    ``str(err)`` is one line: ``"<source>: <key>: <reason>"``.
-
-    Examples
-    --------
-    >>> err = ScenarioError("s.toml", "robots[1].omega2", "must be in (0, pi/2), got 2.0")
-    >>> str(err)
-    's.toml: robots[1].omega2: must be in (0, pi/2), got 2.0'
-    >>> err.key
-    'robots[1].omega2'
-    """
-
-    def __init__(self, source, key, reason):
-        self.source, self.key, self.reason = str(source), str(key), str(reason)
-        super().__init__(f"{self.source}: {self.key}: {self.reason}".replace("\n", " "))
-
-
-#: At most this many output samples per run (t_final / output_step): the
-#: output grid, the CSV and the plots are kept in memory.
-MAX_OUTPUT_SAMPLES = 1_000_000
-
-
-@dataclass(frozen=True)
-class SimulationSpec:
-    """Horizon, output grid and solver settings (``[simulation]``)."""
-
-    t_final: float = 100.0
-    output_step: float = 0.05
-    method: str = "LSODA"
-    rtol: float = 1e-8
-    atol: float = 1e-10
-
-
-@dataclass(frozen=True)
-class ControlSpec:
-    """How the controller runs (``[control]``); the default is the paper's continuous time.
-
-    ``rate`` (Hz) None: continuous time. Otherwise sampled-data control with a
-    zero-order hold: the inputs are recomputed every ``period`` s and held.
-    ``zeta_step`` (sampled only): ``|zeta_dot| <= zeta_step * rate``, None for
-    no limit. ``delay_samples`` (sampled only): neighbours' data arrive that
-    many samples late.
-
-    Examples
-    --------
-    >>> ControlSpec().sampled, ControlSpec(rate=50.0).period
-    (False, 0.02)
-    """
-
-    rate: float | None = None
-    adaptation: str = "paper"
-    zeta_step: float | None = None
-    delay_samples: int = 0
-
-    @property
-    def sampled(self):
-        """True for sampled-data control (``rate`` is given)."""
-        return self.rate is not None
-
-    @property
-    def period(self):
-        """The sampling period ``1 / rate`` (s), or None in continuous time."""
-        return None if self.rate is None else 1.0 / self.rate
-
-
-@dataclass(frozen=True)
-class NoiseSpec:
-    """Measurement noise on what a sampled controller reads (``[noise]``).
-
-    ``pose_std``: standard deviations of x, y (m) and theta (rad); ``seed``
-    for the generator (an integer >= 0).
-    """
-
-    pose_std: tuple = (0.0, 0.0, 0.0)
-    seed: int = 0
-
-    @property
-    def active(self):
-        """True when some standard deviation is > 0."""
-        return any(s > 0 for s in self.pose_std)
-
-
-@dataclass(frozen=True)
-class SafetySpec:
-    """Collision avoidance (``[safety]``); the default is the paper's potential field.
-
-    ``avoidance`` is one of :data:`AVOIDANCES`; ``alpha`` (1/s) is the class-K
-    gain of the barrier condition; robots farther apart than
-    ``sensing_range`` (m, default unlimited) ignore each other.
-
-    Examples
-    --------
-    >>> SafetySpec().field, SafetySpec().cbf, SafetySpec("field+cbf").cbf
-    (True, False, True)
-    """
-
-    avoidance: str = "field"
-    alpha: float = 10.0
-    sensing_range: float = math.inf
-
-    @property
-    def field(self):
-        """True when the potential field (7) is used."""
-        return self.avoidance in ("field", "field+cbf")
-
-    @property
-    def cbf(self):
-        """True when the control barrier function filter is used."""
-        return self.avoidance in ("cbf", "field+cbf")
-
-
-@dataclass(frozen=True)
-class ReferenceSpec:
-    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``)."""
-
-    rho: tuple
-    a: tuple
-    d: tuple = (0.0, 0.0)
-    heading: str = "broadcast"
-
-    @property
-    def rho_text(self):
-        return tuple(getattr(f, "text", repr(f)) for f in self.rho)
-
-    # An Expression compares by identity; two references are the same when
-    # their texts are (so that parse_scenario(sc.to_document()) == sc).
-    def _key(self):
-        return (self.rho_text, self.a, self.d, self.heading)
-
-    def __eq__(self, other):
-        if other.__class__ is not self.__class__:
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self):
-        return hash(self._key())
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """One robot (``[[robots]]``): pose, transverse function, offset, estimator."""
-
-    name: str
-    pose: tuple
-    wheel_radius: float
-    half_axle: float
-    omega1: float
-    omega2: float
-    zeta: float = 0.0
-    offset: tuple = (0.0, 0.0)
-    gamma: float = 1.0
-    a_hat: tuple = (0.0, 0.0)
-    d_hat: tuple = (0.0, 0.0)
-    #: rad/s; ``inf`` (key omitted): unlimited.
-    max_wheel_speed: float = math.inf
-    #: m; the robot is a disc of this radius around (x, y).
-    body_radius: float = 0.0
-
-    def s_bar0(self):
-        """The transformed point (5) at the initial state."""
-        x, y, th = self.pose
-        sx, sy, _ = transverse_point(x, y, th, self.zeta, self.omega1, self.omega2)
-        return sx, sy
-
-
-@dataclass(frozen=True)
-class ObstacleSpec:
-    """One circular obstacle (``[[obstacles]]``)."""
-
-    center: tuple
-    inner_radius: float
-    outer_radius: float
-    strength: float = 1.0
+#: The spec each field of a Scenario must hold (a file's table).
+_SPECS = {"simulation": SimulationSpec, "reference": ReferenceSpec, "control": ControlSpec,
+          "noise": NoiseSpec, "safety": SafetySpec}
 
 
 @dataclass(frozen=True)
 class Scenario:
     """A complete, validated scenario.
 
-    Build one with :func:`load_scenario`, :func:`parse_scenario` or
-    :func:`default_scenario`; derive variants with :meth:`replace`,
-    :meth:`without_obstacles` or :meth:`with_graph`. ``control``, ``noise``
-    and ``safety`` default to the absent tables (the paper's continuous-time
-    run with the potential field); :meth:`describe_control` sums them up.
+    Build one with :func:`load_scenario`, :func:`parse_scenario`,
+    :func:`default_scenario` or :func:`scenario_for`; derive variants with
+    :meth:`replace`, :meth:`without_obstacles`, :meth:`with_simulation` or
+    :meth:`with_graph`. ``control``, ``noise`` and ``safety`` default to the
+    absent tables (the paper's continuous-time run with the potential field);
+    :meth:`describe_control` sums them up.
+
+    Constructed directly (or by :meth:`replace`), a scenario is checked at
+    once by the reader of files, so it is refused with the same one-line
+    :class:`ScenarioError` a file would be, keys spelt as in a file
+    (``robots[1].omega2``). The values are then those the reader gives:
+    numbers as floats, lists as tuples, ``robots`` and ``obstacles`` given
+    as tables (dicts) as specs, and ``reference.rho`` strings as parsed
+    :class:`blocks.expressions.Expression` objects.
+
+    Examples
+    --------
+    >>> sc = default_scenario()
+    >>> sc.replace(reference=ReferenceSpec(rho=("cos(0.1*t)", "sin(0.1*t)"), a=(10, 10))).reference
+    ReferenceSpec(rho=(Expression('cos(0.1*t)'), Expression('sin(0.1*t)')), a=(10.0, 10.0), d=(0.0, 0.0), heading='broadcast')
+    >>> sc.replace(reference=ReferenceSpec(rho=("cos(0.1*t)", "sin(0.1*t"), a=(10, 10)))
+    Traceback (most recent call last):
+    ...
+    graphs.scenario.ScenarioError: <default:paper.toml>: reference.rho[1]: ...
+    >>> sc.replace(robots=(sc.robots[0], RobotSpec("r2", (1, 1.2, 1), 0.25, 0.75, 0.1, 2.0)))
+    Traceback (most recent call last):
+    ...
+    graphs.scenario.ScenarioError: <default:paper.toml>: robots[1].omega2: must be < 1.5708, got 2
     """
 
     simulation: SimulationSpec
@@ -296,6 +157,42 @@ class Scenario:
     control: ControlSpec = ControlSpec()
     noise: NoiseSpec = NoiseSpec()
     safety: SafetySpec = SafetySpec()
+
+    def __post_init__(self):
+        # The reader of files checks it; its values replace the ones given.
+        for name, value in scenario_fields(self._document(), self.source).items():
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def _from_checked(cls, fields):
+        """A scenario of fields the reader has just checked (not checked a second time)."""
+        sc = object.__new__(cls)
+        for f in dataclasses.fields(cls):
+            object.__setattr__(sc, f.name, fields[f.name])
+        return sc
+
+    def _document(self):
+        """The document the reader checks: :meth:`to_document`, with ``rho``'s own objects."""
+        for name, spec in _SPECS.items():
+            value = getattr(self, name)
+            if not isinstance(value, spec):
+                raise ScenarioError(self.source, name, f"must be a {spec.__name__}, "
+                                    f"got {type(value).__name__}")
+        for name, spec in (("robots", RobotSpec), ("obstacles", ObstacleSpec)):
+            value = getattr(self, name)
+            if not isinstance(value, (tuple, list)) or not all(isinstance(v, (spec, dict))
+                                                               for v in value):
+                raise ScenarioError(self.source, name, f"must be a sequence of {spec.__name__} "
+                                    f"or tables (dict), got {_short(value)}")
+        if not isinstance(self.extra, dict):
+            raise ScenarioError(self.source, "extra", f"must be a dict, got {_short(self.extra)}")
+        rho = self.reference.rho
+        if not isinstance(rho, (tuple, list)) or len(rho) != 2:
+            raise ScenarioError(self.source, "reference.rho",
+                                f"must be a list of 2 expression strings, got {_short(rho)}")
+        doc = self.to_document()
+        doc["reference"]["rho"] = list(rho)  # strings, Expressions or bases, as given
+        return doc
 
     def graph(self):
         """The communication digraph (edge u -> v: v receives u's data)."""
@@ -346,13 +243,11 @@ class Scenario:
             "simulation": {"t_final": sim.t_final, "output_step": sim.output_step,
                            "method": sim.method, "rtol": sim.rtol, "atol": sim.atol},
             "gains": {"k1": self.k1, "k2": self.k2, "P": self.P},
-            "reference": {"rho": list(self.reference.rho_text), "a": list(self.reference.a),
-                          "d": list(self.reference.d), "heading": self.reference.heading},
-            "graph": {"leader": self.leader, "edges": [[u, v, w] for u, v, w in self.edges]},
+            "reference": {"rho": _listed(self.reference.rho_text), "a": _listed(self.reference.a),
+                          "d": _listed(self.reference.d), "heading": self.reference.heading},
+            "graph": {"leader": self.leader, "edges": _listed(self.edges)},
             "robots": [_robot_doc(r) for r in self.robots],
-            "obstacles": [{"center": list(o.center), "inner_radius": o.inner_radius,
-                           "outer_radius": o.outer_radius, "strength": o.strength}
-                          for o in self.obstacles],
+            "obstacles": [_obstacle_doc(o) for o in self.obstacles],
         }
         if self.control != ControlSpec():
             c = self.control
@@ -361,12 +256,12 @@ class Scenario:
                               **({} if c.zeta_step is None else {"zeta_step": c.zeta_step}),
                               "delay_samples": c.delay_samples}
         if self.noise != NoiseSpec():
-            doc["noise"] = {"pose_std": list(self.noise.pose_std), "seed": self.noise.seed}
+            doc["noise"] = {"pose_std": _listed(self.noise.pose_std), "seed": self.noise.seed}
         if self.safety != SafetySpec():
             s = self.safety
             doc["safety"] = {"avoidance": s.avoidance, "alpha": s.alpha,
                              **({"sensing_range": s.sensing_range}
-                                if math.isfinite(s.sensing_range) else {})}
+                                if s.sensing_range != math.inf else {})}
         doc.update(self.extra)
         return doc
 
@@ -409,7 +304,8 @@ class Scenario:
 
         Every check of :func:`parse_scenario` runs again (Assumption 2, names,
         starting points inside obstacles), so the result is as trustworthy
-        as a scenario read from a file.
+        as a scenario read from a file. The basis functions are kept as they
+        are (a :func:`blocks.reference.basis` too).
 
         Examples
         --------
@@ -423,7 +319,7 @@ class Scenario:
         ...
         graphs.scenario.ScenarioError: <default:paper.toml> (with_graph): graph.edges: robots not reachable from leader 'leader' (Assumption 2): r2
         """
-        doc = self.to_document()
+        doc = self._document()
         doc["graph"] = {
             "leader": self.leader if leader is None else leader,
             "edges": [[u, v, float(d.get("weight", 1.0))] for u, v, d in graph.edges(data=True)],
@@ -438,43 +334,43 @@ class Scenario:
 
 
 def _robot_doc(r):
-    doc = {"name": r.name, "pose": list(r.pose), "zeta": r.zeta, "offset": list(r.offset),
+    """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already)."""
+    if isinstance(r, dict):
+        return {k: _listed(v) for k, v in r.items()}
+    doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": _listed(r.offset),
            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
-           "omega2": r.omega2, "gamma": r.gamma, "a_hat": list(r.a_hat), "d_hat": list(r.d_hat)}
-    if math.isfinite(r.max_wheel_speed):  # unlimited is spelt by omitting the key
+           "omega2": r.omega2, "gamma": r.gamma, "a_hat": _listed(r.a_hat),
+           "d_hat": _listed(r.d_hat)}
+    if r.max_wheel_speed != math.inf:  # unlimited is spelt by omitting the key (NaN is refused)
         doc["max_wheel_speed"] = r.max_wheel_speed
     if r.body_radius != 0.0:
         doc["body_radius"] = r.body_radius
     return doc
 
 
+def _obstacle_doc(o):
+    """An ``[[obstacles]]`` table from an :class:`ObstacleSpec` (a dict is one already)."""
+    if isinstance(o, dict):
+        return {k: _listed(v) for k, v in o.items()}
+    return {"center": _listed(o.center), "inner_radius": o.inner_radius,
+            "outer_radius": o.outer_radius, "strength": o.strength}
+
+
+def _listed(v):
+    """Tuples and arrays as the lists a TOML document holds (nested too); the rest unchanged."""
+    if hasattr(v, "tolist") and not isinstance(v, (str, bytes)):
+        v = v.tolist()
+    if isinstance(v, (tuple, list)):
+        return [_listed(x) for x in v]
+    return v
+
+
+def _short(v):
+    s = repr(v)
+    return s if len(s) <= 60 else s[:57] + "..."
+
+
 # --------------------------------------------------------------------------- reading
-
-
-
-
-def read_toml(path):
-    """Read a TOML file; every failure is a :class:`ScenarioError` naming the file."""
-    path = str(path)
-    try:
-        with open(path, "rb") as fh:
-            raw = fh.read()
-    except FileNotFoundError:
-        raise ScenarioError(path, "(file)", "no such file") from None
-    except IsADirectoryError:
-        raise ScenarioError(path, "(file)", "is a directory, not a scenario file") from None
-    except OSError as exc:
-        raise ScenarioError(path, "(file)", f"cannot be read: {exc.strerror or exc}") from None
-    try:
-        return tomllib.loads(raw.decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(path, "(file)", f"is not UTF-8 text (byte {exc.start})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
-    except ValueError as exc:  # tomllib lets int('9' * 5000) through: the digit limit
-        raise ScenarioError(path, "(toml)", f"invalid TOML: {exc}") from None
-    except RecursionError:  # tomllib recurses once per nesting level of arrays/inline tables
-        raise ScenarioError(path, "(toml)", "invalid TOML: arrays or inline tables nested too deeply") from None
 
 
 def load_scenario(path):
@@ -498,5 +394,96 @@ def default_scenario():
     return parse_scenario(tomllib.loads(text), source=f"<default:{DEFAULT_SCENARIO}>")
 
 
-# The reader fills the model above; imported last, as it imports the model.
-from .reader import graph_section, parse_scenario  # noqa: E402
+def parse_scenario(doc, source="<scenario>"):
+    """Check a TOML document (a dict) and return the :class:`Scenario` it describes.
+
+    Raises
+    ------
+    ScenarioError
+        On the first problem, naming ``source``, the key and the reason
+        (:func:`graphs.reader.scenario_fields` does the checking).
+
+    Examples
+    --------
+    >>> doc = default_scenario().to_document()
+    >>> doc["robots"][1]["half_axel"] = 0.75
+    >>> parse_scenario(doc, source="s.toml")
+    Traceback (most recent call last):
+    ...
+    graphs.scenario.ScenarioError: s.toml: robots[1].half_axel: unknown key (allowed: ...); did you mean `half_axle`?
+    """
+    return Scenario._from_checked(scenario_fields(doc, source))
+
+
+def scenario_for(graph, leader, offsets, poses, *, estimates=None, base=None, robot=None,
+                 obstacles=()):
+    """A checked scenario on the digraph ``graph``: one robot per follower, all alike.
+
+    Every node of ``graph`` but ``leader`` becomes a robot: a copy of
+    ``robot`` with the node's name, its pose and its formation offset. The
+    gains, reference, horizon, solver, ``[control]``, ``[noise]`` and
+    ``[safety]`` are ``base``'s. The result is checked as a file is
+    (Assumption 2, names, start points inside obstacles), and refused with
+    the same one-line :class:`ScenarioError`.
+
+    Parameters
+    ----------
+    graph : networkx.DiGraph
+        Edge u -> v: v receives u's data; ``weight`` attribute, default 1.
+    leader : str
+        The node that is the leader (the root); not a robot.
+    offsets, poses : mapping
+        Per robot name, its offset ``(o_x, o_y)`` (m) and its start
+        ``(x, y, theta)`` (m, m, rad). Every robot needs both; a name that is
+        not a robot is refused.
+    estimates : (a_hat, d_hat), optional
+        Every robot's initial estimates of the reference's ``a`` and ``d``;
+        default: the true ``(a, d)`` of ``base``'s reference.
+    base : Scenario, optional
+        Default: :func:`default_scenario` (the paper's Section 4).
+    robot : RobotSpec, optional
+        The template: wheel radius, half axle, omega1, omega2, zeta, gamma,
+        wheel limit and body radius. Default: ``base``'s last robot (in the
+        paper's scenario ``r2``: r = 0.25, b = 0.75, omega = (0.1, 1), gamma = 4).
+    obstacles : sequence of ObstacleSpec, optional
+        Default: none.
+
+    Returns
+    -------
+    Scenario
+
+    Examples
+    --------
+    >>> import networkx as nx
+    >>> G = nx.DiGraph([("leader", "a"), ("a", "b"), ("leader", "b", {"weight": 2.0})])
+    >>> sc = scenario_for(G, "leader", {"a": (2, 0), "b": (-2, 0)},
+    ...                   {"a": (1, 1, 0), "b": (1, -1, 0)})
+    >>> [(r.name, r.pose, r.offset, r.gamma) for r in sc.robots]
+    [('a', (1.0, 1.0, 0.0), (2.0, 0.0), 4.0), ('b', (1.0, -1.0, 0.0), (-2.0, 0.0), 4.0)]
+    >>> sc.edges  # in networkx's order: by sender
+    (('leader', 'a', 1.0), ('leader', 'b', 2.0), ('a', 'b', 1.0))
+    >>> scenario_for(nx.DiGraph([("leader", "a"), ("b", "a")]), "leader",
+    ...              {"a": (0, 0), "b": (0, 0)}, {"a": (0, 0, 0), "b": (1, 0, 0)})
+    Traceback (most recent call last):
+    ...
+    graphs.scenario.ScenarioError: <default:paper.toml> (scenario_for): graph.edges: robots not reachable from leader 'leader' (Assumption 2): b
+    """
+    base = default_scenario() if base is None else base
+    template = base.robots[-1] if robot is None else robot
+    source = f"{base.source} (scenario_for)"
+    if not isinstance(graph, nx.DiGraph) or leader not in graph:
+        raise ScenarioError(source, "graph", f"must be a networkx.DiGraph with the leader "
+                            f"{leader!r} as a node, got {_short(graph)}")
+    names = [n for n in graph if n != leader]
+    for what, table in (("offsets", offsets), ("poses", poses)):
+        missing = [str(n) for n in names if n not in table]
+        extra = [str(n) for n in table if n not in graph or n == leader]
+        if missing or extra:
+            raise ScenarioError(source, what, f"no entry for robot {missing[0]!r}" if missing
+                                else f"{extra[0]!r} is not a robot of the graph")
+    a_hat, d_hat = (base.reference.a, base.reference.d) if estimates is None else estimates
+    robots = tuple(dataclasses.replace(template, name=n, pose=poses[n], offset=offsets[n],
+                                       a_hat=a_hat, d_hat=d_hat) for n in names)
+    edges = tuple((u, v, w) for u, v, w in graph.edges(data="weight", default=1.0))
+    return base.replace(leader=leader, robots=robots, edges=edges, obstacles=tuple(obstacles),
+                        source=source)

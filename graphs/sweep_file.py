@@ -21,7 +21,7 @@ A sweep file (TOML) names a base scenario and the values to change::
 This module is pure (no execution engine): :func:`read_sweep` reads and checks
 a file, :func:`expand_sweep` turns it into the list of runs, each with its
 scenario document, and validates every one with
-:func:`graphs.reader.parse_scenario` before anything runs;
+:func:`graphs.scenario.parse_scenario` before anything runs;
 :func:`set_path` applies one override at a dotted path. The sweeps
 themselves run in :mod:`formation.sweep`.
 
@@ -89,8 +89,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .scenario import DEFAULT_SCENARIO, ScenarioError, read_toml
-from .reader import parse_scenario
+from .reader import did_you_mean
+from .scenario import DEFAULT_SCENARIO, ScenarioError, parse_scenario, read_toml
 
 __all__ = ["MAX_RUNS", "DISTRIBUTIONS", "Sweep", "SweepRun", "parse_path", "set_path",
            "canonical_path", "read_sweep", "parse_sweep", "expand_sweep"]
@@ -360,7 +360,7 @@ def parse_sweep(doc, source="<sweep>", base_dir=None, validate=True):
         fail("(document)", f"must be a table, got {_tname(doc)}")
     for k in doc:
         if k not in _TOP:
-            fail(k, f"unknown key (allowed: {', '.join(sorted(_TOP))})")
+            fail(k, f"unknown key (allowed: {', '.join(sorted(_TOP))})" + did_you_mean(k, _TOP))
     for k in ("title", "description"):
         if k in doc and not isinstance(doc[k], str):
             fail(k, f"must be a string, got {_tname(doc[k])}")

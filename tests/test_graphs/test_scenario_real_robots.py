@@ -214,7 +214,7 @@ CASES = [
      "must be a number, got a boolean"),
     ("robot-unknown-key-lists-new-keys", _doc(robots={0: {"max_speed": 1.0}}), "robots[0].max_speed",
      "unknown key (allowed: a_hat, body_radius, d_hat, gamma, half_axle, max_wheel_speed, name, "
-     "offset, omega1, omega2, pose, wheel_radius, zeta)"),
+     "offset, omega1, omega2, pose, wheel_radius, zeta); did you mean `max_wheel_speed`?"),
 ]
 CASE_IDS = [c[0] for c in CASES]
 assert len(set(CASE_IDS)) == len(CASE_IDS)
@@ -501,10 +501,9 @@ def test_derived_scenarios_keep_the_new_values():
         assert (derived.control, derived.noise, derived.safety) == (sc.control, sc.noise, sc.safety)
         assert [(r.max_wheel_speed, r.body_radius) for r in derived.robots] == [(15.0, 0.0), (math.inf, 0.4)]
     assert sc.without_obstacles().obstacles == () and sc.without_obstacles().safety.cbf
-    # with_graph re-validates: a derived copy of an invalid one is refused
-    bad = sc.replace(control=ControlSpec(delay_samples=2))
+    # a derived copy is checked as a file is: a delay without a rate is refused at once
     with pytest.raises(ScenarioError) as exc:
-        bad.with_graph(nx.DiGraph([("leader", "r1"), ("r1", "r2")]))
+        sc.replace(control=ControlSpec(delay_samples=2))
     assert exc.value.key == "control.delay_samples"
 
 

@@ -345,7 +345,7 @@ def test_injection_never_runs(tmp_path, monkeypatch):
         with pytest.raises(ScenarioError) as exc:
             load_scenario(path)
         assert exc.value.key == "reference.rho[1]" and "\n" not in str(exc.value)
-        assert main(["graph", str(path)]) == 0  # graph reads only [graph] and the names
+        assert main(["graph", str(path)]) == 2  # graph checks the whole file, as run does
         assert main(["run", str(path), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert not (tmp_path / MARKER).exists() and not (ROOT / MARKER).exists()
     assert not (tmp_path / "o").exists()
@@ -441,13 +441,13 @@ def test_unreadable_file_permission_denied(tmp_path, capsys, monkeypatch):
 
     The file is chmod 000. That stops every user but root, and CI runs as root; so
     when the mode does not stop this process, the ``open`` that
-    ``graphs.scenario.read_toml`` calls is made to fail for this one path exactly
+    ``graphs.reader.read_toml`` calls is made to fail for this one path exactly
     as the kernel fails it for anyone else, ``PermissionError(EACCES)``. Either
     way the reader's own handling of the error is what is tested; no skip.
     """
     import errno
 
-    import graphs.scenario as scenario_module
+    import graphs.reader as reader_module
 
     path = tmp_path / "locked.toml"
     path.write_text(PAPER_TEXT)
@@ -463,7 +463,7 @@ def test_unreadable_file_permission_denied(tmp_path, capsys, monkeypatch):
             return real_open(file, *args, **kwargs)
 
         # read_toml looks ``open`` up in its module's globals first
-        monkeypatch.setattr(scenario_module, "open", open_denied, raising=False)
+        monkeypatch.setattr(reader_module, "open", open_denied, raising=False)
     cwd = tmp_path / "cwd"
     cwd.mkdir()
     monkeypatch.chdir(cwd)

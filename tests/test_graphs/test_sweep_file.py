@@ -267,6 +267,8 @@ REFUSALS = [
     ("[random]\nsamples = 4\nseed = 1\n\"gains.k1\" = { normal = [0.0, 1.0] }\n",
      "[random] gains.k1 = ", "must be > 0"),  # a draw <= 0 (the next test)
     ("[grids]\n\"gains.k1\" = [1.0]\n", "grids", "unknown key (allowed: base, description"),
+    ("[grids]\n\"gains.k1\" = [1.0]\n", "grids", "; did you mean `grid`?"),
+    ("[grid]\n\"gains.k_1\" = [1.0]\n", "[grid] gains.k_1 = 1.0 (run 0)", "did you mean `k1`?"),
     ("[grid]\n\"gains.k1\" = [1.0, 2.0]\n\"gains.k2\" = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, "
      "9.0, 10.0]\n[random]\nsamples = 10000\nseed = 1\n\"robots.r1.zeta\" = { normal = [0.0, 1.0] }\n",
      "random.samples", f"more than {MAX_RUNS}"),

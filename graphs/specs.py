@@ -1,0 +1,238 @@
+"""The parts of a scenario, as plain frozen data, and the one error a scenario is refused with.
+
+:mod:`graphs.reader` checks a document and fills these; :class:`graphs.scenario.Scenario`
+holds them and is checked at construction. Import them from :mod:`graphs` or
+:mod:`graphs.scenario` (their public home); this module exists so that the reader
+needs no import of the scenario module, which imports the reader.
+
+Examples
+--------
+>>> r1 = RobotSpec("r1", (1.0, 1.0, 1.0), wheel_radius=0.25, half_axle=0.75, omega1=0.1,
+...                omega2=1.0, zeta=0.1)
+>>> [round(v, 6) for v in r1.s_bar0()]  # the transformed start point (5)
+[1.008393, 1.004612]
+>>> ReferenceSpec(rho=("t", "sin(0.1*t)"), a=(1.0, 10.0)).rho_text
+('t', 'sin(0.1*t)')
+"""
+
+import math
+import re
+from dataclasses import dataclass
+
+from blocks.transformer import transverse_point
+
+__all__ = [
+    "MAX_OUTPUT_SAMPLES",
+    "ScenarioError",
+    "SimulationSpec",
+    "ControlSpec",
+    "NoiseSpec",
+    "SafetySpec",
+    "ReferenceSpec",
+    "RobotSpec",
+    "ObstacleSpec",
+    "DEFAULT_SCENARIO",
+    "P_CHOICES",
+    "METHODS",
+    "ADAPTATIONS",
+    "AVOIDANCES",
+]
+
+P_CHOICES = ("auto", "paper", "alternative")
+METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
+#: ``control.adaptation``: the paper's adaptive law, or its normalized variant.
+ADAPTATIONS = ("paper", "normalized")
+#: ``safety.avoidance``: the potential field (the paper), a control barrier
+#: function, both, or nothing.
+AVOIDANCES = ("field", "cbf", "field+cbf", "none")
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
+
+#: File name of the built-in default (the paper's Section 4 with two obstacles).
+DEFAULT_SCENARIO = "paper.toml"
+
+
+class ScenarioError(ValueError):
+    """A scenario could not be accepted.
+
+    ``str(err)`` is one line: ``"<source>: <key>: <reason>"``.
+
+    Examples
+    --------
+    >>> err = ScenarioError("s.toml", "robots[1].omega2", "must be in (0, pi/2), got 2.0")
+    >>> str(err)
+    's.toml: robots[1].omega2: must be in (0, pi/2), got 2.0'
+    >>> err.key
+    'robots[1].omega2'
+    """
+
+    __module__ = "graphs.scenario"  # its public home, as tracebacks and doctests spell it
+
+    def __init__(self, source, key, reason):
+        self.source, self.key, self.reason = str(source), str(key), str(reason)
+        super().__init__(f"{self.source}: {self.key}: {self.reason}".replace("\n", " "))
+
+
+#: At most this many output samples per run (t_final / output_step): the
+#: output grid, the CSV and the plots are kept in memory.
+MAX_OUTPUT_SAMPLES = 1_000_000
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """Horizon, output grid and solver settings (``[simulation]``)."""
+
+    t_final: float = 100.0
+    output_step: float = 0.05
+    method: str = "LSODA"
+    rtol: float = 1e-8
+    atol: float = 1e-10
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """How the controller runs (``[control]``); the default is the paper's continuous time.
+
+    ``rate`` (Hz) None: continuous time. Otherwise sampled-data control with a
+    zero-order hold: the inputs are recomputed every ``period`` s and held.
+    ``zeta_step`` (sampled only): ``|zeta_dot| <= zeta_step * rate``, None for
+    no limit. ``delay_samples`` (sampled only): neighbours' data arrive that
+    many samples late.
+
+    Examples
+    --------
+    >>> ControlSpec().sampled, ControlSpec(rate=50.0).period
+    (False, 0.02)
+    """
+
+    rate: float | None = None
+    adaptation: str = "paper"
+    zeta_step: float | None = None
+    delay_samples: int = 0
+
+    @property
+    def sampled(self):
+        """True for sampled-data control (``rate`` is given)."""
+        return self.rate is not None
+
+    @property
+    def period(self):
+        """The sampling period ``1 / rate`` (s), or None in continuous time."""
+        return None if self.rate is None else 1.0 / self.rate
+
+
+@dataclass(frozen=True)
+class NoiseSpec:
+    """Measurement noise on what a sampled controller reads (``[noise]``).
+
+    ``pose_std``: standard deviations of x, y (m) and theta (rad); ``seed``
+    for the generator (an integer >= 0).
+    """
+
+    pose_std: tuple = (0.0, 0.0, 0.0)
+    seed: int = 0
+
+    @property
+    def active(self):
+        """True when some standard deviation is > 0."""
+        return any(s > 0 for s in self.pose_std)
+
+
+@dataclass(frozen=True)
+class SafetySpec:
+    """Collision avoidance (``[safety]``); the default is the paper's potential field.
+
+    ``avoidance`` is one of :data:`AVOIDANCES`; ``alpha`` (1/s) is the class-K
+    gain of the barrier condition; robots farther apart than
+    ``sensing_range`` (m, default unlimited) ignore each other.
+
+    Examples
+    --------
+    >>> SafetySpec().field, SafetySpec().cbf, SafetySpec("field+cbf").cbf
+    (True, False, True)
+    """
+
+    avoidance: str = "field"
+    alpha: float = 10.0
+    sensing_range: float = math.inf
+
+    @property
+    def field(self):
+        """True when the potential field (7) is used."""
+        return self.avoidance in ("field", "field+cbf")
+
+    @property
+    def cbf(self):
+        """True when the control barrier function filter is used."""
+        return self.avoidance in ("cbf", "field+cbf")
+
+
+@dataclass(frozen=True)
+class ReferenceSpec:
+    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``).
+
+    ``rho`` holds two basis functions of t. In a :class:`graphs.scenario.Scenario`
+    they are :class:`blocks.expressions.Expression` objects: expression strings
+    given here are parsed (and probed on the horizon) when the scenario is built,
+    exactly as a file's; a :func:`blocks.reference.basis` of your own callables
+    is kept as it is, unprobed.
+    """
+
+    rho: tuple
+    a: tuple
+    d: tuple = (0.0, 0.0)
+    heading: str = "broadcast"
+
+    @property
+    def rho_text(self):
+        """The two basis functions as text (an expression string, or the basis's ``text``)."""
+        return tuple(f if isinstance(f, str) else getattr(f, "text", repr(f)) for f in self.rho)
+
+    # An Expression compares by identity; two references are the same when
+    # their texts are (so that parse_scenario(sc.to_document()) == sc).
+    def _key(self):
+        return (self.rho_text, self.a, self.d, self.heading)
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot (``[[robots]]``): pose, transverse function, offset, estimator."""
+
+    name: str
+    pose: tuple
+    wheel_radius: float
+    half_axle: float
+    omega1: float
+    omega2: float
+    zeta: float = 0.0
+    offset: tuple = (0.0, 0.0)
+    gamma: float = 1.0
+    a_hat: tuple = (0.0, 0.0)
+    d_hat: tuple = (0.0, 0.0)
+    #: rad/s; ``inf`` (key omitted): unlimited.
+    max_wheel_speed: float = math.inf
+    #: m; the robot is a disc of this radius around (x, y).
+    body_radius: float = 0.0
+
+    def s_bar0(self):
+        """The transformed point (5) at the initial state."""
+        x, y, th = self.pose
+        sx, sy, _ = transverse_point(x, y, th, self.zeta, self.omega1, self.omega2)
+        return sx, sy
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One circular obstacle (``[[obstacles]]``)."""
+
+    center: tuple
+    inner_radius: float
+    outer_radius: float
+    strength: float = 1.0
