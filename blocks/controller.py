@@ -65,6 +65,7 @@ __all__ = [
     "wrap_angle",
     "ControllerGains",
     "consensus_error",
+    "delayed_consensus_error",
     "wheel_scaling",
     "actuation",
     "control_law",
@@ -138,6 +139,10 @@ FAULTS = {
     3: "the transverse-function matrix Q is singular",
     4: "a non-finite value (an input, or an intermediate of the control law overflowed)",
 }
+# the codes as the floats the law computes with (a float compares faster with a float)
+_OK, _COLLISION, _FOLD, _SINGULAR_Q, _NON_FINITE = (float(c) for c in (
+    FaultCode.OK, FaultCode.COLLISION, FaultCode.FOLD, FaultCode.SINGULAR_Q, FaultCode.NON_FINITE))
+
 #: det(I - J_E) at or below this is a fold (it is 1 far from obstacles).
 FOLD_TOL = 1e-6
 #: |det Q| at or below this is singular (det Q is about -omega1*omega2/2).
@@ -240,6 +245,46 @@ def consensus_error(m_x, m_y, sr_x, sr_y, LU):
     return LU @ (m_x - sr_x), LU @ (m_y - sr_y)
 
 
+def delayed_consensus_error(m_x, m_y, heard_x, heard_y, sr_x, sr_y, LU, diag=None):
+    """The consensus errors of (13) with the neighbours' m as heard (docs/departures.md §14).
+
+    A robot knows its own m now and its neighbours' as they arrived
+    (``heard``, sent some samples earlier): ``z_i = mu_i (m_i - s_r) +
+    sum_j a_ij (m_i - heard_j)``, computed as :func:`consensus_error` of the
+    heard values plus the diagonal's correction,
+    ``(L + U)(heard - 1 s_r) + diag(L + U)(m - heard)``. With ``heard = m``
+    it is :func:`consensus_error`.
+
+    ``LU`` and the lists or arrays as for :func:`consensus_error`; ``diag``
+    the diagonal of L + U (an (N,) array for arrays; for floats it is read
+    from the rows, and must be left None).
+
+    Examples
+    --------
+    >>> rows = [((0, 3.0), (1, -2.0)), ((1, 1.0),)]   # mu_1 = 1, a_12 = 2; robot 2 pinned
+    >>> zx, zy = delayed_consensus_error([1.0, 0.5], [0.0, 0.0], [0.9, 0.4], [0.0, 0.0],
+    ...                                  0.25, 0.0, rows)
+    >>> [round(v, 12) for v in zx], zy     # z_1 = 1 (1 - 0.25) + 2 (1 - 0.4)
+    ([1.95, 0.25], [0.0, 0.0])
+    """
+    zx, zy = consensus_error(heard_x, heard_y, sr_x, sr_y, LU)
+    if type(m_x) is not np.ndarray:  # lists over robots: floats, or traced (blocks.trace)
+        for i, row in enumerate(LU):
+            dii = _diagonal(i, row)
+            zx[i] += dii * (m_x[i] - heard_x[i])
+            zy[i] += dii * (m_y[i] - heard_y[i])
+        return zx, zy
+    diag = LU.diagonal() if diag is None else diag
+    return zx + diag * (m_x - heard_x), zy + diag * (m_y - heard_y)
+
+
+def _diagonal(i, row):
+    for j, w in row:
+        if j == i:
+            return w
+    return 0.0
+
+
 def wheel_scaling(w_r, w_l, zeta_dot, w_max, zeta_dot_max, xp=None):
     """The factor c of docs/departures.md §13: scale, never clip.
 
@@ -296,7 +341,7 @@ def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
     where a non-finite value stopped the law (fault 4), so no NaN is ever reported
     (and the estimator, which reads z, stops too). Floats or arrays."""
     xp = namespace(code, z_x, m_x)
-    blank = code == 4.0
+    blank = code == _NON_FINITE
     if xp is FLOATS and not blank:
         return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
     z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q = (
@@ -304,9 +349,9 @@ def reported_signals(code, z_x, z_y, m_x, m_y, e_x, e_y, det_ij, det_q):
     return z_x, z_y, m_x, m_y, e_x, e_y, code, det_ij, det_q
 
 
-_FAULT_FLOATS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+_FAULT_FLOATS = (0.0,) * 9 + (_NON_FINITE, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 #: :func:`law_nominal`'s answer to a non-finite pose (floats): fault 4, nothing to actuate.
-_FAULT_STAGE = (0.0,) * 9 + (1.0,) + (0.0,) * 7 + (4.0, 0.0, 0.0)
+_FAULT_STAGE = (0.0,) * 9 + (1.0,) + (0.0,) * 7 + (_NON_FINITE, 0.0, 0.0)
 
 
 def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
@@ -440,10 +485,11 @@ def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     checked = (o0x, o0y, W, ex, ey, det_ij, det_q)
     finite = (floats and isfinite(sum(checked))) or xp.finite(*checked)
     hit, fold, singular = inside > 0, det_ij <= FOLD_TOL, xp.abs(det_q) <= Q_TOL
-    code = 0.0  # what the where() below gives a float that is finite and meets no condition
+    code = _OK  # what the where() below gives a float that is finite and meets no condition
     if not floats or not finite or hit or fold or singular:
-        code = where(finite, where(hit, 1.0, where(fold, 2.0, where(singular, 3.0, 0.0))), 4.0)
-    ok = code == 0.0
+        code = where(finite, where(hit, _COLLISION, where(fold, _FOLD, where(singular, _SINGULAR_Q,
+                                                                          _OK))), _NON_FINITE)
+    ok = code == _OK
     dij, dq = det_ij, det_q
     if not floats or not ok:  # a zero det would divide: 1 in its place, the result is discarded
         dij, dq = where(ok, det_ij, 1.0), where(ok, det_q, 1.0)
@@ -467,7 +513,7 @@ def law_actuation(stage, nu_x, nu_y, active, g, xp=None, filtered=True):
     xp = xp or namespace(nu_x, nom_x, W)
     where = xp.where
     floats = xp is FLOATS
-    ok = code == 0.0
+    ok = code == _OK
     sdx, sdy = nu_x, nu_y
     u1, u2, zd = actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, dq, dh3, g.r,
                            g.b_over_r)
@@ -475,22 +521,22 @@ def law_actuation(stage, nu_x, nu_y, active, g, xp=None, filtered=True):
     checked = (wr, wl, zd)
     late = (floats and isfinite(sum(checked))) or xp.finite(*checked)
     if not floats or not late:  # overflowed late (for floats where(True, False, ok) is False)
-        code = where(where(late, False, ok), 4.0, code)
+        code = where(where(late, False, ok), _NON_FINITE, code)
     scale = 1.0
     if not floats or g.limited:  # §13: the same direction, slower
         scale = wheel_scaling(wr, wl, zd, g.w_max, g.zeta_dot_max, xp)
-        scale = where(code == 0.0, scale, 1.0)
+        scale = where(code == _OK, scale, 1.0)
         wr, wl, zd = scale * wr, scale * wl, scale * zd
     if not floats or code:  # a faulty robot stops; after a non-finite value, its estimator too
-        ok = code == 0.0
+        ok = code == _OK
         wr, wl, zd = where(ok, wr, 0.0), where(ok, wl, 0.0), where(ok, zd, 0.0)
-        live = code != 4.0
+        live = code != _NON_FINITE
         adx, ady = where(live, adx, 0.0), where(live, ady, 0.0)
         ddx, ddy = where(live, ddx, 0.0), where(live, ddy, 0.0)
     speed = xp.hypot(sdx, sdy)
     speed_nom = xp.hypot(nom_x, nom_y) if filtered else speed  # the same without a filter
-    if not floats or code == 4.0:  # after a non-finite value nothing is reported: 0
-        live = code != 4.0
+    if not floats or code == _NON_FINITE:  # after a non-finite value nothing is reported: 0
+        live = code != _NON_FINITE
         speed, speed_nom = where(live, speed, 0.0), where(live, speed_nom, 0.0)
         active = where(live, active, 0.0)
     return (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale,
@@ -518,7 +564,8 @@ def controller_inputs(neighbors, pinned, heading="broadcast"):
     return names
 
 
-def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, safety=False):
+def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, safety=False,
+                    lu_row=None):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -543,6 +590,12 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         ``nu_nom`` (:func:`law_nominal`) and outputs :data:`NOMINAL_OUTPUTS`:
         the filter (:func:`blocks.safety.make_safety_filter`) and
         :func:`blocks.actuation.make_actuation` finish the law.
+    lu_row : sequence of float, optional
+        Row i of L + U on ``(i, j_1, j_2, ...)``, the robot and its neighbours
+        in the order given: ``(L + U)_ii, (L + U)_ij1, ...``, as the topology
+        holds it (``graphs.topology.Topology.M_sparse``; the builder passes
+        it). Without it the block takes ``sum_j a_ij + mu_i`` and ``-a_ij``
+        from ``neighbors`` and ``gains.mu``, for a block built on its own.
 
     Returns
     -------
@@ -576,7 +629,12 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS)) + (2 if estimated else 0)
     weights = [w for _, w in neighbors]
 
-    row = np.array([sum(weights) + gains.mu] + [-w for w in weights])  # row i of L + U
+    if lu_row is None:  # a block on its own: row i of L + U from its weights and mu
+        lu_row = [sum(weights) + gains.mu] + [-w for w in weights]
+    row = np.array(lu_row, dtype=float)
+    if row.shape != (len(neighbors) + 1,):
+        raise ValueError(f"{name}: lu_row must have {len(neighbors) + 1} entries (the robot, "
+                         f"then each neighbour), got {row.shape[0] if row.ndim else 0}")
     i_m = i_nb  # neighbours' m_x_j, m_y_j from here, in pairs
 
     def output(t, x, u, params):

@@ -19,7 +19,8 @@ import numpy as np
 from .numerics import namespace
 from .transformer import _period
 
-__all__ = ["estimated_reference", "adaptive_law", "estimator_update", "make_estimator", "STATES", "INPUTS"]
+__all__ = ["estimated_reference", "adaptive_law", "estimate_after_hold", "estimator_update",
+           "make_estimator", "STATES", "INPUTS"]
 
 STATES = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
 INPUTS = ["z_x", "z_y", "rho_x", "rho_y"]
@@ -59,6 +60,20 @@ def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False):
         gamma = gamma / (n if normalized is True else namespace(n, normalized).where(
             normalized, n, 1.0))
     return (-gamma * rho_x * z_x, -gamma * rho_y * z_y, -gamma * z_x, -gamma * z_y)
+
+
+def estimate_after_hold(estimate, rate, T):
+    """An estimate ``T`` seconds after a sample that holds its rate (15): ``estimate + T rate``.
+
+    Forward Euler (docs/departures.md §14): the sampled loop's a_hat+ and
+    d_hat+. Floats, arrays (all four estimates at once) or traced values.
+
+    Examples
+    --------
+    >>> estimate_after_hold(0.8, -0.5, 0.02)
+    0.79
+    """
+    return estimate + T * rate
 
 
 def estimator_update(t, x, u, params):
@@ -105,7 +120,7 @@ def make_estimator(name, gamma, dt=None, normalized=False):
 
     def update(t, x, u, params):
         rates = estimator_update(t, x, u, local)
-        return rates if T is None else np.asarray(x, dtype=float)[:4] + T * rates
+        return rates if T is None else estimate_after_hold(np.asarray(x, dtype=float)[:4], rates, T)
 
     sys = ct.nlsys(update, _output, inputs=INPUTS, outputs=STATES, states=STATES, name=name,
                    dt=0 if T is None else T)

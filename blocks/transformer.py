@@ -38,6 +38,7 @@ __all__ = [
     "sinc1",
     "cosc1",
     "transverse_function",
+    "zeta_after_hold",
     "transformed_pose",
     "input_matrix_entries",
     "transverse_point",
@@ -280,6 +281,20 @@ def transformer_output(t, x, u, params):
     return np.array([sx, sy, tb, zeta, h1, h2, h3, dh1, dh2, dh3])
 
 
+def zeta_after_hold(zeta, zeta_dot, T):
+    """zeta ``T`` seconds after a sample that holds ``zeta_dot``: ``zeta + T zeta_dot``.
+
+    Exact under the zero-order hold (docs/departures.md §14): zeta_dot is
+    constant over the period. Floats, arrays or traced values.
+
+    Examples
+    --------
+    >>> zeta_after_hold(0.1, 5.0, 0.02)
+    0.2
+    """
+    return zeta + T * zeta_dot
+
+
 def make_transformer(name, omega1, omega2, dt=None):
     """Transverse-function transformer block, (3)-(6).
 
@@ -323,7 +338,7 @@ def make_transformer(name, omega1, omega2, dt=None):
     def update(t, x, u, params):
         if T is None:
             return transformer_update(t, x, u, local)
-        return np.array([x[0] + T * u[3]])  # exact under the zero-order hold
+        return np.array([zeta_after_hold(x[0], u[3], T)])
 
     def output(t, x, u, params):
         return transformer_output(t, x, u, local)

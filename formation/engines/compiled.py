@@ -5,9 +5,10 @@
 once with :data:`blocks.trace.TRACE` into a straight-line function and
 compiled by numba (:func:`blocks.trace.compile_kernel`). No formula is
 written here: a kernel is what :class:`formation.engines.scalar.ScalarKernel`
-(continuous time) or :meth:`SampledFormation._sample_floats
-<formation.engines.sampled.SampledFormation>` (one sample, §14) records when
-it runs on traced values.
+(continuous time) or :func:`formation.engines.sample_step.sample_floats` (one
+sample, §14) records when it runs on a copy of the formation's
+:class:`formation.engines.layout.FormationLayout` whose numbers are traced
+values (:func:`traced_layout`).
 
 Only the structure is traced: the number of robots, which are pinned, the
 graph's edges, the number of obstacles and the options (wheel limits,
@@ -21,7 +22,8 @@ numba's cache keeps it across processes (``~/.cache/formation-tf``, or
 - :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
   call, and the forward-difference Jacobian of
   :meth:`ScalarKernel.jac <formation.engines.scalar.ScalarKernel.jac>` (the
-  same steps) in another.
+  same columns, and the steps of :func:`formation.engines.jacobian.forward_step`,
+  traced) in another.
 - :class:`SampleKernel`: one sample of a sampled loop: from the true state,
   the sample's noise, the reference and the neighbours' messages to the held
   signals, the state one period later and the messages sent.
@@ -43,7 +45,7 @@ True
 True
 """
 
-import copy
+import dataclasses
 import warnings
 
 import numpy as np
@@ -51,8 +53,12 @@ import numpy as np
 from blocks.controller import ControllerGains
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
+from .jacobian import forward_step
+from .sample_step import SAMPLE_SIGNALS, advance_floats, sample_floats
+from .scalar import ScalarKernel
+
 __all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES",
-           "CompileWarning", "compiled_or_none"]
+           "CompileWarning", "compiled_or_none", "traced_layout"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
 #: compile time grows faster than the code: measured 4 s for the paper's 780 lines
@@ -97,7 +103,17 @@ class _Params:
         return _Obstacles(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
 
     def rows(self, rows):
-        return [tuple((j, self.var(w)) for j, w in row) for row in rows]
+        return tuple(tuple((j, self.var(w)) for j, w in row) for row in rows)
+
+
+def traced_layout(layout, par):
+    """``layout`` with its float forms' numbers as kernel inputs (``par.var``, a
+    :class:`_Params`): each robot's amplitudes and gains, the obstacles, the entries of
+    L + U. The structure (indices, pinned, limits, the graph's pattern) stays."""
+    robots = tuple(dataclasses.replace(r, omega1=par.var(r.omega1), omega2=par.var(r.omega2),
+                                       gains=par.gains(r.gains)) for r in layout.robots)
+    return dataclasses.replace(layout, robots=robots, obstacles=par.obstacles(layout.obstacles),
+                               lu_rows=par.rows(layout.lu_rows))
 
 
 class _Obstacles:
@@ -114,17 +130,28 @@ class _Obstacles:
 
 _JAC = '''def {name}(i, o, f0, cols, ns, J):
     {rhs}(i, f0)
+    s = np.empty(1)
+    q = np.empty(2)
     for k in range(cols.shape[0]):
         c = cols[k]
         xc = i[c]
-        xq = xc + {eps!r} * max(1.0, abs(xc))
-        h = xq - xc
-        i[c] = xq
+        s[0] = xc
+        {step}(s, q)
+        h = q[1]
+        i[c] = q[0]
         {rhs}(i, o)
         i[c] = xc
         for r in range(ns):
             J[k, r] = (o[r] - f0[r]) / h
 '''
+
+
+def _step_source(name):
+    """:func:`formation.engines.jacobian.forward_step` traced: ``o = (x + h, step)`` of
+    ``i[0]``."""
+    tape = Tape()
+    tape.output(forward_step(tape.input(0), TRACE))
+    return tape.source(name)
 _JAC_SIGNATURE = "void(float64[::1], float64[::1], float64[::1], intp[::1], intp, float64[:, ::1])"
 
 
@@ -140,20 +167,12 @@ class ContinuousKernel:
     """
 
     def __init__(self, scalar, max_lines=None):
-        from .scalar import _EPS
-
         ns, n = scalar.nstates, scalar.n
         tape = Tape()
         x = tape.inputs(0, ns)
         ref = tuple(tape.inputs(ns, 12))
         par = _Params(tape, ns + 12)
-        view = copy.copy(scalar)
-        view.xp = TRACE
-        view.robots = [(o, par.var(w1), par.var(w2), par.gains(g), ie)
-                       for o, w1, w2, g, ie in scalar.robots]
-        view.obstacles = par.obstacles(scalar.obstacles)
-        view.LU = par.rows(scalar.LU)
-        view._last = None
+        view = ScalarKernel(traced_layout(scalar.layout, par), xp=TRACE)
         tape.output(view.rhs(ref, x))
         codes, dets = view.fault_codes(ref, x)
         tape.output(codes)
@@ -163,16 +182,16 @@ class ContinuousKernel:
         _check_size(self.source, max_lines)
         fns = compile_kernel([
             (self.source, "rhs_kernel", KERNEL_SIGNATURE),
-            (_JAC.format(name="jac_kernel", rhs="rhs_kernel", eps=_EPS), "jac_kernel",
+            (_step_source("step_kernel"), "step_kernel", KERNEL_SIGNATURE),
+            (_JAC.format(name="jac_kernel", rhs="rhs_kernel", step="step_kernel"), "jac_kernel",
              _JAC_SIGNATURE)])
         self._rhs, self._jac = fns["rhs_kernel"], fns["jac_kernel"]
         self._inp = np.empty(ns + 12 + len(par.values))
         self._inp[ns + 12:] = par.values
         self._out = np.empty(ns + 2 * n)
         self._f0 = np.empty(ns + 2 * n)
-        plan = scalar._jplan
-        self._cols = np.array([c for c, *_ in plan], dtype=np.intp)
-        self._J = np.empty((len(plan), ns))
+        self._cols = scalar.jacobian_columns
+        self._J = np.empty((len(self._cols), ns))
         self._scalar = scalar
         self._ref = None
 
@@ -214,7 +233,10 @@ class ContinuousKernel:
 
 
 class SampleKernel:
-    """One sample of :class:`formation.engines.sampled.SampledFormation`, compiled.
+    """One sample of :class:`formation.engines.sampled.SampledFormation`, compiled:
+    :func:`formation.engines.sample_step.sample_floats` and
+    :func:`~formation.engines.sample_step.advance_floats` of ``layout`` with period
+    ``period``, traced.
 
     Inputs: the state, each robot's noise (x, y, theta), the 12 reference
     signals, the messages heard (m_x, then m_y, per robot), a flag (1:
@@ -224,10 +246,8 @@ class SampleKernel:
     sent (m_x, then m_y).
     """
 
-    def __init__(self, sf, max_lines=None):
-        from .sampled import SAMPLE_SIGNALS
-
-        n, ns = sf.n, sf.nstates
+    def __init__(self, layout, period, max_lines=None):
+        n, ns = layout.n, layout.nstates
         tape = Tape()
         x = tape.inputs(0, ns)
         nk = [tape.inputs(ns + 3 * i, 3) for i in range(n)]
@@ -236,15 +256,10 @@ class SampleKernel:
         hx, hy = tape.inputs(base + 12, n), tape.inputs(base + 12 + n, n)
         own = tape.input(base + 12 + 2 * n) > 0.5
         par = _Params(tape, base + 13 + 2 * n)
-        view = copy.copy(sf)
-        view._float_robots = [(i, par.gains(g), par.var(a), par.var(b), ox, oy, ot, oz, e)
-                              for i, g, a, b, ox, oy, ot, oz, e in sf._float_robots]
-        view.obstacles = par.obstacles(sf.obstacles)
-        view._rows = par.rows(sf._rows)
-        view._diag_list = [par.var(d) for d in sf._diag_list]
+        traced = traced_layout(layout, par)
         link = _OwnOrHeard(hx, hy, own)
-        _, out = view._sample_floats(0, x, nk, link, xp=TRACE, ref=ref)
-        x_next = view._advance_floats(x, out, par.var(sf.period), xp=TRACE)
+        out = sample_floats(traced, 0, x, nk, ref, link, xp=TRACE)
+        x_next = advance_floats(traced, x, out, par.var(period), xp=TRACE)
         for o in out:
             tape.output(o)
         tape.output(x_next)

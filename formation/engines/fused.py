@@ -55,17 +55,18 @@ import scipy.sparse as sp
 from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.obstacle_field import exchanged_point, field_sums
-from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, reference_tuple
+from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
-from blocks.transformer import check_amplitudes, transformed_pose, transverse_function
-from graphs.builder import ROBOT_OUTPUTS, FormationInfo, controller_gains, prepare, uses_field
+from blocks.transformer import transformed_pose, transverse_function
+from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
 from graphs.scenario import default_scenario
 
-from .barriers import array_filter, geometry
-from .jacobian import JacobianPlan
-from .linsolve import BlockTriangularLU
+from .barriers import array_filter
 from .compiled import AUTO_MAX_LINES, ContinuousKernel, compiled_or_none
 from .compiled import available as compiled_available
+from .jacobian import JacobianPlan
+from .layout import formation_layout
+from .linsolve import BlockTriangularLU
 from .scalar import ScalarKernel
 
 __all__ = ["FusedFormation", "build_fused", "KERNELS", "LSODA_MAX_STATES",
@@ -110,64 +111,48 @@ class FusedFormation:
             raise ValueError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
         sc = scenario
         self.name = name
-        robots = [sc.robot(r) for r in topo.followers]
-        N = self.n = len(robots)
-        for spec in robots:
-            check_amplitudes(spec.omega1, spec.omega2, who=f"transformer_{spec.name}")
-        self._layout(robots, topo)
+        #: The state layout and per-robot constants every kernel reads
+        #: (:class:`formation.engines.layout.FormationLayout`).
+        self.layout = lay = formation_layout(sc, topo, report, pvec)
+        N = self.n = lay.n
+        self.state_labels, self.output_labels = list(lay.state_labels), list(lay.output_labels)
+        self.nstates, self.noutputs = lay.nstates, lay.noutputs
+        self.x0 = lay.x0.copy()
         self.formation = FormationInfo(
             scenario=sc, topology=topo, lemma1=report,
             P={r: float(pvec[topo.index[r]]) for r in topo.followers},
-            robots=tuple(topo.followers), estimating=tuple(self._est_names), x0=self._x0,
+            robots=tuple(topo.followers), estimating=lay.estimating_names,
+            x0=dict(lay.initial),
         )
-        # per-robot constants, as the builder gives them to the blocks
-        gains = [controller_gains(sc, spec, pvec[k], topo.mu[k]) for k, spec in enumerate(robots)]
-        self.gains = gains
-        self._G = ControllerGains.stack(gains)            # (N,) arrays
-        self._G2 = ControllerGains.stack(gains)           # (N, 1): against (N, K) states
+        self.gains = [r.gains for r in lay.robots]
+        self._G = lay.gains                               # (N,) arrays
+        self._G2 = ControllerGains.stack(self.gains)      # (N, 1): against (N, K) states
         for attr in ControllerGains.__slots__:
             setattr(self._G2, attr, getattr(self._G, attr)[:, None])
-        col = lambda attr: np.array([float(getattr(s, attr)) for s in robots])  # noqa: E731
-        self._w1, self._w2 = col("omega1"), col("omega2")
-        self._est_heading = sc.reference.heading == "estimated"
         self._ref_args = (sc.reference.rho, sc.reference.a, sc.reference.d)
         self._ref_cache = {}
-        # the potential field acts unless [safety] avoidance leaves it out
-        self.obstacles = (sc if uses_field(sc) else sc.without_obstacles()).obstacle_set()
-
-        # L + U as sparse CSR, O(N + edges); edges as (receiver, sender, weight)
-        rows, cols, vals = [], [], []
-        for rname in topo.followers:
-            for j, w in topo.neighbors[rname]:
-                rows.append(topo.index[rname]), cols.append(topo.index[j]), vals.append(float(w))
-        rows, cols = np.asarray(rows, dtype=np.intp), np.asarray(cols, dtype=np.intp)
-        vals = np.asarray(vals, dtype=float)
-        deg = np.bincount(rows, weights=vals, minlength=N) if rows.size else np.zeros(N)
-        d = np.arange(N)
-        self.LU = sp.csr_array((np.concatenate([deg + self._G.mu, -vals]),
-                                (np.concatenate([d, rows]), np.concatenate([d, cols]))),
-                               shape=(N, N))
-        self.edges = (rows, cols, vals)
-        self._plan = JacobianPlan(self)
+        self.obstacles = lay.obstacles
+        self.LU = lay.LU  # L + U as sparse CSR, O(N + edges)
+        self.edges = lay.edges  # (receiver, sender, weight)
+        self._plan = JacobianPlan(lay)
         self.jac_sparsity = self._plan.pattern
         self.ncolours = self._plan.ncolours
-        #: The safety filter's geometry (docs/departures.md §16), or None without the CBF.
-        self._geo = geometry(sc, robots)
         if kernel == "compiled" and not compiled_available():
             raise ValueError('kernel="compiled" needs numba (pip install numba)')
+        #: The ``kernel=`` asked for (``"auto"`` or a name); :attr:`kernel` is the one running.
+        self.requested_kernel = kernel
         use = kernel
         if kernel == "auto":
             use = ("numpy" if N > SCALAR_MAX_ROBOTS else
                    "compiled" if compiled_available() else "scalar")
-        if self._geo is not None:
+        if lay.geometry is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
-        self._scalar = ScalarKernel(self) if use in ("scalar", "compiled") else None
+        self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
         self._compiled = None
-        limit = AUTO_MAX_LINES if kernel == "auto" else None
-        self._sample_kernel_limit = limit  # for build_sampled's kernel
         if use == "compiled" and sc.control.rate is None:
+            limit = AUTO_MAX_LINES if kernel == "auto" else None
             self._compiled = compiled_or_none(
                 lambda: ContinuousKernel(self._scalar, max_lines=limit), auto=kernel == "auto")
             use = "compiled" if self._compiled is not None else "scalar"
@@ -188,53 +173,8 @@ class FusedFormation:
         self.njev = 0
         self._block_lu = None
 
-    def _layout(self, robots, topo):
-        """State and output labels, exactly as :func:`graphs.builder.build_formation` orders them."""
-        labels, x0, est = [], {}, []
-        idx = {k: [] for k in ("x", "y", "theta", "zeta", "a_hat_x", "a_hat_y", "d_hat_x",
-                               "d_hat_y")}
-        olabels = []
-        for k, spec in enumerate(robots):
-            rb, tf, es = f"robot_{spec.name}", f"transformer_{spec.name}", f"estimator_{spec.name}"
-            for s, v in zip(("x", "y", "theta"), spec.pose):
-                idx[s].append(len(labels))
-                labels.append(f"{rb}_{s}")
-                x0[f"{rb}_{s}"] = v
-            idx["zeta"].append(len(labels))
-            labels.append(f"{tf}_zeta")
-            x0[f"{tf}_zeta"] = spec.zeta
-            olabels += [f"{spec.name}_{s}" for s in ROBOT_OUTPUTS]
-            if not topo.mu[k] > 0:
-                est.append(k)
-                for s, v in zip(ESTIMATOR_STATES, tuple(spec.a_hat) + tuple(spec.d_hat)):
-                    idx[s].append(len(labels))
-                    labels.append(f"{es}_{s}")
-                    x0[f"{es}_{s}"] = v
-                olabels += [f"{spec.name}_{s}" for s in ESTIMATOR_STATES]
-        olabels += [f"ref_{s}" for s in REFERENCE_OUTPUTS]
-        self._idx = {k: np.asarray(v, dtype=np.intp) for k, v in idx.items()}
-        self._pose = np.array([idx["x"], idx["y"], idx["theta"], idx["zeta"]],
-                              dtype=np.intp).reshape(4, -1)
-        self._est = np.asarray(est, dtype=np.intp)
-        self._est_names = [robots[k].name for k in est]
-        self._x0 = x0
-        self.state_labels = labels
-        self.nstates = len(labels)
-        self.x0 = np.array([x0[s] for s in labels], dtype=float)
-        self.output_labels = olabels
-        self.noutputs = len(olabels)
-        index = {lbl: k for k, lbl in enumerate(olabels)}
-        names = [s.name for s in robots]
-        self._out_rows = {s: np.array([index[f"{r}_{s}"] for r in names], dtype=np.intp)
-                          for s in ROBOT_OUTPUTS}
-        for s in ESTIMATOR_STATES:
-            self._out_rows[s] = np.array([index[f"{r}_{s}"] for r in self._est_names],
-                                         dtype=np.intp)
-        self._out_rows["ref"] = np.array([index[f"ref_{s}"] for s in REFERENCE_OUTPUTS],
-                                         dtype=np.intp)
-
     def __repr__(self):
-        return (f"FusedFormation(robots={self.n}, estimating={self._est.size}, "
+        return (f"FusedFormation(robots={self.n}, estimating={self.layout.estimating.size}, "
                 f"obstacles={len(self.obstacles)}, states={self.nstates}, kernel={self.kernel!r})")
 
     # ------------------------------------------------------------------ the loop on arrays
@@ -265,24 +205,26 @@ class FusedFormation:
         two = X.ndim == 2
         col = (lambda v: v[:, None]) if two else (lambda v: v)  # noqa: E731
         G = self._G2 if two else self._G
-        ix = self._idx
+        lay = self.layout
+        ix, est_rows = lay.index, lay.estimating
         with np.errstate(all="ignore"):  # a non-finite value is a fault code, not a warning
             x, y, th, ze = X[ix["x"]], X[ix["y"]], X[ix["theta"]], X[ix["zeta"]]
-            h1, h2, h3, dh1, dh2, dh3 = transverse_function(ze, col(self._w1), col(self._w2))
+            h1, h2, h3, dh1, dh2, dh3 = transverse_function(ze, col(lay.omega1), col(lay.omega2))
             sx, sy, tb = transformed_pose(x, y, th, h1, h2, h3)
             Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles)
             mx, my = exchanged_point(sx, sy, G.qx, G.qy, Ex, Ey)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
             est = None
-            if self._est.size:
+            if est_rows.size:
                 est = []
                 for s in ESTIMATOR_STATES:
                     full = np.zeros(x.shape)
-                    full[self._est] = X[ix[s]]
+                    full[est_rows] = X[ix[s]]
                     est.append(full)
-            safety = None if self._geo is None else array_filter(self._geo, sx, sy, sx, sy)
+            geo = lay.geometry
+            safety = None if geo is None else array_filter(geo, sx, sy, sx, sy)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
-                              zy, ref, est, G, self._est_heading, safety=safety)
+                              zy, ref, est, G, lay.estimated_heading, safety=safety)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
@@ -295,12 +237,12 @@ class FusedFormation:
 
     def _derivatives(self, sig, shape):
         out = np.empty(shape)
-        ix = self._idx
+        ix, est_rows = self.layout.index, self.layout.estimating
         for s, d in (("x", "x_dot"), ("y", "y_dot"), ("theta", "theta_dot"), ("zeta", "zeta_dot")):
             out[ix[s]] = sig[d]
-        if self._est.size:
+        if est_rows.size:
             for s in ESTIMATOR_STATES:
-                out[ix[s]] = sig[s.replace("_hat_", "_hat_dot_")][self._est]
+                out[ix[s]] = sig[s.replace("_hat_", "_hat_dot_")][est_rows]
         return out
 
     # ------------------------------------------------------------------ engine interface
@@ -388,8 +330,8 @@ class FusedFormation:
         calls), else None (SuperLU)."""
         if self._block_lu is None:
             sizes = np.full(self.n, 4, dtype=np.intp)
-            sizes[self._est] += len(ESTIMATOR_STATES)
-            lu = BlockTriangularLU(self._idx["x"], sizes, self._plan.senders)
+            sizes[self.layout.estimating] += len(ESTIMATOR_STATES)
+            lu = BlockTriangularLU(self.layout.index["x"], sizes, self._plan.senders)
             wide = lu.levels is not None and self.n >= BLOCK_LU_MIN_WIDTH * len(lu.levels)
             self._block_lu = lu if wide else False
         return self._block_lu or None
@@ -406,8 +348,8 @@ class FusedFormation:
             opts["jac"] = self.jac_dense
         elif method in ("BDF", "Radau"):
             opts["jac"] = self.jac
-        if self._geo is not None:
-            opts["max_step"] = 1.0 / self._geo.alpha
+        if self.layout.geometry is not None:
+            opts["max_step"] = 1.0 / self.layout.geometry.alpha
         return opts
 
     def outputs(self, t, X):
@@ -418,6 +360,7 @@ class FusedFormation:
         t, X = self._columns(t, X)
         Y = np.empty((self.noutputs, t.size))
         block = max(1, _OUTPUT_BLOCK // max(1, self.n))  # bounded temporaries
+        rows, ix = self.layout.output_rows, self.layout.index
         for lo in range(0, t.size, block):
             hi = min(t.size, lo + block)
             R = self._references(t[lo:hi])
@@ -427,10 +370,10 @@ class FusedFormation:
             sig.update(zip(("z_x", "z_y", "m_x", "m_y", "e_x", "e_y", "fault", "det_IJ",
                             "det_Q"), rep))
             for s in ROBOT_OUTPUTS:
-                Y[self._out_rows[s], lo:hi] = np.broadcast_to(sig[s], (self.n, hi - lo))
+                Y[rows[s], lo:hi] = np.broadcast_to(sig[s], (self.n, hi - lo))
             for s in ESTIMATOR_STATES:
-                Y[self._out_rows[s], lo:hi] = X[self._idx[s], lo:hi]
-            Y[self._out_rows["ref"], lo:hi] = np.array(R)
+                Y[rows[s], lo:hi] = X[ix[s], lo:hi]
+            Y[rows["ref"], lo:hi] = np.array(R)
         return Y
 
     def output(self, t, x):

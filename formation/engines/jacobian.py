@@ -13,6 +13,10 @@ and all the perturbed columns are evaluated in *one* call of the fused
 right-hand side on an (N, K) array. A Jacobian then costs about one
 right-hand side on K + 1 columns, whatever N is, where plain finite
 differences cost one evaluation per state.
+
+Every forward difference of the engine (this batched one, the scalar
+kernel's column by column, the compiled kernel's) takes its step from
+:func:`forward_step`.
 """
 
 import math
@@ -20,13 +24,37 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["JacobianPlan"]
+from blocks.numerics import ARRAYS, FLOATS
 
-_SQRT_EPS = math.sqrt(np.finfo(float).eps)
+__all__ = ["JacobianPlan", "forward_step", "STEP"]
+
+#: The relative step of a forward difference: sqrt(machine epsilon).
+STEP = math.sqrt(np.finfo(float).eps)
+
+
+def forward_step(x, xp=FLOATS):
+    """Where a forward difference at ``x`` evaluates, and its step: ``(x + h, (x + h) - x)``.
+
+    ``h = STEP max(1, |x|)``; the step returned is the difference of the two
+    points as floats (so exactly what separates them), not ``h``. ``xp``: the
+    namespace of :mod:`blocks.numerics` (``FLOATS``, ``ARRAYS`` or ``TRACE``,
+    which the compiled Jacobian traces).
+
+    Examples
+    --------
+    >>> xq, h = forward_step(3.0)
+    >>> xq - 3.0 == h, h == STEP * 3.0
+    (True, True)
+    >>> forward_step(np.array([0.0, -2.0]), ARRAYS)[1] / STEP
+    array([1., 2.])
+    """
+    xq = x + STEP * xp.maximum(1.0, xp.abs(x))
+    return xq, xq - x
 
 
 class JacobianPlan:
-    """Pattern and column groups of a :class:`formation.engines.fused.FusedFormation`.
+    """Pattern and column groups of a formation (its
+    :class:`formation.engines.layout.FormationLayout`).
 
     Attributes
     ----------
@@ -38,11 +66,11 @@ class JacobianPlan:
         For each robot, the robots it hears, and those that hear it.
     """
 
-    def __init__(self, fz):
-        N, nst = fz.n, fz.nstates
-        idx = fz._idx
-        rows_, cols_, _ = fz.edges
-        est_slot = {int(k): p for p, k in enumerate(fz._est.tolist())}
+    def __init__(self, layout):
+        N, nst = layout.n, layout.nstates
+        idx = layout.index
+        rows_, cols_, _ = layout.edges
+        est_slot = {int(k): p for p, k in enumerate(layout.estimating.tolist())}
         pose = [[int(idx[s][k]) for s in ("x", "y", "theta", "zeta")] for k in range(N)]
         ahat = [[] for _ in range(N)]
         erows = [[] for _ in range(N)]
@@ -110,13 +138,12 @@ class JacobianPlan:
     def batched(self, fz, t, x):
         """The sparse (CSC) Jacobian of ``fz.rhs`` at (t, x): one call on ngroups + 1 columns."""
         nst = fz.nstates
-        h = _SQRT_EPS * np.maximum(1.0, np.abs(x))
-        h = (x + h) - x  # exactly representable steps
+        xq, h = forward_step(x, ARRAYS)
         K = self.ngroups
         X = np.empty((nst, K + 1))
         X[:] = x[:, None]
         live = self.group >= 0  # columns with no entries are not perturbed
-        X[np.flatnonzero(live), self.group[live]] += h[live]
+        X[np.flatnonzero(live), self.group[live]] = xq[live]
         F = fz.rhs_many(t, X)
         f0 = F[:, K]
         vals = (F[self._indices, self._gcols] - f0[self._indices]) / h[self._cols]

@@ -27,52 +27,56 @@ import math
 
 import numpy as np
 
-from blocks.controller import consensus_error, control_law
+from blocks.controller import FaultCode, consensus_error, control_law
 from blocks.numerics import FLOATS
 from blocks.obstacle_field import exchanged_point, field_sums
 from blocks.robot import unicycle_rates
 from blocks.transformer import transformed_pose, transverse_function
 
+from .jacobian import forward_step
+
 __all__ = ["ScalarKernel"]
 
-_EPS = math.sqrt(np.finfo(float).eps)
+_NON_FINITE = float(FaultCode.NON_FINITE)
 
 
 class ScalarKernel:
-    """The closed loop of a :class:`formation.engines.fused.FusedFormation`, robot by robot.
+    """The closed loop of a formation, robot by robot.
 
     Parameters
     ----------
-    fused : FusedFormation
-        Supplies the gains, amplitudes, obstacles, L + U and the state
-        layout; nothing is read from the scenario a second time.
-
-    :attr:`xp` is the namespace of :mod:`blocks.numerics` the equations get:
-    ``FLOATS``, or ``TRACE`` on a copy that :mod:`formation.engines.compiled`
-    traces.
+    layout : formation.engines.layout.FormationLayout
+        The state layout, gains, amplitudes, obstacles and L + U (its float
+        forms: ``robots``, ``lu_rows``, ``obstacles``); nothing is read from
+        the scenario a second time.
+    plan : formation.engines.jacobian.JacobianPlan, optional
+        The fused pattern; without it the kernel has no :meth:`jac`.
+    xp : namespace
+        Of :mod:`blocks.numerics`, what the equations get: ``FLOATS``, or
+        ``TRACE`` for the copy of the layout with traced numbers that
+        :mod:`formation.engines.compiled` records.
     """
 
-    xp = FLOATS
+    def __init__(self, layout, plan=None, xp=FLOATS):
+        self.layout = layout
+        self.xp = xp
+        self.n = layout.n
+        self.nstates = layout.nstates
+        self.robots = [(r.x, r.omega1, r.omega2, r.gains, r.estimate) for r in layout.robots]
+        self.obstacles = layout.obstacles
+        self.LU = layout.lu_rows
+        self.estimated_heading = layout.estimated_heading
+        self._last = None  # (state bytes, ref, fronts, rhs, z_x, z_y) of the last keyed rhs
+        #: The Jacobian's non-empty columns, in the order :meth:`jac` fills them (None
+        #: without a plan).
+        self.jacobian_columns = None
+        if plan is not None:
+            self._plan_jacobian(plan)
 
-    def __init__(self, fused):
-        N = self.n = fused.n
-        self.nstates = fused.nstates
-        idx = fused._idx
-        est_slot = {int(k): p for p, k in enumerate(fused._est.tolist())}
-        self.robots = []
-        for k, g in enumerate(fused.gains):
-            p = est_slot.get(k)
-            self.robots.append((int(idx["x"][k]), float(fused._w1[k]), float(fused._w2[k]), g,
-                                None if p is None else int(idx["a_hat_x"][p])))
-        self.obstacles = fused.obstacles
-        LU = fused.LU.tocsr()
-        self.LU = [tuple(zip(LU.indices[LU.indptr[i]:LU.indptr[i + 1]].tolist(),
-                             LU.data[LU.indptr[i]:LU.indptr[i + 1]].tolist())) for i in range(N)]
-        self.estimated_heading = fused._est_heading
-        # Jacobian plan, one entry per non-empty column of the fused pattern:
+    def _plan_jacobian(self, plan):
+        # one entry per non-empty column of the fused pattern:
         # (column, robot, what it moves, robots to evaluate again, their rows of L + U)
-        plan = fused._plan
-        pat = fused.jac_sparsity
+        pat = plan.pattern
         owner = {}
         for k, (o, *_rest, ie) in enumerate(self.robots):
             for c in range(o, o + 3):
@@ -97,7 +101,7 @@ class ScalarKernel:
         # right-hand sides, and in the dense Jacobian
         self._jtake = np.asarray(take, dtype=np.intp)
         self._jflat = np.asarray(flat, dtype=np.intp)
-        self._last = None  # (state bytes, ref, fronts, rhs, z_x, z_y) of the last keyed rhs
+        self.jacobian_columns = np.array([c for c, *_ in self._jplan], dtype=np.intp)
 
     def transverse(self, k, x):
         """Robot k's transverse function (3) at the state list ``x``."""
@@ -164,7 +168,7 @@ class ScalarKernel:
         for k in range(self.n):
             code, det_ij = law(k, fronts[k], zx[k], zy[k], ref, x)[9:11]
             codes.append(code)
-            dets.append(where(code == 4.0, 0.0, det_ij))
+            dets.append(where(code == _NON_FINITE, 0.0, det_ij))
         return codes, dets
 
     def rhs(self, ref, x, fronts=None, key=None):
@@ -220,9 +224,9 @@ class ScalarKernel:
         cols, steps = [], []  # each column's perturbed rhs and its step
         for c, k, kind, again, lu_rows in self._jplan:
             xc = xl[c]
-            xp = xc + _EPS * max(1.0, abs(xc))
-            steps.append(xp - xc)  # exactly representable
-            xl[c] = xp
+            xq, h = forward_step(xc)
+            steps.append(h)
+            xl[c] = xq
             out = list(f0)
             if kind == _AHAT:  # an a_hat moves only its own robot's law
                 back(k, base[k], zx0[k], zy0[k], ref, xl, out)

@@ -1,0 +1,263 @@
+"""What every kernel of the fused engine reads: the state layout and the per-robot constants.
+
+:func:`formation_layout` builds one frozen :class:`FormationLayout` per
+formation, from the scenario, the checked topology and Lemma 1's P. The
+numpy kernel (:class:`formation.engines.fused.FusedFormation`), the scalar
+one (:class:`formation.engines.scalar.ScalarKernel`), the compiled ones
+(:mod:`formation.engines.compiled`), the sampled loop
+(:mod:`formation.engines.sampled`) and the Jacobian's plan
+(:class:`formation.engines.jacobian.JacobianPlan`) read it and nothing
+else of each other: a new per-robot quantity is one field here and a term
+in :mod:`blocks`.
+
+Each quantity is held twice, once per kind of kernel:
+
+- for the float kernels, robot by robot: :attr:`FormationLayout.robots`
+  (:class:`RobotSlots`: where the robot's states sit, its amplitudes and
+  gains), :attr:`FormationLayout.lu_rows` (the rows of L + U) and
+  :attr:`FormationLayout.obstacles`;
+- for the array kernels, over all robots: :attr:`FormationLayout.index`,
+  :attr:`FormationLayout.omega1`, :attr:`FormationLayout.gains` (stacked),
+  :attr:`FormationLayout.LU` (scipy.sparse) and the same obstacles.
+
+The compiled kernels trace the float kernels on a copy whose numbers are
+traced values (``dataclasses.replace`` of ``robots``, ``lu_rows`` and
+``obstacles``): the structure stays, the numbers become the kernel's inputs.
+
+Examples
+--------
+>>> from graphs.builder import prepare
+>>> lay = formation_layout(*prepare())
+>>> lay.names, lay.n, lay.nstates, lay.estimating.tolist()
+(('r1', 'r2'), 2, 12, [1])
+>>> r2 = lay.robots[1]
+>>> lay.state_labels[r2.x], lay.state_labels[r2.estimate]
+('robot_r2_x', 'estimator_r2_a_hat_x')
+>>> lay.lu_rows             # row i of L + U: (column, entry)
+(((0, 1.0),), ((0, -1.0), (1, 1.0)))
+"""
+
+import dataclasses
+from typing import Any, Mapping
+
+import numpy as np
+
+from blocks.controller import ControllerGains
+from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS
+from blocks.transformer import check_amplitudes
+from graphs.builder import ROBOT_OUTPUTS, controller_gains, uses_field
+
+from .barriers import geometry
+
+__all__ = ["RobotSlots", "FormationLayout", "formation_layout", "POSE_STATES"]
+
+#: A robot's own states, in the order they sit from :attr:`RobotSlots.x` on.
+POSE_STATES = ("x", "y", "theta", "zeta")
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotSlots:
+    """One robot: where its states sit in the state vector, and its constants.
+
+    Attributes
+    ----------
+    k : int
+        The robot's row of L + U (its place in the topology's followers).
+    name : str
+    x : int
+        Index of its x; y, theta and zeta follow (:data:`POSE_STATES`).
+    estimate : int or None
+        Index of its a_hat_x; a_hat_y, d_hat_x, d_hat_y follow. None for a
+        pinned robot (it has no estimator).
+    omega1, omega2 : float
+        The amplitudes of its transverse function (3).
+    gains : blocks.controller.ControllerGains
+        Its constants of (13) and (15).
+    """
+
+    k: int
+    name: str
+    x: int
+    estimate: Any
+    omega1: Any
+    omega2: Any
+    gains: Any
+
+    @property
+    def pose(self):
+        """Indices of x, y, theta, zeta."""
+        return (self.x, self.x + 1, self.x + 2, self.x + 3)
+
+    @property
+    def estimates(self):
+        """Indices of a_hat_x, a_hat_y, d_hat_x, d_hat_y, or None."""
+        e = self.estimate
+        return None if e is None else (e, e + 1, e + 2, e + 3)
+
+
+@dataclasses.dataclass(frozen=True)
+class FormationLayout:
+    """The state layout and per-robot constants of one formation (module docstring).
+
+    Attributes
+    ----------
+    names : tuple of str
+        The followers, in the topology's order (row i of L + U is robot i).
+    state_labels, output_labels : tuple of str
+        The block diagram's labels, in its order.
+    x0 : numpy.ndarray
+        The initial state, (nstates,).
+    initial : Mapping
+        The same, by state label.
+    index : Mapping of str to numpy.ndarray
+        State indices: ``x``, ``y``, ``theta``, ``zeta`` over all robots,
+        ``a_hat_x`` .. ``d_hat_y`` over the robots of :attr:`estimating`.
+    estimating : numpy.ndarray
+        The robots (rows) with an estimator, in order.
+    output_rows : Mapping of str to numpy.ndarray
+        Rows of :attr:`output_labels`: each robot output over all robots,
+        each estimate over :attr:`estimating`, and ``"ref"`` for the
+        reference's 12 signals.
+    robots : tuple of RobotSlots
+        Robot by robot, for the float kernels.
+    gains : blocks.controller.ControllerGains
+        :meth:`ControllerGains.stack` of the robots' gains: (N,) arrays.
+    omega1, omega2 : numpy.ndarray
+        The amplitudes over robots.
+    LU : scipy.sparse.csr_array
+        L + U (``graphs.topology.Topology.M_sparse``).
+    lu_rows : tuple
+        Its rows as ``((j, (L + U)_ij), ...)`` in column order, for the
+        float kernels.
+    edges : tuple of numpy.ndarray
+        ``(receivers, senders, weights)`` of the robots' graph, row by row.
+    obstacles : blocks.obstacle_field.ObstacleSet
+        The obstacles of the potential field (none with ``[safety]
+        avoidance = "cbf"``).
+    estimated_heading : bool
+        ``[reference] heading = "estimated"`` (docs/departures.md §7).
+    geometry : object or None
+        The safety filter's geometry (:func:`formation.engines.barriers.geometry`,
+        docs/departures.md §16), or None without the CBF.
+    """
+
+    names: tuple
+    state_labels: tuple
+    output_labels: tuple
+    x0: np.ndarray
+    initial: Mapping
+    index: Mapping
+    estimating: np.ndarray
+    output_rows: Mapping
+    robots: tuple
+    gains: Any
+    omega1: np.ndarray
+    omega2: np.ndarray
+    LU: Any
+    lu_rows: tuple
+    edges: tuple
+    obstacles: Any
+    estimated_heading: bool
+    geometry: Any
+
+    @property
+    def n(self):
+        """The number of robots N."""
+        return len(self.names)
+
+    @property
+    def estimating_names(self):
+        """The names of the robots with an estimator, in order."""
+        return tuple(self.names[k] for k in self.estimating.tolist())
+
+    @property
+    def nstates(self):
+        return len(self.state_labels)
+
+    @property
+    def noutputs(self):
+        return len(self.output_labels)
+
+    def __repr__(self):
+        return (f"FormationLayout(robots={self.n}, estimating={self.estimating.size}, "
+                f"states={self.nstates}, obstacles={len(self.obstacles)})")
+
+
+def formation_layout(scenario, topo, report=None, pvec=None):
+    """The :class:`FormationLayout` of a prepared formation.
+
+    Parameters
+    ----------
+    scenario, topo, report, pvec
+        What :func:`graphs.builder.prepare` returns: the scenario, its
+        checked topology, Lemma 1's report (unused here) and the P vector.
+    """
+    sc = scenario
+    robots = [sc.robot(r) for r in topo.followers]
+    for spec in robots:
+        check_amplitudes(spec.omega1, spec.omega2, who=f"transformer_{spec.name}")
+    labels, initial, olabels = [], {}, []
+    index = {s: [] for s in POSE_STATES + tuple(ESTIMATOR_STATES)}
+    firsts, est = [], []
+    for k, spec in enumerate(robots):
+        rb, tf, es = f"robot_{spec.name}", f"transformer_{spec.name}", f"estimator_{spec.name}"
+        firsts.append(len(labels))
+        for s, v in zip(POSE_STATES, tuple(spec.pose) + (spec.zeta,)):
+            index[s].append(len(labels))
+            label = f"{tf}_{s}" if s == "zeta" else f"{rb}_{s}"
+            labels.append(label)
+            initial[label] = v
+        olabels += [f"{spec.name}_{s}" for s in ROBOT_OUTPUTS]
+        if not topo.mu[k] > 0:
+            est.append(k)
+            for s, v in zip(ESTIMATOR_STATES, tuple(spec.a_hat) + tuple(spec.d_hat)):
+                index[s].append(len(labels))
+                labels.append(f"{es}_{s}")
+                initial[f"{es}_{s}"] = v
+            olabels += [f"{spec.name}_{s}" for s in ESTIMATOR_STATES]
+    olabels += [f"ref_{s}" for s in REFERENCE_OUTPUTS]
+    index = {k: _readonly(np.asarray(v, dtype=np.intp)) for k, v in index.items()}
+    estimating = _readonly(np.asarray(est, dtype=np.intp))
+    est_names = [robots[k].name for k in est]
+    where = {lbl: k for k, lbl in enumerate(olabels)}
+    names = [s.name for s in robots]
+    out_rows = {s: np.array([where[f"{r}_{s}"] for r in names], dtype=np.intp)
+                for s in ROBOT_OUTPUTS}
+    for s in ESTIMATOR_STATES:
+        out_rows[s] = np.array([where[f"{r}_{s}"] for r in est_names], dtype=np.intp)
+    out_rows["ref"] = np.array([where[f"ref_{s}"] for s in REFERENCE_OUTPUTS], dtype=np.intp)
+
+    gains = [controller_gains(sc, spec, pvec[k], topo.mu[k]) for k, spec in enumerate(robots)]
+    est_first = {k: int(index["a_hat_x"][p]) for p, k in enumerate(est)}
+    slots = tuple(RobotSlots(k=k, name=spec.name, x=firsts[k], estimate=est_first.get(k),
+                             omega1=float(spec.omega1), omega2=float(spec.omega2), gains=g)
+                  for k, (spec, g) in enumerate(zip(robots, gains)))
+    LU = topo.M_sparse  # L + U, built once by the topology
+    A = topo.A_sparse.tocsr()
+    edges = tuple(_readonly(a) for a in (
+        np.repeat(np.arange(A.shape[0], dtype=np.intp), np.diff(A.indptr)),
+        A.indices.astype(np.intp), A.data.astype(float)))
+    return FormationLayout(
+        names=tuple(names), state_labels=tuple(labels), output_labels=tuple(olabels),
+        x0=_readonly(np.array([initial[s] for s in labels], dtype=float)), initial=initial,
+        index=index, estimating=estimating, output_rows=out_rows, robots=slots,
+        gains=ControllerGains.stack(gains),
+        omega1=_readonly(np.array([s.omega1 for s in slots])),
+        omega2=_readonly(np.array([s.omega2 for s in slots])),
+        LU=LU, lu_rows=_rows(LU), edges=edges,
+        obstacles=(sc if uses_field(sc) else sc.without_obstacles()).obstacle_set(),
+        estimated_heading=sc.reference.heading == "estimated",
+        geometry=geometry(sc, robots))
+
+
+def _rows(LU):
+    """The rows of a CSR matrix as ``((j, value), ...)``, in its storage order."""
+    ind, val, ptr = LU.indices.tolist(), LU.data.tolist(), LU.indptr.tolist()
+    return tuple(tuple(zip(ind[ptr[i]:ptr[i + 1]], val[ptr[i]:ptr[i + 1]]))
+                 for i in range(LU.shape[0]))
+
+
+def _readonly(a):
+    a.setflags(write=False)
+    return a

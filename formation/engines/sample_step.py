@@ -1,0 +1,123 @@
+"""One sample of the sampled loop (docs/departures.md §14), as the blocks' functions compose it.
+
+The sampled engine (:mod:`formation.engines.sampled`) runs these on arrays
+over robots or robot by robot on floats; the compiled sample kernel
+(:class:`formation.engines.compiled.SampleKernel`) records the float ones on
+a :class:`formation.engines.layout.FormationLayout` whose numbers are traced.
+No formula is written here:
+
+    controller_front:  transverse_function -> transformed_pose -> field_sums -> exchanged_point
+    z:                 delayed_consensus_error (the neighbours' m as heard)
+    controller_sample: control_law
+    advance_floats:    exact_arc, zeta_after_hold, estimate_after_hold
+
+Examples
+--------
+>>> from graphs.builder import prepare
+>>> from formation.engines.layout import formation_layout
+>>> from formation.engines.sampled import Link
+>>> lay = formation_layout(*prepare())
+>>> x = lay.x0.tolist()
+>>> sig = sample_floats(lay, 0, x, [[0.0] * 3] * lay.n, (0.0,) * 12, Link(0))
+>>> len(sig), len(sig[0]) == len(SAMPLE_SIGNALS)
+(2, True)
+>>> len(advance_floats(lay, x, sig, 0.02)) == lay.nstates
+True
+"""
+
+from blocks.controller import control_law, delayed_consensus_error
+from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
+from blocks.numerics import FLOATS
+from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.robot import exact_arc
+from blocks.transformer import transformed_pose, transverse_function, zeta_after_hold
+
+__all__ = ["SAMPLE_SIGNALS", "controller_front", "controller_sample", "sample_floats",
+           "advance_floats"]
+
+#: What :func:`controller_sample` returns per robot, in order.
+SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
+                  "d_hat_dot_x", "d_hat_dot_y", "e_x", "e_y", "fault", "det_IJ", "det_Q",
+                  "scale", "cbf_active", "speed", "speed_nom", "z_x", "z_y", "sx", "sy",
+                  "theta_bar", "Ex", "Ey", "inside")
+# where the state's rates and the fault code sit in SAMPLE_SIGNALS
+W_R, W_L, ZETA_DOT, FAULT = (SAMPLE_SIGNALS.index(s) for s in ("w_r", "w_l", "zeta_dot", "fault"))
+#: Where a_hat_dot_x, ..., d_hat_dot_y sit in SAMPLE_SIGNALS (the estimates' order).
+ESTIMATE_RATES = tuple(SAMPLE_SIGNALS.index(s.replace("_hat_", "_hat_dot_"))
+                       for s in ESTIMATOR_STATES)
+
+
+def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
+    """The transformer (3), (5) and the field (7)-(8) at the measured pose: m and the pieces."""
+    h1, h2, h3, dh1, dh2, dh3 = transverse_function(zeta, w1, w2, xp)
+    sx, sy, tb = transformed_pose(x, y, theta, h1, h2, h3, xp)
+    Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obstacles)
+    mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
+    return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey)
+
+
+def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safety=None):
+    """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS."""
+    mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey) = front
+    law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
+                      ref, est, g, estimated_heading, xp, safety=safety)
+    return (mx, my) + tuple(law) + (z_x, z_y, sx, sy, tb, Ex, Ey, inside)
+
+
+def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
+    """Sample k of the controller, robot by robot: one :data:`SAMPLE_SIGNALS` tuple per robot.
+
+    Parameters
+    ----------
+    layout : formation.engines.layout.FormationLayout
+        Its float forms (``robots``, ``lu_rows``, ``obstacles``) are read.
+    k : int
+        The sample, for ``link``.
+    x : list
+        The true state (floats, or traced values).
+    noise_k : sequence
+        Sample k's pose noise, (x, y, theta) per robot.
+    ref : sequence
+        The reference's 12 signals at sample k.
+    link
+        What the neighbours hear: ``link.hear(k, (m_x, m_y))`` gives the
+        m heard, ``link.send(k, (m_x, m_y))`` sends this sample's
+        (:class:`formation.engines.sampled.Link`).
+    xp : namespace
+        ``FLOATS``, or ``TRACE`` (:mod:`formation.engines.compiled`).
+    """
+    obstacles = layout.obstacles
+    fronts = []
+    for r, nk in zip(layout.robots, noise_k):
+        i = r.x
+        fronts.append(controller_front(x[i] + nk[0], x[i + 1] + nk[1], x[i + 2] + nk[2], x[i + 3],
+                                       r.omega1, r.omega2, r.gains, obstacles, xp))
+    mx = [f[0] for f in fronts]
+    my = [f[1] for f in fronts]
+    hx, hy = link.hear(k, (mx, my))
+    zx, zy = delayed_consensus_error(mx, my, hx, hy, ref[0], ref[1], layout.lu_rows)
+    link.send(k, (mx, my))
+    heading = layout.estimated_heading
+    out = []
+    for i, r in enumerate(layout.robots):
+        est = r.estimates
+        out.append(controller_sample(fronts[i], zx[i], zy[i], ref,
+                                     None if est is None else [x[j] for j in est], r.gains,
+                                     heading, xp))
+    return out
+
+
+def advance_floats(layout, x, out, T, xp=FLOATS):
+    """The state list ``x`` one period T after a sample whose signals are ``out``
+    (:func:`sample_floats`): the exact arcs, zeta and the estimates (§14). A new list."""
+    x = list(x)
+    for r, o in zip(layout.robots, out):
+        g, i = r.gains, r.x
+        x[i], x[i + 1], x[i + 2] = exact_arc(x[i], x[i + 1], x[i + 2], o[W_R], o[W_L], g.r, g.b,
+                                             T, xp)
+        x[i + 3] = zeta_after_hold(x[i + 3], o[ZETA_DOT], T)
+        est = r.estimates
+        if est is not None:
+            for j, js in zip(est, ESTIMATE_RATES):
+                x[j] = estimate_after_hold(x[j], o[js], T)
+    return x
