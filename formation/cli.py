@@ -278,7 +278,7 @@ def _run(args):
     progress = not args.quiet and sys.stderr.isatty()
     try:
         run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
-                           plant=args.plant, verbose=args.verbose)
+                           plant=irsim.IrsimPlant(args.verbose) if args.plant == "irsim" else None)
     except RunRefused as exc:  # nothing was computed, nothing is written
         return refuse(f"{src}: {exc}")
     result = run.result

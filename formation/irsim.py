@@ -43,6 +43,10 @@ Between samples a row of the trajectory follows ir-sim's own model, one
 Euler step of the held wheel speeds (:func:`blocks.robot.euler_step`); at
 the samples the rows are ir-sim's poses.
 
+:class:`IrsimPlant` is this loop as a plant of :mod:`formation.plant`: what
+:func:`formation.runner.run_scenario` (``formation-sim run --plant irsim``)
+is given instead of the built-in model.
+
 :func:`run_rvo` runs the same world with ir-sim's own ``rvo`` behaviour
 instead of this library's controller: each robot drives straight to its
 final slot s_r(t_final) - q_i, within its wheel limit.
@@ -63,7 +67,7 @@ from blocks.robot import body_velocity, euler_step
 
 __all__ = ["IRSIM_INSTALL", "IrsimUnavailable", "COLLISION_MODE", "DEFAULT_BODY", "VEL_HEADROOM",
            "UNLIMITED", "load_irsim", "refusal", "world_document", "write_world",
-           "simulate_irsim", "collision_onsets", "run_rvo", "RvoRun"]
+           "simulate_irsim", "IrsimPlant", "collision_onsets", "run_rvo", "RvoRun"]
 
 #: What to run when ir-sim is missing.
 IRSIM_INSTALL = "pip install 'formation-tf[irsim]'"
@@ -310,8 +314,9 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
     from .engines.sampled import SAMPLE_SIGNALS, Link
     from .simulate import sample_count, sampled_result
 
-    if not getattr(eng, "sampled", False):
-        raise ValueError("the ir-sim plant needs a sampled loop (a scenario with [control] rate)")
+    if not (getattr(eng, "sampled", False) and hasattr(eng, "controller_step")):
+        raise ValueError("the ir-sim plant needs the fused engine's sampled loop (a scenario with "
+                         "[control] rate)")
     sc = eng.formation.scenario
     t_final = float(sc.simulation.t_final if t_final is None else t_final)
     step = float(sc.simulation.output_step if output_step is None else output_step)
@@ -377,6 +382,49 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
                          extra={"plant": "irsim", "plant_metrics": report})
     res.method = f"sampled at {1 / T:g} Hz, ir-sim {version} plant"
     return res
+
+
+class IrsimPlant:
+    """ir-sim's robots as the plant of a run (:class:`formation.plant.Plant`).
+
+    ``simulate`` is :func:`simulate_irsim`, with the scenario's ``t_final``
+    and output step; ``verbose`` shows ir-sim's own log. ir-sim draws no
+    progress bar, so ``progress`` is ignored.
+
+    Examples
+    --------
+    >>> from formation.engines import build_system
+    >>> from formation.plant import Plant
+    >>> from graphs.scenario import default_scenario
+    >>> plant = IrsimPlant()
+    >>> isinstance(plant, Plant), plant.name
+    (True, 'irsim')
+    >>> plant.refusal(build_system("fused", None, default_scenario()))
+    '<default:paper.toml>: --plant irsim: needs a sampled scenario ([control] rate): ir-sim steps in fixed time'
+    """
+
+    name = "irsim"
+
+    def __init__(self, verbose=False):
+        self.verbose = bool(verbose)
+
+    def refusal(self, system):
+        """Why ir-sim cannot be this loop's plant (one line), or None: the loop must be the
+        sampled controller (the fused engine on a scenario with ``[control] rate``) and
+        ir-sim installed."""
+        sc = system.formation.scenario
+        problem = refusal(sc, sc.source)
+        if problem is None and not hasattr(system, "controller_step"):
+            problem = (f"{sc.source}: --plant irsim: runs the fused engine's sampled controller, "
+                       f"not the {system.engine} engine")
+        return problem
+
+    def simulate(self, system, *, progress=False):
+        """:func:`simulate_irsim` of ``system``: a :class:`formation.simulate.SimulationResult`."""
+        return simulate_irsim(system, verbose=self.verbose)
+
+    def __repr__(self):
+        return f"IrsimPlant(verbose={self.verbose})"
 
 
 @dataclass

@@ -4,6 +4,11 @@
 :func:`run_scenario`, so a sweep's row is the same numbers as the
 ``metrics.json`` of ``formation-sim run`` on the same scenario.
 
+What moves the robots is a plant object (:mod:`formation.plant`): the
+library's own model by default, or one an adapter provides
+(:class:`formation.irsim.IrsimPlant`). The runner calls only its
+``refusal`` and ``simulate``, so this module imports no outside library.
+
 Examples
 --------
 >>> from graphs.scenario import default_scenario
@@ -20,7 +25,7 @@ from graphs.topology import TopologyError
 
 from .engines import build_system
 from .metrics import run_metrics
-from .simulate import simulate
+from .plant import EXACT, Plant
 
 __all__ = ["Run", "RunRefused", "run_scenario"]
 
@@ -40,8 +45,7 @@ class Run:
     metrics: dict
 
 
-def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, plant="exact",
-                 verbose=False):
+def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, plant=None):
     """Build ``scenario`` with ``engine``, simulate it to its ``t_final`` and judge it.
 
     Parameters
@@ -54,10 +58,11 @@ def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, 
         Called with each warning of the build (such as a
         :class:`graphs.lemma1.Lemma1Warning`), before the simulation starts;
         by default they are re-issued.
-    plant : {"exact", "irsim"}
-        ``"irsim"``: ir-sim's robots driven by the sampled controller
-        (:func:`formation.irsim.simulate_irsim`; a sampled scenario, the fused
-        engine); ``verbose`` shows ir-sim's own log.
+    plant : formation.plant.Plant, optional
+        What moves the robots: by default :data:`formation.plant.EXACT`, the
+        library's own model; e.g. ``formation.irsim.IrsimPlant()`` for
+        ir-sim's robots driven by the sampled controller (a sampled
+        scenario, the fused engine).
 
     Returns
     -------
@@ -69,9 +74,14 @@ def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, 
     ------
     RunRefused
         If the engine refuses the scenario (a topology it cannot take, an
-        unsafe start under the safety filter, ...) or the initial state
-        itself faults: ``"(initial state): <fault message>"``.
+        unsafe start under the safety filter, ...), the plant refuses the
+        built loop (its ``refusal``) or the initial state itself faults:
+        ``"(initial state): <fault message>"``.
     """
+    plant = EXACT if plant is None else plant
+    if not isinstance(plant, Plant):
+        raise TypeError(f"plant: need an object with name, refusal(system) and "
+                        f"simulate(system, progress=...) (formation.plant.Plant), got {plant!r}")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", Lemma1Warning)
@@ -83,12 +93,10 @@ def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, 
             on_warning(w)
         else:
             warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if plant == "irsim":
-        from .irsim import simulate_irsim  # the optional extra, imported only here
-
-        result = simulate_irsim(system, verbose=verbose)
-    else:
-        result = simulate(system, progress=progress, raise_on_fault=False)
+    problem = plant.refusal(system)
+    if problem:
+        raise RunRefused(problem)
+    result = plant.simulate(system, progress=progress)
     if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
                                           and result.fault.t == 0.0):
         raise RunRefused(f"(initial state): {result.fault.message}")

@@ -22,6 +22,7 @@ from formation.engines import build_system  # noqa: E402
 from formation.engines.sampled import SAMPLE_SIGNALS, Link  # noqa: E402
 from formation.metrics import collisions, formation_errors  # noqa: E402
 from formation.run_folder import read_run  # noqa: E402
+from formation.runner import RunRefused, run_scenario  # noqa: E402
 from formation.simulate import simulate  # noqa: E402
 from graphs.scenario import default_scenario, load_scenario, parse_scenario  # noqa: E402
 
@@ -277,6 +278,20 @@ def test_rvo_drives_each_robot_to_its_final_slot():
 
 
 # ---------------------------------------------------------------------------- the CLI
+
+
+def test_run_scenario_with_the_irsim_plant_is_simulate_irsim():
+    """The runner is given the plant object; the run is the adapter's own, judged as any."""
+    sc = load_scenario(EXAMPLES / "swap_places.toml").with_simulation(t_final=1.0)
+    run = run_scenario(sc, "fused", plant=adapter.IrsimPlant())
+    direct = adapter.simulate_irsim(build_system("fused", None, sc))
+    np.testing.assert_array_equal(run.result.response.states, direct.response.states)
+    assert run.metrics["plant"] == "irsim" and run.metrics["irsim_collision_mode"] == "unobstructed"
+    with pytest.raises(RunRefused, match="not the blocks engine"):
+        run_scenario(sc, "blocks", plant=adapter.IrsimPlant())
+    with pytest.raises(RunRefused, match=r"needs a sampled scenario \(\[control\] rate\)"):
+        run_scenario(default_scenario().with_simulation(t_final=0.5), "fused",
+                     plant=adapter.IrsimPlant())
 
 
 def _run(argv, capsys):

@@ -80,3 +80,50 @@ def test_an_unusable_initial_state_is_run_refused():
             run_scenario(sc)
     assert str(exc.value).startswith("(initial state): ") and "t = 0 s" in str(exc.value)
     assert "\n" not in str(exc.value)
+
+
+class RecordingPlant:
+    """A plant of its own (formation.plant.Plant): it records the runner's calls and runs the
+    loop for a quarter of the scenario's time, so that its result is recognisably its own."""
+
+    name = "recording"
+
+    def __init__(self, problem=None):
+        self.problem, self.calls = problem, []
+
+    def refusal(self, system):
+        self.calls.append(("refusal", system))
+        return self.problem
+
+    def simulate(self, system, *, progress=False):
+        self.calls.append(("simulate", system, progress))
+        self.result = simulate(system, 0.25 * system.formation.scenario.simulation.t_final,
+                               output_step=0.05, raise_on_fault=False)
+        return self.result
+
+
+@pytest.mark.parametrize("engine", ["blocks", "fused"])
+def test_the_runner_drives_any_plant_object(engine):
+    sc = default_scenario().with_simulation(t_final=0.8, output_step=0.1)
+    plant = RecordingPlant()
+    run = run_scenario(sc, engine, plant=plant, progress=False)
+    assert [c[0] for c in plant.calls] == ["refusal", "simulate"]
+    assert plant.calls[0][1] is run.system and plant.calls[1][1] is run.system
+    assert run.system.engine == engine and plant.calls[1][2] is False
+    assert run.result is plant.result  # judged as the plant returned it
+    assert run.metrics["t_reached"] == pytest.approx(0.2) and run.result.response.time[-1] == 0.2
+    default = run_scenario(sc, engine)  # the built-in plant runs to t_final
+    assert default.metrics["t_reached"] == pytest.approx(0.8)
+    assert default.metrics["plant"] == "exact"
+
+
+def test_a_plant_refusal_is_run_refused_and_nothing_runs():
+    plant = RecordingPlant(problem="recording: this loop is not mine")
+    with pytest.raises(RunRefused, match="^recording: this loop is not mine$"):
+        run_scenario(default_scenario().with_simulation(t_final=0.5), plant=plant)
+    assert [c[0] for c in plant.calls] == ["refusal"]
+
+
+def test_a_plant_name_is_not_a_plant():
+    with pytest.raises(TypeError, match="formation.plant.Plant"):
+        run_scenario(default_scenario().with_simulation(t_final=0.5), plant="irsim")
