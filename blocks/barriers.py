@@ -18,7 +18,7 @@ outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 (K obstacles, N robots)
 import control as ct
 import numpy as np
 
-from .safety import (margin, obstacle_barriers, obstacle_clearance, pack_constraints,
+from .safety import (barrier_pad, obstacle_barriers, obstacle_clearance, pack_constraints,
                      robot_barriers, safety_inputs)
 
 __all__ = ["barrier_inputs", "make_barriers"]
@@ -74,8 +74,8 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     [0.0, -1.0, -0.8, -0.6, -0.8, -7.8]
     """
     others = list(others)
-    pad_i = robot.body_radius + margin(robot.omega1)
-    pads = np.array([o.body_radius + margin(o.omega1) for o in others], dtype=float)
+    pad_i = barrier_pad(robot.body_radius, robot.omega1)
+    pads = np.array([barrier_pad(o.body_radius, o.omega1) for o in others], dtype=float)
     obstacles = [(o[0], o[1], o[2] if len(o) > 2 else 0.0) for o in obstacles]
     cx = np.array([o[0][0] for o in obstacles], dtype=float)
     cy = np.array([o[0][1] for o in obstacles], dtype=float)

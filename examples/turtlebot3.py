@@ -63,9 +63,8 @@ def summarize(res, scenario, late_from=LATE_FROM):
             "late_max_error": float(err[r.name][late].max()),
             "max_error_second_half": mr["max_error_second_half"],
             "min_distance_to_obstacle_centre": d,
-            # the gap between the robot's body and the obstacle's surface
-            "min_clearance": d - (scenario.obstacles[0].inner_radius + r.body_radius)
-            if scenario.obstacles else float("nan"),
+            # the gap between the robot's body and the nearest obstacle's surface (§17)
+            "min_clearance": mr["min_gap_to_obstacles"] if scenario.obstacles else float("nan"),
             "min_distance_to_other_robots": mr["min_distance_to_other_robots"],
             "max_abs_w": max(mr["max_abs_w_r"], mr["max_abs_w_l"]),
             "saturated_fraction": mr["saturated_fraction"],

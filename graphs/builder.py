@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
+from scipy.spatial import cKDTree
 
 from blocks.actuation import make_actuation
 from blocks.barriers import make_barriers
@@ -69,7 +70,7 @@ from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
 from blocks.obstacle_field import fold_radius
-from blocks.safety import (FOLD_MARGIN, make_safety_filter, margin, obstacle_barriers,
+from blocks.safety import (FOLD_MARGIN, barrier_pad, make_safety_filter, obstacle_barriers,
                            obstacle_clearance, robot_barriers, safety_inputs)
 from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
@@ -232,7 +233,7 @@ def check_safe_start(scenario):
     if safety is None or not safety.cbf:
         return
     pts = {r.name: r.s_bar0() for r in scenario.robots}
-    pad = {r.name: r.body_radius + margin(r.omega1) for r in scenario.robots}
+    pad = {r.name: barrier_pad(r.body_radius, r.omega1) for r in scenario.robots}
     floors = barrier_floors(scenario)
     for r in scenario.robots:
         sx, sy = pts[r.name]
@@ -246,16 +247,23 @@ def check_safe_start(scenario):
                                  f"obstacle {k} (h = {h:.4g} m < 0: |s_bar - c| must be >= "
                                  f"{why} = {clear:.4g} m)")
     names = [r.name for r in scenario.robots]
-    for a, ra in enumerate(names):
-        for rb in names[a + 1:]:
-            d = math.dist(pts[ra], pts[rb])
-            if d > safety.sensing_range:
-                continue
-            h = robot_barriers(*pts[ra], *pts[rb], pad[ra] + pad[rb], safety.alpha)[3]
-            if h < 0:
-                raise ValueError(f"unsafe start: robots {ra} and {rb} are within each other's "
-                                 f"safety margin (h = {h:.4g} m < 0: |s_bar_i - s_bar_j| must "
-                                 f"be >= {pad[ra] + pad[rb]:.4g} m)")
+    if len(names) < 2:
+        return
+    # h < 0 needs |s_bar_i - s_bar_j| < pad_i + pad_j <= 2 max pad: only the pairs that close
+    # (a cKDTree, not all N^2 pairs), in scenario order so the first one is reported
+    xy = np.array([pts[n] for n in names], dtype=float)
+    reach = min(float(safety.sensing_range), 2.0 * max(pad.values()))
+    close = cKDTree(xy).query_pairs(reach, output_type="ndarray")
+    close = np.sort(close, axis=1)
+    for a, b in close[np.lexsort((close[:, 1], close[:, 0]))]:
+        ra, rb = names[a], names[b]
+        if math.dist(pts[ra], pts[rb]) > safety.sensing_range:
+            continue
+        h = robot_barriers(*pts[ra], *pts[rb], pad[ra] + pad[rb], safety.alpha)[3]
+        if h < 0:
+            raise ValueError(f"unsafe start: robots {ra} and {rb} are within each other's "
+                             f"safety margin (h = {h:.4g} m < 0: |s_bar_i - s_bar_j| must "
+                             f"be >= {pad[ra] + pad[rb]:.4g} m)")
 
 
 def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="formation"):

@@ -20,17 +20,20 @@ Examples
 --------
 >>> import numpy as np
 >>> geo = BarrierGeometry(np.zeros((0, 2)), np.zeros(0), np.array([0.1, 0.1]),
-...                       np.array([0.05, 0.05]), alpha=10.0, sensing_range=5.0)
+...                       np.array([0.1, 0.1]), alpha=10.0, sensing_range=5.0)
 >>> s = np.array([0.0, 1.0]), np.array([0.0, 0.0])
 >>> ax, ay, b, hmin = geo.rows(*s, *s, nu_x=np.array([2.0, 0.0]), nu_y=np.zeros(2))
->>> ax.shape, float(ax[0, 0]), round(float(b[0, 0]), 12), hmin.round(12).tolist()
-((2, 1), -1.0, -3.5, [0.7, inf])
+
+h = 1 - 2 (0.1 + sqrt(2) 0.1) and b = -(alpha/2) h:
+
+>>> ax.shape, float(ax[0, 0]), round(float(b[0, 0]), 6), hmin.round(6).tolist()
+((2, 1), -1.0, -2.585786, [0.517157, inf])
 """
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from blocks.safety import (filter_velocity, margin, obstacle_barriers, obstacle_clearance,
+from blocks.safety import (barrier_pad, filter_velocity, obstacle_barriers, obstacle_clearance,
                            pack_constraints, robot_barriers)
 from graphs.builder import barrier_floors
 
@@ -44,21 +47,22 @@ class BarrierGeometry:
     ----------
     centers, inner_radius : arrays of shape (K, 2) and (K,)
         The obstacles (their inner radius r_o).
-    body_radius, delta : arrays of shape (N,)
-        rho_i and delta_i = sqrt(2) omega1_i of each robot.
+    body_radius, omega1 : arrays of shape (N,)
+        rho_i and omega1_i of each robot: its pad is
+        :func:`blocks.safety.barrier_pad` ``= rho_i + sqrt(2) omega1_i``.
     alpha : float
         The class-K gain (1/s).
     sensing_range : float
         Robots farther apart ignore each other (inf: unlimited).
     """
 
-    def __init__(self, centers, inner_radius, body_radius, delta, alpha, sensing_range,
+    def __init__(self, centers, inner_radius, body_radius, omega1, alpha, sensing_range,
                  floor=None):
         self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
         self.r_o = np.asarray(inner_radius, dtype=float).reshape(-1)
         self.floor = (np.zeros_like(self.r_o) if floor is None
                       else np.asarray(floor, dtype=float).reshape(-1))
-        self.pad = np.asarray(body_radius, dtype=float) + np.asarray(delta, dtype=float)
+        self.pad = barrier_pad(np.asarray(body_radius, dtype=float), np.asarray(omega1, dtype=float))
         self.alpha = float(alpha)
         self.sensing_range = float(sensing_range)
         self._obstacles = cKDTree(self.centers) if len(self.centers) else None
@@ -155,7 +159,7 @@ def geometry(scenario, robots):
     return BarrierGeometry(np.array([o.center for o in obs], dtype=float).reshape(-1, 2),
                            np.array([o.inner_radius for o in obs], dtype=float),
                            np.array([r.body_radius for r in robots], dtype=float),
-                           np.array([margin(r.omega1) for r in robots], dtype=float),
+                           np.array([r.omega1 for r in robots], dtype=float),
                            safety.alpha, safety.sensing_range,
                            floor=np.array(barrier_floors(scenario), dtype=float))
 

@@ -21,7 +21,7 @@ from formation.simulate import simulate
 from graphs.builder import build_formation
 from graphs.scenario import parse_scenario
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "formation"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test_formation"))
 from test_safety_filter import crossing_doc  # noqa: E402  (the 4-robot exchange of §16)
 
 
