@@ -3,7 +3,7 @@ PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 VENV   := .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test bench clean
+.PHONY: demo test test-lower bench clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -14,7 +14,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test,irsim,video]'
+	$(BIN)/python -m pip install --quiet -e '.[test,sweep,ros,irsim,video]'
 	touch $@ $(VENV)/.installed
 
 demo: $(VENV)/.installed
@@ -23,6 +23,17 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed-test
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q
 
+# The suite on the oldest versions pyproject.toml allows (constraints/lower-bounds.txt), in
+# a venv of its own; it downloads them, so it needs the package index.
+test-lower: pyproject.toml constraints/lower-bounds.txt
+	rm -rf .venv-lower
+	$(PYTHON) -m venv .venv-lower
+	.venv-lower/bin/python -m pip install --quiet --upgrade pip
+	.venv-lower/bin/python -m pip install --quiet -c constraints/lower-bounds.txt \
+		-e '.[test,sweep,ros,irsim,video]'
+	.venv-lower/bin/python -m pip list --format=freeze > .venv-lower/versions.txt
+	MPLBACKEND=Agg .venv-lower/bin/python -m pytest -q -p no:cacheprovider
+
 # about 11 minutes on 2 idle cores, BLAS on one thread (its threads busy-wait on shared
 # cores); `make bench BENCH_ARGS=--quick` for a smoke run
 bench: $(VENV)/.installed-test
@@ -30,4 +41,4 @@ bench: $(VENV)/.installed-test
 		$(BIN)/python benchmarks/run.py $(BENCH_ARGS)
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis
+	rm -rf $(VENV) .venv-lower out .pytest_cache .hypothesis

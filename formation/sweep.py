@@ -23,7 +23,9 @@ are sorted by run number.
   engine refuses, or that raises is a row with ``complete`` False, ``fault``
   (the cause: a :class:`formation.faults.Cause` name, ``refused``,
   ``exception`` or ``lost``, a task Dask lost) and ``fault_message``; the
-  others go on.
+  others go on. A run that completed has ``fault`` and ``fault_message``
+  ``"none"`` (:data:`NO_FAULT`, a word and not an empty cell, so that both
+  columns load as strings with a plain ``pandas.read_csv``).
 - Ctrl-C cancels the remaining runs, writes the rows finished so far and
   exits 130.
 
@@ -53,7 +55,9 @@ import sys
 import time
 import tomllib
 
-__all__ = ["METRICS", "FAULTS", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
+from .refusal import PROG, MissingExtra, refuse, require
+
+__all__ = ["METRICS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
 
 #: Per-robot columns, ``<robot>.<metric>``.
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
@@ -62,16 +66,14 @@ METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_cl
 FAULTS = {"refused": "the engine refused the scenario, or its initial state is unusable",
           "exception": "the task raised",
           "lost": "Dask lost the task (a worker died, or it was cancelled)"}
+#: ``fault`` and ``fault_message`` of a row that completed (pandas reads "" and "None" as NaN).
+NO_FAULT = "none"
 #: Packages whose versions the workers of ``--scheduler`` must share with the client.
 SAME_VERSIONS = ("formation-tf", "control", "numpy", "scipy", "networkx")
 #: Seconds to wait for a scheduler to answer, and for its first worker.
 CONNECT_TIMEOUT = 20.0
 #: The file the rows are appended to as they finish (removed once results.csv is written).
 JOURNAL = "results.partial.jsonl"
-
-_EXTRA = ("the sweep needs dask[distributed], pandas and tqdm (dependencies of formation-tf): "
-          "pip install 'dask[distributed]' pandas tqdm")
-
 
 class SweepInterrupted(KeyboardInterrupt):
     """Ctrl-C during a sweep: ``table`` holds the rows finished before it."""
@@ -82,12 +84,9 @@ class SweepInterrupted(KeyboardInterrupt):
 
 
 def _imports():
-    try:
-        import dask.distributed  # noqa: F401
-        import pandas  # noqa: F401
-        import tqdm  # noqa: F401
-    except ImportError as exc:
-        raise ImportError(f"{_EXTRA} ({exc})") from None
+    """Import the [sweep] extra, or raise :class:`formation.refusal.MissingExtra` naming it."""
+    for module in ("dask.distributed", "pandas", "tqdm"):
+        require(module, "sweep", f"{PROG} sweep")
 
 
 # --------------------------------------------------------------------------- one task (worker)
@@ -131,7 +130,7 @@ def _failed_row(cause, message):
 
 def _task(run, text, source, engine):
     """One run on a worker: the scenario from its TOML text, then :func:`run_scenario`."""
-    from graphs.reader import parse_scenario
+    from graphs.scenario import parse_scenario
 
     from .runner import RunRefused, run_scenario
 
@@ -302,6 +301,8 @@ def _table(rows, runs, sweep):
         df[c] = df[c].astype(float)
     df["collisions"] = df["collisions"].astype("Int64")  # None for a failed run
     df["complete"] = df["complete"].astype(bool)
+    for c in ("fault", "fault_message"):
+        df[c] = df[c].fillna(NO_FAULT).astype(str)
     return df
 
 
@@ -343,7 +344,7 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
         Ctrl-C: the remaining runs are cancelled; ``exc.table`` holds the
         finished rows, which are also written to ``out``.
     """
-    _imports()
+    _imports()  # the [sweep] extra, or MissingExtra
     from dask.distributed import as_completed
     from tqdm import tqdm
 
@@ -611,30 +612,28 @@ def cli(args):
     """``formation-sim sweep``: exit 0 when every run has a row, 2 refused, 130 interrupted."""
     from graphs.scenario import ScenarioError
 
-    from .cli import PROG, _refuse
-
     try:
         _imports()
-    except ImportError as exc:
-        return _refuse(exc)
+    except MissingExtra as exc:
+        return refuse(exc)
     if args.scheduler is not None and args.workers is not None:
-        return _refuse("--scheduler: give --workers or --scheduler, not both")
+        return refuse("--scheduler: give --workers or --scheduler, not both")
     if args.workers is not None and args.workers < 1:
-        return _refuse(f"--workers: must be an integer >= 1, got {args.workers}")
+        return refuse(f"--workers: must be an integer >= 1, got {args.workers}")
     out = args.out
     if os.path.exists(out) and not os.path.isdir(out):
-        return _refuse(f"--out: {out} exists and is not a folder")
+        return refuse(f"--out: {out} exists and is not a folder")
     probe = os.path.abspath(out)
     while not os.path.exists(probe):  # the nearest existing ancestor decides
         probe = os.path.dirname(probe)
     if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
-        return _refuse(f"--out: {out} cannot be created or written ({probe})")
+        return refuse(f"--out: {out} cannot be created or written ({probe})")
     progress = not args.quiet and sys.stderr.isatty()
     try:  # every run is validated before a cluster starts or anything is written
         table = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,
                           engine=args.engine, progress=progress)
     except (ScenarioError, SweepSetupError) as exc:
-        return _refuse(exc)
+        return refuse(exc)
     except SweepInterrupted as exc:
         sys.stderr.write(f"{PROG}: interrupted: {len(exc.table)} finished runs written to "
                          f"{out}/results.csv\n")

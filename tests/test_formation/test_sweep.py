@@ -97,7 +97,7 @@ def _assert_row_matches(row, m):
             want = math.nan if v is None else v  # null in metrics.json: NaN in the table
             assert row[k] == pytest.approx(want, rel=0, abs=1e-9, nan_ok=True), k
         elif k == "fault":
-            assert (row[k] if isinstance(row[k], str) else None) == v, k
+            assert row[k] == ("none" if v is None else v), k  # a completed run: "none"
         else:
             assert row[k] == v, k
 
@@ -148,9 +148,7 @@ def test_grid_writes_parquet_json_and_figure(grid):
         assert meta["parquet"] == "not written: pyarrow is not installed"
     else:
         pq = pd.read_parquet(out / "results.parquet")
-        pd.testing.assert_frame_equal(pq.drop(columns=["fault", "fault_message"]),
-                                      csv.drop(columns=["fault", "fault_message"]),
-                                      check_dtype=False)
+        pd.testing.assert_frame_equal(pq, csv, check_dtype=False)
     assert meta["dask_address"].startswith("tcp://127.0.0.1:") and meta["workers"] == 2
     assert meta["engine"] == "blocks" and meta["interrupted"] is False
     assert meta["sweep"]["grid"] == {"gains.k1": [1.0, 3.0], "robots.r2.gamma": [1.0, 4.0]}
@@ -176,8 +174,21 @@ def test_one_and_two_workers_give_equal_tables(grid, tmp_path):
     b = _csv(d / "out" / "results.csv").drop(columns="wall_seconds")
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     # the DataFrame returned is the CSV's content
-    pd.testing.assert_frame_equal(one.drop(columns=["wall_seconds", "fault", "fault_message"]),
-                                  a.drop(columns=["fault", "fault_message"]), check_dtype=False)
+    pd.testing.assert_frame_equal(one.drop(columns="wall_seconds"), a, check_dtype=False)
+
+
+def test_fault_columns_of_a_sweep_without_faults_load_as_strings(grid):
+    """Every run completed, so no cell holds a cause: "none", never an empty cell (NaN)."""
+    d, path, code = grid
+    table = pd.read_csv(d / "out" / "results.csv")  # plainly, as a user would
+    assert table["complete"].all()
+    for c in ("fault", "fault_message"):
+        assert pd.api.types.is_string_dtype(table[c]) and not table[c].isna().any(), table[c]
+        assert list(table[c]) == ["none"] * 4
+    text = (d / "out" / "results.csv").read_text().splitlines()
+    header = text[0].split(",")
+    i = header.index("fault")
+    assert [line.split(",")[i:i + 2] for line in text[1:]] == [["none", "none"]] * 4
 
 
 # --------------------------------------------------------------------------- faults
@@ -223,7 +234,8 @@ def test_faulting_points_are_rows_and_the_others_complete(tmp_path, capfd):
     assert (trap["fault"] == "fold").all() and not trap["complete"].any()
     assert trap["fault_message"].str.contains("robot r2").all()
     fine = table[~cbf & (table["run"] >= 4)]
-    assert fine["complete"].all() and fine["fault"].isna().all()
+    assert fine["complete"].all() and (fine["fault"] == "none").all()
+    assert (fine["fault_message"] == "none").all()
     assert (out / "summary.png").stat().st_size > 0  # histograms (random draws)
 
     # every field row is what formation-sim run says (exit 3 for the faults)
