@@ -349,6 +349,7 @@ class Scene:
         panel.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1.0)
         legend = fig.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.70, 0.47),
                             fontsize=7, frameon=False, handlelength=1.6)
+        self.legend_labels = tuple(h.get_label() for h in handles)  # what the legend says
         # The panel and the legend do not change but for the cursor: drawn once, kept as an
         # image (their text is most of a frame's drawing time), the cursor on a bare overlay.
         ax.set_visible(False)

@@ -209,3 +209,20 @@ def test_the_cbf_ring_is_the_fold_floor_with_field_and_cbf(tmp_path):
     rings = {round(p.radius, 9) for p in scene.fig.axes[0].patches
              if isinstance(p, mpatches.Circle) and not p.get_fill() and p.get_linestyle() == ":"}
     assert rings == {round(floor, 9)}
+
+
+def test_a_robot_with_body_radius_0_is_drawn_as_a_point(run_dir):
+    """The paper's robots have body_radius 0: no disc (of the half axle or anything else) is
+    drawn for them, a dot is, and the legend says what it is."""
+    from matplotlib.patches import Circle
+
+    from formation.animate import draw_frame
+
+    fig = draw_frame(run_dir)
+    scene = fig.scene
+    assert all(r.body_radius == 0 for r in read_run(run_dir).scenario.robots)
+    assert not any(isinstance(b, Circle) for b in scene.bodies)
+    assert all(b.get_marker() == "o" for b in scene.bodies)
+    x, y = scene.bodies[0].get_data()
+    assert (x[0], y[0]) == (scene.X[0, -1], scene.Y[0, -1])
+    assert any("body_radius 0" in s for s in scene.legend_labels)

@@ -129,3 +129,58 @@ def test_safety_obstacle_line_is_the_fold_floor_with_field_and_cbf(tmp_path):
     obstacles = plot_safety(run).axes[0]
     assert sorted(_hlines(obstacles)) == pytest.approx(
         [0.0, hi - o.inner_radius - r.body_radius], abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def crowd_run(tmp_path_factory):
+    """60 robots on a binary tree (more than FIGURE_MAX_ROBOTS), 1 s, every figure."""
+    import sys
+
+    sys.path.insert(0, str(EXAMPLES.parent))
+    from benchmarks.cases import grid_scenario
+    from graphs.writer import write_scenario
+
+    base = tmp_path_factory.mktemp("crowd")
+    path = base / "crowd.toml"
+    write_scenario(grid_scenario(60, "binary_tree", 0, 1.0, body_radius=0.3)[1], str(path))
+    out = base / "run"
+    assert main(["run", str(path), "--out", str(out), "--engine", "fused", "--quiet"]) == 0
+    return out
+
+
+def test_a_figure_of_many_robots_draws_a_sample_and_says_so(crowd_run):
+    from formation.plots import FIGURE_MAX_ROBOTS, plot_run_estimates
+
+    run = read_run(crowd_run)
+    n = len(run.scenario.robots)
+    assert n > FIGURE_MAX_ROBOTS
+    estimating = sum(run.has(r.name, "a_hat_x") for r in run.scenario.robots)  # all but r1
+    for fig, of in ((plot_wheels(run), n), (plot_safety(run), n),
+                    (plot_run_estimates(run), estimating)):
+        text = " ".join([a.get_title() for a in fig.axes]
+                        + [fig._suptitle.get_text() if fig._suptitle else ""])
+        assert f"{FIGURE_MAX_ROBOTS} of {of} robots drawn" in text
+        for ax in fig.axes:
+            names = {ln.get_label().split()[0] for ln in ax.get_lines()
+                     if ln.get_label().startswith("r")}
+            assert len(names) <= FIGURE_MAX_ROBOTS
+        assert all(fig.axes[0].collections)  # the band of all robots is drawn beneath
+
+
+def test_many_robots_safety_curve_is_the_nearest_robot_gap(crowd_run):
+    """The robot panel is drawn however many robots there are; its band's lower edge is the
+    smallest gap over all pairs at each time, computed here from all pairs."""
+    run = read_run(crowd_run)
+    robots = run.scenario.robots
+    X = np.array([run.column(r.name, "x") for r in robots])
+    Y = np.array([run.column(r.name, "y") for r in robots])
+    rho = np.array([r.body_radius for r in robots])
+    D = (np.hypot(X[:, None] - X[None, :], Y[:, None] - Y[None, :])
+         - rho[:, None, None] - rho[None, :, None])
+    D[np.arange(len(X)), np.arange(len(X))] = np.inf
+    ax = plot_safety(run).axes[-1]
+    band = ax.collections[0].get_paths()[0].vertices
+    lower = band[1:len(run.time) + 1, 1]  # fill_between's path: the lower edge first
+    np.testing.assert_allclose(lower, D.min(axis=(0, 1)), rtol=1e-9)
+    curve = next(line for line in ax.get_lines() if line.get_label() == "r1")
+    np.testing.assert_allclose(curve.get_ydata(), D[0].min(axis=0), rtol=1e-9)
