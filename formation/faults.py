@@ -16,13 +16,13 @@ Examples
 """
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from blocks.controller import FAULTS, FaultCode
 
-__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD"]
+__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD", "is_numerical_failure"]
 
 #: det(I - J_E) below this (it is 1 away from obstacles) is "close to the fold".
 NEAR_FOLD = 1e-3
@@ -51,12 +51,17 @@ class Cause(str, enum.Enum):
 
 @dataclass(frozen=True)
 class Fault:
-    """Why a run stopped early: ``t`` (s), ``robot`` (a name, or None), ``cause``, ``message``."""
+    """Why a run stopped early: ``t`` (s), ``robot`` (a name, or None), ``cause``, ``message``.
+
+    ``error`` is the exception behind a ``solver_error`` (None otherwise); it
+    is not part of the record written to metrics.json.
+    """
 
     t: float
     robot: object
     cause: Cause
     message: str
+    error: BaseException = field(default=None, compare=False, repr=False)
 
     def __str__(self):
         return self.message
@@ -94,3 +99,68 @@ def nearest_fold(det_ij, robots):
         return None
     k = int(np.nanargmin(det_ij))
     return (float(det_ij[k]), robots[k]) if det_ij[k] < 0.1 else None
+
+
+#: Modules that only validate or wrap for the code that called them: an
+#: exception raised inside them is attributed to their caller.
+_HELPERS = ("numpy", "scipy._lib")
+#: scipy's dense and sparse LU, which BDF and Radau call on every Newton matrix.
+_LINEAR_ALGEBRA = ("scipy.linalg", "scipy.sparse.linalg")
+
+
+def _raised_in(exc):
+    """The module whose code raised ``exc``: the innermost frame of its traceback outside
+    :data:`_HELPERS` (``""`` if there is none)."""
+    names = []
+    tb = exc.__traceback__
+    while tb is not None:
+        names.append(tb.tb_frame.f_globals.get("__name__", ""))
+        tb = tb.tb_next
+    return next((m for m in reversed(names) if not m.startswith(_HELPERS)), "")
+
+
+def is_numerical_failure(exc):
+    """Whether ``exc``, raised while a solver steps, is the numbers failing (a fault) and not
+    the code (a bug, which must propagate).
+
+    A numerical failure is
+
+    - an :class:`ArithmeticError` anywhere (``ZeroDivisionError`` and
+      ``OverflowError`` of a float equation or a reference of one's own,
+      ``FloatingPointError`` under ``numpy.errstate``);
+    - a :class:`numpy.linalg.LinAlgError` (``scipy.linalg.LinAlgError`` is the same class);
+    - a plain ``ValueError`` or ``RuntimeError`` raised by scipy's LU: BDF and Radau
+      factor every Newton matrix with ``scipy.linalg.lu_factor``, whose finite check
+      raises ``ValueError: array must not contain infs or NaNs``, or with
+      ``scipy.sparse.linalg.splu``: ``RuntimeError: Factor is exactly singular``;
+    - a plain ``RuntimeError`` raised by python-control: its static outputs did not
+      converge (``algebraic loop detected``; a NaN on the way).
+
+    Anything else (``TypeError``, ``AttributeError``, ``KeyError``,
+    ``IndexError``, ``NotImplementedError``, a ``ValueError`` of this
+    library's code, ...) is a bug. LSODA raises nothing of its own: it
+    returns a failed status, or passes on what the right-hand side raised.
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp, scipy.sparse.linalg as spla
+    >>> try:
+    ...     spla.splu(sp.csc_matrix((2, 2)))
+    ... except RuntimeError as exc:
+    ...     is_numerical_failure(exc), str(exc)
+    (True, 'Factor is exactly singular')
+    >>> is_numerical_failure(ZeroDivisionError("float division by zero"))
+    True
+    >>> is_numerical_failure(RuntimeError("raised here, by this library"))
+    False
+    >>> is_numerical_failure(TypeError("unsupported operand type(s)"))
+    False
+    """
+    if isinstance(exc, (ArithmeticError, np.linalg.LinAlgError)):
+        return True
+    if type(exc) not in (ValueError, RuntimeError):  # not NotImplementedError, RecursionError, ...
+        return False
+    where = _raised_in(exc)
+    if where.startswith(_LINEAR_ALGEBRA):
+        return True
+    return type(exc) is RuntimeError and (where == "control" or where.startswith("control."))

@@ -12,7 +12,12 @@ it cannot do:
   an inner radius, the potential-field fold, a singular Q, a non-finite
   value) instead of integrating garbage;
 - when the solver fails or a fault is found it keeps everything computed up
-  to the last good step and returns it, marked incomplete.
+  to the last good step and returns it, marked incomplete. What a step
+  raises when the numbers fail (scipy's LU on a NaN, an overflow, ...:
+  :func:`formation.faults.is_numerical_failure`) is such a fault,
+  ``solver_error``, with the exception as its ``error`` and as the
+  ``__cause__`` of :class:`SimulationFault`; any other exception is a bug
+  and propagates unchanged.
 
 The trajectory is the same as ``control.input_output_response`` with the same
 method and tolerances (``tests/test_formation/test_simulate.py`` checks that). The fault
@@ -38,7 +43,7 @@ from graphs.scenario import MAX_OUTPUT_SAMPLES
 
 from .engines import as_engine
 from .engines.fused import LSODA_MAX_STATES
-from .faults import NEAR_FOLD, Cause, Fault, first_fault, nearest_fold
+from .faults import NEAR_FOLD, Cause, Fault, first_fault, is_numerical_failure, nearest_fold
 
 __all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times"]
 
@@ -203,8 +208,10 @@ def _first_fault(eng, ts, Y):
 def _dets(eng, t, x):
     try:
         return eng.fault_codes([t], np.asarray(x, dtype=float)[:, None])[1][:, 0]
-    except Exception:  # diagnostics only: never hide the real failure behind another
-        return np.zeros(0)
+    except (ArithmeticError, ValueError, RuntimeError) as exc:
+        if not is_numerical_failure(exc):
+            raise
+        return np.zeros(0)  # diagnostics only: never hide the real failure behind another
 
 
 def _fold_stall(eng, t, x, h):
@@ -300,7 +307,7 @@ def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
     res = sampled_result(eng, t_final, step, X, Y, kf, t0,
                          extra={"cbf_seconds": eng.cbf_seconds} if cbf else None)
     if res.fault is not None and raise_on_fault:
-        raise SimulationFault(res)
+        raise SimulationFault(res) from res.fault.error
     return res
 
 
@@ -331,8 +338,10 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         Draw a progress bar (simulated time) on stderr.
     raise_on_fault : bool
         If True (default) a fault or solver failure raises
-        :class:`SimulationFault` carrying the partial result; otherwise the
-        partial result is returned with ``complete = False``.
+        :class:`SimulationFault` carrying the partial result (chained to the
+        solver's exception, if one was raised); otherwise the partial result
+        is returned with ``complete = False``. An exception that is not a
+        numerical failure (a ``TypeError`` in a block, ...) propagates either way.
     jac_sparsity : array_like or sparse matrix, optional
         Passed to BDF/Radau (engine ``"blocks"``; the fused engine supplies
         its own Jacobian).
@@ -411,10 +420,13 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
             t_prev = solver.t
             try:
                 msg = solver.step()
-            except Exception as exc:  # a block or the solver broke: keep what we have
+            except (ArithmeticError, ValueError, RuntimeError) as exc:
+                if not is_numerical_failure(exc):  # a bug stays a bug
+                    raise
+                # the numbers broke (formation.faults.is_numerical_failure): keep what we have
                 fault = flush() or Fault(t_prev, None, Cause.SOLVER_ERROR,
                                          f"solver {method} raised at t = {t_prev:.6g} s: "
-                                         f"{type(exc).__name__}: {exc}")
+                                         f"{type(exc).__name__}: {exc}", error=exc)
                 break
             if solver.status == "failed":
                 fault = flush() or Fault(solver.t, None, Cause.SOLVER_FAILURE,
@@ -479,5 +491,5 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         engine=eng.engine, extra=extra,
     )
     if fault is not None and raise_on_fault:
-        raise SimulationFault(res)
+        raise SimulationFault(res) from res.fault.error
     return res

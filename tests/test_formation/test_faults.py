@@ -24,6 +24,7 @@ import control as ct
 import numpy as np
 import pytest
 
+from formation.engines import build_system
 from formation.engines.ordered import ordered
 
 from blocks.controller import ControllerGains, controller_inputs, make_controller
@@ -245,6 +246,65 @@ def test_block_breaking_is_reported_with_the_time(how):
         assert f.cause in ("non_finite", "non_finite_state", "non_finite_output")
     _assert_finite(res.response)
     assert 0.8 < res.response.time[-1] <= f.t
+
+
+def test_scipy_lu_failing_on_nan_is_a_solver_error_with_its_cause():
+    """BDF factors its Newton matrix with scipy.linalg.lu_factor (dense) or splu (sparse):
+    on a NaN they raise ValueError / RuntimeError. That is the numbers failing: a
+    solver_error fault, with scipy's exception chained as the cause."""
+    import scipy.sparse as sp
+
+    sc = _with_rho(_small_paper(), _rho_breaking_at(1.0, "nan"))
+    n = build_formation(None, sc).nstates
+    cases = [(None, ValueError, "array must not contain infs or NaNs"),
+             (sp.csc_matrix(np.ones((n, n))), RuntimeError, "Factor is exactly singular")]
+    for sparsity, kind, text in cases:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            with pytest.raises(SimulationFault) as exc:
+                simulate(build_formation(None, sc), method="BDF", jac_sparsity=sparsity)
+        f = exc.value.result.fault
+        assert f.cause == "solver_error" and 0.9 < f.t <= 1.0, f
+        assert f"{kind.__name__}: {text}" in f.message
+        assert type(exc.value.__cause__) is kind and str(exc.value.__cause__) == text
+        assert f.error is exc.value.__cause__ and "error" not in f.to_dict()
+
+
+def _rho_with_a_bug_at(t_break):
+    def f(t):
+        if t >= t_break:
+            return "0.1" * math.sin(0.1 * t)  # TypeError: can't multiply sequence by float
+        return math.sin(0.1 * t)
+
+    return basis(f, lambda t: 0.1 * math.cos(0.1 * t), lambda t: -0.01 * math.sin(0.1 * t),
+                 text=f"sin(0.1*t), a bug from {t_break}")
+
+
+@pytest.mark.parametrize("raise_on_fault", [True, False])
+def test_a_bug_in_a_block_propagates_and_is_no_fault(raise_on_fault):
+    sc = _with_rho(_small_paper(), _rho_with_a_bug_at(1.0))
+    with pytest.raises(TypeError, match="can't multiply sequence"):
+        simulate(build_formation(None, sc), raise_on_fault=raise_on_fault)
+
+
+@pytest.mark.parametrize("engine", ["blocks", "fused"])
+@pytest.mark.parametrize("method", ["LSODA", "BDF"])
+@pytest.mark.parametrize("bug", [TypeError, AttributeError, KeyError, NotImplementedError,
+                                 ValueError, RuntimeError])
+def test_a_bug_in_an_engines_rhs_propagates(engine, method, bug):
+    """What the engine's own code raises (even a ValueError or RuntimeError: only scipy's LU
+    and python-control raise those as numerical failures) reaches the caller unchanged."""
+    eng = build_system(engine, None, _small_paper(2.0))
+    rhs = eng.rhs
+
+    def broken(t, x):
+        if t > 0.5:
+            raise bug("an engine bug")
+        return rhs(t, x)
+
+    eng.rhs = broken
+    with pytest.raises(bug, match="an engine bug"):
+        simulate(eng, method=method, raise_on_fault=False)
 
 
 def test_finite_time_blow_up_is_a_solver_failure_not_nan():
