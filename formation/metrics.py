@@ -19,7 +19,7 @@ from blocks.safety import in_contact, margin
 from .engines.barriers import geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
-           "collisions", "deadlocks", "nearest_robots", "pairwise_distances", "run_metrics", "trajectory_columns",
+           "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
            "PAIRWISE_MAX_ROBOTS"]
 
 #: A robot is deadlocked while the filter leaves it less than this share of its
@@ -337,6 +337,52 @@ def _rms(a):
     return float(np.sqrt(np.mean(np.square(a)))) if a.size else float("nan")
 
 
+def nearest_gaps(X, Y, body_radius, nearest=None):
+    """Each robot's smallest gap between bodies, ``min_j |s_i - s_j| - rho_i - rho_j``, per time.
+
+    Below 0 is a contact (:func:`blocks.safety.in_contact`). With equal bodies
+    it is the gap to the nearest robot; with unequal ones a bigger body a little
+    farther may be closer, so every robot within ``nearest + (rho_max - rho_min)``
+    is looked at (a ``cKDTree`` ball query per time), never all pairs.
+
+    Parameters
+    ----------
+    X, Y : arrays of shape (N, T)
+    body_radius : array of shape (N,)
+    nearest : (distance, which) of :func:`nearest_robots`, optional
+        Passed when already computed.
+
+    Examples
+    --------
+    Robot 1 is nearest to robot 0, but robot 2's larger body is closer to it:
+
+    >>> X, Y = np.array([[0.0], [1.0], [-1.5]]), np.zeros((3, 1))
+    >>> nearest_gaps(X, Y, np.array([0.0, 0.0, 1.0])).round(6).tolist()
+    [[0.5], [1.0], [0.5]]
+    """
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    rho = np.asarray(body_radius, dtype=float)
+    d, j = nearest_robots(X, Y) if nearest is None else nearest
+    gap = np.where(j >= 0, d - rho[:, None] - rho[np.maximum(j, 0)], np.inf)
+    spread = float(rho.max(initial=0.0) - rho.min(initial=0.0))
+    if spread == 0.0:
+        return gap
+    for t in range(X.shape[1]):
+        idx, pts = _finite_points(X[:, t], Y[:, t])
+        if idx.size < 2:
+            continue
+        lists = cKDTree(pts).query_ball_point(pts, d[idx, t] + spread)
+        i = np.repeat(np.arange(idx.size), [len(v) for v in lists])
+        k = np.fromiter((v for lst in lists for v in lst), dtype=np.intp, count=i.size)
+        keep = i != k
+        i, k = idx[i[keep]], idx[k[keep]]
+        g = np.hypot(X[i, t] - X[k, t], Y[i, t] - Y[k, t]) - rho[i] - rho[k]
+        col = gap[:, t].copy()
+        np.minimum.at(col, i, g)
+        gap[:, t] = col
+    return gap
+
+
 def run_metrics(result, scenario, lemma1=None, pairwise=False):
     """The ``metrics.json`` document of a run (see README, "Outputs").
 
@@ -368,6 +414,7 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
     X, Y = sig.stack(names, "x"), sig.stack(names, "y")
     rho = np.array([r.body_radius for r in robots_], dtype=float)
     near_d, near_j = nearest_robots(X, Y)
+    gaps_r = nearest_gaps(X, Y, rho, (near_d, near_j))
     zd_max = _zeta_dot_max(scenario)
     dt = np.diff(t)  # each row holds until the next one
     robots = {}
@@ -404,8 +451,7 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
             "min_distance_to_other_robots": float(near_d[i, kn]) if has_near else None,
             "nearest_robot": names[int(near_j[i, kn])] if has_near else None,
             "t_at_nearest_robot": float(t[kn]) if has_near else None,
-            "min_gap_to_other_robots": (float(np.min(near_d[i] - rho[i] - rho[near_j[i]]))
-                                        if has_near else None),
+            "min_gap_to_other_robots": float(np.min(gaps_r[i])) if has_near else None,
             "max_abs_w_r": float(np.abs(wr).max()),
             "max_abs_w_l": float(np.abs(wl).max()),
             "max_wheel_speed": r.max_wheel_speed if math.isfinite(r.max_wheel_speed) else None,

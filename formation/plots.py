@@ -310,9 +310,9 @@ def plot_safety(run):
     robots), drawn dotted; with ``field+cbf`` an obstacle's line is its fold
     floor where that is larger (:func:`graphs.builder.barrier_floors`). A symmetric-log axis: metres far away, centimetres
     close. Each robot's nearest robot is found with a ``cKDTree`` per output
-    time (:func:`formation.metrics.nearest_robots`). Returns the Figure.
+    time (:func:`formation.metrics.nearest_gaps`). Returns the Figure.
     """
-    from .metrics import nearest_robots
+    from .metrics import nearest_gaps
 
     run = _run(run)
     sc = run.scenario
@@ -352,10 +352,7 @@ def plot_safety(run):
                               for r_, p_ in kinds})
             title = r"clearance to the nearest obstacle $|s_i - c_k| - r_{o,k} - \rho_i$"
         else:
-            # the nearest robot's gap (with equal bodies the smallest gap; with unequal
-            # ones the gap to the nearest centre)
-            near, which = nearest_robots(X, Y)
-            gap = np.where(which >= 0, near - rho[:, None] - rho[np.maximum(which, 0)], np.inf)
+            gap = nearest_gaps(X, Y, rho)  # min over j, from a cKDTree per time
             ds = sorted(set(np.round(delta, 12)))  # few distinct values, not N^2 pairs
             margins = sorted({round(a + b, 12) for i, a in enumerate(ds) for b in ds[i:]
                               if a != b or list(np.round(delta, 12)).count(a) > 1})

@@ -208,3 +208,19 @@ def test_metrics_name_each_robots_nearest_robot_and_obstacle(past_obstacle):
     full = run_metrics(res, info.scenario, pairwise=True)
     assert full["robots"]["r1"]["min_distance_to_each_robot"] == {"r2": pytest.approx(d.min())}
     assert pairwise_distances(res.response, info.scenario)["r2"]["r1"] == pytest.approx(d.min())
+
+
+def test_nearest_gaps_are_the_brute_force_minimum_with_unequal_bodies():
+    """min_j |s_i - s_j| - rho_i - rho_j with bodies of three sizes: a bigger body a little
+    farther than the nearest centre is found too."""
+    from formation.metrics import nearest_gaps, nearest_robots
+
+    t, X, Y, rho = _crowd()
+    got = nearest_gaps(X, Y, rho)
+    D = (np.hypot(X[:, None, :] - X[None, :, :], Y[:, None, :] - Y[None, :, :])
+         - rho[:, None, None] - rho[None, :, None])
+    D[np.arange(len(X)), np.arange(len(X)), :] = np.inf
+    np.testing.assert_allclose(got, D.min(axis=1), rtol=1e-12, atol=1e-12)
+    d, j = nearest_robots(X, Y)
+    to_nearest = d - rho[:, None] - rho[j]
+    assert np.any(to_nearest > got + 1e-3)  # the case the ball query is there for
