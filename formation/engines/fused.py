@@ -9,10 +9,12 @@ shape (N,) over all robots at once (or (N, K) for K states together):
     transverse_function -> transformed_pose -> field_sums -> exchanged_point
     -> consensus_error (L + U as scipy.sparse CSR) -> control_law -> unicycle_rates
 
-No formula is written here; this module only lays the robots out in one
-state vector and calls the blocks' functions. States and outputs carry the
-block diagram's names in its order, so a state vector or a
-``TimeResponseData`` of one engine is valid for the other.
+No formula is written here; the robots' places in the state vector and
+their constants are one :class:`formation.engines.layout.FormationLayout`
+(:attr:`FusedFormation.layout`), which every kernel reads, and this module
+calls the blocks' functions on it. States and outputs carry the block
+diagram's names in its order, so a state vector or a ``TimeResponseData``
+of one engine is valid for the other.
 
 Kernels
 -------
@@ -100,7 +102,9 @@ class FusedFormation:
     Build one with :func:`build_fused`. It offers what every engine offers
     (:mod:`formation.engines`): ``rhs``, ``fault_codes``, ``outputs``,
     ``solver_options``, the labels and ``formation``; and ``jac`` /
-    ``jac_dense`` (sparse CSC / dense Jacobian) and ``kernel``.
+    ``jac_dense`` (sparse CSC / dense Jacobian), ``kernel`` (the kernel that
+    runs), ``requested_kernel`` (the ``kernel=`` asked for) and ``layout``
+    (:class:`formation.engines.layout.FormationLayout`).
     """
 
     engine = "fused"
