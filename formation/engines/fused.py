@@ -145,6 +145,9 @@ class FusedFormation:
             raise ValueError('kernel="compiled" needs numba (pip install numba)')
         #: The ``kernel=`` asked for (``"auto"`` or a name); :attr:`kernel` is the one running.
         self.requested_kernel = kernel
+        #: The longest traced kernel compiled for this formation (continuous or per sample):
+        #: :data:`formation.engines.compiled.AUTO_MAX_LINES` for ``"auto"``, else None (any).
+        self.max_kernel_lines = AUTO_MAX_LINES if kernel == "auto" else None
         use = kernel
         if kernel == "auto":
             use = ("numpy" if N > SCALAR_MAX_ROBOTS else
@@ -156,7 +159,7 @@ class FusedFormation:
         #: (a sampled scenario compiles its own, per sample).
         self._compiled = None
         if use == "compiled" and sc.control.rate is None:
-            limit = AUTO_MAX_LINES if kernel == "auto" else None
+            limit = self.max_kernel_lines
             self._compiled = compiled_or_none(
                 lambda: ContinuousKernel(self._scalar, max_lines=limit), auto=kernel == "auto")
             use = "compiled" if self._compiled is not None else "scalar"

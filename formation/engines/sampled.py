@@ -43,7 +43,7 @@ from blocks.transformer import zeta_after_hold
 from graphs.builder import ROBOT_OUTPUTS
 
 from .barriers import array_filter
-from .compiled import AUTO_MAX_LINES, SampleKernel, compiled_or_none
+from .compiled import SampleKernel, compiled_or_none
 from .fused import build_fused
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT,
                           advance_floats, controller_front, controller_sample, sample_floats)
@@ -136,10 +136,10 @@ class SampledFormation:
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
-            auto = fused.requested_kernel == "auto"
-            limit = AUTO_MAX_LINES if auto else None  # asked for by name: any length
+            limit = fused.max_kernel_lines  # None: asked for by name, any length
             self.sample_kernel = compiled_or_none(
-                lambda: SampleKernel(lay, self.period, max_lines=limit), auto=auto)
+                lambda: SampleKernel(lay, self.period, max_lines=limit),
+                auto=fused.requested_kernel == "auto")
             if self.sample_kernel is None:
                 self.kernel = fused.kernel = "scalar"
 
