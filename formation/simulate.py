@@ -27,12 +27,14 @@ every step. The output grid is filled from each step's interpolant as the
 solver goes, so memory is O(outputs x states), not O(steps x states).
 """
 
+import inspect
 import math
 import sys as _sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy
 import scipy.integrate
 import scipy.sparse
 from control import TimeResponseData
@@ -45,7 +47,8 @@ from .engines import as_engine
 from .engines.fused import LSODA_MAX_STATES
 from .faults import NEAR_FOLD, Cause, Fault, first_fault, is_numerical_failure, nearest_fold
 
-__all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times"]
+__all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times",
+           "check_scipy_bdf"]
 
 
 @dataclass
@@ -175,12 +178,72 @@ def _nonfinite_state(eng, t, x):
                  f"non-finite state at t = {t:.6g} s: {', '.join(bad[:5])}")
 
 
+#: The private parts of scipy's ``BDF`` that :func:`simulate` relies on to hand BDF the
+#: engine's linear solver: the attributes it replaces or reads on the solver (with the
+#: arguments the callables are called with), and what ``BDF._step_impl`` must call.
+BDF_PRIVATE = {"lu": ["A"], "solve_lu": ["LU", "b"], "nlu": None, "J": None}
+BDF_STEP_CALLS = ("self.lu(", "self.solve_lu")
+#: The scipy versions whose BDF was read for :data:`BDF_PRIVATE` (pyproject caps scipy below
+#: the next minor version after the last).
+BDF_CHECKED = "1.11.1 and 1.17.1"
+_BDF_STEP_READ = [None]  # the BDF._step_impl whose source passed the check
+
+
+def check_scipy_bdf(solver=None):
+    """Fail loudly if scipy's ``BDF`` no longer has the private parts replaced here.
+
+    :func:`simulate` replaces a sparse BDF's ``lu`` and ``solve_lu`` (counting
+    ``nlu`` as scipy does) by the engine's own linear solver. A scipy release
+    that renames them, calls them differently or stops calling them would make
+    the replacement fail obscurely or do nothing; this names what changed.
+    ``solver`` (a ``scipy.integrate.BDF``) is checked too: its attributes are
+    made in ``__init__``.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.integrate, scipy.sparse
+    >>> check_scipy_bdf(scipy.integrate.BDF(lambda t, y: -y, 0.0, np.ones(2), 1.0,
+    ...                                     jac=scipy.sparse.eye(2, format="csc")))
+    """
+    version = scipy.__version__
+    where = f"formation.simulate replaces it (checked with scipy {BDF_CHECKED})"
+    step = getattr(scipy.integrate.BDF, "_step_impl", None)
+    if step is None or step is not _BDF_STEP_READ[0]:  # its source is read once per function
+        try:
+            source = inspect.getsource(step)
+        except (OSError, TypeError) as exc:  # gone, or no source to read
+            raise RuntimeError(f"scipy {version}: BDF._step_impl cannot be read ({exc}); "
+                               f"{where}") from None
+        for call in BDF_STEP_CALLS:
+            if call not in source:
+                raise RuntimeError(f"scipy {version}: BDF._step_impl no longer calls "
+                                   f"{call.rstrip('(')}; {where}")
+        _BDF_STEP_READ[0] = step
+    if solver is None:
+        return
+    for name, args in BDF_PRIVATE.items():
+        if not hasattr(solver, name):
+            raise RuntimeError(f"scipy {version}: BDF has no attribute {name}; {where}")
+        if args is None:
+            continue
+        got = list(inspect.signature(getattr(solver, name)).parameters)
+        if got != args:
+            raise RuntimeError(f"scipy {version}: BDF.{name}({', '.join(got)}) no longer takes "
+                               f"({', '.join(args)}); {where}")
+    if not isinstance(solver.nlu, int):
+        raise RuntimeError(f"scipy {version}: BDF.nlu is a {type(solver.nlu).__name__}, not the "
+                           f"count of LU factorisations; {where}")
+
+
 def _use_linear_solver(eng, solver):
     """BDF's LU through the engine's own linear solver, where it offers one
-    (:meth:`formation.engines.fused.FusedFormation.linear_solver`)."""
+    (:meth:`formation.engines.fused.FusedFormation.linear_solver`); scipy's private
+    parts are checked first (:func:`check_scipy_bdf`)."""
     make = getattr(eng, "linear_solver", None)
-    if (make is None or not isinstance(solver, scipy.integrate.BDF)
-            or not scipy.sparse.issparse(getattr(solver, "J", None))):
+    if make is None or not isinstance(solver, scipy.integrate.BDF):
+        return
+    check_scipy_bdf(solver)
+    if not scipy.sparse.issparse(solver.J):
         return
     lin = make()
     if lin is None:

@@ -46,3 +46,54 @@ def test_rk45_is_accepted_but_lsoda_is_the_default():
     assert res.method == "RK45" and res.complete
     with pytest.raises(ValueError, match="unknown solve_ivp method"):
         simulate(sys_, 0.5, method="Euler")
+
+
+# ---------------------------------------------------------------------------- scipy's BDF
+
+
+def _bdf(**kw):
+    import scipy.integrate
+    import scipy.sparse
+
+    return scipy.integrate.BDF(lambda t, y: -y, 0.0, np.ones(3), 1.0,
+                               jac=scipy.sparse.eye(3, format="csc"), **kw)
+
+
+def test_the_bdf_internals_replaced_are_there():
+    from formation.simulate import check_scipy_bdf
+
+    check_scipy_bdf()
+    check_scipy_bdf(_bdf())
+
+
+def _step_without_solve_lu(self):  # a BDF step that factors but solves some other way
+    LU = self.lu(self.I - self.J)
+    return LU
+
+
+@pytest.mark.parametrize("change, named", [
+    ("step", r"BDF._step_impl no longer calls self.solve_lu"),
+    ("nlu", "BDF has no attribute nlu"),
+    ("lu", r"BDF.lu\(M\) no longer takes \(A\)"),
+    ("solve_lu", r"BDF.solve_lu\(LU, b, trans\) no longer takes \(LU, b\)"),
+])
+def test_a_changed_bdf_internal_fails_loudly_naming_it(change, named, monkeypatch):
+    import scipy.integrate
+
+    from formation.engines import build_system
+    from formation.simulate import check_scipy_bdf
+
+    solver = _bdf()
+    if change == "step":
+        monkeypatch.setattr(scipy.integrate.BDF, "_step_impl", _step_without_solve_lu)
+    elif change == "nlu":
+        del solver.nlu
+    elif change == "lu":
+        solver.lu = lambda M: M
+    else:
+        solver.solve_lu = lambda LU, b, trans: b
+    with pytest.raises(RuntimeError, match=f"scipy .*: {named}; formation.simulate replaces it"):
+        check_scipy_bdf(solver)
+    if change == "step":  # simulate checks before it hands BDF the engine's solver
+        with pytest.raises(RuntimeError, match=named):
+            simulate(build_system("fused"), 0.1, method="BDF")
