@@ -15,10 +15,12 @@ each); one figure is also checked on the blocks engine.
 figure                                             r1          r2
 =================================================  ==========  ==========
 max |s_i - s_r + q_i|, t in [50, 100], no obstacles  0.1000      0.2529
-the same with the alternative P = diag(2, 1)                     0.2256
-the same with heading = "estimated" (no obstacles)               0.2164
+the same with the alternative P = diag(2, 1)         0.1000      0.2256
+the same with heading = "estimated" (no obstacles)   0.1000      0.2164
 min distance to the obstacle centre (obstacles on)   1.092 (o1)  1.088 (o2)
 =================================================  ==========  ==========
+
+and the fold radius of the default obstacles, 1.091 m, that those distances sit at.
 """
 
 import importlib.resources
@@ -107,6 +109,7 @@ def test_no_obstacles_alternative_P():
     sys_ = build_system("fused", obstacles=False, P="alternative")
     assert sys_.formation.P == pytest.approx({"r1": 2.0, "r2": 1.0})  # P = diag(2, 1)
     sc, res = _run("fused", obstacles=False, P="alternative")
+    assert late_error(res, sc, "r1") == pytest.approx(0.1000, abs=TOL)
     assert late_error(res, sc, "r2") == pytest.approx(0.2256, abs=TOL)
 
 
@@ -116,6 +119,7 @@ def test_no_obstacles_estimated_heading():
     sc = parse_scenario(doc, source="paper.toml + heading = estimated")
     assert sc.reference.heading == "estimated"
     _, res = _run("fused", sc, obstacles=False)
+    assert late_error(res, sc, "r1") == pytest.approx(0.1000, abs=TOL)
     assert late_error(res, sc, "r2") == pytest.approx(0.2164, abs=TOL)
 
 
@@ -128,6 +132,19 @@ def test_default_obstacles_min_distance_to_centres(obstacles):
     for name in ("r1", "r2"):
         for o in sc.obstacles:
             assert min_distance(res, name, o.center) > o.inner_radius
+
+
+def test_the_fold_lies_where_the_robots_stay():
+    """README: the robots stay 1.09 m from the centres because their targets pass close to
+    them and the field's fold lies at 1.091 m (docs/departures.md §10): E(L*) = L* for the
+    default obstacles (r_o = 0.5, R_o = 2, strength 1)."""
+    from blocks.obstacle_field import fold_radius, potential
+
+    (o, _) = default_scenario().obstacles
+    L = fold_radius(o.inner_radius, o.outer_radius, o.strength)
+    assert (o.inner_radius, o.outer_radius, o.strength) == (0.5, 2.0, 1.0)
+    assert abs(potential(L, 0.5, 2.0, 1.0)[0] - L) < 1e-12
+    assert L == pytest.approx(1.091, abs=5e-4)
 
 
 def test_blocks_engine_gives_the_headline_figure():
