@@ -12,6 +12,7 @@ it, so a notebook that runs but tells a different story fails here too;
 """
 
 import pathlib
+import re
 import sys
 import time
 
@@ -61,6 +62,20 @@ def test_notebook_asserts_its_numbers(path):
         code = "\n".join(line for line in cell.source.splitlines() if not line.startswith("%"))
         n += sum(isinstance(node, ast.Assert) for node in ast.walk(ast.parse(code)))
     assert n >= MIN_ASSERTS, f"{path.name}: only {n} assert statements"
+
+
+#: Elementary functions that, in a notebook's code, mean an equation written out again: the
+#: notebooks take s_r from blocks.reference, sqrt(2) omega1 from blocks.safety.margin, the
+#: field and its fold from blocks.obstacle_field (each equation is written once, in blocks/).
+WRITTEN_OUT = re.compile(r"\b(np|numpy|math)\.(sin|cos|tan|sqrt|exp|log)\(")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_calls_the_library_for_its_equations(path):
+    nb = nbformat.read(str(path), as_version=4)
+    found = [(k, line.strip()) for k, cell in enumerate(nb.cells) if cell.cell_type == "code"
+             for line in cell.source.splitlines() if WRITTEN_OUT.search(line)]
+    assert not found, f"{path.name}: cell {found[0][0]} writes a formula out: {found[0][1]}"
 
 
 @pytest.mark.slow
