@@ -40,6 +40,7 @@ import scipy.sparse
 from control import TimeResponseData
 
 from blocks.robot import exact_arc
+from blocks.transformer import zeta_after_hold
 from graphs.builder import initial_state
 from graphs.scenario import MAX_OUTPUT_SAMPLES
 
@@ -321,8 +322,9 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
     time the run started. Row t (on the output grid) reports the state at t:
     from the last sample t_k <= t, the pose moves by ``motion(x, y, theta,
     w_r, w_l, r, b, t - t_k)`` (the plant's own motion under the held wheel
-    speeds: :func:`blocks.robot.exact_arc` for the built-in plant), zeta by
-    t - t_k times the held zeta_dot, and every other signal (what the
+    speeds: :func:`blocks.robot.exact_arc` for the built-in plant), zeta
+    along the hold (:func:`blocks.transformer.zeta_after_hold` over t - t_k),
+    and every other signal (what the
     controller computed at t_k, the estimates) is held. ``extra`` is added
     to the result's ``extra``.
     """
@@ -342,7 +344,7 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
         o = [out(f"{n_}_{s}") for s in ("x", "y", "theta", "zeta", "w_r", "w_l", "zeta_dot")]
         pose = motion(Yo[o[0]], Yo[o[1]], Yo[o[2]], Yo[o[4]], Yo[o[5]], spec.wheel_radius,
                       spec.half_axle, tau)
-        zeta = Yo[o[3]] + tau * Yo[o[6]]
+        zeta = zeta_after_hold(Yo[o[3]], Yo[o[6]], tau)
         for row, val in zip(o[:4], (*pose, zeta)):
             Yo[row] = val
         for s_, val in zip((f"robot_{n_}_x", f"robot_{n_}_y", f"robot_{n_}_theta",
