@@ -6,6 +6,7 @@
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
                       [--no-plots] [--bag] [--animate] [--plant exact|irsim] [--verbose]
+                      [--pairwise-distances]
     formation-sim export RUN_DIR --bag [--storage mcap|sqlite3] [--start-time S] [--out DIR]
     formation-sim animate RUN_DIR [--out FILE.gif|FILE.mp4] [--fps 20] [--speed 1]
                       [--max-frames 400]
