@@ -164,11 +164,16 @@ def _write_outputs(out_dir, run, scenario, plots=True):
         json.dump(_finite_or_null(metrics), fh, indent=2, allow_nan=False, default=_json_default)
         fh.write("\n")
     if plots:
-        _write_plots(out_dir, result, scenario)
+        from .run_folder import RunFolder
+
+        # the folder as read_run would give it, without reading the CSV back
+        folder = RunFolder(out_dir, scenario, {n: data[:, k] for k, n in enumerate(names)},
+                           metrics)
+        _write_plots(out_dir, result, scenario, folder)
     return metrics
 
 
-def _write_plots(out_dir, result, scenario):
+def _write_plots(out_dir, result, scenario, folder):
     from .plots import plot_errors, plot_trajectories
 
     import matplotlib
@@ -184,9 +189,8 @@ def _write_plots(out_dir, result, scenario):
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
     from .plots import write_run_figures
-    from .run_folder import read_run
 
-    write_run_figures(read_run(out_dir))  # wheels, safety, estimates, lyapunov: from the folder
+    write_run_figures(folder)  # wheels, safety, estimates, lyapunov: from the folder's columns
 
 
 def _finite_or_null(o):
