@@ -10,14 +10,16 @@ namespaces with the same attributes:
 name           floats (``FLOATS``)     arrays (``ARRAYS``)
 =============  ======================  ==================================
 sin, cos, ...  ``math``                numpy ufuncs
+fmod(a, b)     ``math.fmod``           ``numpy.fmod``
 where(c,a,b)   ``a if c else b``       ``numpy.where``
 finite(*v)     all ``math.isfinite``   elementwise ``&`` of ``isfinite``
-wrap(a)        ``math.remainder``      the same IEEE remainder by 2 pi
+wrap(a)        :func:`wrap` on floats  :func:`wrap` on arrays
 =============  ======================  ==================================
 
 ``where`` evaluates both branches in either namespace, so each equation
 guards its own divisions (a zero denominator is replaced before dividing,
-never caught afterwards).
+never caught afterwards). :func:`wrap` is the one angle wrap of the library:
+each namespace's ``wrap`` (:data:`blocks.trace.TRACE`'s too) is it.
 
 Examples
 --------
@@ -28,6 +30,7 @@ Examples
 True
 """
 
+import functools
 import math
 import types
 
@@ -35,7 +38,7 @@ import numpy as np
 
 from .trace import TRACE, Var
 
-__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace"]
+__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace", "wrap"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -52,15 +55,36 @@ def _finite(*values, _isfinite=math.isfinite):
     return True
 
 
-def _wrap(a):
-    return math.remainder(a, _TWO_PI)
+def wrap(a, xp=None):
+    """The angle ``a`` wrapped to [-pi, pi]: its remainder by 2 pi.
+
+    fmod by 2 pi (exact), then one correction by 2 pi (exact too, as the
+    remainder is at most 2 pi): ``math.remainder(a, 2 pi)`` bit for bit,
+    except that an exact odd multiple of pi keeps the sign of ``a`` (3 pi
+    gives pi, where ``math.remainder`` rounds the quotient to even and gives
+    -pi). Floats, arrays or traced values, in the namespace ``xp`` (by
+    default :func:`namespace` of ``a``); every namespace's ``wrap`` is this
+    function, so the engines agree even there.
+
+    Examples
+    --------
+    >>> wrap(3 * math.pi / 2) == -math.pi / 2, wrap(-7.0) == math.remainder(-7.0, 2 * math.pi)
+    (True, True)
+    >>> wrap(3 * math.pi), float(wrap(np.array([-3 * math.pi]))[0])
+    (3.141592653589793, -3.141592653589793)
+    """
+    xp = namespace(a) if xp is None else xp
+    r = xp.fmod(a, _TWO_PI)
+    r = xp.where(r > math.pi, r - _TWO_PI, r)
+    return xp.where(r < -math.pi, r + _TWO_PI, r)
 
 
 #: The ``math`` module for one robot's Python floats.
 FLOATS = types.SimpleNamespace(
     name="FLOATS", sin=math.sin, cos=math.cos, exp=math.exp, expm1=math.expm1,
-    hypot=math.hypot, atan2=math.atan2, sqrt=math.sqrt, abs=abs, where=_where, finite=_finite,
-    minimum=min, maximum=max, wrap=_wrap)
+    hypot=math.hypot, atan2=math.atan2, sqrt=math.sqrt, abs=abs, fmod=math.fmod, where=_where,
+    finite=_finite, minimum=min, maximum=max)
+FLOATS.wrap = functools.partial(wrap, xp=FLOATS)
 
 
 def _finite_arrays(*values):
@@ -70,19 +94,12 @@ def _finite_arrays(*values):
     return out
 
 
-def _wrap_arrays(a):
-    # math.remainder(a, 2 pi) elementwise, bit for bit: fmod is exact, and so
-    # are the corrections by 2 pi at the ends (|r| <= 2 pi).
-    r = np.fmod(a, _TWO_PI)
-    r = np.where(r > math.pi, r - _TWO_PI, r)
-    return np.where(r < -math.pi, r + _TWO_PI, r)
-
-
 #: numpy, for arrays over robots (any shape that broadcasts).
 ARRAYS = types.SimpleNamespace(
     name="ARRAYS", sin=np.sin, cos=np.cos, exp=np.exp, expm1=np.expm1, hypot=np.hypot,
-    atan2=np.arctan2, sqrt=np.sqrt, abs=np.abs, where=np.where, finite=_finite_arrays,
-    minimum=np.minimum, maximum=np.maximum, wrap=_wrap_arrays)
+    atan2=np.arctan2, sqrt=np.sqrt, abs=np.abs, fmod=np.fmod, where=np.where,
+    finite=_finite_arrays, minimum=np.minimum, maximum=np.maximum)
+ARRAYS.wrap = functools.partial(wrap, xp=ARRAYS)
 
 
 def namespace(*values):

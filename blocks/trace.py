@@ -41,7 +41,6 @@ from pathlib import Path
 __all__ = ["Var", "Tape", "TRACE", "TraceError", "compile_kernel", "numba_available", "OPS",
            "KERNEL_SIGNATURE"]
 
-_TWO_PI = 2.0 * math.pi
 
 
 class TraceError(TypeError):
@@ -302,10 +301,9 @@ def _finite(*values):
 
 
 def _wrap(a):
-    # math.remainder(a, 2 pi), as blocks.numerics.ARRAYS writes it (bit for bit)
-    r = _fmod(a, _TWO_PI)
-    r = _where(r > math.pi, r - _TWO_PI, r)
-    return _where(r < -math.pi, r + _TWO_PI, r)
+    from .numerics import wrap  # blocks.numerics imports this module: the one wrap, traced
+
+    return wrap(a, TRACE)
 
 
 _fmod = _binary("fmod", math.fmod)
@@ -318,8 +316,8 @@ TRACE = types.SimpleNamespace(
     sqrt=_unary("sqrt", math.sqrt), abs=_unary("abs", abs), isfinite=_unary("isfinite",
                                                                            math.isfinite),
     hypot=_binary("hypot", math.hypot), atan2=_binary("atan2", math.atan2),
-    minimum=_binary("min", min), maximum=_binary("max", max), where=_where, finite=_finite,
-    wrap=_wrap)
+    minimum=_binary("min", min), maximum=_binary("max", max), fmod=_fmod, where=_where,
+    finite=_finite, wrap=_wrap)
 
 
 # ---------------------------------------------------------------------- compiling

@@ -63,6 +63,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from blocks.numerics import ARRAYS, wrap
 from blocks.robot import body_velocity, euler_step
 
 __all__ = ["IRSIM_INSTALL", "IrsimUnavailable", "COLLISION_MODE", "DEFAULT_BODY", "VEL_HEADROOM",
@@ -280,8 +281,7 @@ def collision_onsets(irsim_collisions, scenario, period):
 
 def _unwrap(theta_irsim, theta_prev):
     """ir-sim's heading (wrapped) as the continuous heading closest to the last one."""
-    d = np.asarray(theta_irsim, dtype=float) - theta_prev
-    return theta_prev + (d - 2.0 * np.pi * np.round(d / (2.0 * np.pi)))
+    return theta_prev + wrap(np.asarray(theta_irsim, dtype=float) - theta_prev, ARRAYS)
 
 
 def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=False):

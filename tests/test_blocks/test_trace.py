@@ -161,3 +161,29 @@ def test_signed_zeros_stay_apart():
     assert [math.copysign(1.0, v) for v in o] == [1.0, -1.0, 1.0]
     assert [math.copysign(1.0, v) for v in (2.0 * 0.0, 2.0 * -0.0, (-0.0) ** 2.0)] == \
         [1.0, -1.0, 1.0]
+
+
+def test_one_wrap_in_every_namespace():
+    """blocks.numerics.wrap is the wrap of FLOATS, ARRAYS and TRACE: the same numbers, bit
+    for bit, also at the exact odd multiples of pi where math.remainder rounds to even."""
+    from blocks.numerics import ARRAYS, wrap
+
+    tape = Tape()
+    tape.output(TRACE.wrap(tape.input(0)))
+    traced = tape.function()
+    angles = [0.0, 1.0, -1.0, 3.2, -3.2, 7 * math.pi / 2, -100.0, 1e6 + 0.3, math.pi, -math.pi,
+              3 * math.pi, -3 * math.pi, 5 * math.pi, 2 * math.pi, -2 * math.pi]
+    arrays = ARRAYS.wrap(np.array(angles))
+    for a, w_array in zip(angles, arrays):
+        o = [0.0]
+        traced([a], o)
+        got = {FLOATS.wrap(a), wrap(a), float(w_array), o[0]}
+        assert len(got) == 1, (a, got)
+        w = got.pop()
+        assert -math.pi <= w <= math.pi
+        k = (a - w) / (2 * math.pi)  # a - w is a whole number of turns
+        assert k == pytest.approx(round(k), abs=1e-9)
+        if abs(abs(w) - math.pi) > 1e-12:  # off the ties: the IEEE remainder
+            assert w == math.remainder(a, 2 * math.pi)
+        else:  # on a tie: the sign of a (fmod's), the same in every engine
+            assert math.copysign(1.0, w) == math.copysign(1.0, a)
