@@ -32,6 +32,8 @@ Usage::
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/crossover.py           # a few minutes
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/crossover.py --quick   # N = 2 and 12 only
 
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/crossover.py --compile # compile times only
+
 It then times whole runs (:func:`runs`) on each side of the right-hand side's limit,
 since a run also checks faults on that kernel (``make bench`` includes only the
 single-call table).
@@ -196,6 +198,73 @@ def run_table(rows):
     return "\n".join(out)
 
 
+#: The builds whose compile time ``--compile`` measures: (label, the scenario's code).
+COMPILE_CASES = (
+    ("the paper, continuous", "paper_scenario()"),
+    ("the paper, 50 Hz", "paper_scenario(rate=50.0, adaptation='normalized', "
+                          "max_wheel_speed=20.0)"),
+    ("4 robots among 4 obstacles", "grid_scenario(4, n_obstacles=4)[1]"),
+    ("10 robots, no obstacles", "grid_scenario(10)[1]"),
+)
+
+_BUILD = """
+import json, sys, time, warnings
+sys.path.insert(0, {root!r})
+from benchmarks.cases import grid_scenario, paper_scenario
+from formation.engines import build_system
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    sc = {code}
+    t0 = time.perf_counter()
+    fz = build_system("fused", None, sc, kernel="compiled")
+    print(json.dumps([time.perf_counter() - t0, fz.kernel]))
+"""
+
+
+def compile_times(cases=COMPILE_CASES):
+    """Rows ``(label, first build s, later build s, kernel, traced lines)`` of
+    ``kernel="compiled"`` builds.
+
+    Each build runs in a new process with its own empty kernel cache
+    (``$FORMATION_TF_CACHE``, a new folder of mode 0700): the first build traces and
+    compiles, the second, in another process, traces, hashes and loads what the first
+    wrote.
+    """
+    import json
+    import os
+    import subprocess
+    import tempfile
+
+    root = str(Path(__file__).resolve().parents[1])
+    rows = []
+    for label, code in cases:
+        with tempfile.TemporaryDirectory() as cache:  # created with mode 0700
+            env = {**os.environ, "FORMATION_TF_CACHE": cache}
+            got = [json.loads(subprocess.run(
+                [sys.executable, "-c", _BUILD.format(root=root, code=code)], env=env,
+                check=True, capture_output=True, text=True).stdout) for _ in range(2)]
+            lines = max((_traced_lines(f.read_text()) for f in Path(cache).rglob("*.py")),
+                        default=0)
+        rows.append((label, got[0][0], got[1][0], got[0][1], lines))
+    return rows
+
+
+def _traced_lines(module):
+    """Lines of a cached kernel module's first function (the traced one), as
+    :data:`formation.engines.compiled.AUTO_MAX_LINES` counts them (about)."""
+    body = module[module.index("\ndef "):].split("\n@", 1)[0]
+    return body.count("\n")
+
+
+def compile_table(rows):
+    """The rows of :func:`compile_times` as a Markdown table."""
+    out = ["| build | traced lines | first, empty cache (s) | later, from the cache (s) | kernel |",
+           "|---|---|---|---|---|"]
+    out += [f"| {label} | {lines:,} | {first:.1f} | {later:.2f} | {kernel} |"
+            for label, first, later, kernel, lines in rows]
+    return "\n".join(out)
+
+
 def _us(d, k):
     return f"{d[k]:,.1f}" if k in d else "–"
 
@@ -220,6 +289,9 @@ def main(argv=None):
 
     argv = sys.argv[1:] if argv is None else argv
     quick = "--quick" in argv
+    if "--compile" in argv:
+        print(compile_table(compile_times(COMPILE_CASES[:1] if quick else COMPILE_CASES)))
+        return 0
     print(table(measure(QUICK_SIZES if quick else SIZES)))
     print("\nWhole runs (binary tree, 20 s, the Jacobian batched; fastest of 3):\n")
     print(run_table(runs((12,) if quick else RUN_SIZES)))
