@@ -8,8 +8,10 @@ instead of computed. :meth:`Tape.source` writes what was recorded as one
 Python function ``kernel(i, o)`` that reads its inputs from the float array
 ``i`` and writes its outputs into ``o``: a straight line of arithmetic, ``math``
 calls and conditional expressions, with common subexpressions merged and
-constants folded. :func:`compile_kernel` compiles that source with numba
-(``cache=True``: a kernel is compiled once per machine and equation set).
+constants folded. :func:`compile_kernel` compiles that source with numba,
+cached on disk in the user's own kernel folder (:func:`kernel_cache`): a
+kernel is compiled once per user, machine and equation set. Where no safe
+folder can be had, kernels are compiled in memory for the process only.
 
 Nothing is evaluated from a scenario: the tape holds numbers and the names
 of :data:`OPS`, and the source is written from those alone.
@@ -28,18 +30,21 @@ Examples
 True
 """
 
+import contextlib
 import hashlib
 import importlib.util
 import math
 import os
+import stat
 import sys
 import tempfile
 import threading
 import types
+import warnings
 from pathlib import Path
 
 __all__ = ["Var", "Tape", "TRACE", "TraceError", "compile_kernel", "numba_available", "OPS",
-           "KERNEL_SIGNATURE"]
+           "KERNEL_SIGNATURE", "kernel_cache", "KernelCacheWarning"]
 
 
 
@@ -332,28 +337,97 @@ def numba_available():
     return True
 
 
-def _cache_dir():
-    """``$FORMATION_TF_CACHE/kernels``, else ``~/.cache/formation-tf/kernels``; a folder
-    in the temporary directory where neither can be written."""
-    roots = []
+class KernelCacheWarning(UserWarning):
+    """The kernel folder is not safe to read code from (or cannot be made): kernels are
+    compiled in memory, for this process only. The message names the folder and why."""
+
+
+#: The permission bits the kernel folder is created with: its owner's alone.
+CACHE_MODE = 0o700
+
+
+def _cache_root():
+    """``$FORMATION_TF_CACHE``, else ``$XDG_CACHE_HOME/formation-tf``, else
+    ``~/.cache/formation-tf``; None without a home directory."""
+    own = os.environ.get("FORMATION_TF_CACHE")
+    if own:
+        return Path(own)
+    xdg = os.environ.get("XDG_CACHE_HOME")
     try:
-        roots.append(Path(os.environ.get("FORMATION_TF_CACHE") or os.path.join(
-            os.environ.get("XDG_CACHE_HOME") or os.path.join(Path.home(), ".cache"),
-            "formation-tf")) / "kernels")
-    except (RuntimeError, KeyError, OSError):  # no home directory
-        pass
-    user = getattr(os, "getuid", lambda: "user")()
-    roots.append(Path(tempfile.gettempdir()) / f"formation-tf-kernels-{user}")
-    for path in roots:
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-            probe = path / f".probe-{os.getpid()}"
-            probe.write_text("")
-            probe.unlink()
-            return path
-        except OSError:
-            continue
-    raise OSError(f"no writable folder for compiled kernels (tried {', '.join(map(str, roots))})")
+        base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    except (RuntimeError, KeyError):  # no home directory
+        return None
+    return base / "formation-tf"
+
+
+def _unsafe_folder(path, uid):
+    """Why the existing folder ``path`` may not hold code this process runs, or None.
+
+    The folder itself: a real folder (no symbolic link), owned by ``uid``, with
+    no permission for group or others. Every folder above it, as written and
+    as resolved: owned by ``uid`` or root, and writable by no one else unless
+    sticky (as ``/tmp``: there no one can rename another's entries), so that no
+    one else can swap the kernel folder for their own.
+    """
+    st = os.lstat(path)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        return f"{path} is not a folder but a {'symbolic link' if stat.S_ISLNK(st.st_mode) else 'file'}"
+    if st.st_uid != uid:
+        return f"{path} is owned by uid {st.st_uid}, not by this user (uid {uid})"
+    if stat.S_IMODE(st.st_mode) & 0o077:
+        return (f"{path} has mode {stat.S_IMODE(st.st_mode):04o}: group or others may use it "
+                f"(chmod 700 {path} to use it again)")
+    absolute = Path(os.path.abspath(path))
+    for parent in dict.fromkeys([*absolute.parents, *absolute.resolve().parents]):
+        lst = os.lstat(parent)
+        if stat.S_ISLNK(lst.st_mode) and lst.st_uid not in (uid, 0):
+            return f"{parent} is a symbolic link owned by uid {lst.st_uid}"
+        st = os.stat(parent)
+        if st.st_uid not in (uid, 0):
+            return f"{parent}, above it, is owned by uid {st.st_uid}"
+        if st.st_mode & 0o022 and not st.st_mode & stat.S_ISVTX:
+            return f"{parent}, above it, may be written by others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+_WARNED = set()
+
+
+def kernel_cache():
+    """The folder compiled kernels are cached in, checked; None where there is no safe one.
+
+    The folder is ``$FORMATION_TF_CACHE/kernels``, else
+    ``$XDG_CACHE_HOME/formation-tf/kernels``, else
+    ``~/.cache/formation-tf/kernels``. It is created with mode 0700 and,
+    before anything in it is read, checked to be this user's alone (owned by
+    the current uid, no permission for group or others; the folders above it
+    writable by no one else). Where it cannot be created or fails the check,
+    the result is None (:func:`compile_kernel` then compiles in memory) and a
+    :class:`KernelCacheWarning` says why, once per folder and reason. Never a
+    shared folder such as a fixed name in ``/tmp``.
+
+    numba writes its own cache (the machine code, pickled) in ``__pycache__``
+    inside this folder, unless ``$NUMBA_CACHE_DIR`` sends it elsewhere.
+    """
+    root = _cache_root()
+    if root is None:
+        return _no_cache("no home directory and no $FORMATION_TF_CACHE")
+    path = root / "kernels"
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    try:
+        path.mkdir(mode=CACHE_MODE, parents=True, exist_ok=True)
+        problem = None if uid is None else _unsafe_folder(path, uid)
+    except OSError as exc:
+        problem = f"{path} cannot be created or read ({exc})"
+    return path if problem is None else _no_cache(problem)
+
+
+def _no_cache(problem):
+    if problem not in _WARNED:
+        _WARNED.add(problem)
+        warnings.warn(f"compiled kernels are not cached on disk: {problem}; compiling in memory",
+                      KernelCacheWarning, stacklevel=4)
+    return None
 
 
 _LOADED = {}
@@ -364,41 +438,65 @@ KERNEL_SIGNATURE = "void(float64[::1], float64[::1])"
 
 
 def compile_kernel(functions):
-    """Compile Python functions with numba (``cache=True``); a dict name -> dispatcher.
+    """Compile Python functions with numba; a dict name -> dispatcher.
 
     ``functions`` is a sequence of ``(source, name, signature)``: each source
     one ``def`` (:meth:`Tape.source`, or a loop that calls the others by
     name), each signature a numba signature string, so that compilation
     happens here, eagerly. The sources are written to one module named after
-    their hash in the kernel cache (``$FORMATION_TF_CACHE/kernels``, else
-    ``~/.cache/formation-tf/kernels``) and imported from there, so that
-    numba's cache finds them again in the next process: a new kernel
-    compiles in seconds, a known one loads in a fraction of a second.
+    their hash in the kernel folder (:func:`kernel_cache`) and imported from
+    there with numba's ``cache=True``, so that numba finds them again in the
+    next process: a new kernel compiles in seconds, a known one loads in a
+    fraction of a second. Without a safe folder the module is built in memory
+    and compiled with ``cache=False``: nothing is written or read on disk.
     """
+    folder = kernel_cache()
     parts = ["import math", "from math import inf, nan", "", "import numba",
              "import numpy as np", ""]
     for source, name, signature in functions:
-        parts += ["", f"@numba.njit({signature!r}, cache=True, error_model='numpy', nogil=True)",
+        parts += ["", f"@numba.njit({signature!r}, cache={folder is not None}, "
+                      f"error_model='numpy', nogil=True)",
                   source.rstrip("\n"), ""]
     text = "\n".join(parts) + "\n"
     digest = hashlib.sha256(text.encode()).hexdigest()[:24]
     with _LOCK:
-        return _load(digest, text, functions)
+        return _load(digest, text, functions, folder)
 
 
-def _load(digest, text, functions):
+def _load(digest, text, functions, folder):
     mod = _LOADED.get(digest)
     if mod is None:
         module = f"formation_kernel_{digest}"
-        path = _cache_dir() / f"{module}.py"
-        if not path.exists() or path.read_text() != text:
-            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")  # unique per writer
+        if folder is not None:
+            try:
+                mod = _from_file(module, folder / f"{module}.py", text)
+            except OSError as exc:  # the folder was fine, the disk is not (full, ...)
+                _no_cache(f"{folder} cannot be written ({exc})")
+                text = text.replace(", cache=True, ", ", cache=False, ")
+        if mod is None:
+            mod = types.ModuleType(module)
+            mod.__file__ = f"<{module}>"
+            exec(compile(text, f"<{module}>", "exec"), mod.__dict__)  # noqa: S102 - Tape.source
+        sys.modules[module] = mod
+        _LOADED[digest] = mod
+    return {name: getattr(mod, name) for _, name, _ in functions}
+
+
+def _from_file(module, path, text):
+    """The module of ``text`` from ``path`` in the checked kernel folder, written first
+    unless it holds ``text`` already."""
+    if not path.exists() or path.read_text() != text:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")  # unique per writer, 0600
+        try:
             with os.fdopen(fd, "w") as fh:
                 fh.write(text)
             os.replace(tmp, path)  # atomic: a reader sees the old file or the new one
-        spec = importlib.util.spec_from_file_location(module, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[module] = mod
-        spec.loader.exec_module(mod)
-        _LOADED[digest] = mod
-    return {name: getattr(mod, name) for _, name, _ in functions}
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+    spec = importlib.util.spec_from_file_location(module, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[module] = mod
+    spec.loader.exec_module(mod)
+    return mod

@@ -8,6 +8,10 @@ inside, in the ring and beyond R_o of an obstacle, angles past pi.
 
 import ast
 import math
+import os
+import tempfile
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -187,3 +191,105 @@ def test_one_wrap_in_every_namespace():
             assert w == math.remainder(a, 2 * math.pi)
         else:  # on a tie: the sign of a (fmod's), the same in every engine
             assert math.copysign(1.0, w) == math.copysign(1.0, a)
+
+
+# ---------------------------------------------------------------------- the kernel folder
+
+
+def _small_kernel(c):
+    """A kernel of its own (the constant c makes its source, and so its module, new)."""
+    tape = Tape()
+    x = tape.input(0)
+    tape.output([TRACE.sin(x) * c, TRACE.wrap(x + c)])
+    return tape, [(tape.source("k"), "k", "void(float64[::1], float64[::1])")]
+
+
+def _check_values(fn, tape):
+    plain = tape.function("k")
+    for a in (0.3, -2.0, 7.5):
+        got, want = np.empty(2), [0.0, 0.0]
+        fn(np.array([a]), got)
+        plain([a], want)
+        assert got.tolist() == want
+
+
+def test_the_kernel_folder_is_made_for_this_user_alone(tmp_path, monkeypatch):
+    import stat
+
+    from blocks.trace import kernel_cache
+
+    monkeypatch.setenv("FORMATION_TF_CACHE", str(tmp_path / "new" / "cache"))
+    folder = kernel_cache()
+    assert folder == tmp_path / "new" / "cache" / "kernels"
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700 and folder.stat().st_uid == os.getuid()
+    tape, fns = _small_kernel(1.25)
+    _check_values(compile_kernel(fns)["k"], tape)
+    assert len(list(folder.glob("formation_kernel_*.py"))) == 1
+
+
+def test_the_kernel_folder_follows_xdg_cache_home_then_home(tmp_path, monkeypatch):
+    from blocks.trace import kernel_cache
+
+    monkeypatch.delenv("FORMATION_TF_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert kernel_cache() == tmp_path / "xdg" / "formation-tf" / "kernels"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert kernel_cache() == tmp_path / "home" / ".cache" / "formation-tf" / "kernels"
+
+
+def _unsafe(tmp_path, monkeypatch, how):
+    """A kernel folder that must not be used, and the reason it must give."""
+    root = tmp_path / how
+    folder = root / "kernels"
+    folder.mkdir(parents=True, mode=0o700)
+    if how == "mode-0755":
+        folder.chmod(0o755)
+        reason = "has mode 0755"
+    elif how == "another-owner":  # the machine runs as root: chmod alone would not stop it
+        me = os.getuid()
+        monkeypatch.setattr(os, "getuid", lambda: me + 1)
+        reason = f"is owned by uid {me}, not by this user"
+    elif how == "open-parent":
+        root.chmod(0o777)
+        reason = "above it, may be written by others"
+    else:  # a link to a folder elsewhere, which anyone could point anywhere
+        target = tmp_path / "elsewhere"
+        folder.rmdir()
+        target.mkdir(mode=0o700)
+        folder.symlink_to(target)
+        reason = "symbolic link"
+    monkeypatch.setenv("FORMATION_TF_CACHE", str(root))
+    return folder, reason
+
+
+@pytest.mark.parametrize("how", ["mode-0755", "another-owner", "open-parent", "symlink"])
+def test_an_unsafe_kernel_folder_is_not_used(how, tmp_path, monkeypatch):
+    from blocks.trace import KernelCacheWarning, kernel_cache
+
+    folder, reason = _unsafe(tmp_path, monkeypatch, how)
+    before = sorted(p.name for p in folder.iterdir())
+    with pytest.warns(KernelCacheWarning, match=reason):
+        assert kernel_cache() is None
+    tape, fns = _small_kernel({"mode-0755": 2.5, "another-owner": 3.5, "open-parent": 4.5,
+                               "symlink": 5.5}[how])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", KernelCacheWarning)  # said once above
+        fn = compile_kernel(fns)["k"]
+    _check_values(fn, tape)  # compiled in memory
+    assert sorted(p.name for p in folder.iterdir()) == before  # nothing written, so none read
+    assert fn.py_func.__code__.co_filename.startswith("<formation_kernel_")
+    assert not list(Path(tempfile.gettempdir()).glob("formation-tf-kernels-*"))
+
+
+def test_a_kernel_folder_that_cannot_be_made_compiles_in_memory(tmp_path, monkeypatch):
+    from blocks.trace import KernelCacheWarning, kernel_cache
+
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv("FORMATION_TF_CACHE", str(tmp_path / "a-file"))
+    with pytest.warns(KernelCacheWarning, match="cannot be created"):
+        assert kernel_cache() is None
+    tape, fns = _small_kernel(6.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", KernelCacheWarning)
+        _check_values(compile_kernel(fns)["k"], tape)
