@@ -21,8 +21,6 @@ errors (t >= 20 s), each robot's ``cbf_active_fraction`` and the deadlocks.
 Run: python examples/swap_places.py [OUT_DIR]     (default: writes docs/swap_places.png)
 """
 
-import itertools
-import math
 import os
 import pathlib
 import sys
@@ -61,16 +59,13 @@ def positions(res, sc):
     return {r.name: (res.signal(f"{r.name}_x"), res.signal(f"{r.name}_y")) for r in sc.robots}
 
 
-def closest_pair(res, sc):
-    """``(distance, robot, robot, t)``: the closest approach of two robots' centres."""
-    pos = positions(res, sc)
-    best = (math.inf, None, None, None)
-    for a, b in itertools.combinations(pos, 2):
-        d = np.hypot(pos[a][0] - pos[b][0], pos[a][1] - pos[b][1])
-        k = int(np.argmin(d))
-        if d[k] < best[0]:
-            best = (float(d[k]), a, b, float(res.t[k]))
-    return best
+def closest_pair(metrics):
+    """``(distance, robot, robot, t)``: the closest approach of two robots' centres.
+
+    From the metrics' nearest robot of each robot (formation.metrics.run_metrics).
+    """
+    name, m = min(metrics["robots"].items(), key=lambda kv: kv[1]["min_distance_to_other_robots"])
+    return m["min_distance_to_other_robots"], name, m["nearest_robot"], m["t_at_nearest_robot"]
 
 
 def contact_points(res, sc, found):
@@ -93,7 +88,7 @@ def summarize(res, sc, late_from=LATE_FROM):
     err = formation_errors(res.response, sc)
     t = res.t
     late = t >= (late_from if t[-1] > late_from else 2.0 * t[-1] / 3.0)
-    d, a, b, t_min = closest_pair(res, sc)
+    d, a, b, t_min = closest_pair(m)
     obstacle = min(min(c["min_distance_to_center"] for c in r["min_clearance_to_obstacles"])
                    for r in m["robots"].values())
     return {
