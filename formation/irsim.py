@@ -66,6 +66,8 @@ import numpy as np
 from blocks.numerics import ARRAYS, wrap
 from blocks.robot import body_velocity, euler_step
 
+from .refusal import MissingExtra, require
+
 __all__ = ["IRSIM_INSTALL", "IrsimUnavailable", "COLLISION_MODE", "DEFAULT_BODY", "VEL_HEADROOM",
            "UNLIMITED", "load_irsim", "refusal", "world_document", "write_world",
            "simulate_irsim", "IrsimPlant", "collision_onsets", "run_rvo", "RvoRun"]
@@ -82,12 +84,13 @@ VEL_HEADROOM = 2.0
 UNLIMITED = math.inf
 
 
-class IrsimUnavailable(RuntimeError):
-    """ir-sim cannot be imported; the message says how to install it."""
+#: ir-sim is missing (:class:`formation.refusal.MissingExtra`); the message names the extra.
+IrsimUnavailable = MissingExtra
 
 
 def load_irsim(verbose=False):
-    """The ``irsim`` module, or :class:`IrsimUnavailable` naming the extra to install.
+    """The ``irsim`` module, or :class:`formation.refusal.MissingExtra` naming the extra to
+    install (:func:`formation.refusal.require`).
 
     Importing ir-sim tries interactive matplotlib backends and prints each
     failure to stdout; that goes to stderr with ``verbose``, else nowhere,
@@ -97,11 +100,8 @@ def load_irsim(verbose=False):
 
     backend = matplotlib.get_backend()
     sink = sys.stderr if verbose else io.StringIO()
-    try:
-        with contextlib.redirect_stdout(sink):
-            import irsim
-    except ImportError as exc:
-        raise IrsimUnavailable(f"ir-sim cannot be imported ({exc}): {IRSIM_INSTALL}") from None
+    with contextlib.redirect_stdout(sink):
+        irsim = require("irsim", "irsim", "--plant irsim (ir-sim as the plant)")
     if matplotlib.get_backend() != backend:
         matplotlib.use(backend)
     return irsim
@@ -121,8 +121,8 @@ def refusal(scenario, source="<scenario>"):
                 "in fixed time")
     try:
         load_irsim()
-    except IrsimUnavailable as exc:
-        return f"--plant irsim: {exc}"
+    except MissingExtra as exc:
+        return str(exc)
     return None
 
 
