@@ -4,10 +4,11 @@ The scenario (default ``examples/swap_places.toml``: five robots exchange
 places across a pentagon at 50 Hz under the CBF) is run
 
 - ``exact``: this library's sampled loop, the robots moved along the exact
-  arcs of the held wheel speeds (:func:`formation.simulate.simulate`);
+  arcs of the held wheel speeds (the built-in plant,
+  :class:`formation.plant.ExactPlant`);
 - ``irsim``: the same controller (``SampledFormation.controller_step``)
   driving ir-sim's ``diff`` robots, which ir-sim moves by Euler steps
-  (:func:`formation.irsim.simulate_irsim`);
+  (the ir-sim plant, :class:`formation.irsim.IrsimPlant`);
 - ``rvo``: no formation controller at all: ir-sim's own ``rvo`` behaviour
   drives each robot straight to its final slot s_r(t_final) - q_i within its
   wheel limit (:func:`formation.irsim.run_rvo`), what an ir-sim user would
@@ -39,7 +40,7 @@ import numpy as np
 from formation import irsim
 from formation.engines import build_system
 from formation.metrics import collisions, formation_errors
-from formation.simulate import simulate
+from formation.plant import ExactPlant
 from graphs.scenario import SafetySpec, load_scenario
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -54,12 +55,12 @@ LABELS = {"exact": "ours, exact arcs", "irsim": "ir-sim, our controller",
 
 
 def run_three(sc):
-    """``{"exact": result, "irsim": result, "rvo": RvoRun}`` of a sampled scenario."""
-    return {
-        "exact": simulate(build_system("fused", None, sc), raise_on_fault=False),
-        "irsim": irsim.simulate_irsim(build_system("fused", None, sc)),
-        "rvo": irsim.run_rvo(sc),
-    }
+    """``{"exact": result, "irsim": result, "rvo": RvoRun}`` of a sampled scenario: the
+    same sampled loop on two plants (formation.plant), and ir-sim's own rvo."""
+    runs = {name: plant.simulate(build_system("fused", None, sc))
+            for name, plant in (("exact", ExactPlant()), ("irsim", irsim.IrsimPlant()))}
+    runs["rvo"] = irsim.run_rvo(sc)
+    return runs
 
 
 def min_pair_distance(run, sc):
