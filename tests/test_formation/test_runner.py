@@ -127,3 +127,15 @@ def test_a_plant_refusal_is_run_refused_and_nothing_runs():
 def test_a_plant_name_is_not_a_plant():
     with pytest.raises(TypeError, match="formation.plant.Plant"):
         run_scenario(default_scenario().with_simulation(t_final=0.5), plant="irsim")
+
+
+def test_the_runner_imports_no_adapter():
+    """The core path (runner, plant, simulate) loads neither ir-sim nor its adapter."""
+    import subprocess
+    import sys
+
+    code = ("import sys, formation.runner, formation.plant\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'irsim'"
+            " or m == 'formation.irsim'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
