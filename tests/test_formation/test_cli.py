@@ -315,3 +315,31 @@ def test_verbose_without_irsim_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--verbose" in err and "--plant irsim" in err
     assert not out.exists()
+
+
+def test_pairwise_distances_only_on_request_and_for_small_n(tmp_path, capsys):
+    """metrics.json holds each robot's nearest robot; the N^2 table only with
+    --pairwise-distances, which is refused above PAIRWISE_MAX_ROBOTS (nothing written)."""
+    from formation.metrics import PAIRWISE_MAX_ROBOTS
+    from graphs.writer import write_scenario
+
+    assert main(["run", "--out", str(tmp_path / "a"), "--t-final", "1", "--quiet",
+                 "--no-plots"]) == 0
+    plain = json.loads((tmp_path / "a" / "metrics.json").read_text())["robots"]
+    assert "min_distance_to_each_robot" not in plain["r1"] and plain["r1"]["nearest_robot"] == "r2"
+    assert main(["run", "--out", str(tmp_path / "b"), "--t-final", "1", "--quiet",
+                 "--no-plots", "--pairwise-distances"]) == 0
+    full = json.loads((tmp_path / "b" / "metrics.json").read_text())["robots"]
+    assert full["r1"]["min_distance_to_each_robot"] == {
+        "r2": pytest.approx(plain["r1"]["min_distance_to_other_robots"], rel=1e-12)}
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
+    from benchmarks.cases import grid_scenario
+
+    big = tmp_path / "big.toml"
+    write_scenario(grid_scenario(PAIRWISE_MAX_ROBOTS + 1, "chain", 0, 1.0)[1], str(big))
+    capsys.readouterr()
+    out = tmp_path / "c"
+    assert main(["run", str(big), "--out", str(out), "--quiet", "--pairwise-distances"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--pairwise-distances" in err and str(big) in err
+    assert not out.exists()
