@@ -6,6 +6,14 @@ paper's measured values). Theorem 1 drives the *transformed* point's error to
 zero; the robot itself stays within ``offset_bound = sqrt(2) omega1`` of its
 transformed point ((21): ``|s - s_bar| <= sqrt(2) omega1``), so its error
 settles at an offset of that order, not below it.
+
+Scale: nothing here looks at all pairs of robots. Each robot's nearest robot,
+its smallest body gap and the contacts between robots come from a
+``scipy.spatial.cKDTree`` built at every output time (O(N log N) per row);
+the table of every pair's distance is an option for small N
+(:func:`pairwise_distances`, ``run_metrics(..., pairwise=True)``,
+``formation-sim run --pairwise-distances``). Per obstacle the cost is O(N)
+per row (K obstacles: O(N K)).
 """
 
 import math
