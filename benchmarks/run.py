@@ -710,14 +710,17 @@ warm); "total" includes starting and stopping the cluster.
 """
     if cross is not None:
         md += f"""
-### The fused engine's two kernels
+### The fused engine's kernels
 
 `benchmarks/crossover.py`, in the same run: µs per single-state right-hand side and per
-Jacobian at the grid scenarios (binary tree; with obstacles, robot k 1 m from obstacle k), for
-the scalar kernel (Python floats, robot by robot) and the numpy one; numpy/scalar > 1 means the
-scalar one is faster. `kernel="auto"` (the default; the kernel column above says which ran)
-takes the scalar right-hand side up to {SCALAR_MAX_ROBOTS} robots and its Jacobian up to
-{SCALAR_JAC_MAX_ROBOTS}.
+Jacobian at the grid scenarios (binary tree; with obstacles, robot k 1 m from obstacle k),
+every call at a new state (64 perturbed states cycled), for the scalar kernel (Python floats,
+robot by robot), the numpy one and the compiled one where `kernel="auto"` compiles it;
+numpy/scalar > 1 means the scalar one is faster; the last column is what `auto` takes
+(right-hand side / Jacobian). `kernel="auto"` (the default; the kernel column above says which
+ran) takes the scalar right-hand side up to {SCALAR_MAX_ROBOTS} robots and its Jacobian up to
+{SCALAR_JAC_MAX_ROBOTS}. A whole run also checks faults on the right-hand side's kernel:
+`python benchmarks/crossover.py` alone times whole runs too (docs/speed.md).
 
 {cross}
 """
