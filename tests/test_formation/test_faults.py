@@ -491,3 +491,33 @@ def test_non_finite_output_names_the_robot_with_underscores():
     f = res.fault
     assert (f.robot, f.cause, f.t) == ("wing_right", "non_finite_output", 1.0)
     assert "wing_right_x" in f.message and res.t.tolist() == [0.0, 0.5]
+
+
+def _raised_from(module, exc):
+    """``exc`` as raised by code whose module is ``module`` (its frame's ``__name__``)."""
+    scope = {"__name__": module, "exc": exc}
+    exec(compile("def boom():\n    raise exc\n", f"<{module}>", "exec"), scope)  # noqa: S102
+    try:
+        scope["boom"]()
+    except BaseException as caught:  # noqa: BLE001 - handed back to be classified
+        return caught
+    raise AssertionError("boom did not raise")
+
+
+@pytest.mark.parametrize("module, exc, numerical", [
+    ("control.nlsys", RuntimeError("algebraic loop detected"), True),
+    ("control.nlsys", ValueError("inconsistent shape"), False),  # python-control's bug report
+    ("scipy.linalg._decomp_lu", ValueError("array must not contain infs or NaNs"), True),
+    ("scipy.sparse.linalg._dsolve.linsolve", RuntimeError("Factor is exactly singular"), True),
+    ("scipy.integrate._ivp.bdf", ValueError("`jac` is expected to have shape (4, 4)"), False),
+    ("formation.engines.fused", RuntimeError("an engine's own check"), False),
+    ("formation.engines.fused", NotImplementedError("not yet"), False),
+    ("formation.engines.fused", ZeroDivisionError("float division by zero"), True),
+    ("blocks.controller", OverflowError("math range error"), True),
+    ("blocks.controller", np.linalg.LinAlgError("Singular matrix"), True),
+    ("scipy.linalg._basic", TypeError("unsupported operand"), False),
+])
+def test_numerical_failures_are_told_from_bugs_by_kind_and_origin(module, exc, numerical):
+    from formation.faults import is_numerical_failure
+
+    assert is_numerical_failure(_raised_from(module, exc)) is numerical
