@@ -66,7 +66,8 @@ def build():
         syslist += [make_robot(f"robot_{name}", R_WHEEL, B_HALF),
                     make_transformer(f"transformer_{name}", W1, W2),
                     make_obstacle_field(f"field_{name}", obstacles, q),
-                    make_controller(f"controller_{name}", gains, topo.neighbors[name])]
+                    make_controller(f"controller_{name}", gains, topo.neighbors[name],
+                                    lu_row=topo.lu_row(name))]
         rb, tf, fd, ct_ = (f"{k}_{name}" for k in ("robot", "transformer", "field", "controller"))
         wires += [(f"{rb}.w_r", f"{ct_}.w_r"), (f"{rb}.w_l", f"{ct_}.w_l")]
         wires += [(f"{tf}.{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]

@@ -329,7 +329,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             make_robot(rb, spec.wheel_radius, spec.half_axle, dt=T),
             make_transformer(tf, spec.omega1, spec.omega2, dt=T),
             make_obstacle_field(fd, obs, spec.offset, dt=T),
-            make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf),
+            make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf,
+                            lu_row=topo.lu_row(rname)),
         ]
         syslist += blocks
         act = ctl  # the block whose outputs drive the robot and are reported

@@ -395,6 +395,29 @@ class Topology:
         """diag(mu), dense."""
         return np.diag(self.mu)
 
+    def lu_row(self, name):
+        """Row ``name`` of L + U on the robot and its neighbours, in ``neighbors`` order.
+
+        ``((L + U)_ii, (L + U)_ij1, (L + U)_ij2, ...)`` read from
+        :attr:`M_sparse`: what :func:`blocks.controller.make_controller` takes
+        as ``lu_row``, so that the block uses the topology's matrix.
+
+        Examples
+        --------
+        >>> import networkx as nx
+        >>> G = nx.DiGraph([("leader", "r1"), ("r1", "r2"), ("r3", "r2"), ("leader", "r3")])
+        >>> G["r3"]["r2"]["weight"] = 2.0
+        >>> T = topology(G, "leader")
+        >>> T.neighbors["r2"], T.lu_row("r2")
+        ((('r1', 1.0), ('r3', 2.0)), (3.0, -1.0, -2.0))
+        """
+        i = self.index[name]
+        M = self.M_sparse
+        lo, hi = M.indptr[i], M.indptr[i + 1]
+        entry = dict(zip(M.indices[lo:hi].tolist(), M.data[lo:hi].tolist()))
+        return (float(entry.get(i, 0.0)),) + tuple(float(entry[self.index[j]])
+                                                   for j, _ in self.neighbors[name])
+
     def __repr__(self):
         edges = sum(len(s) for s in self.neighbors.values())
         return (f"Topology(leader={self.leader!r}, followers={self.n}, "
