@@ -16,8 +16,8 @@ adaptation, heading). Gains, offsets, wheel geometry, amplitudes,
 obstacle positions and radii, edge weights and the period are inputs of
 the kernel. Scenarios that differ only in those numbers (a sweep over
 gains, starts or obstacle positions) share one compiled kernel, and
-numba's cache keeps it across processes (``~/.cache/formation-tf``, or
-``$FORMATION_TF_CACHE``).
+numba's cache keeps it across processes (the user's kernel folder,
+:func:`blocks.trace.kernel_cache`).
 
 - :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
   call, and the forward-difference Jacobian of
