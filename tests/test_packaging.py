@@ -108,13 +108,11 @@ def test_the_lower_bounds_file_pins_every_lower_bound():
         if line:
             name, _, version = line.partition("==")
             pins[name.strip()] = version.strip()
-    yanked = {"scipy": ("1.11", "1.11.1")}  # 1.11.0 was yanked: the oldest pip installs
     for d in deps:
         name = d.split(">=")[0].split("[")[0].strip()
         low = d.split(">=")[1].split(",")[0].split(";")[0].strip()
-        want = yanked.get(name, (low, low))
         assert name in pins, name
-        assert pins[name] in (want[1], low, low + ".0"), (name, pins[name], low)
+        assert pins[name] in (low, low + ".0"), (name, pins[name], low)
     assert pins["distributed"] == pins["dask"]  # dask[distributed] pins both
 
 
