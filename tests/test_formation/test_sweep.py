@@ -371,9 +371,12 @@ def test_sigint_keeps_the_finished_rows_and_exits_130(tmp_path):
     out = tmp_path / "out"
     journal = out / "results.partial.jsonl"
     env = dict(os.environ, MPLBACKEND="Agg")
+    # SIGINT as a terminal leaves it to the sweep (default), even when this pytest was started
+    # with SIGINT ignored (a background job of a script: its children would inherit that)
     proc = subprocess.Popen([sys.executable, "-m", "formation.cli", "sweep", str(path), "--out",
                              str(out), "--workers", "1", "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, env=env, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         t0 = time.monotonic()
         seen = 0
