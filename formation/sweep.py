@@ -113,11 +113,10 @@ def result_row(metrics, scenario):
            "fault_message": None if fault is None else fault["message"]}
     for r in scenario.robots:
         m = metrics["robots"][r.name]
-        clear = [c["min_distance_to_center"] - c["inner_radius"] - m["body_radius"]
-                 for c in m["min_clearance_to_obstacles"]]
+        gap = m["min_gap_to_obstacles"]  # min |s_i - c_k| - r_o,k - rho_i, from metrics
         vals = {"final_error": m["final_error"], "rms_error": m["rms_error"],
                 "max_error_second_half": m["max_error_second_half"],
-                "min_obstacle_clearance": min(clear) if clear else math.nan,
+                "min_obstacle_clearance": math.nan if gap is None else gap,
                 "max_abs_wheel": max(m["max_abs_w_r"], m["max_abs_w_l"])}
         row.update((f"{r.name}.{k}", float(vals[k])) for k in METRICS)
     row["collisions"] = len(metrics["collisions"])
