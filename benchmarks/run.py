@@ -21,7 +21,9 @@ Cases (benchmarks/README.md says how to read the table)
   numpy kernel);
 - CBF safety filter (50 Hz, [safety] avoidance = "cbf", sensing range 2 m): N = 100 and 1,000
   (fused), run only if the engine applies the filter (otherwise listed as skipped, with why);
-- the crossover of the fused engine's two kernels (benchmarks/crossover.py);
+- the whole ``formation-sim run`` (CSV, metrics, figures) of N = 1,000 and 10,000 robots, one
+  process each (benchmarks/run_scale.py);
+- the crossover of the fused engine's kernels (benchmarks/crossover.py);
 - sweeps on Dask: runs per second with 1 and 2 local workers (benchmarks/sweep_bench.py).
 
 The paper cases are repeated, interleaved, and the fastest run of each kept. Every case runs
@@ -629,6 +631,15 @@ def main(argv=None):
         s0 = time.perf_counter()
         sweep_rows = sweep_measure()
         sweep_s = time.perf_counter() - s0
+    scale_run, scale_s = None, 0.0
+    if not args.only or re.search(args.only, "whole run"):
+        from benchmarks.run_scale import SIZES as SCALE_SIZES, measure as scale_measure
+
+        sizes = (100, 1000) if args.quick else SCALE_SIZES
+        print(f"[whole formation-sim run, N = {sizes[0]:,} and {sizes[1]:,}]", flush=True)
+        s0 = time.perf_counter()
+        scale_run = scale_measure(sizes, t_final=5.0 if args.quick else 20.0)
+        scale_s = time.perf_counter() - s0
     cross, cross_s = None, 0.0
     if run_crossover:
         from benchmarks.crossover import QUICK_SIZES, SIZES, measure, table as crossover_table
@@ -651,6 +662,18 @@ def main(argv=None):
         q = sweep_ratio(sweep_rows)
         rat.append(("sweep of 8 one-second runs: running time, 2 workers / 1 worker", q,
                     f"<= {GOAL}", q <= GOAL))
+    if scale_run is not None:
+        from benchmarks.run_scale import RATIO_TARGET, RSS_TARGET_KB
+
+        lo, hi = min(scale_run["runs"]), max(scale_run["runs"])
+        runs_ok = all(r["code"] == 0 for r in scale_run["runs"].values())
+        rat.append((f"whole formation-sim run (CSV, metrics, figures), N={hi:,} / N={lo:,}",
+                    scale_run["ratio"], f"<= {RATIO_TARGET:g}",
+                    runs_ok and scale_run["ratio"] <= RATIO_TARGET))
+        kb = scale_run["runs"][hi]["rss_kb"]
+        if kb is not None:
+            rat.append((f"peak memory (GB), whole formation-sim run, N={hi:,}", kb / 2**20,
+                        f"<= {RSS_TARGET_KB / 2**20:g}", kb <= RSS_TARGET_KB))
     rtab += [f"| {n} | {v:.2f} | {lim} | {'-' if ok is None else ('yes' if ok else 'no')} |"
              for n, v, lim, ok in rat]
     skipped = [f"- {r['name']}: {r['skipped']}" for r in rows if "skipped" in r]
@@ -668,7 +691,7 @@ def main(argv=None):
     md = f"""## Results
 
 Command: {_command(argv)}, started {started}, {total / 60:.1f} min in all
-({durations}, crossover {cross_s / 60:.1f} min).
+({durations}, crossover {cross_s / 60:.1f} min, whole runs {scale_s / 60:.1f} min).
 Machine: {machine}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end
 (other processes share these cores, so compare the CPU column too).
 
@@ -707,6 +730,22 @@ of 2 worker processes. "running" is from submission to the last result (workers 
 warm); "total" includes starting and stopping the cluster.
 
 {sweep_table(sweep_rows)}
+"""
+    if scale_run is not None:
+        lines = []
+        for n, r in sorted(scale_run["runs"].items()):
+            rss = "-" if r["rss_kb"] is None else f"{r['rss_kb'] / 1024:.0f}"
+            lines.append(f"| {n:,} | {r['seconds']:.1f} | {rss} | {r['code']} |")
+        md += f"""
+### The whole run at scale
+
+`benchmarks/run_scale.py`, in the same run: one `formation-sim run` process per size (the
+binary-tree circle case, no obstacles, fused engine), from reading the scenario to the last
+figure: CSV, metrics.json and every figure included, under `/usr/bin/time -f %M`.
+
+| N | seconds | peak RSS (MB) | exit |
+|---|---|---|---|
+{chr(10).join(lines)}
 """
     if cross is not None:
         md += f"""
