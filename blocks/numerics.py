@@ -100,6 +100,7 @@ ARRAYS = types.SimpleNamespace(
     atan2=np.arctan2, sqrt=np.sqrt, abs=np.abs, fmod=np.fmod, where=np.where,
     finite=_finite_arrays, minimum=np.minimum, maximum=np.maximum)
 ARRAYS.wrap = functools.partial(wrap, xp=ARRAYS)
+TRACE.wrap = functools.partial(wrap, xp=TRACE)
 
 
 def namespace(*values):

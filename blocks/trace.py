@@ -305,12 +305,6 @@ def _finite(*values):
     return out
 
 
-def _wrap(a):
-    from .numerics import wrap  # blocks.numerics imports this module: the one wrap, traced
-
-    return wrap(a, TRACE)
-
-
 _fmod = _binary("fmod", math.fmod)
 
 #: The namespace of :mod:`blocks.numerics` for traced values: the array
@@ -322,7 +316,7 @@ TRACE = types.SimpleNamespace(
                                                                            math.isfinite),
     hypot=_binary("hypot", math.hypot), atan2=_binary("atan2", math.atan2),
     minimum=_binary("min", min), maximum=_binary("max", max), fmod=_fmod, where=_where,
-    finite=_finite, wrap=_wrap)
+    finite=_finite)  # wrap: set by blocks.numerics (the one wrap, on traced values)
 
 
 # ---------------------------------------------------------------------- compiling
@@ -407,7 +401,9 @@ def kernel_cache():
     shared folder such as a fixed name in ``/tmp``.
 
     numba writes its own cache (the machine code, pickled) in ``__pycache__``
-    inside this folder, unless ``$NUMBA_CACHE_DIR`` sends it elsewhere.
+    inside this folder. Where ``$NUMBA_CACHE_DIR`` sends it elsewhere, that
+    folder is checked the same way, and a folder that fails makes the result
+    None too.
     """
     root = _cache_root()
     if root is None:
@@ -415,11 +411,36 @@ def kernel_cache():
     path = root / "kernels"
     uid = os.getuid() if hasattr(os, "getuid") else None
     try:
-        path.mkdir(mode=CACHE_MODE, parents=True, exist_ok=True)
+        _make_private(path)
         problem = None if uid is None else _unsafe_folder(path, uid)
+        numba_dir = os.environ.get("NUMBA_CACHE_DIR")
+        if problem is None and numba_dir and uid is not None:
+            _make_private(Path(numba_dir))
+            problem = _unsafe_folder(Path(numba_dir), uid)
     except OSError as exc:
         problem = f"{path} cannot be created or read ({exc})"
     return path if problem is None else _no_cache(problem)
+
+
+def _make_private(path):
+    """Create ``path`` and every missing folder above it with mode 0700, whatever the umask.
+
+    ``Path.mkdir(parents=True)`` makes the folders above with the umask's mode
+    (0775 under umask 002), which the check of the folders above refuses.
+    """
+    missing = []
+    p = Path(os.path.abspath(path))
+    while not p.exists():
+        missing.append(p)
+        if p.parent == p:
+            break
+        p = p.parent
+    for folder in reversed(missing):
+        try:
+            folder.mkdir(mode=CACHE_MODE)
+        except FileExistsError:  # made meanwhile by another process: checked as found
+            continue
+        os.chmod(folder, CACHE_MODE)
 
 
 def _no_cache(problem):

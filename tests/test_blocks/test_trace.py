@@ -293,3 +293,41 @@ def test_a_kernel_folder_that_cannot_be_made_compiles_in_memory(tmp_path, monkey
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", KernelCacheWarning)
         _check_values(compile_kernel(fns)["k"], tape)
+
+
+def test_the_kernel_folder_and_the_folders_made_above_it_are_private_under_any_umask(
+        tmp_path, monkeypatch):
+    """Under umask 002 (the usual one on Debian and Ubuntu) mkdir(parents=True) would make
+    the folders above 0775, which the check refuses: every missing level is made 0700."""
+    import stat
+
+    from blocks.trace import kernel_cache
+
+    monkeypatch.delenv("FORMATION_TF_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "fresh" / "xdg"))
+    old = os.umask(0o002)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # a KernelCacheWarning would fail the test
+            folder = kernel_cache()
+    finally:
+        os.umask(old)
+    assert folder == tmp_path / "fresh" / "xdg" / "formation-tf" / "kernels"
+    for level in (folder, folder.parent, folder.parent.parent, folder.parent.parent.parent):
+        assert stat.S_IMODE(level.stat().st_mode) == 0o700, level
+
+
+def test_numba_cache_dir_is_checked_like_the_kernel_folder(tmp_path, monkeypatch):
+    """numba reads its pickled cache from $NUMBA_CACHE_DIR where it is set: an open one
+    means no disk cache at all."""
+    from blocks.trace import KernelCacheWarning, kernel_cache
+
+    monkeypatch.setenv("FORMATION_TF_CACHE", str(tmp_path / "mine"))
+    shared = tmp_path / "shared-numba"
+    shared.mkdir()
+    shared.chmod(0o777)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(shared))
+    with pytest.warns(KernelCacheWarning, match="shared-numba has mode 0777"):
+        assert kernel_cache() is None
+    shared.chmod(0o700)
+    assert kernel_cache() == tmp_path / "mine" / "kernels"
