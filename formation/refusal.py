@@ -43,9 +43,18 @@ def warn_line(message):
 
 
 def require(module, extra, what):
-    """Import ``module``, or raise :class:`MissingExtra` naming ``extra`` for ``what``."""
+    """Import ``module``, or raise :class:`MissingExtra` naming ``extra`` for ``what``.
+
+    Only a missing ``module`` (or a package above it) is a missing extra. An
+    extra that is installed but fails to import for another reason (one of
+    its own dependencies broken) raises its own ``ImportError``, unchanged.
+    """
+    parts = module.split(".")
+    own = {".".join(parts[:k]) for k in range(1, len(parts) + 1)}
     try:
         return importlib.import_module(module)
     except ImportError as exc:
+        if exc.name is not None and exc.name not in own:
+            raise
         raise MissingExtra(f"{what} needs the [{extra}] extra: "
                            f"pip install 'formation-tf[{extra}]'") from exc

@@ -141,7 +141,7 @@ class SampledFormation:
                 lambda: SampleKernel(lay, self.period, max_lines=limit),
                 auto=fused.requested_kernel == "auto")
             if self.sample_kernel is None:
-                self.kernel = fused.kernel = "scalar"
+                self.kernel = "scalar"  # this loop's own choice; the fused engine keeps its own
 
     def noise(self, n_samples):
         """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""
