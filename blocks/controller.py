@@ -152,7 +152,10 @@ _TWO_PI = 2.0 * math.pi
 
 
 def wrap_angle(a):
-    """Wrap an angle to [-pi, pi] (IEEE remainder by 2 pi); floats or arrays.
+    """Wrap an angle to [-pi, pi]; floats or arrays (:func:`blocks.numerics.wrap`).
+
+    The remainder by 2 pi; at an exact odd multiple of pi it keeps the sign of
+    ``a``, the same in every namespace.
 
     Examples
     --------

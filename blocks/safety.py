@@ -94,6 +94,7 @@ __all__ = [
     "FOLD_MARGIN",
     "margin",
     "barrier_pad",
+    "obstacle_gap",
     "in_contact",
     "obstacle_clearance",
     "obstacle_barriers",
@@ -172,6 +173,24 @@ def in_contact(distance, reach):
     [True, False, False]
     """
     return distance < reach
+
+
+def obstacle_gap(x, y, cx, cy, inner_radius, body_radius, xp=None):
+    """The gap between a robot's body and an obstacle: ``|s - c| - r_o - rho`` (§17).
+
+    ``s = (x, y)`` is the real position (not s_bar), ``c = (cx, cy)`` the
+    centre, ``rho`` the body radius. Below 0 is a contact, as
+    :func:`in_contact` judges it from the distance. Floats or arrays.
+
+    Examples
+    --------
+    >>> round(obstacle_gap(3.0, 4.0, 0.0, 0.0, 1.5, 0.25), 12)
+    3.25
+    >>> obstacle_gap(np.array([1.0, 0.5]), 0.0, 0.0, 0.0, 0.5, 0.2).round(6).tolist()
+    [0.3, -0.2]
+    """
+    xp = namespace(x, y, cx, cy) if xp is None else xp
+    return xp.hypot(x - cx, y - cy) - inner_radius - body_radius
 
 
 def obstacle_clearance(inner_radius, pad, floor=0.0, xp=None):

@@ -493,7 +493,8 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     from control import TimeResponseData
 
     P = np.array(poses)  # (K, robots, 3)
-    P[:, :, 2] = np.unwrap(P[:, :, 2], axis=0)
+    for k in range(1, P.shape[0]):  # ir-sim wraps its heading: the continuous one, as above
+        P[k, :, 2] = _unwrap(P[k, :, 2], P[k - 1, :, 2])
     t = np.arange(n + 1) * T
     labels = [f"{m}_{s}" for m in names for s in ("x", "y", "theta")]
     labels += [f"ref_{s}" for s in OUTPUTS]

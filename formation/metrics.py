@@ -22,7 +22,7 @@ import numpy as np
 
 from scipy.spatial import cKDTree
 
-from blocks.safety import in_contact, margin
+from blocks.safety import in_contact, margin, obstacle_gap
 
 from .engines.barriers import geometry
 
@@ -440,7 +440,8 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
                 "outer_radius": o.outer_radius,
                 "t_at_min": float(t[kmin]),
             })
-            gaps.append(float(d[kmin]) - o.inner_radius - r.body_radius)
+            gaps.append(float(obstacle_gap(x[kmin], y[kmin], o.center[0], o.center[1],
+                                           o.inner_radius, r.body_radius)))
         kn = int(np.argmin(near_d[i])) if t.size else 0
         has_near = t.size and np.isfinite(near_d[i, kn])
         wr, wl = sig(f"{r.name}_w_r"), sig(f"{r.name}_w_l")

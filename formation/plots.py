@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from blocks.safety import barrier_pad, margin, obstacle_clearance
+from blocks.safety import barrier_pad, margin, obstacle_clearance, obstacle_gap
 from graphs.builder import barrier_floors
 
 from .animate import animate
@@ -79,10 +79,6 @@ class _Signals:
 
     def __call__(self, label):
         return self.Y[self.row[label]]
-
-
-def _sig(resp, label):
-    return np.asarray(resp.outputs)[resp.output_labels.index(label)]
 
 
 def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_field=True,
@@ -341,7 +337,7 @@ def plot_safety(run):
         if what == "obstacles":
             gap = np.full(X.shape, np.inf)
             for o in sc.obstacles:
-                d = np.hypot(X - o.center[0], Y - o.center[1]) - o.inner_radius - rho[:, None]
+                d = obstacle_gap(X, Y, o.center[0], o.center[1], o.inner_radius, rho[:, None])
                 gap = np.minimum(gap, d)
             # s_bar is kept at max(r_o + rho_i + delta_i, fold floor) (§16): in this
             # panel's gap, that less r_o + rho_i

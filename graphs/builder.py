@@ -241,8 +241,9 @@ def check_safe_start(scenario):
             clear = obstacle_clearance(o.inner_radius, pad[r.name], floors[k])
             h = obstacle_barriers(sx, sy, o.center[0], o.center[1], clear, safety.alpha)[3]
             if h < 0:
-                why = ("r_o + body_radius + sqrt(2) omega1" if clear == o.inner_radius + pad[r.name]
-                       else "the field's fold radius with its margin (field+cbf)")
+                on_floor = floors[k] is not None and floors[k] > 0 and clear == floors[k]
+                why = ("the field's fold radius with its margin (field+cbf)" if on_floor
+                       else "r_o + body_radius + sqrt(2) omega1")
                 raise ValueError(f"unsafe start: robot {r.name} is within the safety margin of "
                                  f"obstacle {k} (h = {h:.4g} m < 0: |s_bar - c| must be >= "
                                  f"{why} = {clear:.4g} m)")

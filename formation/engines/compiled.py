@@ -61,10 +61,10 @@ __all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "A
            "CompileWarning", "compiled_or_none", "traced_layout"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
-#: compile time grows faster than the code: measured 4 s for the paper's 780 lines
-#: (2 robots, 2 obstacles), 18 s for 2,050 (4 robots, 4 obstacles), 23 s for 2,670
-#: (10 robots); 10 robots among 20 obstacles did not finish in 10 minutes. Longer
-#: kernels are compiled only when asked for (``kernel="compiled"``).
+#: compile time grows faster than the code (docs/speed.md, ``benchmarks/crossover.py
+#: --compile``: 2.5 s for the paper's 813 lines, 11.8 s for 2,181 with 4 robots among 4
+#: obstacles, 9.6 s for 2,673 with 10 robots; 10 robots among 20 obstacles did not finish
+#: in 10 minutes). Longer kernels are compiled only when asked for (``kernel="compiled"``).
 AUTO_MAX_LINES = 1200
 
 
