@@ -21,7 +21,7 @@ demo: $(VENV)/.installed
 	MPLBACKEND=Agg $(BIN)/formation-sim run --out out/demo
 
 test: $(VENV)/.installed-test
-	MPLBACKEND=Agg $(BIN)/python -m pytest -q
+	MPLBACKEND=Agg $(BIN)/pytest -q  # plain pytest: the suite must not need the root on sys.path
 
 # The suite on the oldest versions pyproject.toml allows (constraints/lower-bounds.txt), in
 # a venv of its own; it downloads them, so it needs the package index.

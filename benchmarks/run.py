@@ -709,7 +709,9 @@ Paper cases: {f"fastest of {repeat} interleaved runs" if repeat > 1 else "one ru
 
 {chr(10).join(rtab)}
 
-The CBF anchor is the Robotarium's centralized barrier certificate: {anchor}.
+The CBF anchor is the Robotarium's centralized barrier certificate: {anchor} (figures recorded
+once from its own code, one cvxopt QP over all pairs, on a machine like this one; not rerun by
+`make bench`).
 
 Final states of the paper cases against the fused engine's:
 {chr(10).join(agreement(rows)) or '- (none to compare)'}
