@@ -593,12 +593,11 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         ``nu_nom`` (:func:`law_nominal`) and outputs :data:`NOMINAL_OUTPUTS`:
         the filter (:func:`blocks.safety.make_safety_filter`) and
         :func:`blocks.actuation.make_actuation` finish the law.
-    lu_row : sequence of float, optional
-        Row i of L + U on ``(i, j_1, j_2, ...)``, the robot and its neighbours
-        in the order given: ``(L + U)_ii, (L + U)_ij1, ...``, as the topology
-        holds it (``graphs.topology.Topology.M_sparse``; the builder passes
-        it). Without it the block takes ``sum_j a_ij + mu_i`` and ``-a_ij``
-        from ``neighbors`` and ``gains.mu``, for a block built on its own.
+    lu_row : sequence of float
+        Required. Row i of L + U on ``(i, j_1, j_2, ...)``, the robot and its
+        neighbours in the order given: ``(L + U)_ii, (L + U)_ij1, ...``, as the
+        topology holds it (:meth:`graphs.topology.Topology.lu_row`; the
+        builder passes it). L + U is assembled once, by the topology.
 
     Returns
     -------
@@ -611,7 +610,7 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     Examples
     --------
     >>> g = ControllerGains(2.0, 2.0, 1.0, 1.0, (2.0, 3.0), 0.25, 0.75)
-    >>> ctrl = make_controller("controller_r1", g)
+    >>> ctrl = make_controller("controller_r1", g, lu_row=[1.0])   # pinned, mu = 1, alone
     >>> ctrl.ninputs, ctrl.noutputs
     (25, 16)
     >>> u = np.zeros(25)
@@ -632,8 +631,9 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS)) + (2 if estimated else 0)
     weights = [w for _, w in neighbors]
 
-    if lu_row is None:  # a block on its own: row i of L + U from its weights and mu
-        lu_row = [sum(weights) + gains.mu] + [-w for w in weights]
+    if lu_row is None:
+        raise ValueError(f"{name}: lu_row is required: row i of L + U on the robot and its "
+                         f"neighbours (graphs.topology.Topology.lu_row)")
     row = np.array(lu_row, dtype=float)
     if row.shape != (len(neighbors) + 1,):
         raise ValueError(f"{name}: lu_row must have {len(neighbors) + 1} entries (the robot, "

@@ -94,12 +94,12 @@ def test_controller_takes_its_row_of_l_plus_u_from_the_topology():
     M = topo.M_sparse.toarray()
     row = [M[i, i]] + [M[i, topo.index[j]] for j, _ in nbrs]
     g = ControllerGains(2.0, 1.5, 0.8, float(topo.mu[i]), (1.0, -2.0), 0.25, 0.75, gamma=3.0)
-    own = make_controller("controller_r3", g, nbrs)
-    given = make_controller("controller_r3", g, nbrs, lu_row=row)
-    u = np.random.default_rng(6).normal(0.0, 1.0, own.ninputs)
-    np.testing.assert_allclose(given.output(0.0, [], u), own.output(0.0, [], u), rtol=1e-14,
-                               atol=1e-14)
+    assert topo.lu_row(name) == tuple(row)  # the dense matrix's entries, read independently
+    given = make_controller("controller_r3", g, nbrs, lu_row=topo.lu_row(name))
+    u = np.random.default_rng(6).normal(0.0, 1.0, given.ninputs)
     doubled = make_controller("controller_r3", g, nbrs, lu_row=[2 * v for v in row])
-    assert not np.allclose(doubled.output(0.0, [], u)[3:5], own.output(0.0, [], u)[3:5])
+    assert not np.allclose(doubled.output(0.0, [], u)[3:5], given.output(0.0, [], u)[3:5])
     with pytest.raises(ValueError, match="lu_row must have 3 entries"):
         make_controller("controller_r3", g, nbrs, lu_row=row[:2])
+    with pytest.raises(ValueError, match="lu_row is required"):
+        make_controller("controller_r3", g, nbrs)

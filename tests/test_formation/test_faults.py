@@ -351,14 +351,17 @@ FACTORIES = {
     "field-origin-and-others": lambda: make_obstacle_field(
         "field_r1", Obstacles([[0.0, 0.0], [1.0, 0.0], [0.0, -1.5]], [0.5, 0.2, 0.1], [2.0, 1.0, 3.0],
                               [1.0, 3.0, 0.5]), offset=(3.0, -5.0)),
-    "controller-pinned": lambda: make_controller("controller_r1", _gains(1.0)),
+    "controller-pinned": lambda: make_controller("controller_r1", _gains(1.0), lu_row=[1.0]),
     "controller-pinned-neighbours": lambda: make_controller("controller_r1", _gains(1.0),
-                                                            [("r2", 1.0), ("r3", 2.5)]),
-    "controller-estimating": lambda: make_controller("controller_r2", _gains(0.0, 4.0), [("r1", 1.0)]),
+                                                            [("r2", 1.0), ("r3", 2.5)],
+                                                            lu_row=[4.5, -1.0, -2.5]),
+    "controller-estimating": lambda: make_controller("controller_r2", _gains(0.0, 4.0), [("r1", 1.0)],
+                                                     lu_row=[1.0, -1.0]),
     "controller-estimating-3-neighbours": lambda: make_controller(
-        "controller_r2", _gains(0.0), [("r1", 1.0), ("r3", 0.3), ("r4", 2.0)]),
+        "controller_r2", _gains(0.0), [("r1", 1.0), ("r3", 0.3), ("r4", 2.0)],
+        lu_row=[3.3, -1.0, -0.3, -2.0]),
     "controller-estimated-heading": lambda: make_controller(
-        "controller_r2", _gains(0.0), [("r1", 1.0)], heading="estimated"),
+        "controller_r2", _gains(0.0), [("r1", 1.0)], heading="estimated", lu_row=[1.0, -1.0]),
     "estimator": lambda: make_estimator("estimator_r2", 4.0),
     "reference": lambda: make_reference("reference", _rho(), (1.0, 10.0)),
     "reference-circle": lambda: make_reference(
@@ -387,7 +390,7 @@ def test_zero_input_first_pass_is_finite(name):
 
 def test_controller_zero_pass_is_a_flag_not_a_number():
     g = _gains(0.0)
-    ctl = make_controller("controller_r2", g, [("r1", 1.0)])
+    ctl = make_controller("controller_r2", g, [("r1", 1.0)], lu_row=[1.0, -1.0])
     with np.errstate(all="raise"):
         y = ctl.output(0.0, [], np.zeros(len(controller_inputs(["r1"], pinned=False))))
     out = dict(zip(ctl.output_labels, y))
