@@ -629,7 +629,6 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     i_ref = len(OWN_INPUTS) + len(FIELD_INPUTS)
     i_est = n_fixed
     i_nb = n_fixed + (0 if gains.pinned else len(ESTIMATE_INPUTS)) + (2 if estimated else 0)
-    weights = [w for _, w in neighbors]
 
     if lu_row is None:
         raise ValueError(f"{name}: lu_row is required: row i of L + U on the robot and its "
