@@ -1,8 +1,10 @@
 """Barrier-rows block: one robot's constraint rows of the safety filter, docs/departures.md §16.
 
 Robot i's rows ``a . nu >= b`` come from :func:`blocks.safety.obstacle_barriers`
-(every obstacle, its inner radius r_o) and :func:`blocks.safety.robot_barriers`
-(every other robot whose transformed point is within ``sensing_range``);
+(every obstacle, its inner radius r_o), :func:`blocks.safety.robot_barriers`
+(every other robot whose transformed point is within ``sensing_range``) and
+:func:`blocks.safety.wall_barriers` (every wall segment within ``sensing_range``,
+docs/departures.md §20);
 :func:`blocks.safety.pack_constraints` orders them by h and pads the slots of
 robots out of range with :data:`blocks.safety.PAD`. The block feeds
 :func:`blocks.safety.make_safety_filter`; it reads transformed points only
@@ -12,14 +14,15 @@ the chain of static blocks stays as short as without the filter.
 Signals
 -------
 inputs  : ``sx, sy`` (robot i's s_bar), then ``sx_<j>, sy_<j>`` per other robot
-outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 (K obstacles, N robots)
+outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 + E (K obstacles, N robots,
+          E wall segments)
 """
 
 import control as ct
 import numpy as np
 
 from .safety import (barrier_pad, obstacle_barriers, obstacle_clearance, pack_constraints,
-                     robot_barriers, safety_inputs)
+                     robot_barriers, safety_inputs, segment_distance, wall_barriers)
 
 __all__ = ["barrier_inputs", "make_barriers"]
 
@@ -38,7 +41,8 @@ def barrier_inputs(others):
     return names
 
 
-def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, dt=None):
+def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, dt=None,
+                  walls=None):
     """Static block: robot ``robot``'s barrier rows against ``obstacles`` and ``others``.
 
     Parameters
@@ -58,6 +62,11 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
         Robots farther apart (between transformed points) ignore each other.
     dt : None, 0, True or float
         The block's time base.
+    walls : array of shape (E, 4), optional
+        Wall segments ``(ax, ay, bx, by)`` (§20); a segment farther than
+        ``sensing_range`` from s_bar gives a padded slot. The block evaluates
+        every segment: it is one robot of a small diagram (the fused engines
+        search a spatial index instead).
 
     Returns
     -------
@@ -72,6 +81,12 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     >>> blk = make_barriers("barriers_r1", me, [you], [((3.0, 4.0), 1.0)], alpha=2.0)
     >>> blk.output(0.0, [], [0.0, 0.0, 0.0, 1.0]).round(6).tolist()    # the robot first (h = 0.8)
     [0.0, -1.0, -0.8, -0.6, -0.8, -7.8]
+
+    A wall from (-1, -0.5) to (1, -0.5), h = 0.5 - 0.1 = 0.4:
+
+    >>> blk = make_barriers("barriers_r1", me, [], [], 2.0, walls=[[-1.0, -0.5, 1.0, -0.5]])
+    >>> blk.output(0.0, [], [0.0, 0.0]).round(6).tolist()
+    [0.0, 1.0, -0.8]
     """
     others = list(others)
     pad_i = barrier_pad(robot.body_radius, robot.omega1)
@@ -81,7 +96,8 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     cy = np.array([o[0][1] for o in obstacles], dtype=float)
     clear = obstacle_clearance(np.array([o[1] for o in obstacles], dtype=float), pad_i,
                                np.array([o[2] for o in obstacles], dtype=float))
-    n = len(obstacles) + len(others)
+    seg = np.zeros((0, 4)) if walls is None else np.asarray(walls, dtype=float).reshape(-1, 4)
+    n = len(obstacles) + len(others) + len(seg)
     outputs = safety_inputs(n)[2:]
     rng = float(sensing_range)
 
@@ -90,10 +106,15 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
         sx, sy, ox, oy = u[0], u[1], u[2::2], u[3::2]
         ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, clear, alpha)
         ax_r, ay_r, b_r, h_r = robot_barriers(sx, sy, ox, oy, pad_i + pads, alpha)
+        ax_w, ay_w, b_w, h_w = wall_barriers(sx, sy, seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3],
+                                             pad_i, alpha)
         near = np.hypot(sx - ox, sy - oy) <= rng
-        keep = np.concatenate([np.ones(cx.size, dtype=bool), near])[None, :]
-        rows = [np.concatenate([np.broadcast_to(a, cx.shape), np.broadcast_to(b, ox.shape)])[None, :]
-                for a, b in ((ax_o, ax_r), (ay_o, ay_r), (b_o, b_r), (h_o, h_r))]
+        seen = segment_distance(sx, sy, seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3]) <= rng
+        keep = np.concatenate([np.ones(cx.size, dtype=bool), near, seen])[None, :]
+        rows = [np.concatenate([np.broadcast_to(a, cx.shape), np.broadcast_to(b, ox.shape),
+                                np.broadcast_to(c, seg[:, 0].shape)])[None, :]
+                for a, b, c in ((ax_o, ax_r, ax_w), (ay_o, ay_r, ay_w), (b_o, b_r, b_w),
+                                (h_o, h_r, h_w))]
         ax, ay, b, _ = pack_constraints(*rows, keep, n)
         return np.column_stack([ax[0], ay[0], b[0]]).reshape(-1)
 

@@ -99,6 +99,10 @@ __all__ = [
     "obstacle_clearance",
     "obstacle_barriers",
     "robot_barriers",
+    "segment_closest",
+    "segment_distance",
+    "wall_barriers",
+    "inside_polygon",
     "pack_constraints",
     "filter_velocity",
     "safety_inputs",
@@ -262,6 +266,105 @@ def robot_barriers(sx, sy, ox, oy, clearance, alpha, xp=None):
     """
     xp = xp or namespace(sx, sy, ox, oy, clearance, alpha)
     return _barrier(sx - ox, sy - oy, clearance, 0.5 * alpha, xp)
+
+
+def segment_closest(px, py, ax, ay, bx, by, xp=None):
+    """The point ``p*`` of the segment [a, b] closest to ``p`` (docs/departures.md §20).
+
+    ``p* = a + t (b - a)`` with ``t = (p - a).(b - a) / |b - a|^2`` clipped to
+    [0, 1]. A zero-length segment (which the reader refuses) gives ``p* = a``,
+    never NaN. Floats or arrays, elementwise with broadcasting.
+
+    Examples
+    --------
+    >>> segment_closest(1.0, 2.0, 0.0, 0.0, 4.0, 0.0)      # over the inside: the foot
+    (1.0, 0.0)
+    >>> segment_closest(-3.0, 1.0, 0.0, 0.0, 4.0, 0.0)     # beyond a: the end point
+    (0.0, 0.0)
+    >>> segment_closest(5.0, 5.0, 1.0, 1.0, 1.0, 1.0)      # degenerate: a, not NaN
+    (1.0, 1.0)
+    >>> segment_closest(np.array([2.0, 9.0]), 3.0, 0.0, 0.0, 4.0, 4.0)[0].tolist()
+    [2.5, 4.0]
+    """
+    xp = xp or namespace(px, py, ax, ay, bx, by)
+    dx, dy = bx - ax, by - ay
+    L2 = dx * dx + dy * dy
+    t = ((px - ax) * dx + (py - ay) * dy) / xp.where(L2 > 0.0, L2, 1.0)
+    t = xp.minimum(xp.maximum(t, 0.0), 1.0)
+    return ax + t * dx, ay + t * dy
+
+
+def segment_distance(px, py, ax, ay, bx, by, xp=None):
+    """``|p - p*|``: the distance from ``p`` to the segment [a, b] (:func:`segment_closest`).
+
+    Examples
+    --------
+    >>> segment_distance(1.0, 2.0, 0.0, 0.0, 4.0, 0.0), segment_distance(7.0, 4.0, 0.0, 0.0, 4.0, 0.0)
+    (2.0, 5.0)
+    """
+    xp = xp or namespace(px, py, ax, ay, bx, by)
+    qx, qy = segment_closest(px, py, ax, ay, bx, by, xp)
+    return xp.hypot(px - qx, py - qy)
+
+
+def wall_barriers(sx, sy, ax, ay, bx, by, clearance, alpha, xp=None):
+    """Barrier rows ``(a_x, a_y, b, h)`` of robot points against wall segments [a, b] (§20).
+
+    With ``p*`` the point of the segment closest to s_bar
+    (:func:`segment_closest`): ``h = |s - p*| - clearance`` with ``clearance
+    = rho_i + delta_i`` (:func:`barrier_pad`), the unit normal ``a = (s -
+    p*)/|s - p*|`` and ``b = -alpha h``: the row ``a . nu >= b`` is ``ḣ >=
+    -alpha h`` (the distance to a segment has that gradient wherever it is
+    positive). A wall does not cooperate: no split. One row per segment, so
+    a concave corner is two rows; at a convex corner the two segments' rows
+    coincide (same ``p*``, the shared vertex). On the segment (``s = p*``) the
+    normal is (1, 0), never NaN, and ``h = -clearance < 0`` marks it unsafe.
+
+    Examples
+    --------
+    >>> ax, ay, b, h = wall_barriers(1.0, 2.0, 0.0, 0.0, 4.0, 0.0, 0.5, 10.0)
+    >>> ax, ay, h, b
+    (0.0, 1.0, 1.5, -15.0)
+    >>> wall_barriers(7.0, 4.0, 0.0, 0.0, 4.0, 0.0, 0.0, 1.0)   # beyond b: away from the end
+    (0.6, 0.8, -5.0, 5.0)
+    >>> wall_barriers(2.0, 0.0, 0.0, 0.0, 4.0, 0.0, 0.5, 10.0)  # on the wall: unsafe, finite
+    (1.0, 0.0, 5.0, -0.5)
+    """
+    xp = xp or namespace(sx, sy, ax, ay, bx, by, clearance, alpha)
+    qx, qy = segment_closest(sx, sy, ax, ay, bx, by, xp)
+    return _barrier(sx - qx, sy - qy, clearance, alpha, xp)
+
+
+def inside_polygon(x, y, px, py):
+    """True where ``(x, y)`` is strictly inside the closed polygon of vertices ``(px, py)``.
+
+    The even-odd rule: a horizontal ray from the point crosses the boundary
+    an odd number of times. A point exactly on the boundary may fall either
+    way (a contact is judged on the distance to the segments anyway,
+    :func:`segment_distance`). ``x, y`` floats or arrays (any shape); the
+    polygon's vertices in order, not repeating the first. NaN is outside.
+
+    Examples
+    --------
+    >>> sq = [0.0, 2.0, 2.0, 0.0], [0.0, 0.0, 2.0, 2.0]
+    >>> inside_polygon(np.array([1.0, 3.0, np.nan]), np.array([1.0, 1.0, 1.0]), *sq).tolist()
+    [True, False, False]
+    >>> u = [0.0, 3.0, 3.0, 2.0, 2.0, 1.0, 1.0, 0.0], [0.0, 0.0, 3.0, 3.0, 1.0, 1.0, 3.0, 3.0]
+    >>> inside_polygon(np.array([1.5, 0.5, 2.5]), np.array([2.0, 2.0, 2.0]), *u).tolist()  # a U
+    [False, True, True]
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    odd = np.zeros(np.broadcast(x, y).shape, dtype=bool)
+    n = px.size
+    for k in range(n):
+        x0, y0, x1, y1 = px[k], py[k], px[(k + 1) % n], py[(k + 1) % n]
+        if y0 == y1:
+            continue  # a horizontal edge is never crossed by the horizontal ray
+        crosses = (y0 > y) != (y1 > y)
+        xc = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        odd ^= crosses & (x < xc)
+    return odd
 
 
 def pack_constraints(ax, ay, b, h, keep, n_constraints):

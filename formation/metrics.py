@@ -22,9 +22,10 @@ import numpy as np
 
 from scipy.spatial import cKDTree
 
-from blocks.safety import in_contact, margin, obstacle_gap
+from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap
+from graphs.builder import wall_of_segment, wall_segments
 
-from .engines.barriers import geometry
+from .engines.barriers import WallIndex, geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
            "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
@@ -218,7 +219,100 @@ def collisions(response, scenario):
                 out.append({"t": float(t[j]), "robot": names[code // n],
                             "with": names[code % n]})
             before = now
+    out += wall_collisions(X, Y, t, scenario)
     return sorted(out, key=lambda c: (c["t"], c["robot"], c["with"]))
+
+
+def _inside_closed_walls(X, Y, scenario):
+    """``(i, j, w)`` index arrays: robot i at output row j is inside closed wall w.
+
+    Only the points within a wall's bounding box are tested
+    (:func:`blocks.safety.inside_polygon`).
+    """
+    parts = []
+    for w, wall in enumerate(scenario.walls):
+        if not wall.closed:
+            continue
+        px, py = np.array(wall.points, dtype=float).T
+        box = (X >= px.min()) & (X <= px.max()) & (Y >= py.min()) & (Y <= py.max())
+        i, j = np.nonzero(box)
+        ins = inside_polygon(X[i, j], Y[i, j], px, py)
+        parts.append((i[ins], j[ins], np.full(int(ins.sum()), w, dtype=np.intp)))
+    if not parts:
+        return (np.zeros(0, dtype=np.intp),) * 3
+    return tuple(np.concatenate(v) for v in zip(*parts))
+
+
+def wall_collisions(X, Y, t, scenario):
+    """Contacts with walls (docs/departures.md §20): one ``{t, robot, with}`` per episode.
+
+    Robot i touches wall w while its real position s_i is within its body
+    radius of one of the wall's segments (:func:`blocks.safety.in_contact`
+    of the distance to the segment and ``body_radius_i``), or inside w when
+    w is closed. ``with`` is ``"wall <w>"``. Segments near each robot come
+    from :class:`formation.engines.barriers.WallIndex`: O(log E) per point.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as S
+    >>> from graphs.specs import WallSpec
+    >>> sc = S(walls=(WallSpec(((0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0)), True),),
+    ...        robots=(S(name="a", body_radius=0.2),))
+    >>> X, Y = np.array([[-1.0, -0.1, -1.0, 1.0]]), np.array([[1.0, 1.0, 1.0, 1.0]])
+    >>> wall_collisions(X, Y, np.arange(4.0), sc)       # touched at t = 1, inside at t = 3
+    [{'t': 1.0, 'robot': 'a', 'with': 'wall 0'}, {'t': 3.0, 'robot': 'a', 'with': 'wall 0'}]
+    """
+    walls = getattr(scenario, "walls", ())
+    if not walls:
+        return []
+    names = [r.name for r in scenario.robots]
+    rho = np.array([r.body_radius for r in scenario.robots], dtype=float)
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    n, T = X.shape
+    idx, owner = WallIndex(wall_segments(scenario)), wall_of_segment(scenario)
+    p, k, d = idx.near(X.reshape(-1), Y.reshape(-1), np.repeat(rho, T))
+    hit = in_contact(d, rho[p // T])
+    i_in, j_in, w_in = _inside_closed_walls(X, Y, scenario)
+    i = np.concatenate([p[hit] // T, i_in])
+    j = np.concatenate([p[hit] % T, j_in])
+    w = np.concatenate([owner[k[hit]], w_in])
+    W = len(walls)
+    code = np.unique((i.astype(np.int64) * W + w) * T + j)
+    pair, row = code // T, code % T
+    start = np.concatenate([[True], (pair[1:] != pair[:-1]) | (row[1:] != row[:-1] + 1)]) \
+        if code.size else np.zeros(0, dtype=bool)
+    return [{"t": float(t[r]), "robot": names[int(c // W)], "with": f"wall {int(c % W)}"}
+            for c, r in zip(pair[start], row[start])]
+
+
+def wall_gaps(X, Y, scenario):
+    """Each robot's signed gap to the nearest wall over time, and that wall: ``(gap, wall)``.
+
+    ``gap = |s_i - p*| - body_radius_i`` with p* the closest point of the
+    nearest segment (below 0: a contact), and ``-|s_i - p*| - body_radius_i``
+    inside a closed wall. Arrays of shape (N, T); ``wall`` is -1 where no
+    wall (or a position that is not finite).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as S
+    >>> from graphs.specs import WallSpec
+    >>> sc = S(walls=(WallSpec(((0.0, 0.0), (4.0, 0.0))), WallSpec(((0.0, 5.0), (4.0, 5.0)))),
+    ...        robots=(S(name="a", body_radius=0.25),))
+    >>> gap, wall = wall_gaps(np.array([[1.0, 2.0]]), np.array([[1.0, 4.0]]), sc)
+    >>> gap.tolist(), wall.tolist()
+    ([[0.75, 0.75]], [[0, 1]])
+    """
+    X, Y = np.asarray(X, dtype=float), np.asarray(Y, dtype=float)
+    n, T = X.shape
+    rho = np.array([r.body_radius for r in scenario.robots], dtype=float)
+    d, k = WallIndex(wall_segments(scenario)).nearest(X.reshape(-1), Y.reshape(-1))
+    d, k = d.reshape(n, T), k.reshape(n, T)
+    i_in, j_in, _ = _inside_closed_walls(X, Y, scenario)
+    d[i_in, j_in] = -d[i_in, j_in]
+    owner = wall_of_segment(scenario)
+    wall = np.where(k >= 0, owner[np.maximum(k, 0)] if owner.size else -1, -1)
+    return d - rho[:, None], wall
 
 
 def _starts(inside):
@@ -470,6 +564,13 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
             if t.size else 0.0,
             "zeta_dot_at_limit_seconds": float(dt[at_limit[:-1]].sum()) if t.size > 1 else 0.0,
         }
+    if getattr(scenario, "walls", ()) and t.size:  # §20
+        wgap, wall = wall_gaps(X, Y, scenario)
+        for i, n in enumerate(names):
+            kw = int(np.argmin(np.where(np.isnan(wgap[i]), np.inf, wgap[i])))
+            robots[n]["min_gap_to_walls"] = float(wgap[i, kw])
+            robots[n]["nearest_wall"] = int(wall[i, kw]) if wall[i, kw] >= 0 else None
+            robots[n]["t_at_nearest_wall"] = float(t[kw])
     geo = geometry(scenario, robots_)
     if geo is not None and t.size:  # the smallest barrier value h of each robot over the run
         SX, SY = sig.stack(names, "sx"), sig.stack(names, "sy")
@@ -500,6 +601,7 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
         "nfev": int(result.nfev),
         "steps": int(result.nsteps),
         "obstacles": len(scenario.obstacles),
+        **({"walls": len(scenario.walls)} if getattr(scenario, "walls", ()) else {}),
         "robots": robots,
     }
     doc.update(result.extra.get("plant_metrics", {}))  # what another plant reports of itself

@@ -72,6 +72,7 @@ from blocks.delay import make_delay
 from blocks.obstacle_field import fold_radius
 from blocks.safety import (FOLD_MARGIN, barrier_pad, make_safety_filter, obstacle_barriers,
                            obstacle_clearance, robot_barriers, safety_inputs)
+from blocks.safety import inside_polygon, wall_barriers
 from blocks.sensor import NoiseTable, make_sensor
 from blocks.transformer import make_transformer
 
@@ -89,6 +90,8 @@ __all__ = [
     "uses_field",
     "check_safe_start",
     "barrier_floors",
+    "wall_segments",
+    "wall_of_segment",
     "ROBOT_OUTPUTS",
 ]
 
@@ -215,6 +218,59 @@ def barrier_floors(scenario):
                  for o in scenario.obstacles)
 
 
+def wall_segments(scenario):
+    """The segments of the scenario's walls, ``(E, 4)`` rows ``(ax, ay, bx, by)`` (§20).
+
+    Wall by wall, each in order (a closed wall's closing segment last); the
+    segment index k of a row is its place here.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as S
+    >>> from graphs.specs import WallSpec
+    >>> wall_segments(S(walls=(WallSpec(((0, 0), (1, 0), (1, 2)), closed=True),))).tolist()
+    [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 1.0, 2.0], [1.0, 2.0, 0.0, 0.0]]
+    """
+    rows = [(*a, *b) for w in getattr(scenario, "walls", ()) for a, b in w.segments()]
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
+def wall_of_segment(scenario):
+    """For each row of :func:`wall_segments`, the index of its wall in ``scenario.walls``."""
+    return np.repeat(np.arange(len(scenario.walls)),
+                     [len(w.segments()) for w in scenario.walls]).astype(np.intp)
+
+
+def _check_walls_start(scenario, pts, pad, alpha):
+    """Refuse a start whose s_bar is inside a closed wall or within a wall's margin (§20).
+
+    Once, at the start: every robot against every segment (numpy over robots).
+    """
+    walls = getattr(scenario, "walls", ())
+    if not walls:
+        return
+    names = [r.name for r in scenario.robots]
+    sx = np.array([pts[n][0] for n in names], dtype=float)
+    sy = np.array([pts[n][1] for n in names], dtype=float)
+    p = np.array([pad[n] for n in names], dtype=float)
+    for w, wall in enumerate(walls):
+        if wall.closed:
+            px, py = np.array(wall.points, dtype=float).T
+            inside = inside_polygon(sx, sy, px, py)
+            if inside.any():
+                i = int(np.flatnonzero(inside)[0])
+                raise ValueError(f"unsafe start: robot {names[i]}'s transformed point "
+                                 f"({sx[i]:.4g}, {sy[i]:.4g}) is inside closed wall {w}")
+        for k, (a, b) in enumerate(wall.segments()):
+            h = wall_barriers(sx, sy, a[0], a[1], b[0], b[1], p, alpha)[3]
+            if (h < 0).any():
+                i = int(np.flatnonzero(h < 0)[0])
+                raise ValueError(f"unsafe start: robot {names[i]} is within the safety margin of "
+                                 f"wall {w} (segment {k}: h = {h[i]:.4g} m < 0: the distance "
+                                 f"from s_bar to the wall must be >= body_radius + sqrt(2) "
+                                 f"omega1 = {p[i]:.4g} m)")
+
+
 def check_safe_start(scenario):
     """Refuse a start that violates a barrier of the safety filter (docs/departures.md §16).
 
@@ -247,6 +303,7 @@ def check_safe_start(scenario):
                 raise ValueError(f"unsafe start: robot {r.name} is within the safety margin of "
                                  f"obstacle {k} (h = {h:.4g} m < 0: |s_bar - c| must be >= "
                                  f"{why} = {clear:.4g} m)")
+    _check_walls_start(scenario, pts, pad, safety.alpha)
     names = [r.name for r in scenario.robots]
     if len(names) < 2:
         return
@@ -304,6 +361,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     cbf = sc.safety.cbf  # §16: barriers_i -> cbf_i between controller_i and actuation_i
     barrier_obstacles = [(o.center, o.inner_radius, f)  # every obstacle, field or not
                          for o, f in zip(sc.obstacles, barrier_floors(sc))]
+    walls = wall_segments(sc)
     obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)
@@ -338,9 +396,9 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         if cbf:
             act, brr, flt = f"actuation_{rname}", f"barriers_{rname}", f"cbf_{rname}"
             others = [r for r in sc.robots if r.name != rname]
-            nrows = len(barrier_obstacles) + len(others)
+            nrows = len(barrier_obstacles) + len(others) + len(walls)  # walls: §20
             syslist += [make_barriers(brr, spec, others, barrier_obstacles, sc.safety.alpha,
-                                      sc.safety.sensing_range, dt=T),
+                                      sc.safety.sensing_range, dt=T, walls=walls),
                         make_safety_filter(flt, nrows, dt=T),
                         make_actuation(act, gains, dt=T)]
             connections += [(f"{brr}.{s}", f"{tf}.{s}") for s in ("sx", "sy")]

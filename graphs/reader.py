@@ -36,10 +36,12 @@ from .specs import (  # the model the reader fills
     SimulationSpec,
     ControlSpec,
     NoiseSpec,
+    NetworkSpec,
     SafetySpec,
     ReferenceSpec,
     RobotSpec,
     ObstacleSpec,
+    WallSpec,
 )
 
 __all__ = ["scenario_fields", "graph_section", "read_toml", "did_you_mean"]
@@ -175,7 +177,7 @@ def _short(v):
 
 
 _TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
-        "control", "noise", "safety"}
+        "control", "noise", "safety", "walls", "network"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
 _REF = {"rho", "a", "d", "heading"}
@@ -185,7 +187,9 @@ _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1
 _OBST = {"center", "inner_radius", "outer_radius", "strength"}
 _CONTROL = {"rate", "adaptation", "zeta_step", "delay_samples"}
 _NOISE = {"pose_std", "seed"}
+_NETWORK = {"loss", "burst", "range", "seed"}
 _SAFETY = {"avoidance", "alpha", "sensing_range"}
+_WALL = {"points", "closed"}
 _NEEDS_RATE = "needs control.rate (sampled-data control)"
 
 
@@ -218,6 +222,36 @@ def _parse_control(rd, doc):
     if not control.sampled:  # any [noise] table, even an all-zero one
         rd.fail("noise", f"{_NEEDS_RATE}; remove [noise] for continuous time")
     return control, noise
+
+
+def _parse_network(rd, doc, control, safety):
+    """``[network]``: a :class:`NetworkSpec`; an absent table gives the default (a perfect radio).
+
+    ``loss`` in [0, 1); ``burst`` >= 1 and >= loss / (1 - loss) (no chain of
+    loss fraction p has shorter runs on average); ``range`` > 0; ``seed`` an
+    integer >= 0. Needs ``control.rate``; the safety filter's s_bar_j are not
+    carried by the radio yet, so ``[network]`` with the CBF is refused.
+    """
+    nt = rd.table(doc, "network", "network", _NETWORK, required=False)
+    if nt is None:
+        return NetworkSpec()
+    loss = rd.number(nt, "loss", "network", 0.0, lo=0.0, hi=1.0, lo_open=False)
+    burst = None
+    if "burst" in nt:
+        burst = rd.check_number(nt["burst"], "network.burst", lo=1.0, lo_open=False)
+        if not math.isfinite(burst):
+            rd.fail("network.burst", f"must be finite, got {burst}")
+        if loss / (1.0 - loss) > burst * (1.0 + 1e-12):
+            rd.fail("network.burst", f"must be >= loss / (1 - loss) = {loss / (1 - loss):.4g} "
+                    f"(the mean loss run of a loss fraction {loss:g}), got {burst:g}")
+    net = NetworkSpec(loss=loss, burst=burst, range=rd.limit(nt, "range", "network"),
+                      seed=rd.integer(nt, "seed", "network", 0), present=True)
+    if not control.sampled:
+        rd.fail("network", f"{_NEEDS_RATE}; remove [network] for continuous time")
+    if safety.cbf:
+        rd.fail("network", f"the radio carries m_j only, not the safety filter's s_bar_j; "
+                f"[network] needs avoidance = \"field\" or \"none\", got {safety.avoidance!r}")
+    return net
 
 
 def _parse_safety(rd, doc):
@@ -434,13 +468,65 @@ def scenario_fields(doc, source="<scenario>"):
 
     control, noise = _parse_control(rd, doc)
     safety = _parse_safety(rd, doc)
+    walls = _parse_walls(rd, doc, safety)
+    network = _parse_network(rd, doc, control, safety)
 
     return dict(
         simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
-        control=control, noise=noise, safety=safety,
+        control=control, noise=noise, safety=safety, walls=walls, network=network,
     )
+
+
+def _parse_walls(rd, doc, safety):
+    """``[[walls]]``: a tuple of :class:`WallSpec` (docs/departures.md §20).
+
+    Each wall has ``points`` (>= 2 finite ``[x, y]``, >= 3 when ``closed``), no
+    two consecutive points equal (a zero-length segment has no normal), and
+    needs the safety filter: a wall is a barrier only.
+    """
+    raw = doc.get("walls", [])
+    if not isinstance(raw, list):
+        rd.fail("walls", "must be an array of tables ([[walls]])")
+    walls = []
+    for i, wt in enumerate(raw):
+        p = f"walls[{i}]"
+        if not isinstance(wt, dict):
+            rd.fail(p, f"must be a table, got {_tname(wt)}")
+        rd.no_unknown(wt, p, _WALL)
+        closed = wt.get("closed", False)
+        if not isinstance(closed, (bool, np.bool_)):
+            rd.fail(f"{p}.closed", f"must be true or false, got {_tname(closed)}")
+        closed = bool(closed)
+        if "points" not in wt:
+            rd.fail(f"{p}.points", "missing required key")
+        pts_raw = wt["points"]
+        need = 3 if closed else 2
+        if not isinstance(pts_raw, list) or len(pts_raw) < need:
+            what = "a closed wall (a polygon)" if closed else "a wall (a polyline)"
+            rd.fail(f"{p}.points", f"{what} needs at least {need} points [x, y], got "
+                    f"{_short(pts_raw)}")
+        pts = []
+        for j, q in enumerate(pts_raw):
+            if not isinstance(q, list) or len(q) != 2:
+                rd.fail(f"{p}.points[{j}]", f"must be a list of 2 numbers [x, y], got {_short(q)}")
+            pts.append(tuple(rd.check_number(v, f"{p}.points[{j}][{c}]") for c, v in enumerate(q)))
+        ends = list(zip(range(len(pts)), range(1, len(pts))))
+        if closed:
+            ends.append((len(pts) - 1, 0))
+        for a, b in ends:
+            if pts[a] == pts[b]:
+                hint = (" (a closed wall joins its last point to its first: do not repeat it)"
+                        if closed and (a, b) == (len(pts) - 1, 0) else "")
+                rd.fail(f"{p}.points[{b}]", f"repeats points[{a}] {list(pts[a])}: a segment of "
+                        f"length 0 has no normal{hint}")
+        walls.append(WallSpec(tuple(pts), closed))
+    if walls and not safety.cbf:
+        rd.fail("walls", f"need [safety] avoidance = \"cbf\" or \"field+cbf\", got "
+                f"{safety.avoidance!r}: a wall acts only through the safety filter (it has no "
+                "potential field)")
+    return tuple(walls)
 
 
 def _own_basis(f):

@@ -71,6 +71,7 @@ from .specs import (
     METHODS,
     P_CHOICES,
     ControlSpec,
+    NetworkSpec,
     NoiseSpec,
     ObstacleSpec,
     ReferenceSpec,
@@ -78,6 +79,7 @@ from .specs import (
     SafetySpec,
     ScenarioError,
     SimulationSpec,
+    WallSpec,
 )
 
 __all__ = [
@@ -86,10 +88,12 @@ __all__ = [
     "SimulationSpec",
     "ControlSpec",
     "NoiseSpec",
+    "NetworkSpec",
     "SafetySpec",
     "ReferenceSpec",
     "RobotSpec",
     "ObstacleSpec",
+    "WallSpec",
     "Scenario",
     "load_scenario",
     "read_toml",
@@ -106,7 +110,7 @@ __all__ = [
 
 #: The spec each field of a Scenario must hold (a file's table).
 _SPECS = {"simulation": SimulationSpec, "reference": ReferenceSpec, "control": ControlSpec,
-          "noise": NoiseSpec, "safety": SafetySpec}
+          "noise": NoiseSpec, "safety": SafetySpec, "network": NetworkSpec}
 
 
 @dataclass(frozen=True)
@@ -157,6 +161,8 @@ class Scenario:
     control: ControlSpec = ControlSpec()
     noise: NoiseSpec = NoiseSpec()
     safety: SafetySpec = SafetySpec()
+    walls: tuple = ()
+    network: NetworkSpec = NetworkSpec()
 
     def __post_init__(self):
         # The reader of files checks it; its values replace the ones given.
@@ -178,7 +184,8 @@ class Scenario:
             if not isinstance(value, spec):
                 raise ScenarioError(self.source, name, f"must be a {spec.__name__}, "
                                     f"got {type(value).__name__}")
-        for name, spec in (("robots", RobotSpec), ("obstacles", ObstacleSpec)):
+        for name, spec in (("robots", RobotSpec), ("obstacles", ObstacleSpec),
+                           ("walls", WallSpec)):
             value = getattr(self, name)
             if not isinstance(value, (tuple, list)) or not all(isinstance(v, (spec, dict))
                                                                for v in value):
@@ -257,11 +264,18 @@ class Scenario:
                               "delay_samples": c.delay_samples}
         if self.noise != NoiseSpec():
             doc["noise"] = {"pose_std": _listed(self.noise.pose_std), "seed": self.noise.seed}
+        if self.network != NetworkSpec():  # [network] as given, even at loss 0
+            nw = self.network
+            doc["network"] = {"loss": nw.loss, **({} if nw.burst is None else {"burst": nw.burst}),
+                              **({} if nw.range is None else {"range": nw.range}),
+                              "seed": nw.seed}
         if self.safety != SafetySpec():
             s = self.safety
             doc["safety"] = {"avoidance": s.avoidance, "alpha": s.alpha,
                              **({"sensing_range": s.sensing_range}
                                 if s.sensing_range != math.inf else {})}
+        if self.walls:
+            doc["walls"] = [_wall_doc(w) for w in self.walls]
         doc.update(self.extra)
         return doc
 
@@ -287,6 +301,10 @@ class Scenario:
             parts.append(f"delay {c.delay_samples} sample{'s' if c.delay_samples != 1 else ''}")
         if self.noise.active:
             parts.append("pose noise (" + ", ".join(f"{s:g}" for s in self.noise.pose_std) + ")")
+        if self.network.present:
+            nw = self.network
+            parts.append(f"radio loss {nw.loss:g}" + ("" if nw.burst is None else f" burst {nw.burst:g}")
+                         + ("" if nw.range is None else f" range {nw.range:g} m"))
         return ", ".join(parts)
 
     def with_graph(self, graph, robots=None, leader=None):
@@ -354,6 +372,13 @@ def _obstacle_doc(o):
         return {k: _listed(v) for k, v in o.items()}
     return {"center": _listed(o.center), "inner_radius": o.inner_radius,
             "outer_radius": o.outer_radius, "strength": o.strength}
+
+
+def _wall_doc(w):
+    """A ``[[walls]]`` table from a :class:`WallSpec` (a dict is one already)."""
+    if isinstance(w, dict):
+        return {k: _listed(v) for k, v in w.items()}
+    return {"points": _listed(w.points), "closed": w.closed}
 
 
 def _listed(v):

@@ -27,10 +27,12 @@ __all__ = [
     "SimulationSpec",
     "ControlSpec",
     "NoiseSpec",
+    "NetworkSpec",
     "SafetySpec",
     "ReferenceSpec",
     "RobotSpec",
     "ObstacleSpec",
+    "WallSpec",
     "DEFAULT_SCENARIO",
     "P_CHOICES",
     "METHODS",
@@ -138,6 +140,35 @@ class NoiseSpec:
 
 
 @dataclass(frozen=True)
+class NetworkSpec:
+    """A lossy radio between the robots of a sampled loop (``[network]``, docs/departures.md §23).
+
+    ``loss``: the long-run fraction p of robot-to-robot packets lost, in
+    [0, 1); ``burst``: the mean length B of a loss run in samples (a
+    Gilbert chain), None for independent loss (B = 1 / (1 - p)); ``range``
+    (m): robots farther apart hear nothing, None for unlimited; ``seed``
+    for the generator. ``present``: the table was given (a run with
+    ``[network]`` reports its radio even at loss 0).
+
+    Examples
+    --------
+    >>> NetworkSpec(loss=0.3).mean_burst, NetworkSpec(loss=0.3, burst=4.0).mean_burst
+    (1.4285714285714286, 4.0)
+    """
+
+    loss: float = 0.0
+    burst: float | None = None
+    range: float | None = None
+    seed: int = 0
+    present: bool = False
+
+    @property
+    def mean_burst(self):
+        """B: ``burst``, or 1 / (1 - loss) for independent loss."""
+        return 1.0 / (1.0 - self.loss) if self.burst is None else self.burst
+
+
+@dataclass(frozen=True)
 class SafetySpec:
     """Collision avoidance (``[safety]``); the default is the paper's potential field.
 
@@ -236,3 +267,27 @@ class ObstacleSpec:
     inner_radius: float
     outer_radius: float
     strength: float = 1.0
+
+
+@dataclass(frozen=True)
+class WallSpec:
+    """One wall (``[[walls]]``): a polyline, or a closed polygon (docs/departures.md §20).
+
+    ``points`` are the vertices in order, as ``(x, y)`` tuples; ``closed``
+    joins the last to the first (a polygon, >= 3 points; the first point is
+    not repeated). A wall acts only through the safety filter.
+
+    Examples
+    --------
+    >>> WallSpec(((0.0, 0.0), (2.0, 0.0), (2.0, 1.0)), closed=True).segments()
+    (((0.0, 0.0), (2.0, 0.0)), ((2.0, 0.0), (2.0, 1.0)), ((2.0, 1.0), (0.0, 0.0)))
+    """
+
+    points: tuple
+    closed: bool = False
+
+    def segments(self):
+        """The wall's segments ``((ax, ay), (bx, by))`` in order (closing one last)."""
+        pts = tuple(self.points)
+        ends = pts[1:] + (pts[:1] if self.closed else ())
+        return tuple(zip(pts, ends))

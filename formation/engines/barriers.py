@@ -11,10 +11,13 @@ pairs:
   so ``|nu| <= 2 |nu_nom|`` and a unit-normal row ``a . nu >= -g h`` with
   ``g h > 2 |nu_nom|`` holds strictly for every candidate. Robot i therefore
   needs only the obstacles within ``2 |nu_nom,i| / alpha + clearance`` and
-  the robots within ``4 |nu_nom,i| / alpha + clearance`` of it.
+  the robots within ``4 |nu_nom,i| / alpha + clearance`` of it, and the
+  wall segments (§20) within ``2 |nu_nom,i| / alpha + pad_i`` (and within
+  ``sensing_range``) of it.
 
-Both searches use a ``scipy.spatial.cKDTree``: the cost grows like N log N,
-not N^2.
+Every search uses a ``scipy.spatial.cKDTree``: the cost grows like N log N,
+not N^2. Wall segments are found through :class:`WallIndex` (a kd-tree over
+pieces of the segments), never by looking at every segment for every robot.
 
 Examples
 --------
@@ -34,10 +37,108 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from blocks.safety import (barrier_pad, filter_velocity, obstacle_barriers, obstacle_clearance,
-                           pack_constraints, robot_barriers)
-from graphs.builder import barrier_floors
+                           pack_constraints, robot_barriers, segment_distance, wall_barriers)
+from graphs.builder import barrier_floors, wall_segments
 
-__all__ = ["BarrierGeometry", "geometry", "array_filter"]
+__all__ = ["BarrierGeometry", "WallIndex", "geometry", "array_filter"]
+
+
+class WallIndex:
+    """A spatial index of wall segments: which segments lie within a distance of a point.
+
+    Each segment is cut into pieces no longer than the median segment's
+    length, and a ``cKDTree`` holds the pieces' midpoints. A segment within
+    ``r`` of a point has a piece whose midpoint is within ``r + half`` of it
+    (``half`` the longest piece's half-length), so a ball query of that
+    radius followed by the exact distance (:func:`blocks.safety.segment_distance`)
+    finds every such segment and no other: O(log E + hits) per point, and a
+    few long segments among many short ones do not widen every query.
+
+    Parameters
+    ----------
+    segments : array of shape (E, 4)
+        ``(ax, ay, bx, by)`` per segment, none of length 0.
+
+    Examples
+    --------
+    >>> idx = WallIndex(np.array([[0.0, 0.0, 10.0, 0.0], [0.0, 5.0, 1.0, 5.0]]))
+    >>> i, k, d = idx.near(np.array([3.0, 0.5]), np.array([1.0, 4.0]), np.array([2.0, 1.5]))
+    >>> i.tolist(), k.tolist(), d.tolist()
+    ([0, 1], [0, 1], [1.0, 1.0])
+    >>> d, k = idx.nearest(np.array([3.0, 0.5, 40.0]), np.array([1.0, 4.0, 3.0]))
+    >>> d.round(6).tolist(), k.tolist()
+    ([1.0, 1.0, 30.149627], [0, 1, 0])
+    """
+
+    def __init__(self, segments):
+        seg = np.asarray(segments, dtype=float).reshape(-1, 4)
+        self.segments = seg
+        ax, ay, bx, by = seg.T
+        length = np.hypot(bx - ax, by - ay)
+        cell = float(np.median(length)) if seg.size else 1.0
+        pieces = np.maximum(1, np.ceil(length / max(cell, 1e-12))).astype(np.intp)
+        owner = np.repeat(np.arange(len(seg)), pieces)
+        frac = (np.arange(owner.size) - np.repeat(np.cumsum(pieces) - pieces, pieces) + 0.5) \
+            / pieces[owner]
+        mids = np.column_stack([ax[owner] + frac * (bx - ax)[owner],
+                                ay[owner] + frac * (by - ay)[owner]])
+        self._owner = owner
+        self._half = float((0.5 * length / pieces).max()) if seg.size else 0.0
+        self._tree = cKDTree(mids) if seg.size else None
+        lo, hi = (seg.reshape(-1, 2).min(axis=0), seg.reshape(-1, 2).max(axis=0)) if seg.size \
+            else (np.zeros(2), np.zeros(2))
+        self._center, self._diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo)))
+
+    def __len__(self):
+        return len(self.segments)
+
+    def near(self, px, py, radius):
+        """``(i, k, d)``: every point i and segment k at distance ``d <= radius[i]``.
+
+        Sorted by i, then k. Points that are not finite find nothing; an
+        infinite radius finds every segment.
+        """
+        px, py = np.asarray(px, dtype=float).reshape(-1), np.asarray(py, dtype=float).reshape(-1)
+        radius = np.broadcast_to(np.asarray(radius, dtype=float), px.shape)
+        none = (np.zeros(0, dtype=np.intp),) * 2 + (np.zeros(0),)
+        ok = np.isfinite(px) & np.isfinite(py) & (radius >= 0.0)
+        if self._tree is None or not ok.any():
+            return none
+        idx = np.flatnonzero(ok)
+        # beyond the farthest segment end every segment is in: a finite radius for the tree
+        far = np.hypot(px[idx] - self._center[0], py[idx] - self._center[1]) + self._diag
+        r = np.minimum(radius[idx], far) + self._half
+        lists = self._tree.query_ball_point(np.column_stack([px[idx], py[idx]]), r)
+        i = np.repeat(idx, [len(v) for v in lists])
+        piece = np.fromiter((v for lst in lists for v in lst), dtype=np.intp, count=i.size)
+        E = len(self.segments)
+        code = np.unique(i.astype(np.int64) * E + self._owner[piece])
+        i, k = (code // E).astype(np.intp), (code % E).astype(np.intp)
+        ax, ay, bx, by = self.segments[k].T
+        d = segment_distance(px[i], py[i], ax, ay, bx, by)
+        keep = d <= radius[i]
+        return i[keep], k[keep], d[keep]
+
+    def nearest(self, px, py):
+        """``(distance, k)``: each point's nearest segment (inf, -1 when none or not finite).
+
+        The nearest piece's midpoint lies on a segment, so the nearest segment
+        is within that distance: one :meth:`near` query of that radius.
+        """
+        px, py = np.asarray(px, dtype=float).reshape(-1), np.asarray(py, dtype=float).reshape(-1)
+        dist = np.full(px.size, np.inf)
+        which = np.full(px.size, -1, dtype=np.intp)
+        ok = np.isfinite(px) & np.isfinite(py)
+        if self._tree is None or not ok.any():
+            return dist, which
+        d0 = np.full(px.size, -1.0)
+        d0[ok] = self._tree.query(np.column_stack([px[ok], py[ok]]))[0]
+        i, k, d = self.near(px, py, d0)
+        order = np.lexsort((k, d, i))  # per point: smallest d first, then smallest k
+        i, k, d = i[order], k[order], d[order]
+        first = np.flatnonzero(np.concatenate([[True], i[1:] != i[:-1]])) if i.size else i
+        dist[i[first]], which[i[first]] = d[first], k[first]
+        return dist, which
 
 
 class BarrierGeometry:
@@ -53,11 +154,15 @@ class BarrierGeometry:
     alpha : float
         The class-K gain (1/s).
     sensing_range : float
-        Robots farther apart ignore each other (inf: unlimited).
+        Robots farther apart ignore each other (inf: unlimited); a robot
+        ignores the wall segments farther than this from its s_bar.
+    walls : array of shape (E, 4), optional
+        Wall segments ``(ax, ay, bx, by)`` (§20), barriers with the robot's
+        pad for clearance.
     """
 
     def __init__(self, centers, inner_radius, body_radius, omega1, alpha, sensing_range,
-                 floor=None):
+                 floor=None, walls=None):
         self.centers = np.asarray(centers, dtype=float).reshape(-1, 2)
         self.r_o = np.asarray(inner_radius, dtype=float).reshape(-1)
         self.floor = (np.zeros_like(self.r_o) if floor is None
@@ -70,6 +175,15 @@ class BarrierGeometry:
         self._r_o_max = (float(np.maximum(self.r_o, self.floor).max()) if self.r_o.size
                          else 0.0)
         self._pad_max = float(self.pad.max()) if self.pad.size else 0.0
+        self.walls = WallIndex(np.zeros((0, 4)) if walls is None else walls)
+
+    def _wall_rows(self, sx, sy, radius):
+        """``(i, ax, ay, b, h)`` of every segment within ``min(radius, sensing_range)``."""
+        i, k, _ = self.walls.near(sx, sy, np.minimum(radius, self.sensing_range))
+        seg = self.walls.segments[k]
+        ax, ay, b, h = wall_barriers(sx[i], sy[i], seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3],
+                                     self.pad[i], self.alpha)
+        return i, ax, ay, b, h
 
     def margins(self, sx, sy, hx, hy):
         """The smallest barrier value h per robot over every obstacle and every robot in range."""
@@ -86,6 +200,9 @@ class BarrierGeometry:
             _, _, _, h = robot_barriers(sx[i], sy[i], hx[j], hy[j], self.pad[i] + self.pad[j],
                                         self.alpha)
             np.minimum.at(out, i, h)
+        if len(self.walls):
+            d, _ = self.walls.nearest(sx, sy)
+            out = np.minimum(out, np.where(d <= self.sensing_range, d - self.pad, np.inf))
         return out
 
     def _pairs(self, sx, sy, hx, hy, radius):
@@ -128,6 +245,10 @@ class BarrierGeometry:
             ax, ay, b, h = robot_barriers(sx[i], sy[i], hx[j], hy[j], self.pad[i] + self.pad[j],
                                           self.alpha)
             cols.append((i, ax, ay, b, h))
+        if len(self.walls):
+            i, ax, ay, b, h = self._wall_rows(sx, sy, reach + self.pad)
+            if i.size:
+                cols.append((i, ax, ay, b, h))
         if not cols:
             empty = np.zeros((n, 0))
             return empty, empty, empty, np.full(n, np.inf)
@@ -161,7 +282,8 @@ def geometry(scenario, robots):
                            np.array([r.body_radius for r in robots], dtype=float),
                            np.array([r.omega1 for r in robots], dtype=float),
                            safety.alpha, safety.sensing_range,
-                           floor=np.array(barrier_floors(scenario), dtype=float))
+                           floor=np.array(barrier_floors(scenario), dtype=float),
+                           walls=wall_segments(scenario))
 
 
 def array_filter(geo, sx, sy, hx, hy):
