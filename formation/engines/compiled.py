@@ -51,6 +51,7 @@ import warnings
 import numpy as np
 
 from blocks.controller import ControllerGains
+from blocks.network import held, radio_edges
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
 from .jacobian import forward_step
@@ -240,13 +241,17 @@ class SampleKernel:
 
     Inputs: the state, each robot's noise (x, y, theta), the 12 reference
     signals, the messages heard (m_x, then m_y, per robot), a flag (1:
-    hear this sample's own messages, as without delay and at sample 0), then
-    the formation's numbers. Outputs: the signals (robot by robot,
-    ``SAMPLE_SIGNALS`` each), the state one period later and the messages
-    sent (m_x, then m_y).
+    hear this sample's own messages, as without delay and at sample 0), with
+    ``radio`` each edge's last received m (x for every edge, then y) and its
+    delivery flag (1: delivered; :class:`formation.engines.sample_step.RadioLink`),
+    then the formation's numbers. Outputs: the signals (robot by robot,
+    ``SAMPLE_SIGNALS`` each), the state one period later, the messages
+    sent (m_x, then m_y) and with ``radio`` what each edge received (x, then
+    y). The radio's losses are inputs: a sweep over ``network.loss`` runs
+    the same kernel.
     """
 
-    def __init__(self, layout, period, max_lines=None):
+    def __init__(self, layout, period, max_lines=None, radio=False):
         n, ns = layout.n, layout.nstates
         tape = Tape()
         x = tape.inputs(0, ns)
@@ -255,9 +260,13 @@ class SampleKernel:
         ref = tuple(tape.inputs(base, 12))
         hx, hy = tape.inputs(base + 12, n), tape.inputs(base + 12 + n, n)
         own = tape.input(base + 12 + 2 * n) > 0.5
-        par = _Params(tape, base + 13 + 2 * n)
+        E = len(radio_edges(layout.lu_rows)[0]) if radio else 0
+        at = base + 13 + 2 * n
+        last = (tape.inputs(at, E), tape.inputs(at + E, E)) if radio else None
+        ok = [f > 0.5 for f in tape.inputs(at + 2 * E, E)] if radio else None
+        par = _Params(tape, at + 3 * E)
         traced = traced_layout(layout, par)
-        link = _OwnOrHeard(hx, hy, own)
+        link = _OwnOrHeard(hx, hy, own, last, ok)
         out = sample_floats(traced, 0, x, nk, ref, link, xp=TRACE)
         x_next = advance_floats(traced, x, out, par.var(period), xp=TRACE)
         for o in out:
@@ -265,22 +274,29 @@ class SampleKernel:
         tape.output(x_next)
         tape.output(link.sent[0])
         tape.output(link.sent[1])
+        if radio:
+            tape.output(link.received[0])
+            tape.output(link.received[1])
         self.n, self.nstates, self.nsig = n, ns, len(SAMPLE_SIGNALS)
         self.source = tape.source("sample_kernel")
         _check_size(self.source, max_lines)
         self.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
             "sample_kernel"]
-        self.inp = np.empty(base + 13 + 2 * n + len(par.values))
-        self.inp[base + 13 + 2 * n:] = par.values
+        self.inp = np.empty(at + 3 * E + len(par.values))
+        self.inp[at + 3 * E:] = par.values
         self.out = np.empty(len(tape.outputs))
         self._ref_at, self._heard_at, self._flag = base, base + 12, base + 12 + 2 * n
+        self._radio_at, self.n_edges = at, E
 
-    def __call__(self, x, noise_k, ref, heard):
+    def __call__(self, x, noise_k, ref, heard, radio=None):
         """The outputs at one sample (a work array, overwritten by the next call).
 
         ``heard``: the messages as received (2 n floats), or None for this
-        sample's own.
+        sample's own; ``radio`` (a kernel built with one): the edges' last
+        values and flags (3 edges floats).
         """
+        if radio is not None:
+            self.inp[self._radio_at:self._radio_at + 3 * self.n_edges] = radio
         ns, n, inp = self.nstates, self.n, self.inp
         inp[:ns] = x
         inp[ns:ns + 3 * n] = noise_k
@@ -327,8 +343,9 @@ def _check_size(source, max_lines):
 class _OwnOrHeard:
     """The traced link: this sample's own messages where the flag says so, else the inputs."""
 
-    def __init__(self, hx, hy, own):
+    def __init__(self, hx, hy, own, last=None, ok=None):
         self.hx, self.hy, self.own, self.sent = hx, hy, own, None
+        self.last, self.ok, self.received = last, ok, None
 
     def hear(self, k, own):
         mx, my = own
@@ -338,3 +355,11 @@ class _OwnOrHeard:
 
     def send(self, k, m):
         self.sent = m
+
+    def receive(self, k, hx, hy, x, layout):
+        if self.last is None:
+            return None
+        send = radio_edges(layout.lu_rows)[1]
+        self.received = (held(self.ok, [hx[j] for j in send], self.last[0], TRACE),
+                         held(self.ok, [hy[j] for j in send], self.last[1], TRACE))
+        return self.received

@@ -7,7 +7,8 @@ a :class:`formation.engines.layout.FormationLayout` whose numbers are traced.
 No formula is written here:
 
     controller_front:  transverse_function -> transformed_pose -> field_sums -> exchanged_point
-    z:                 delayed_consensus_error (the neighbours' m as heard)
+    z:                 delayed_consensus_error (the neighbours' m as heard), and with a
+                       radio (§23) held_consensus_error (as received on each edge)
     controller_sample: control_law
     advance_floats:    exact_arc, zeta_after_hold, estimate_after_hold
 
@@ -25,15 +26,18 @@ Examples
 True
 """
 
+import numpy as np
+
 from blocks.controller import control_law, delayed_consensus_error
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
+from blocks.network import held, held_consensus_error, radio_edges
 from blocks.numerics import FLOATS
 from blocks.obstacle_field import exchanged_point, field_sums
 from blocks.robot import exact_arc
 from blocks.transformer import transformed_pose, transverse_function, zeta_after_hold
 
 __all__ = ["SAMPLE_SIGNALS", "controller_front", "controller_sample", "sample_floats",
-           "advance_floats"]
+           "advance_floats", "RadioLink"]
 
 #: What :func:`controller_sample` returns per robot, in order.
 SAMPLE_SIGNALS = ("m_x", "m_y", "w_r", "w_l", "zeta_dot", "a_hat_dot_x", "a_hat_dot_y",
@@ -96,6 +100,9 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
     my = [f[1] for f in fronts]
     hx, hy = link.hear(k, (mx, my))
     zx, zy = delayed_consensus_error(mx, my, hx, hy, ref[0], ref[1], layout.lu_rows)
+    rec = link.receive(k, hx, hy, x, layout)  # None: a perfect radio
+    if rec is not None:
+        zx, zy = held_consensus_error(zx, zy, hx, hy, rec[0], rec[1], radio_edges(layout.lu_rows))
     link.send(k, (mx, my))
     heading = layout.estimated_heading
     out = []
@@ -121,3 +128,69 @@ def advance_floats(layout, x, out, T, xp=FLOATS):
             for j, js in zip(est, ESTIMATE_RATES):
                 x[j] = estimate_after_hold(x[j], o[js], T)
     return x
+
+
+class RadioLink:
+    """A :class:`formation.engines.sampled.Link` (the delay line) behind a lossy radio (§23).
+
+    What arrives from sender j (``link.hear``: sent ``delay`` samples ago) is
+    received on edge (i <- j) where :meth:`blocks.network.Radio.delivered`
+    says so, at the robots' true positions of this sample; elsewhere the edge
+    keeps its last value (:func:`blocks.network.held`).
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as NS
+    >>> from blocks.network import Radio
+    >>> from formation.engines.sampled import Link
+    >>> lay = NS(index={"x": [0, 1], "y": [2, 3]})
+    >>> rl = RadioLink(Link(0), Radio(radio_edges([((0, 1.0),), ((0, -1.0), (1, 1.0))]),
+    ...                NS(loss=0.0, burst=None, range=1.0, seed=0)))
+    >>> rl.receive(0, [1.0, 2.0], [0.0, 0.0], [0.0, 0.5, 0.0, 0.0], lay)   # sample 0: heard
+    ([1.0], [0.0])
+    >>> rl.receive(1, [3.0, 2.0], [0.0, 0.0], [0.0, 5.0, 0.0, 0.0], lay)   # out of range: kept
+    ([1.0], [0.0])
+    """
+
+    def __init__(self, link, radio):
+        self.link, self.radio = link, radio
+        self.last = None  # (x, y) per edge: what each edge received last
+
+    def heard(self, k):
+        return self.link.heard(k)
+
+    def hear(self, k, own):
+        return self.link.hear(k, own)
+
+    def send(self, k, m):
+        self.link.send(k, m)
+
+    def flags(self, k, x, layout):
+        """Which edges deliver at sample k, from the true state ``x`` (list or array)."""
+        xs = np.asarray(x, dtype=float)
+        return self.radio.delivered(k, xs[layout.index["x"]], xs[layout.index["y"]])
+
+    def receive(self, k, hx, hy, x, layout):
+        """Each edge's m as received at sample k: ``(rec_x, rec_y)``, lists or arrays as ``hx``."""
+        ok = self.flags(k, x, layout)
+        send = self.radio.send
+        if isinstance(hx, np.ndarray):
+            ax, ay = hx[send], hy[send]
+        else:
+            ok = ok.tolist()
+            ax, ay = [hx[j] for j in send.tolist()], [hy[j] for j in send.tolist()]
+        last = (ax, ay) if self.last is None else self.last  # sample 0 delivers everything
+        self.last = held(ok, ax, last[0]), held(ok, ay, last[1])
+        return self.last
+
+    def kernel_inputs(self, k, x, layout):
+        """The compiled kernel's radio inputs at sample k: last x, last y, the flags (3 edges)."""
+        ok = self.flags(k, x, layout).astype(float)
+        if self.last is None:
+            return np.concatenate([np.zeros(2 * ok.size), ok])
+        return np.concatenate([self.last[0], self.last[1], ok])
+
+    def kernel_received(self, rec):
+        """What the compiled kernel says each edge received (2 edges: x, then y)."""
+        E = self.radio.n_edges
+        self.last = (np.array(rec[:E]), np.array(rec[E:2 * E]))
