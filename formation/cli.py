@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from formation.engines import ENGINES
-from formation.metrics import PAIRWISE_MAX_ROBOTS
+from formation.metrics import PAIRWISE_MAX_ROBOTS, RadioSilenceWarning
 from formation.refusal import PROG, MissingExtra, refuse, warn_line
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
                              load_scenario)
@@ -282,8 +282,11 @@ def _run(args):
             return refuse(f"--bag: {exc}")
     progress = not args.quiet and sys.stderr.isatty()
     try:
-        run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
-                           plant=irsim.IrsimPlant(args.verbose) if args.plant == "irsim" else None)
+        with warnings.catch_warnings():  # written below from metrics.json, as one line
+            warnings.simplefilter("ignore", RadioSilenceWarning)
+            run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
+                               plant=irsim.IrsimPlant(args.verbose) if args.plant == "irsim"
+                               else None)
     except RunRefused as exc:  # nothing was computed, nothing is written
         return refuse(f"{src}: {exc}")
     result = run.result
@@ -307,6 +310,10 @@ def _run(args):
         sys.stderr.write(f"{PROG}: warning: deadlock: the safety filter held robot {d['robot']} "
                          f"from t = {d['t_start']:.6g} s to {d['t_end']:.6g} s "
                          f"(docs/departures.md §16)\n")
+    for name in (metrics.get("network") or {}).get("silent", []):
+        secs = metrics["network"]["robots"][name]["longest_silence_seconds"]
+        warn_line(f"radio: robot {name} heard none of its neighbours for {secs:.6g} s "
+                  f"(docs/departures.md §23)")
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")

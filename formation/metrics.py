@@ -29,7 +29,14 @@ from .engines.barriers import WallIndex, geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
            "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
-           "PAIRWISE_MAX_ROBOTS"]
+           "PAIRWISE_MAX_ROBOTS", "network_metrics", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
+
+#: A robot that heard none of its neighbours this long (s) is warned about (§23).
+RADIO_SILENCE_SECONDS = 2.0
+
+
+class RadioSilenceWarning(UserWarning):
+    """A robot heard none of its neighbours for :data:`RADIO_SILENCE_SECONDS` or more (§23)."""
 
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
@@ -485,6 +492,44 @@ def nearest_gaps(X, Y, body_radius, nearest=None):
     return gap
 
 
+def network_metrics(result, scenario):
+    """The run-level ``network`` object of ``metrics.json`` (docs/departures.md §23), or None.
+
+    Recomputed from the run's samples (``result.extra["sample_outputs"]``:
+    the robots' true positions at samples 0..K-1) and the scenario's radio,
+    the same :class:`blocks.network.Radio` every engine used:
+    ``packets_sent``, ``packets_lost``, ``packets_out_of_range``,
+    ``mean_burst`` and, per robot, ``received_fraction`` of its neighbours'
+    packets and ``longest_silence_seconds`` (None for a robot with no
+    neighbour: it hears only the leader's broadcast, never lost). Warns
+    (:class:`RadioSilenceWarning`) for each robot that heard nobody for
+    :data:`RADIO_SILENCE_SECONDS`.
+    """
+    import warnings
+
+    from blocks.network import Radio, csr_rows, radio_edges, radio_report
+    from graphs.topology import topology
+
+    Y = result.extra.get("sample_outputs")
+    if not scenario.network.present or Y is None:
+        return None
+    topo = topology(scenario.graph(), scenario.leader)
+    names = list(topo.followers)
+    radio = Radio(radio_edges(csr_rows(topo.M_sparse)), scenario.network)
+    labels = list(result.response.output_labels)
+    PX = Y[[labels.index(f"{r}_x") for r in names]]
+    PY = Y[[labels.index(f"{r}_y") for r in names]]
+    rep = radio_report(radio, PX, PY, float(scenario.control.period), len(names),
+                       silence=RADIO_SILENCE_SECONDS)
+    for i in rep["silent"]:
+        warnings.warn(f"radio: robot {names[i]} heard none of its neighbours for "
+                      f"{rep['robots'][i]['longest_silence_seconds']:.6g} s "
+                      f"(docs/departures.md §23)", RadioSilenceWarning, stacklevel=3)
+    rep["robots"] = {names[i]: v for i, v in rep["robots"].items()}
+    rep["silent"] = [names[i] for i in rep["silent"]]
+    return rep
+
+
 def run_metrics(result, scenario, lemma1=None, pairwise=False):
     """The ``metrics.json`` document of a run (see README, "Outputs").
 
@@ -604,6 +649,8 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
         **({"walls": len(scenario.walls)} if getattr(scenario, "walls", ()) else {}),
         "robots": robots,
     }
+    if scenario.network.present:
+        doc["network"] = network_metrics(result, scenario)
     doc.update(result.extra.get("plant_metrics", {}))  # what another plant reports of itself
     if lemma1 is not None:
         doc["lemma1"] = lemma1.to_dict()

@@ -69,6 +69,7 @@ from blocks.obstacle_field import make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
+from blocks.network import Radio, csr_rows, make_radio_link, radio_edges
 from blocks.obstacle_field import fold_radius
 from blocks.safety import (FOLD_MARGIN, barrier_pad, make_safety_filter, obstacle_barriers,
                            obstacle_clearance, robot_barriers, safety_inputs)
@@ -367,6 +368,14 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     T = None if ctl_spec is None or ctl_spec.rate is None else float(ctl_spec.period)
     delay = 0 if T is None else int(ctl_spec.delay_samples)
     noise = None if T is None else NoiseTable(sc.noise.seed, sc.noise.pose_std, len(topo.followers))
+    # §23: one radio block per robot-to-robot edge, between the sender (or its delay line)
+    # and the receiver's controller; the radio's edge order is L + U's rows
+    radio = (Radio(radio_edges(csr_rows(topo.M_sparse)), sc.network)
+             if T is not None and sc.network.present else None)
+    radio_of = {} if radio is None else {
+        (topo.followers[i], topo.followers[j]): e
+        for e, (i, j) in enumerate(zip(radio.recv.tolist(), radio.send.tolist()))}
+    links = []  # the radio blocks, after the delay lines
 
     syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
                               dt=T)]
@@ -446,6 +455,16 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         connections += [(f"{ctl}.{s}", f"reference.{s}") for s in REFERENCE_INPUTS]
         sender = "delay" if delay else "field"
         for j, _w in nbrs:
+            if radio is not None:  # controller <- radio_<i>_<j> <- sender_<j>
+                rl = f"radio_{rname}_{j}"
+                links.append(make_radio_link(rl, radio, radio_of[rname, j], T))
+                connections += [(f"{rl}.{s}", f"{sender}_{j}.{s}") for s in ("m_x", "m_y")]
+                if radio.range is not None:  # the true positions, what the radio sees
+                    connections += [(f"{rl}.{s}_{w}", f"robot_{who}.{s}") for who, w in
+                                    ((rname, "i"), (j, "j")) for s in ("x", "y")]
+                connections += [(f"{ctl}.m_x_{j}", f"{rl}.m_x"), (f"{ctl}.m_y_{j}", f"{rl}.m_y")]
+                x0.update({f"{rl}_m_x": 0.0, f"{rl}_m_y": 0.0})  # sample 0 always delivers
+                continue
             connections += [(f"{ctl}.m_x_{j}", f"{sender}_{j}.m_x"),
                             (f"{ctl}.m_y_{j}", f"{sender}_{j}.m_y")]
         outputs += [(f"{rname}_{s}", f"{rb}.{s}") for s in ("x", "y", "theta")]
@@ -465,6 +484,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
                        f"{est}_d_hat_x": spec.d_hat[0], f"{est}_d_hat_y": spec.d_hat[1]})
     outputs += [(f"ref_{s}", f"reference.{s}") for s in REFERENCE_OUTPUTS]
     syslist += delays
+    syslist += links
 
     sys = ct.interconnect(
         syslist,

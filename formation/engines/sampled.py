@@ -36,6 +36,7 @@ import numpy as np
 
 from blocks.controller import delayed_consensus_error, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
+from blocks.network import Radio, held_consensus_error, radio_edges
 from blocks.numerics import ARRAYS
 from blocks.robot import exact_arc
 from blocks.sensor import NoiseTable
@@ -45,7 +46,7 @@ from graphs.builder import ROBOT_OUTPUTS
 from .barriers import array_filter
 from .compiled import SampleKernel, compiled_or_none
 from .fused import build_fused
-from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT,
+from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
                           advance_floats, controller_front, controller_sample, sample_floats)
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
@@ -90,6 +91,15 @@ class Link:
             self._first = m if k == 0 else self._first
             self._sent.append(m)
 
+    def receive(self, k, hx, hy, x, layout):
+        """Each edge's m as received: None, a perfect radio (what is heard is received;
+        :class:`formation.engines.sample_step.RadioLink` is the lossy one)."""
+        return None
+
+    def kernel_inputs(self, k, x, layout):
+        """The compiled kernel's radio inputs: None, no radio."""
+        return None
+
 
 class SampledFormation:
     """The closed loop of a sampled scenario, stepped sample by sample.
@@ -133,15 +143,25 @@ class SampledFormation:
         self.kernel = fused.kernel
         self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, lay.n)
         self.reference = fused.reference
+        #: The lossy radio of ``[network]`` (:class:`blocks.network.Radio`, §23), or None.
+        self.radio = (Radio(radio_edges(lay.lu_rows), scenario.network)
+                      if scenario.network.present else None)
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
             limit = fused.max_kernel_lines  # None: asked for by name, any length
             self.sample_kernel = compiled_or_none(
-                lambda: SampleKernel(lay, self.period, max_lines=limit),
+                lambda: SampleKernel(lay, self.period, max_lines=limit,
+                                     radio=self.radio is not None),
                 auto=fused.requested_kernel == "auto")
             if self.sample_kernel is None:
                 self.kernel = "scalar"  # this loop's own choice; the fused engine keeps its own
+
+    def new_link(self):
+        """What the neighbours hear in a new run: a :class:`Link` of ``delay`` samples, behind
+        the radio where the scenario has one (:class:`formation.engines.sample_step.RadioLink`)."""
+        link = Link(self.delay)
+        return link if self.radio is None else RadioLink(link, self.radio)
 
     def noise(self, n_samples):
         """The pose noise of samples 0..n_samples-1, (n_samples, robots, 3)."""
@@ -149,12 +169,13 @@ class SampledFormation:
 
     # ------------------------------------------------------------------ one sample
 
-    def sample(self, t, X, noise_k, heard):
+    def sample(self, t, X, noise_k, heard, link=None, k=0):
         """The controller at sample time t, on arrays over robots: ``(signals, sent)``.
 
         ``X`` is the true state (nstates,), ``noise_k`` (robots, 3), ``heard``
         the neighbours' (m_x, m_y, s_bar_x, s_bar_y) as received, or None (no
-        delay: this sample's). ``signals`` is a (len(SAMPLE_SIGNALS), robots)
+        delay: this sample's); ``link`` (at sample ``k``) says what each edge
+        received where a radio may lose packets. ``signals`` is a (len(SAMPLE_SIGNALS), robots)
         array, ``sent`` what this sample sends. (A few robots without the
         CBF run on floats instead, in :meth:`_run_floats`.)
         """
@@ -175,6 +196,11 @@ class SampledFormation:
             sx, sy = front[3][0], front[3][1]
             hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard
             zx, zy = delayed_consensus_error(mx, my, hx, hy, ref[0], ref[1], lay.LU, self._diag)
+            rec = None if link is None else link.receive(k, hx, hy, X, lay)
+            if rec is not None:
+                rd = self.radio
+                zx, zy = held_consensus_error(zx, zy, hx, hy, rec[0], rec[1],
+                                              (rd.recv, rd.send, rd.lu))
             est = None if est_full is None else tuple(est_full)
             safety = (None if geo is None else
                       self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
@@ -207,7 +233,7 @@ class SampledFormation:
                                           self.noise_table[k].tolist(),
                                           self.reference(k * self.period), link),
                             dtype=float).T
-        sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k))
+        sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k), link, k)
         link.send(k, m)
         return sig
 
@@ -259,7 +285,7 @@ class SampledFormation:
         T = self.period
         x = list(X0)
         states, sigs, refs, fault = [list(x)], [], [], None
-        link = Link(self.delay)
+        link = self.new_link()
         lay = self.layout
         for k in range(n_samples):
             ref = self.reference(k * T)
@@ -287,15 +313,18 @@ class SampledFormation:
         X = np.empty((ns, n_samples + 1))
         X[:, 0] = X0
         S = np.empty((n_samples, n * nsig))
-        refs, fault, link = [], None, Link(self.delay)
+        refs, fault, link = [], None, self.new_link()
+        lay = self.layout
         faults = np.arange(n) * nsig + FAULT
         x, k = X[:, 0], 0
         for k in range(n_samples):
             ref = self.reference(k * T)
             refs.append(ref)
-            out = kern(x, noise[k], ref, link.heard(k))
+            out = kern(x, noise[k], ref, link.heard(k), link.kernel_inputs(k, x, lay))
             S[k] = out[:n * nsig]
-            link.send(k, out[n * nsig + ns:].copy())
+            link.send(k, out[n * nsig + ns:n * nsig + ns + 2 * n].copy())
+            if self.radio is not None:
+                link.kernel_received(out[n * nsig + ns + 2 * n:])
             if out[faults].any():
                 fault = k if fault is None else fault  # the first
                 if stop_on_fault:
@@ -326,7 +355,7 @@ class SampledFormation:
         self.noise(n_samples)  # the table drawn once for the run
         T = self.period
         states, sigs, fault = [X], [], None
-        link = Link(self.delay)
+        link = self.new_link()
         for k in range(n_samples):
             sig = self.controller_step(k, X, link)
             sigs.append(sig)
