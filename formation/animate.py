@@ -14,6 +14,7 @@ It reads only what ``formation-sim run`` wrote (:func:`formation.run_folder.read
 - the obstacles: r_o filled, R_o as a ring, and with ``[safety]`` CBF the
   radius that s̄_i is kept out of, ``r_o + ρ_i + δ_i`` or, with the field on
   too, the fold floor where it is larger (docs/departures.md §16);
+- the walls (§20): polylines as lines, closed walls filled;
 - the simulated time, and a panel with the formation errors |s_i − s_r + q_i|.
 
 The view follows the formation (the mean of the robots and s_r) at one
@@ -270,6 +271,19 @@ class Scene:
                 label = (r"CBF margin $r_o+\rho_i+\delta_i$" if not any(floors) else
                          r"CBF margin $\max(r_o+\rho_i+\delta_i$, fold floor$)$")
                 handles.append(Line2D([], [], ls=":", color="#c00000", label=label))
+        # walls (§20): lines, closed ones filled; they do not move
+        from matplotlib.patches import Polygon
+
+        for wall in getattr(sc, "walls", ()):
+            pts = np.array(wall.points, dtype=float)
+            if wall.closed:
+                ax.add_patch(Polygon(pts, closed=True, facecolor=OBSTACLE_COLOR, alpha=0.6,
+                                     edgecolor=OBSTACLE_COLOR, lw=1.2, zorder=3))
+            else:
+                ax.plot(pts[:, 0], pts[:, 1], color=OBSTACLE_COLOR, lw=2.0, zorder=3,
+                        solid_capstyle="butt")
+        if getattr(sc, "walls", ()):
+            handles.append(Line2D([], [], lw=2.0, color=OBSTACLE_COLOR, label="wall"))
 
         # the digraph: sender -> receiver; the leader's arrows start at s_r
         index = {r.name: i for i, r in enumerate(robots)}

@@ -13,7 +13,14 @@ Euler steps, shapely geometry for the collision checks, behaviours of its own
   (none, :data:`UNLIMITED`, without one), so that ir-sim never clips a command and
   the direction-preserving scaling of docs/departures.md §13 stays in
   charge; one static circle obstacle of radius r_o per scenario obstacle,
-  named ``obstacle <k>`` as in :func:`formation.metrics.collisions`.
+  named ``obstacle <k>`` as in :func:`formation.metrics.collisions`; one
+  obstacle per wall (docs/departures.md §20), named ``wall <w>``: a closed
+  wall as ir-sim's ``polygon`` (a filled area), a polyline as its
+  ``linestring``, at ``state [0, 0, 0]`` (ir-sim's default state would shift
+  every vertex). ir-sim silently replaces a self-intersecting polygon by its
+  bounding box, so :func:`refusal` refuses such a wall. ir-sim tests its
+  shapes at the steps only: a robot moving more than its diameter in one
+  step could cross a polyline unflagged (the metrics judge on the output grid).
 - **Each sample k** (:func:`simulate_irsim`): the robots' poses are read
   from ir-sim (its heading, which ir-sim wraps into [-pi, pi], is unwrapped against the
   last one); :meth:`formation.engines.sampled.SampledFormation.controller_step`
@@ -123,6 +130,12 @@ def refusal(scenario, source="<scenario>"):
         load_irsim()
     except MissingExtra as exc:
         return str(exc)
+    from shapely.geometry import Polygon  # ir-sim's own dependency
+
+    for w, wall in enumerate(getattr(scenario, "walls", ())):
+        if wall.closed and not Polygon(wall.points).is_valid:
+            return (f"{source}: --plant irsim: walls[{w}] is a self-intersecting polygon, which "
+                    "ir-sim would replace by its bounding box")
     return None
 
 
@@ -183,6 +196,7 @@ def world_document(scenario, order=None, *, goals=None, slots=None):
     pts = [(r.pose[0], r.pose[1]) for r in scenario.robots]
     pts += [(o.center[0] + s * o.outer_radius, o.center[1] + s * o.outer_radius)
             for o in scenario.obstacles for s in (-1.0, 1.0)]
+    pts += [tuple(q) for w in getattr(scenario, "walls", ()) for q in w.points]
     pts += list(slots or []) + list((goals or {}).values())
     P = np.array(pts, dtype=float).reshape(-1, 2)
     lo, hi = P.min(axis=0) - 1.0, P.max(axis=0) + 1.0
@@ -221,8 +235,25 @@ def world_document(scenario, order=None, *, goals=None, slots=None):
         "obstacle": [{"name": f"obstacle {k}", "shape": {"name": "circle",
                                                          "radius": float(o.inner_radius)},
                       "state": [float(o.center[0]), float(o.center[1]), 0.0]}
-                     for k, o in enumerate(scenario.obstacles)],
+                     for k, o in enumerate(scenario.obstacles)] + _wall_obstacles(scenario),
     }
+
+
+def _wall_obstacles(scenario):
+    """ir-sim obstacles of the walls (§20): ``polygon`` when closed, else ``linestring``.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as S
+    >>> from graphs.specs import WallSpec
+    >>> _wall_obstacles(S(walls=(WallSpec(((4, 5), (4, 7), (6, 7))),)))
+    [{'name': 'wall 0', 'shape': {'name': 'linestring', 'vertices': [[4.0, 5.0], [4.0, 7.0], [6.0, 7.0]]}, 'state': [0.0, 0.0, 0.0]}]
+    """
+    return [{"name": f"wall {w}",
+             "shape": {"name": "polygon" if wall.closed else "linestring",
+                       "vertices": [[float(x), float(y)] for x, y in wall.points]},
+             "state": [0.0, 0.0, 0.0]}  # not ir-sim's default [1, 1, 0]: it shifts the vertices
+            for w, wall in enumerate(getattr(scenario, "walls", ()))]
 
 
 def write_world(document, folder):

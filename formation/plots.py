@@ -81,12 +81,41 @@ class _Signals:
         return self.Y[self.row[label]]
 
 
+def draw_walls(ax, scenario, color="0.25", **kw):
+    """Draw the scenario's walls (docs/departures.md §20) on ``ax``: lines, closed ones filled.
+
+    The first wall is labelled "walls" for the legend; returns the artists.
+
+    Examples
+    --------
+    >>> import matplotlib; matplotlib.use("Agg")
+    >>> import matplotlib.pyplot as plt
+    >>> from types import SimpleNamespace as S
+    >>> from graphs.specs import WallSpec
+    >>> sc = S(walls=(WallSpec(((0, 0), (1, 0), (1, 1)), True), WallSpec(((2, 0), (3, 1)))))
+    >>> [type(a).__name__ for a in draw_walls(plt.subplots()[1], sc)]
+    ['Polygon', 'Line2D']
+    """
+    plt = _plt()
+    out = []
+    for w, wall in enumerate(getattr(scenario, "walls", ())):
+        label = "walls" if w == 0 else None
+        pts = np.array(wall.points, dtype=float)
+        if wall.closed:
+            out.append(ax.add_patch(plt.Polygon(pts, closed=True, facecolor=color, alpha=0.35,
+                                                edgecolor=color, lw=1.5, label=label, **kw)))
+        else:
+            out.append(ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=2.0, label=label,
+                               solid_capstyle="butt", **kw)[0])
+    return out
+
+
 def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_field=True,
                       xlim=None, ylim=None):
-    """Robot paths, the reference, the targets' offsets and the obstacles.
+    """Robot paths, the reference, the targets' offsets, the obstacles and the walls.
 
     Obstacles are drawn as a black cross with their r_o (solid) and R_o
-    (dotted) circles; the arrows on each path show the robot's heading at a
+    (dotted) circles, walls as grey lines (closed ones filled, :func:`draw_walls`); the arrows on each path show the robot's heading at a
     few times (their size is the figure's, not the robot's body). With more
     than :data:`FIGURE_MAX_ROBOTS` robots an even sample of paths is drawn
     over the density of all robots' positions, and the title says so.
@@ -118,6 +147,7 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
         for i in idx:
             ax.arrow(x[i], y[i], scale * math.cos(th[i]), scale * math.sin(th[i]),
                      color=c, width=0.15 * scale, length_includes_head=True)
+    draw_walls(ax, scenario)
     if show_field:
         for o in scenario.obstacles:
             cx, cy = o.center
@@ -296,7 +326,7 @@ def plot_wheels(run):
 
 
 def plot_safety(run):
-    """Each robot's clearance to the obstacles and to the other robots over time.
+    """Each robot's clearance to the obstacles, the walls and the other robots over time.
 
     Clearances are gaps between bodies, on the real positions s
     (docs/departures.md §17): to obstacle k, ``|s_i - c_k| - r_o,k - rho_i``;
@@ -306,9 +336,11 @@ def plot_safety(run):
     robots), drawn dotted; with ``field+cbf`` an obstacle's line is its fold
     floor where that is larger (:func:`graphs.builder.barrier_floors`). A symmetric-log axis: metres far away, centimetres
     close. Each robot's nearest robot is found with a ``cKDTree`` per output
-    time (:func:`formation.metrics.nearest_gaps`). Returns the Figure.
+    time (:func:`formation.metrics.nearest_gaps`). To the walls (§20), the gap
+    ``|s_i - p*| - rho_i`` to the nearest segment (negative inside a closed
+    wall, :func:`formation.metrics.wall_gaps`). Returns the Figure.
     """
-    from .metrics import nearest_gaps
+    from .metrics import nearest_gaps, wall_gaps
 
     run = _run(run)
     sc = run.scenario
@@ -322,6 +354,8 @@ def plot_safety(run):
     panels = []
     if sc.obstacles:
         panels.append("obstacles")
+    if getattr(sc, "walls", ()):
+        panels.append("walls")
     if len(robots) > 1:
         panels.append("robots")
     fig = _figure((9, 2.2 + 2.3 * max(1, len(panels))))
@@ -347,6 +381,10 @@ def plot_safety(run):
                               for o, f in zip(sc.obstacles, barrier_floors(sc))
                               for r_, p_ in kinds})
             title = r"clearance to the nearest obstacle $|s_i - c_k| - r_{o,k} - \rho_i$"
+        elif what == "walls":  # §20: s_bar is kept rho_i + delta_i from every segment
+            gap = wall_gaps(X, Y, sc)[0]
+            margins = sorted(set(np.round(delta, 12)))
+            title = r"clearance to the nearest wall $|s_i - p^*| - \rho_i$ (§20)"
         else:
             gap = nearest_gaps(X, Y, rho)  # min over j, from a cKDTree per time
             ds = sorted(set(np.round(delta, 12)))  # few distinct values, not N^2 pairs

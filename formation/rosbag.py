@@ -34,7 +34,9 @@ message per row unless noted (:func:`topics` lists them with their types):
 - ``/obstacles`` (visualization_msgs/msg/MarkerArray), once, at the first
   row, offered transient-local (latched): per obstacle an opaque CYLINDER of
   radius r_o (namespace ``obstacles``) and a translucent one of R_o
-  (``influence``).
+  (``influence``); per wall (docs/departures.md §20) a LINE_STRIP through its
+  points, closed walls back to their first point (namespace ``walls``, id the
+  wall's index, line width 0.05 m).
 
 Examples
 --------
@@ -368,4 +370,10 @@ def _write_messages(writer, ts, latched, run, stamps):
                         stamp, ns, i, m.Marker.CYLINDER,
                         m.pose(o.center[0], o.center[1], 0.0, z=0.5 * h),
                         (2.0 * radius, 2.0 * radius, h), color))
+            for i, wall in enumerate(getattr(sc, "walls", ())):  # §20: one LINE_STRIP a wall
+                pts = list(wall.points) + (list(wall.points[:1]) if wall.closed else [])
+                obstacles.append(m.marker(
+                    stamp, "walls", i, m.Marker.LINE_STRIP, m.pose(0, 0, 0), (0.05, 0, 0),
+                    (0.25, 0.25, 0.25, 1.0),
+                    [m.Point(x=float(x), y=float(y), z=0.0) for x, y in pts]))
             put("/obstacles", stamp, MarkerArray(markers=obstacles))
