@@ -111,6 +111,11 @@ def _both(*mutations):
     return mutate
 
 
+def _radio(**network):
+    """A sampled run (50 Hz) with the ``[network]`` table ``network``."""
+    return _both(_set(("control",), {"rate": 50.0}), _set(("network",), dict(network)))
+
+
 HALF_PI = math.pi / 2
 # (id, mutation, key, reason fragments). The key must appear in the message as
 # "<file>: <key>: <reason>".
@@ -250,6 +255,20 @@ CASES = [
     ("rho-string", _set(("reference", "rho"), "t"), "reference.rho", ["list of 2"]),
     ("reference-still", _set(("reference", "rho"), ["1", "2"]), "reference", ["never moves"]),
     ("bad-heading", _set(("reference", "heading"), "north"), "reference.heading", ["must be one of"]),
+    # [network] (§23)
+    ("network-loss-one", _radio(loss=1.0), "network.loss", ["must be < 1"]),
+    ("network-loss-negative", _radio(loss=-0.1), "network.loss", ["must be >= 0"]),
+    ("network-burst-below-one", _radio(loss=0.2, burst=0.5), "network.burst", ["must be >= 1"]),
+    ("network-burst-no-chain", _radio(loss=0.6, burst=1.0), "network.burst",
+     ["loss / (1 - loss) = 1.5"]),
+    ("network-range-zero", _radio(range=0.0), "network.range", ["must be > 0"]),
+    ("network-range-inf", _radio(range=math.inf), "network.range", ["must be finite"]),
+    ("network-seed-float", _radio(seed=2.0), "network.seed", ["integer"]),
+    ("network-seed-negative", _radio(seed=-3), "network.seed", ["integer >= 0"]),
+    ("network-unknown-key", _radio(los=0.3), "network.los", ["unknown key", "`loss`"]),
+    ("network-continuous", _set(("network",), {"loss": 0.3}), "network", ["needs control.rate"]),
+    ("network-not-a-table", _both(_set(("control",), {"rate": 50.0}), _set(("network",), 0.3)),
+     "network", []),
 ]
 CASE_IDS = [c[0] for c in CASES]
 assert len(set(CASE_IDS)) == len(CASE_IDS)
