@@ -31,6 +31,7 @@ Examples
 
 import collections
 import time
+import weakref
 
 import numpy as np
 
@@ -146,6 +147,7 @@ class SampledFormation:
         #: The lossy radio of ``[network]`` (:class:`blocks.network.Radio`, §23), or None.
         self.radio = (Radio(radio_edges(lay.lu_rows), scenario.network)
                       if scenario.network.present else None)
+        self._radio_links = weakref.WeakKeyDictionary()  # a plain Link -> its RadioLink
         #: One sample compiled (:class:`formation.engines.compiled.SampleKernel`), or None.
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
@@ -226,8 +228,10 @@ class SampledFormation:
         is read with sample k's noise, the neighbours' data through ``link``
         (a :class:`Link`; this sample's message is sent on it). The same
         kernel as :meth:`run` evaluates it: robot by robot on floats or on
-        arrays over robots.
+        arrays over robots. With a radio, a plain :class:`Link` (another
+        plant's, :mod:`formation.irsim`) is put behind it, once per link.
         """
+        link = self._behind_radio(link)
         if self.floats:
             return np.array(sample_floats(self.layout, k, np.asarray(X, float).tolist(),
                                           self.noise_table[k].tolist(),
@@ -236,6 +240,15 @@ class SampledFormation:
         sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k), link, k)
         link.send(k, m)
         return sig
+
+    def _behind_radio(self, link):
+        """``link`` behind :attr:`radio`: a :class:`Link` gets one RadioLink for its life."""
+        if self.radio is None or isinstance(link, RadioLink):
+            return link
+        wrapped = self._radio_links.get(link)
+        if wrapped is None:
+            wrapped = self._radio_links[link] = RadioLink(link, self.radio)
+        return wrapped
 
     def advance_controller(self, X, sig, T):
         """X with the controller's states (zeta, a_hat, d_hat) moved T seconds past a

@@ -248,3 +248,16 @@ def test_paper_late_error_under_loss(paper_late):
     rms = {k: v[0] for k, v in paper_late.items()}
     for p, short in ((0.3, 1.0), (0.6, 1.5)):  # longer loss runs cost more, at the same loss
         assert rms[0.0, None] < rms[p, short] < rms[p, None] < rms[p, 4.0]
+
+
+def test_another_plants_plain_link_is_put_behind_the_radio():
+    """formation.irsim steps controller_step with a plain Link: the radio still applies."""
+    from formation.engines.sampled import Link
+
+    eng = build_system("fused", scenario=scenario(four_doc(LOSSY, 2)), kernel="numpy")
+    X1, _, _ = eng.run(300)
+    X, link, xs = eng.x0.copy(), Link(eng.delay), []
+    for k in range(300):
+        xs.append(X)
+        X = eng.advance(X, eng.controller_step(k, X, link), eng.period)
+    assert np.array_equal(np.column_stack(xs + [X]), X1)
