@@ -293,38 +293,39 @@ def radio_report(radio, PX, PY, period, n_robots, silence=2.0):
     (3, 2, {'received_fraction': 0.3333333333333333, 'longest_silence_seconds': 2.0})
     """
     K = PX.shape[1] if PX.ndim == 2 else 0
-    E = radio.n_edges
-    reach = np.ones((max(K - 1, 0), E), dtype=bool)
+    E, N = radio.n_edges, n_robots
+    recv = radio.recv
+    incoming = np.bincount(recv, minlength=N)
+    # sample by sample: O(edges + robots) memory besides the chain's table
+    prev_lost = np.zeros(E, dtype=bool)
+    got = np.zeros(N)
+    run, longest = np.zeros(N, dtype=np.int64), np.zeros(N, dtype=np.int64)
+    n_lost = n_out = runs = 0
+    table = radio.table.rows(max(K, 1))
     for k in range(1, K):
-        reach[k - 1] = radio.reach(PX[:, k], PY[:, k])
-    bad = radio.table.rows(max(K, 1))[1:K]
-    lost = bad & reach
-    ok = ~bad & reach
-    starts = lost & ~np.vstack([np.zeros((1, E), dtype=bool), lost[:-1]]) if K > 1 else lost
-    runs = int(starts.sum())
+        reach = radio.reach(PX[:, k], PY[:, k])
+        lost = table[k] & reach
+        ok = reach & ~table[k]
+        n_out += int(E - reach.sum())
+        n_lost += int(lost.sum())
+        runs += int((lost & ~prev_lost).sum())
+        prev_lost = lost
+        heard = np.bincount(recv, weights=ok, minlength=N)
+        got += heard
+        run = np.where(heard > 0, 0, run + 1)
+        np.maximum(longest, run, out=longest)
     robots, silent = {}, []
-    incoming = np.bincount(radio.recv, minlength=n_robots)
-    heard = np.zeros((max(K - 1, 0), n_robots), dtype=bool)
-    for e, i in enumerate(radio.recv.tolist()):
-        heard[:, i] |= ok[:, e]
-    got = np.bincount(radio.recv, weights=ok.sum(axis=0), minlength=n_robots) if E else \
-        np.zeros(n_robots)
-    for i in range(n_robots):
+    for i in range(N):
         if not incoming[i]:
             robots[i] = None
             continue
-        longest = run = 0
-        for h in heard[:, i].tolist():
-            run = 0 if h else run + 1
-            longest = max(longest, run)
-        secs = longest * period
+        secs = float(longest[i]) * period
         robots[i] = {"received_fraction": float(got[i] / (incoming[i] * (K - 1))) if K > 1
                      else 1.0, "longest_silence_seconds": secs}
         if secs >= silence * (1.0 - 1e-9):
             silent.append(i)
-    n_lost = int(lost.sum())
     return {"packets_sent": int((K - 1) * E) if K > 1 else 0, "packets_lost": n_lost,
-            "packets_out_of_range": int((~reach).sum()),
+            "packets_out_of_range": n_out,
             "mean_burst": n_lost / runs if runs else None, "robots": robots, "silent": silent}
 
 

@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from formation.engines import ENGINES
-from formation.metrics import PAIRWISE_MAX_ROBOTS, RadioSilenceWarning
+from formation.metrics import PAIRWISE_MAX_ROBOTS, RadioSilenceWarning, silence_message
 from formation.refusal import PROG, MissingExtra, refuse, warn_line
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
                              load_scenario)
@@ -310,10 +310,8 @@ def _run(args):
         sys.stderr.write(f"{PROG}: warning: deadlock: the safety filter held robot {d['robot']} "
                          f"from t = {d['t_start']:.6g} s to {d['t_end']:.6g} s "
                          f"(docs/departures.md §16)\n")
-    for name in (metrics.get("network") or {}).get("silent", []):
-        secs = metrics["network"]["robots"][name]["longest_silence_seconds"]
-        warn_line(f"radio: robot {name} heard none of its neighbours for {secs:.6g} s "
-                  f"(docs/departures.md §23)")
+    if (metrics.get("network") or {}).get("silent"):
+        warn_line(silence_message(metrics["network"]))
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")

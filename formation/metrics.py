@@ -29,7 +29,7 @@ from .engines.barriers import WallIndex, geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
            "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
-           "PAIRWISE_MAX_ROBOTS", "network_metrics", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
+           "PAIRWISE_MAX_ROBOTS", "network_metrics", "silence_message", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
 
 #: A robot that heard none of its neighbours this long (s) is warned about (§23).
 RADIO_SILENCE_SECONDS = 2.0
@@ -521,13 +521,33 @@ def network_metrics(result, scenario):
     PY = Y[[labels.index(f"{r}_y") for r in names]]
     rep = radio_report(radio, PX, PY, float(scenario.control.period), len(names),
                        silence=RADIO_SILENCE_SECONDS)
-    for i in rep["silent"]:
-        warnings.warn(f"radio: robot {names[i]} heard none of its neighbours for "
-                      f"{rep['robots'][i]['longest_silence_seconds']:.6g} s "
-                      f"(docs/departures.md §23)", RadioSilenceWarning, stacklevel=3)
     rep["robots"] = {names[i]: v for i, v in rep["robots"].items()}
     rep["silent"] = [names[i] for i in rep["silent"]]
+    if rep["silent"]:
+        warnings.warn(silence_message(rep), RadioSilenceWarning, stacklevel=3)
     return rep
+
+
+def silence_message(network, most=5):
+    """One line on the robots of a ``network`` object that heard nobody for a sustained time.
+
+    Examples
+    --------
+    >>> net = {"silent": ["r2"], "robots": {"r2": {"longest_silence_seconds": 2.5}}}
+    >>> silence_message(net)
+    'radio: robot r2 heard none of its neighbours for 2.5 s (docs/departures.md §23)'
+    """
+    silent = network["silent"]
+    listed = ", ".join(f"{n} {network['robots'][n]['longest_silence_seconds']:.6g} s"
+                       for n in silent[:most])
+    if len(silent) == 1:
+        return (f"radio: robot {silent[0]} heard none of its neighbours for "
+                f"{network['robots'][silent[0]]['longest_silence_seconds']:.6g} s "
+                f"(docs/departures.md §23)")
+    more = f", and {len(silent) - most} more" if len(silent) > most else ""
+    return (f"radio: {len(silent)} robots heard none of their neighbours for "
+            f"{RADIO_SILENCE_SECONDS:g} s or more ({listed}{more}; metrics.json network.silent "
+            f"lists them; docs/departures.md §23)")
 
 
 def run_metrics(result, scenario, lemma1=None, pairwise=False):

@@ -261,3 +261,24 @@ def test_another_plants_plain_link_is_put_behind_the_radio():
         xs.append(X)
         X = eng.advance(X, eng.controller_step(k, X, link), eng.period)
     assert np.array_equal(np.column_stack(xs + [X]), X1)
+
+
+def test_cli_warns_of_a_silent_robot_in_one_line(tmp_path, capsys):
+    from formation.cli import main
+    from graphs.writer import dumps
+
+    path = tmp_path / "radio.toml"
+    path.write_text(dumps(paper_doc({"loss": 0.6, "burst": 60.0, "seed": 3}, t_final=30.0)))
+    code = main(["run", str(path), "--out", str(tmp_path / "out"), "--quiet", "--no-plots",
+                 "--engine", "fused"])
+    err = capsys.readouterr().err
+    assert code == 0
+    assert err == ("formation-sim: warning: radio: robot r2 heard none of its neighbours for "
+                   f"{_longest(tmp_path / 'out'):.6g} s (docs/departures.md §23)\n")
+
+
+def _longest(out):
+    import json
+
+    return json.loads((out / "metrics.json").read_text())["network"]["robots"]["r2"][
+        "longest_silence_seconds"]
