@@ -42,6 +42,9 @@ Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
   obstacles, of the minimum distance to the centre less the inner radius and
   the robot's body radius; below 0 is a contact; NaN without obstacles) and
   ``.max_abs_wheel`` (rad/s, the larger of max \\|w_r\\| and max \\|w_l\\|);
+- with ``[network]`` in any run (docs/departures.md §23): ``network.packets_sent``,
+  ``network.packets_lost``, ``network.packets_out_of_range`` and
+  ``network.mean_burst`` (NaN without a loss), from metrics.json's ``network`` object;
 - ``collisions``: the number of contact episodes (metrics.json's list).
 """
 
@@ -54,14 +57,17 @@ import os
 import sys
 import time
 import tomllib
+import warnings
 
 from .refusal import PROG, MissingExtra, refuse, require
 
-__all__ = ["METRICS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
+__all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
 
 #: Per-robot columns, ``<robot>.<metric>``.
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
            "max_abs_wheel")
+#: Run-level columns of a sweep with a radio, ``network.<key>`` of metrics.json.
+NETWORK_COLUMNS = ("packets_sent", "packets_lost", "packets_out_of_range", "mean_burst")
 #: The ``fault`` of a row that did not fault in the simulation.
 FAULTS = {"refused": "the engine refused the scenario, or its initial state is unusable",
           "exception": "the task raised",
@@ -120,6 +126,10 @@ def result_row(metrics, scenario):
                 "max_abs_wheel": max(m["max_abs_w_r"], m["max_abs_w_l"])}
         row.update((f"{r.name}.{k}", float(vals[k])) for k in METRICS)
     row["collisions"] = len(metrics["collisions"])
+    net = metrics.get("network")
+    if net:
+        row.update((f"network.{k}", math.nan if net[k] is None else net[k])
+                   for k in NETWORK_COLUMNS)
     return row
 
 
@@ -131,13 +141,16 @@ def _task(run, text, source, engine):
     """One run on a worker: the scenario from its TOML text, then :func:`run_scenario`."""
     from graphs.scenario import parse_scenario
 
+    from .metrics import RadioSilenceWarning
     from .runner import RunRefused, run_scenario
 
     t0 = time.perf_counter()
     try:
         scenario = parse_scenario(tomllib.loads(text), source=source)
-        row = result_row(run_scenario(scenario, engine, on_warning=lambda w: None).metrics,
-                         scenario)
+        with warnings.catch_warnings():  # the network columns say how the radio did
+            warnings.simplefilter("ignore", RadioSilenceWarning)
+            row = result_row(run_scenario(scenario, engine, on_warning=lambda w: None).metrics,
+                             scenario)
     except RunRefused as exc:
         row = _failed_row("refused", exc)
     except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
@@ -286,8 +299,10 @@ def _table(rows, runs, sweep):
     robots = []
     for r in runs:
         robots += [x.name for x in r.scenario.robots if x.name not in robots]
+    radio = [f"network.{k}" for k in NETWORK_COLUMNS] if any(
+        r.scenario.network.present for r in runs) else []
     cols = (["run", *sweep.swept_keys, "complete", "fault", "fault_message", "wall_seconds"]
-            + [f"{n}.{m}" for n in robots for m in METRICS] + ["collisions"])
+            + [f"{n}.{m}" for n in robots for m in METRICS] + radio + ["collisions"])
     by_run = {r.run: r for r in runs}
     data = []
     for row in sorted(rows, key=lambda x: x["run"]):
@@ -299,6 +314,8 @@ def _table(rows, runs, sweep):
     for c in ["wall_seconds", *cols[len(sweep.swept_keys) + 5:-1]]:
         df[c] = df[c].astype(float)
     df["collisions"] = df["collisions"].astype("Int64")  # None for a failed run
+    for c in radio[:3]:  # counts
+        df[c] = df[c].astype("Int64")
     df["complete"] = df["complete"].astype(bool)
     for c in ("fault", "fault_message"):
         df[c] = df[c].fillna(NO_FAULT).astype(str)

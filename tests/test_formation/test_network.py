@@ -282,3 +282,16 @@ def _longest(out):
 
     return json.loads((out / "metrics.json").read_text())["network"]["robots"]["r2"][
         "longest_silence_seconds"]
+
+
+def test_sweep_rows_carry_the_radio():
+    from formation.sweep import NETWORK_COLUMNS, result_row
+
+    sc = scenario(paper_doc({"loss": 0.3, "burst": 4.0, "seed": 3}, t_final=4.0))
+    m = run_scenario(sc, "fused").metrics
+    row = result_row(m, sc)
+    assert [row[f"network.{k}"] for k in NETWORK_COLUMNS] == [m["network"][k] for k in
+                                                             NETWORK_COLUMNS]
+    plain = default_scenario().with_simulation(t_final=0.5, output_step=0.25)
+    assert not any(k.startswith("network.") for k in result_row(run_scenario(plain).metrics,
+                                                                plain))
