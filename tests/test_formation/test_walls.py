@@ -13,7 +13,6 @@
 
 import json
 import math
-import sys
 import tomllib
 from pathlib import Path
 
@@ -480,7 +479,6 @@ def test_irsim_walls_where_ours_are(tmp_path):
         ours = wall_collisions(np.array([[x], [-50.0], [-60.0]]), np.array([[y], [0.0], [0.0]]),
                                np.zeros(1), sc)
         assert {c["with"] for c in ours if c["robot"] == "r1"} == want
-    env.end(0) if hasattr(env, "end") else None
 
 
 def test_irsim_refuses_a_self_intersecting_polygon():
