@@ -350,7 +350,6 @@ def make_radio_link(name, radio, edge, dt):
     T = _period(dt, name)
     ranged = radio.range is not None
     inputs = ["m_x", "m_y"] + (["x_i", "y_i", "x_j", "y_j"] if ranged else [])
-    i, j = int(radio.recv[edge]), int(radio.send[edge])
 
     def delivered(t, u):
         k = max(0, int(round(float(t) / T)))
@@ -368,7 +367,5 @@ def make_radio_link(name, radio, edge, dt):
     def update(t, x, u, params):
         return output(t, x, u, params)
 
-    sys = ct.nlsys(update, output, inputs=inputs, outputs=["m_x", "m_y"],
-                   states=["m_x", "m_y"], name=name, dt=T)
-    sys.radio_edge = (i, j)
-    return sys
+    return ct.nlsys(update, output, inputs=inputs, outputs=["m_x", "m_y"],
+                    states=["m_x", "m_y"], name=name, dt=T)

@@ -28,14 +28,17 @@ between it and the wheels::
 
 ``barriers_i`` reads transformed points only, so the chain stays short
 (transformer -> field -> controller -> cbf -> actuation). In a sampled loop
-with delay, s_bar_j is heard through the delay line with m_j.
+with delay, s_bar_j is heard through the delay line with m_j. With a lossy
+radio (``[network]``, docs/departures.md §23) each edge i <- j has a block
+``radio_<i>_<j>`` between ``field_<j>`` (or ``delay_<j>``) and
+``controller_<i>``: m_j as received, the last value where the packet is lost.
 
 Naming
 ------
 Blocks are ``robot_<n>``, ``transformer_<n>``, ``field_<n>``,
 ``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader),
 ``barriers_<n>``, ``cbf_<n>`` and ``actuation_<n>`` (with the safety filter),
-``sensor_<n>`` and ``delay_<n>`` (sampled) and one ``reference``. python-control forbids ``.`` in signal names, so the
+``sensor_<n>``, ``delay_<n>`` and ``radio_<i>_<j>`` (sampled) and one ``reference``. python-control forbids ``.`` in signal names, so the
 closed loop's outputs are ``<n>_<signal>`` (``r1_x``, ``r2_a_hat_y``) and the
 reference's are ``ref_<signal>`` (``ref_sr_x``); states are
 ``<block>_<state>`` (``robot_r1_theta``, ``transformer_r2_zeta``).
