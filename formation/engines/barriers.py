@@ -122,23 +122,56 @@ class WallIndex:
     def nearest(self, px, py):
         """``(distance, k)``: each point's nearest segment (inf, -1 when none or not finite).
 
-        The nearest piece's midpoint lies on a segment, so the nearest segment
-        is within that distance: one :meth:`near` query of that radius.
+        The segments of the few nearest pieces give a candidate D (the least
+        exact distance among them). Every other segment is at least the
+        farthest of those pieces' midpoint distance less ``half`` away; where
+        that bound does not exceed D, a :meth:`near` query of radius D decides
+        (ties included: the smallest k wins). Points are taken in chunks, so
+        memory stays bounded for N x T positions.
         """
         px, py = np.asarray(px, dtype=float).reshape(-1), np.asarray(py, dtype=float).reshape(-1)
         dist = np.full(px.size, np.inf)
         which = np.full(px.size, -1, dtype=np.intp)
-        ok = np.isfinite(px) & np.isfinite(py)
-        if self._tree is None or not ok.any():
+        if self._tree is None:
             return dist, which
-        d0 = np.full(px.size, -1.0)
-        d0[ok] = self._tree.query(np.column_stack([px[ok], py[ok]]))[0]
-        i, k, d = self.near(px, py, d0)
-        order = np.lexsort((k, d, i))  # per point: smallest d first, then smallest k
-        i, k, d = i[order], k[order], d[order]
-        first = np.flatnonzero(np.concatenate([[True], i[1:] != i[:-1]])) if i.size else i
-        dist[i[first]], which[i[first]] = d[first], k[first]
+        for lo in range(0, px.size, _NEAREST_CHUNK):
+            sl = slice(lo, lo + _NEAREST_CHUNK)
+            dist[sl], which[sl] = self._nearest(px[sl], py[sl])
         return dist, which
+
+    def _nearest(self, px, py):
+        dist = np.full(px.size, np.inf)
+        which = np.full(px.size, -1, dtype=np.intp)
+        ok = np.flatnonzero(np.isfinite(px) & np.isfinite(py))
+        if ok.size == 0:
+            return dist, which
+        m = min(8, self._tree.n)
+        dk, pk = self._tree.query(np.column_stack([px[ok], py[ok]]), k=m)
+        dk, pk = dk.reshape(ok.size, m), pk.reshape(ok.size, m)
+        k = self._owner[pk]
+        ax, ay, bx, by = (self.segments[k, c] for c in range(4))
+        d = segment_distance(px[ok, None], py[ok, None], ax, ay, bx, by)
+        best = _argmin_ties(d, k)  # smallest d, then smallest k
+        rows = np.arange(ok.size)
+        dist[ok], which[ok] = d[rows, best], k[rows, best]
+        unsure = ok[dk[:, -1] - self._half <= dist[ok]] if m < self._tree.n else ok[:0]
+        if unsure.size:
+            i, kk, dd = self.near(px[unsure], py[unsure], dist[unsure])
+            order = np.lexsort((kk, dd, i))
+            i, kk, dd = i[order], kk[order], dd[order]
+            first = np.flatnonzero(np.concatenate([[True], i[1:] != i[:-1]]))
+            dist[unsure[i[first]]], which[unsure[i[first]]] = dd[first], kk[first]
+        return dist, which
+
+
+#: Points per pass of :meth:`WallIndex.nearest`.
+_NEAREST_CHUNK = 100_000
+
+
+def _argmin_ties(d, k):
+    """Per row, the column of the smallest ``d``, the smallest ``k`` among equal ``d``."""
+    low = d == d.min(axis=1, keepdims=True)
+    return np.argmin(np.where(low, k, np.iinfo(np.intp).max), axis=1)
 
 
 class BarrierGeometry:

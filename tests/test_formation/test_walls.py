@@ -107,6 +107,20 @@ def test_index_nearest_is_exact():
     assert WallIndex(np.zeros((0, 4))).nearest(px, py)[1].max() == -1
 
 
+def test_index_nearest_ties_go_to_the_first_segment():
+    """Off a convex corner two segments are equally near (the shared vertex): the first wins."""
+    box = np.array([[0.0, 0.0, 2.0, 0.0], [2.0, 0.0, 2.0, 2.0], [2.0, 2.0, 0.0, 2.0],
+                    [0.0, 2.0, 0.0, 0.0]])
+    many = np.vstack([RNG.uniform(20, 40, (60, 4)), box])  # the box's segments are 60..63
+    px = np.array([-0.3, 2.5, 2.2, -1.0])
+    py = np.array([-0.4, -0.1, 2.9, 3.0])
+    d, k = WallIndex(many).nearest(px, py)
+    D = _brute(many, px, py)
+    np.testing.assert_array_equal(d, D.min(axis=1))
+    np.testing.assert_array_equal(k, D.argmin(axis=1))  # numpy's argmin: the first of a tie
+    assert k.tolist() == [60, 60, 61, 62]
+
+
 def test_pruned_rows_give_the_unpruned_solution():
     """The fused rows (index, exact pruning) give the QP of every segment within range."""
     seg = _floor_plan(120)
