@@ -168,6 +168,29 @@ def test_plain_loop_equals_fused_and_blocks(make, n):
                 np.testing.assert_allclose(row, ref[i], rtol=0, atol=1e-8, err_msg=f"{engine} {name} {sig}")
 
 
+@pytest.mark.parametrize("make, n", [(paper_full, 500), (four_robots, 500)], ids=["paper", "four"])
+def test_every_kernel_and_blocks_agree_on_a_lossy_radio(make, n):
+    """§23: the same run, with a lossy radio (bursts, a range that cuts links), in the fused
+    kernels and the block diagram, to 1e-9; both cases have delay_samples > 0."""
+    from graphs.specs import NetworkSpec
+
+    sc = make()
+    lossy = sc.replace(network=NetworkSpec(loss=0.4, burst=3.0, range=3.5, seed=2))
+    assert lossy.control.delay_samples > 0 and lossy.network.present
+    ref = build_system("fused", scenario=lossy, kernel="scalar")
+    Xr, Yr, fault = ref.run(n)
+    assert fault is None
+    X0, _, _ = build_system("fused", scenario=sc, kernel="scalar").run(n)
+    assert np.abs(Xr - X0).max() > 1e-3  # the radio matters in this run
+    for engine, kernel in (("fused", "numpy"), ("fused", "compiled"), ("blocks", None)):
+        eng = build_system(engine, scenario=lossy, **({} if kernel is None else {"kernel": kernel}))
+        X, Y, fault = eng.run(n)
+        assert fault is None
+        Xe = by_label(X, eng.state_labels, ref.state_labels)
+        np.testing.assert_allclose(Xe, Xr, rtol=0, atol=1e-9, err_msg=f"{engine} {kernel}")
+        np.testing.assert_allclose(Y, Yr, rtol=0, atol=1e-7, err_msg=f"{engine} {kernel}")
+
+
 @pytest.mark.parametrize("kernel", ["scalar", "numpy"])
 def test_run_is_controller_step_then_advance(kernel):
     """SampledFormation.run is controller_step (what another plant, formation.irsim,
