@@ -25,6 +25,7 @@ module                 paper equations  factory                 the equations
 ``lyapunov``           (16)                                     ``lyapunov``
 ``safety``             §16 (CBF)        :func:`make_safety_filter`  ``obstacle_barriers``,
                                                                 ``robot_barriers``,
+                                                                ``wall_barriers`` (§20),
                                                                 ``filter_velocity``
 ``barriers``           §16 rows         :func:`make_barriers`   (``safety``'s barriers)
 ``actuation``          (13) after §16   :func:`make_actuation`  ``law_actuation``
