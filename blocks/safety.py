@@ -102,6 +102,7 @@ __all__ = [
     "segment_closest",
     "segment_distance",
     "wall_barriers",
+    "segments_cross",
     "inside_polygon",
     "pack_constraints",
     "filter_velocity",
@@ -333,6 +334,38 @@ def wall_barriers(sx, sy, ax, ay, bx, by, clearance, alpha, xp=None):
     xp = xp or namespace(sx, sy, ax, ay, bx, by, clearance, alpha)
     qx, qy = segment_closest(sx, sy, ax, ay, bx, by, xp)
     return _barrier(sx - qx, sy - qy, clearance, alpha, xp)
+
+
+def segments_cross(p0x, p0y, p1x, p1y, ax, ay, bx, by):
+    """True where the segment [p0, p1] meets the segment [a, b] (touching included).
+
+    The orientation test: each segment's end points are not strictly on one
+    side of the other's line, and their bounding boxes overlap (which
+    decides the collinear case). Exact signs for the products of floats up
+    to rounding. Floats or arrays (elementwise with broadcasting).
+
+    Examples
+    --------
+    >>> segments_cross(0.0, -1.0, 0.0, 1.0, -1.0, 0.0, 1.0, 0.0)       # an X
+    True
+    >>> segments_cross(0.0, 0.5, 0.0, 1.0, -1.0, 0.0, 1.0, 0.0)        # above: no
+    False
+    >>> segments_cross(np.array([2.0, 0.5]), 0.0, np.array([3.0, 1.5]), 0.0,
+    ...                0.0, 0.0, 1.0, 0.0).tolist()                    # collinear
+    [False, True]
+    """
+    def orient(ux, uy, vx, vy, wx, wy):
+        return (vx - ux) * (wy - uy) - (vy - uy) * (wx - ux)
+
+    o1 = orient(ax, ay, bx, by, p0x, p0y)
+    o2 = orient(ax, ay, bx, by, p1x, p1y)
+    o3 = orient(p0x, p0y, p1x, p1y, ax, ay)
+    o4 = orient(p0x, p0y, p1x, p1y, bx, by)
+    lo, hi = np.minimum, np.maximum
+    boxes = ((lo(p0x, p1x) <= hi(ax, bx)) & (lo(ax, bx) <= hi(p0x, p1x))
+             & (lo(p0y, p1y) <= hi(ay, by)) & (lo(ay, by) <= hi(p0y, p1y)))
+    out = (o1 * o2 <= 0.0) & (o3 * o4 <= 0.0) & boxes
+    return bool(out) if np.ndim(out) == 0 else out
 
 
 def inside_polygon(x, y, px, py):

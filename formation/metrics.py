@@ -22,7 +22,7 @@ import numpy as np
 
 from scipy.spatial import cKDTree
 
-from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap
+from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap, segments_cross
 from graphs.builder import wall_of_segment, wall_segments
 
 from .engines.barriers import WallIndex, geometry
@@ -256,8 +256,12 @@ def wall_collisions(X, Y, t, scenario):
     Robot i touches wall w while its real position s_i is within its body
     radius of one of the wall's segments (:func:`blocks.safety.in_contact`
     of the distance to the segment and ``body_radius_i``), or inside w when
-    w is closed. ``with`` is ``"wall <w>"``. Segments near each robot come
-    from :class:`formation.engines.barriers.WallIndex`: O(log E) per point.
+    w is closed. So that a thin wall cannot be passed between two output
+    rows unseen (a robot of body radius 0 is never within 0 of a line), the
+    straight move from one row to the next that crosses a segment
+    (:func:`blocks.safety.segments_cross`) is a contact at the later row too.
+    ``with`` is ``"wall <w>"``. Segments near each robot come from
+    :class:`formation.engines.barriers.WallIndex`: O(log E) per point.
 
     Examples
     --------
@@ -268,6 +272,9 @@ def wall_collisions(X, Y, t, scenario):
     >>> X, Y = np.array([[-1.0, -0.1, -1.0, 1.0]]), np.array([[1.0, 1.0, 1.0, 1.0]])
     >>> wall_collisions(X, Y, np.arange(4.0), sc)       # touched at t = 1, inside at t = 3
     [{'t': 1.0, 'robot': 'a', 'with': 'wall 0'}, {'t': 3.0, 'robot': 'a', 'with': 'wall 0'}]
+    >>> line = S(walls=(WallSpec(((0.0, -1.0), (0.0, 1.0))),), robots=(S(name="p", body_radius=0.0),))
+    >>> wall_collisions(np.array([[-0.1, 0.1, 0.3]]), np.zeros((1, 3)), np.arange(3.0), line)
+    [{'t': 1.0, 'robot': 'p', 'with': 'wall 0'}]
     """
     walls = getattr(scenario, "walls", ())
     if not walls:
@@ -280,9 +287,10 @@ def wall_collisions(X, Y, t, scenario):
     p, k, d = idx.near(X.reshape(-1), Y.reshape(-1), np.repeat(rho, T))
     hit = in_contact(d, rho[p // T])
     i_in, j_in, w_in = _inside_closed_walls(X, Y, scenario)
-    i = np.concatenate([p[hit] // T, i_in])
-    j = np.concatenate([p[hit] % T, j_in])
-    w = np.concatenate([owner[k[hit]], w_in])
+    i_x, j_x, w_x = _crossings(X, Y, idx, owner)
+    i = np.concatenate([p[hit] // T, i_in, i_x])
+    j = np.concatenate([p[hit] % T, j_in, j_x])
+    w = np.concatenate([owner[k[hit]], w_in, w_x])
     W = len(walls)
     code = np.unique((i.astype(np.int64) * W + w) * T + j)
     pair, row = code // T, code % T
@@ -290,6 +298,29 @@ def wall_collisions(X, Y, t, scenario):
         if code.size else np.zeros(0, dtype=bool)
     return [{"t": float(t[r]), "robot": names[int(c // W)], "with": f"wall {int(c % W)}"}
             for c, r in zip(pair[start], row[start])]
+
+
+def _crossings(X, Y, idx, owner):
+    """``(i, j, w)``: robot i's move from row j - 1 to row j crosses a segment of wall w.
+
+    A segment that meets the move is within half its length of its midpoint:
+    one :meth:`WallIndex.near` query per move, then the exact test.
+    """
+    none = (np.zeros(0, dtype=np.intp),) * 3
+    n, T = X.shape
+    if T < 2:
+        return none
+    x0, y0, x1, y1 = X[:, :-1], Y[:, :-1], X[:, 1:], Y[:, 1:]
+    half = 0.5 * np.hypot(x1 - x0, y1 - y0)
+    p, k, _ = idx.near((0.5 * (x0 + x1)).reshape(-1), (0.5 * (y0 + y1)).reshape(-1),
+                       half.reshape(-1))
+    if p.size == 0:
+        return none
+    seg = idx.segments[k]
+    a, b = p // (T - 1), p % (T - 1)
+    cross = segments_cross(x0[a, b], y0[a, b], x1[a, b], y1[a, b], seg[:, 0], seg[:, 1],
+                           seg[:, 2], seg[:, 3])
+    return a[cross], b[cross] + 1, owner[k[cross]]
 
 
 def wall_gaps(X, Y, scenario):

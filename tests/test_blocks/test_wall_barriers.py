@@ -215,3 +215,24 @@ def test_barrier_block_takes_the_walls():
     for (h, ax, ay, g), row in zip(want, rows):
         assert tuple(row) == pytest.approx((ax, ay, -g * h), abs=1e-12)
     assert rows[3].tolist() == [0.0, 0.0, -math.inf]  # 40 m away, beyond sensing range
+
+
+def test_segments_cross_against_the_crossing_point():
+    """segments_cross against solving p0 + s (p1 - p0) = a + t (b - a) for s, t in [0, 1]."""
+    from blocks.safety import segments_cross
+
+    p0, p1 = RNG.uniform(-3, 3, (3000, 2)), RNG.uniform(-3, 3, (3000, 2))
+    a, b = RNG.uniform(-3, 3, (3000, 2)), RNG.uniform(-3, 3, (3000, 2))
+    got = segments_cross(p0[:, 0], p0[:, 1], p1[:, 0], p1[:, 1], a[:, 0], a[:, 1], b[:, 0],
+                         b[:, 1])
+    d, e = p1 - p0, b - a
+    M = np.stack([np.column_stack([d[:, 0], -e[:, 0]]), np.column_stack([d[:, 1], -e[:, 1]])],
+                 axis=1)
+    st = np.linalg.solve(M, (a - p0)[..., None])[..., 0]
+    want = (st >= 0).all(axis=1) & (st <= 1).all(axis=1)
+    assert 300 < want.sum() < 2700
+    np.testing.assert_array_equal(got, want)
+    # touching at an end point, and collinear overlap or not
+    assert segments_cross(0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 5.0)
+    assert segments_cross(0.0, 0.0, 2.0, 0.0, 1.0, 0.0, 3.0, 0.0)
+    assert not segments_cross(0.0, 0.0, 1.0, 0.0, 1.5, 0.0, 3.0, 0.0)

@@ -328,8 +328,24 @@ def test_a_safe_start_near_a_wall_is_accepted():
 # --------------------------------------------------------------------------- judges
 
 
+def _crosses(x, y, seg):
+    """Per move j-1 -> j: does it meet one of ``seg``? Solving p0 + s d = a + t e for s, t."""
+    out = np.zeros(x.size - 1, dtype=bool)
+    for j in range(1, x.size):
+        p0, d = np.array([x[j - 1], y[j - 1]]), np.array([x[j] - x[j - 1], y[j] - y[j - 1]])
+        for ax, ay, bx, by in seg:
+            e = np.array([bx - ax, by - ay])
+            M = np.column_stack([d, -e])
+            if abs(np.linalg.det(M)) < 1e-14:
+                continue  # parallel: a random walk is never exactly collinear with a wall
+            st = np.linalg.solve(M, np.array([ax, ay]) - p0)
+            out[j - 1] |= bool((0 <= st[0] <= 1) and (0 <= st[1] <= 1))
+    return out
+
+
 def test_wall_collisions_against_brute_force():
-    """Contacts: distance to any segment < rho, or inside (matplotlib's contains_points)."""
+    """Contacts: distance to any segment < rho, inside (matplotlib's contains_points), or
+    a move between two rows that crosses a segment (solved for the crossing point)."""
     from types import SimpleNamespace as S
 
     walls = (WallSpec(((0.0, 0.0), (3.0, 0.0), (3.0, 2.0), (0.0, 2.0)), True),
@@ -354,10 +370,13 @@ def test_wall_collisions_against_brute_force():
             if wall.closed:
                 hit |= MplPath(np.array(wall.points)).contains_points(
                     np.column_stack([X[i], Y[i]]))
+            hit[1:] |= _crosses(X[i], Y[i], s)
             starts = np.flatnonzero(hit & ~np.concatenate([[False], hit[:-1]]))
             want += [{"t": float(t[j]), "robot": r.name, "with": f"wall {w}"} for j in starts]
     key = lambda c: (c["t"], c["robot"], c["with"])  # noqa: E731
     assert len(want) > 5
+    # the point robot r0 meets wall 1 (a polyline) only by crossing it between rows
+    assert any(c["robot"] == "r0" and c["with"] == "wall 1" for c in want)
     assert sorted(got, key=key) == sorted(want, key=key)
     # the gaps: signed distance to the nearest segment less rho, negative inside
     gap, wall = wall_gaps(X, Y, sc)
