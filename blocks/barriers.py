@@ -21,6 +21,7 @@ outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 + E (K obstacles, N robo
 import control as ct
 import numpy as np
 
+from .obstacle_field import Obstacles
 from .safety import (barrier_pad, obstacle_barriers, obstacle_clearance, pack_constraints,
                      robot_barriers, safety_inputs, segment_distance, wall_barriers)
 
@@ -54,7 +55,9 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     others : sequence of RobotSpec-like
         Every other robot (``name``, ``body_radius``, ``omega1``).
     obstacles : sequence of (center, inner_radius) or (center, inner_radius, floor)
-        Each obstacle's centre, inner radius r_o and keep-out floor for s_bar
+        Each obstacle's centre (two numbers, or numbers and expressions in t
+        for a moving one: the block then evaluates c_k(t), c_dot_k(t) at its
+        time t, docs/departures.md §19), inner radius r_o and keep-out floor for s_bar
         (:func:`blocks.safety.obstacle_clearance`; 0 when omitted).
     alpha : float
         The class-K gain (1/s).
@@ -92,6 +95,11 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     pad_i = barrier_pad(robot.body_radius, robot.omega1)
     pads = np.array([barrier_pad(o.body_radius, o.omega1) for o in others], dtype=float)
     obstacles = [(o[0], o[1], o[2] if len(o) > 2 else 0.0) for o in obstacles]
+    moving = Obstacles(np.zeros((len(obstacles), 2)), 1.0, 2.0,
+                       motion=[o[0] for o in obstacles]) if obstacles else Obstacles.none()
+    if moving.moving:  # §19: centres c_k(t), evaluated at the block's time
+        centre0 = moving.at(0.0).centers
+        obstacles = [((float(c[0]), float(c[1])),) + o[1:] for c, o in zip(centre0, obstacles)]
     cx = np.array([o[0][0] for o in obstacles], dtype=float)
     cy = np.array([o[0][1] for o in obstacles], dtype=float)
     clear = obstacle_clearance(np.array([o[1] for o in obstacles], dtype=float), pad_i,
@@ -104,7 +112,13 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     def output(t, x, u, params):
         u = np.asarray(u, dtype=float)
         sx, sy, ox, oy = u[0], u[1], u[2::2], u[3::2]
-        ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, clear, alpha)
+        if moving.moving:
+            now = moving.at(t)
+            c, v = now.centers, now.velocities
+            ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, c[:, 0], c[:, 1], clear, alpha,
+                                                     cdot_x=v[:, 0], cdot_y=v[:, 1])
+        else:
+            ax_o, ay_o, b_o, h_o = obstacle_barriers(sx, sy, cx, cy, clear, alpha)
         ax_r, ay_r, b_r, h_r = robot_barriers(sx, sy, ox, oy, pad_i + pads, alpha)
         ax_w, ay_w, b_w, h_w = wall_barriers(sx, sy, seg[:, 0], seg[:, 1], seg[:, 2], seg[:, 3],
                                              pad_i, alpha)

@@ -358,7 +358,8 @@ _FAULT_STAGE = (0.0,) * 9 + (1.0,) + (0.0,) * 7 + (_NON_FINITE, 0.0, 0.0)
 
 
 def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
-                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None, safety=None):
+                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None, safety=None,
+                drift=None):
     """The corrected control law (13) with the adaptive law (15), for one robot or many.
 
     Parameters
@@ -389,6 +390,11 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         keeps every barrier (:func:`blocks.safety.filter_velocity` on the
         caller's rows). The wheel scaling of :func:`wheel_scaling` keeps it
         safe (§13).
+    drift : pair, optional
+        ``(w_x, w_y)``: the known rate of m_i that nu_i does not cause
+        (moving obstacles: :func:`blocks.obstacle_field.field_drift`,
+        docs/departures.md §18). The law asks ``(I - J_E) nu = Omega0 - w``,
+        so that dm_i/dt = Omega0 exactly. None: no such term (still obstacles).
 
     Returns
     -------
@@ -418,7 +424,7 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     """
     xp = xp or namespace(theta, z_x, m_x, Jxx)
     stage = law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
-                        m_x, m_y, z_x, z_y, ref, est, g, estimated_heading, xp)
+                        m_x, m_y, z_x, z_y, ref, est, g, estimated_heading, xp, drift)
     if stage is _FAULT_STAGE:
         return _FAULT_FLOATS
     nu_x, nu_y = stage[0], stage[1]
@@ -430,11 +436,12 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
 
 
 def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
-                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None):
+                m_x, m_y, z_x, z_y, ref, est, g, estimated_heading=False, xp=None, drift=None):
     """The first half of :func:`control_law`: everything up to the nominal ``nu_nom``.
 
     Same parameters as :func:`control_law` (without ``safety``). Returns the
-    tuple :data:`STAGE`: ``nu_nom = (I - J_E)^-1 Omega0`` and what
+    tuple :data:`STAGE`: ``nu_nom = (I - J_E)^-1 (Omega0 - w)`` (w = ``drift``, 0
+    when None) and what
     :func:`law_actuation` needs to finish the law. The safety filter of
     docs/departures.md §16 acts between the two halves; the block diagram
     wires it there (:func:`make_controller` with ``safety=True``,
@@ -478,7 +485,9 @@ def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     k1P = g.k1P
     o0x = -k1P * z_x + ffx
     o0y = -k1P * z_y + ffy
-    # (I - J_E) s_bar_dot = Omega0   (§10)
+    if drift is not None:  # §18: dm/dt = (I - J_E) nu + w, asked to be Omega0
+        o0x, o0y = o0x - drift[0], o0y - drift[1]
+    # (I - J_E) s_bar_dot = Omega0 - w   (§10, §18)
     a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
     det_ij = a11 * a22 - a12 * a12
     q11, q21, q12, q22, det_q, dRh_x, dRh_y = input_matrix_entries(theta, theta_bar, h1, h2,
@@ -568,7 +577,7 @@ def controller_inputs(neighbors, pinned, heading="broadcast"):
 
 
 def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, safety=False,
-                    lu_row=None):
+                    lu_row=None, drift=False):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -598,6 +607,10 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         neighbours in the order given: ``(L + U)_ii, (L + U)_ij1, ...``, as the
         topology holds it (:meth:`graphs.topology.Topology.lu_row`; the
         builder passes it). L + U is assembled once, by the topology.
+    drift : bool
+        Moving obstacles (docs/departures.md §18): the block also reads
+        ``w_x, w_y`` (the field block's :func:`blocks.obstacle_field.field_drift`),
+        its last two inputs, and passes them to the law as ``drift``.
 
     Returns
     -------
@@ -625,6 +638,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         raise ValueError(f"{name}: heading must be 'broadcast' or 'estimated', got {heading!r}")
     estimated = heading == "estimated" and not gains.pinned
     names = controller_inputs([j for j, _ in neighbors], gains.pinned, heading)
+    if drift:
+        names = names + ["w_x", "w_y"]
     n_fixed = len(OWN_INPUTS) + len(FIELD_INPUTS) + len(REFERENCE_INPUTS)
     i_ref = len(OWN_INPUTS) + len(FIELD_INPUTS)
     i_est = n_fixed
@@ -645,6 +660,9 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         Ex, Ey, Jxx, Jxy, Jyy, inside = u[len(OWN_INPUTS):i_ref]
         ref = u[i_ref:n_fixed] + (u[i_est + 4:i_est + 6] if estimated else [0.0, 0.0])
         est = None if gains.pinned else u[i_est:i_est + 4]
+        w = None
+        if drift:
+            w, u = u[-2:], u[:-2]
         mx, my = exchanged_point(sx, sy, gains.qx, gains.qy, Ex, Ey)
         zx, zy = consensus_error(np.array([mx] + u[i_m::2]), np.array([my] + u[i_m + 1::2]),
                                  ref[0], ref[1], row)
@@ -652,9 +670,10 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         if safety:
             return np.array([zx, zy, mx, my, *law_nominal(th, tb, h1, h2, dh1, dh2, dh3, Jxx,
                                                            Jxy, Jyy, inside, mx, my, zx, zy,
-                                                           ref, est, gains, estimated, FLOATS)])
+                                                           ref, est, gains, estimated, FLOATS,
+                                                           w)])
         law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx, zy,
-                          ref, est, gains, estimated)
+                          ref, est, gains, estimated, drift=w)
         wr, wl, zd, _, _, _, _, ex, ey, code, det_ij, det_q, scale, active, speed, nom = law
         return np.array([wr, wl, zd, *reported_signals(code, zx, zy, mx, my, ex, ey, det_ij,
                                                         det_q), scale, active, speed, nom])

@@ -21,7 +21,9 @@ Signals
 -------
 inputs  : ``px``, ``py`` (the point where the field is evaluated, s_bar)
 outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyy`` (J_E is symmetric), ``inside``,
-          ``m_x``, ``m_y``
+          ``m_x``, ``m_y``; with moving obstacles also ``w_x``, ``w_y``
+          (:func:`field_drift`, docs/departures.md §18): the block evaluates
+          the centres c_k(t) at its own time t.
 
 ``m = p + q - E`` is what the robot's neighbours receive (the terms
 ``s_bar_j + q_j - E_j`` of z_i). It comes out of this block, not out of the
@@ -41,6 +43,7 @@ __all__ = [
     "potential",
     "obstacle_terms",
     "field_sums",
+    "field_drift",
     "field_terms",
     "exchanged_point",
     "Obstacles",
@@ -48,10 +51,13 @@ __all__ = [
     "make_obstacle_field",
     "INPUTS",
     "OUTPUTS",
+    "MOVING_OUTPUTS",
 ]
 
 INPUTS = ["px", "py"]
 OUTPUTS = ["Ex", "Ey", "Jxx", "Jxy", "Jyy", "inside", "m_x", "m_y"]
+#: With moving obstacles the block also outputs :func:`field_drift` (§18).
+MOVING_OUTPUTS = ["w_x", "w_y"]
 
 # exp(x) underflows to 0 below about -745; below this B is treated as exactly 0.
 _EXP_FLOOR = -700.0
@@ -74,9 +80,19 @@ class Obstacles:
     0
     """
 
-    __slots__ = ("centers", "inner_radius", "outer_radius", "strength", "rows")
+    __slots__ = ("centers", "inner_radius", "outer_radius", "strength", "rows", "velocities",
+                 "motion")
 
-    def __init__(self, centers, inner_radius, outer_radius, strength=1.0):
+    def __init__(self, centers, inner_radius, outer_radius, strength=1.0, motion=None,
+                 velocities=None):
+        # motion: per obstacle a pair of floats or blocks.expressions.Expression in t
+        # (docs/departures.md §18); centers are then c_k(0) and at(t) gives the set at t
+        if motion is not None:
+            motion = tuple(tuple(motion_k) for motion_k in motion)
+            if not any(callable(getattr(f, "d1", None)) for row in motion for f in row):
+                motion = None  # every coordinate a number: a still obstacle
+        if motion is not None and velocities is None:
+            centers, velocities = _motion_at(motion, 0.0)
         c = np.asarray(centers, dtype=float).reshape(-1, 2)
         n = c.shape[0]
         r = np.broadcast_to(np.asarray(inner_radius, dtype=float), (n,)).copy()
@@ -96,6 +112,42 @@ class Obstacles:
         #: One tuple ``(cx, cy, r_o, R_o, strength)`` of Python floats per obstacle.
         self.rows = tuple(zip(c[:, 0].tolist(), c[:, 1].tolist(), r.tolist(), R.tolist(),
                               z.tolist()))
+        #: The centres' velocities c_dot_k, (n, 2), or None for still obstacles.
+        self.velocities = None
+        if velocities is not None:
+            v = np.array(velocities, dtype=float).reshape(n, 2)
+            if not np.all(np.isfinite(v)):
+                raise ValueError("obstacle velocities must be finite")
+            v.setflags(write=False)
+            self.velocities = v
+        #: The centres as functions of t (pairs of floats or expressions), or None.
+        self.motion = motion
+
+    @property
+    def moving(self):
+        """Whether some centre moves (then :meth:`at` gives the set at a time)."""
+        return self.motion is not None
+
+    def at(self, t):
+        """The obstacles at time ``t``: centres c_k(t) and velocities c_dot_k(t) (§18).
+
+        A still set is returned as it is (the same object, the same numbers).
+
+        Examples
+        --------
+        >>> from blocks.expressions import parse_expression
+        >>> obs = Obstacles([[0.0, 0.0]], 0.5, 2.0, motion=[(parse_expression("3 - 0.5*t"), 1.0)])
+        >>> snap = obs.at(2.0)
+        >>> snap.centers.tolist(), snap.velocities.tolist(), snap.moving
+        ([[2.0, 1.0]], [[-0.5, 0.0]], False)
+        >>> still = Obstacles([[1.0, 2.0]], 0.5, 2.0)
+        >>> still.at(5.0) is still
+        True
+        """
+        if self.motion is None:
+            return self
+        c, v = _motion_at(self.motion, float(t))
+        return Obstacles(c, self.inner_radius, self.outer_radius, self.strength, velocities=v)
 
     @classmethod
     def none(cls):
@@ -107,6 +159,15 @@ class Obstacles:
 
     def __repr__(self):
         return f"Obstacles(n={len(self)})"
+
+
+def _motion_at(motion, t):
+    """Centres and velocities ``(K, 2)`` of pairs of numbers or expressions at time t."""
+    c = [[float(f(t)) if callable(getattr(f, "d1", None)) else float(f) for f in row]
+         for row in motion]
+    v = [[float(f.d1(t)) if callable(getattr(f, "d1", None)) else 0.0 for f in row]
+         for row in motion]
+    return c, v
 
 
 def potential(L, inner_radius, outer_radius, strength=1.0, xp=None):
@@ -279,6 +340,57 @@ def field_sums(px, py, obstacles, xp=None):
                  for w in terms)
 
 
+def field_drift(px, py, obstacles, xp=None):
+    """The rate of m = s_bar + q - E that nu does not cause: ``w = sum_k J_k c_dot_k`` (§18).
+
+    With E = sum_k e_k(s_bar - c_k), dE/dt = sum_k J_k (nu - c_dot_k), so
+    dm/dt = (I - J_E) nu + w; the law asks (I - J_E) nu = Omega0 - w
+    (:func:`blocks.controller.law_nominal`, ``drift``). ``obstacles`` is a
+    set at one time (:meth:`Obstacles.at`); a still set gives ``(0, 0)``.
+    Floats or arrays of points, as :func:`field_sums`.
+
+    Examples
+    --------
+    >>> obs = Obstacles([[0.0, 0.0]], 0.5, 2.0, velocities=[[0.0, -1.0]])
+    >>> wx, wy = field_drift(1.0, 0.0, obs)    # J = diag(E', E/L): w = (0, -E/L)
+    >>> E = field_sums(1.0, 0.0, obs)[0]
+    >>> wx == 0.0 and abs(wy + E) < 1e-15
+    True
+    """
+    xp = xp or namespace(px, py)
+    v = obstacles.velocities
+    if xp is not ARRAYS:
+        wx = wy = 0.0
+        if v is None:
+            return wx, wy
+        for (cx, cy, r, R, z), (vx, vy) in zip(obstacles.rows, v.tolist()):
+            dx, dy = px - cx, py - cy
+            if dx * dx + dy * dy >= R * R:
+                continue
+            _, _, jxx, jxy, jyy, _ = obstacle_terms(dx, dy, r, R, z, xp)
+            wx += jxx * vx + jxy * vy
+            wy += jxy * vx + jyy * vy
+        return wx, wy
+    px, py = np.broadcast_arrays(np.asarray(px, dtype=float), np.asarray(py, dtype=float))
+    shape, n = px.shape, px.size
+    zero = np.zeros(shape)
+    if v is None or len(obstacles) == 0:
+        return zero, zero
+    c = obstacles.centers
+    dx = px.reshape(-1, 1) - c[:, 0]
+    dy = py.reshape(-1, 1) - c[:, 1]
+    near = dx * dx + dy * dy < obstacles.outer_radius ** 2
+    if not near.any():
+        return zero, zero
+    cell, ob = np.nonzero(near)
+    _, _, jxx, jxy, jyy, _ = obstacle_terms(dx[cell, ob], dy[cell, ob], obstacles.inner_radius[ob],
+                                            obstacles.outer_radius[ob], obstacles.strength[ob],
+                                            ARRAYS)
+    vx, vy = v[ob, 0], v[ob, 1]
+    return tuple(np.bincount(cell, weights=np.asarray(w, dtype=float), minlength=n).reshape(shape)
+                 for w in (jxx * vx + jxy * vy, jxy * vx + jyy * vy))
+
+
 def field_terms(px, py, obstacles):
     """Field vector, Jacobian matrix and collision count at one point.
 
@@ -347,9 +459,18 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None):
     obs = Obstacles.none() if obstacles is None else obstacles
     qx, qy = (float(v) for v in offset)
     local = {"obstacles": obs, "offset": (qx, qy)}
+    outputs = OUTPUTS
 
     def output(t, x, u, params):
         return field_output(t, x, u, local)
 
-    return ct.nlsys(None, output, inputs=INPUTS, outputs=OUTPUTS, name=name,
+    if obs.moving:  # §18: the set at the block's time t, and the drift w_x, w_y
+        outputs = OUTPUTS + MOVING_OUTPUTS
+
+        def output(t, x, u, params):
+            now = {"obstacles": obs.at(t), "offset": (qx, qy)}
+            w = field_drift(float(u[0]), float(u[1]), now["obstacles"])
+            return np.concatenate([field_output(t, x, u, now), w])
+
+    return ct.nlsys(None, output, inputs=INPUTS, outputs=outputs, name=name,
                     dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -222,7 +222,7 @@ def _barrier(dx, dy, clearance, gain, xp):
     return xp.where(pos, dx / Ls, 1.0), xp.where(pos, dy / Ls, 0.0), -gain * h, h
 
 
-def obstacle_barriers(sx, sy, cx, cy, clearance, alpha, xp=None):
+def obstacle_barriers(sx, sy, cx, cy, clearance, alpha, xp=None, cdot_x=None, cdot_y=None):
     """Barrier rows ``(a_x, a_y, b, h)`` of robot points against obstacle centres.
 
     ``h = |s - c| - clearance`` with ``clearance = r_o + rho + delta``, the
@@ -232,6 +232,14 @@ def obstacle_barriers(sx, sy, cx, cy, clearance, alpha, xp=None):
     against ``cx`` of shape (K,) gives (N, K) rows). At ``s = c`` the
     direction is undefined: the normal is then (1, 0), never NaN, and
     ``h = -clearance < 0`` marks the point unsafe anyway.
+
+    A moving centre (docs/departures.md §19) with velocity ``cdot_x, cdot_y``:
+    ``ḣ = a . (nu - c_dot)``, so the row is ``a . nu >= -alpha h + a . c_dot``
+    (the obstacle does not cooperate: it takes no share).
+
+    >>> ax, ay, b, h = obstacle_barriers(3.0, 4.0, 0.0, 0.0, 1.5, 10.0, cdot_x=1.0, cdot_y=0.5)
+    >>> round(b, 12)    # -35 + 0.6 * 1 + 0.8 * 0.5
+    -34.0
 
     Examples
     --------
@@ -246,7 +254,10 @@ def obstacle_barriers(sx, sy, cx, cy, clearance, alpha, xp=None):
     ((2, 2), 0.5)
     """
     xp = xp or namespace(sx, sy, cx, cy, clearance, alpha)
-    return _barrier(sx - cx, sy - cy, clearance, alpha, xp)
+    ax, ay, b, h = _barrier(sx - cx, sy - cy, clearance, alpha, xp)
+    if cdot_x is not None:  # §19: the centre moves
+        b = b + ax * cdot_x + ay * cdot_y
+    return ax, ay, b, h
 
 
 def robot_barriers(sx, sy, ox, oy, clearance, alpha, xp=None):

@@ -68,7 +68,7 @@ from blocks.controller import (
     make_controller,
 )
 from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
-from blocks.obstacle_field import make_obstacle_field
+from blocks.obstacle_field import MOVING_OUTPUTS, make_obstacle_field
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
@@ -363,8 +363,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     """
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
     cbf = sc.safety.cbf  # §16: barriers_i -> cbf_i between controller_i and actuation_i
-    barrier_obstacles = [(o.center, o.inner_radius, f)  # every obstacle, field or not
-                         for o, f in zip(sc.obstacles, barrier_floors(sc))]
+    barrier_obstacles = [(o.motion or o.center, o.inner_radius, f)  # every obstacle, field
+                         for o, f in zip(sc.obstacles, barrier_floors(sc))]  # or not; §19
     walls = wall_segments(sc)
     obs = sc.obstacle_set() if uses_field(sc) else sc.without_obstacles().obstacle_set()
     ctl_spec = getattr(sc, "control", None)
@@ -401,8 +401,10 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             make_transformer(tf, spec.omega1, spec.omega2, dt=T),
             make_obstacle_field(fd, obs, spec.offset, dt=T),
             make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf,
-                            lu_row=topo.lu_row(rname)),
+                            lu_row=topo.lu_row(rname), drift=obs.moving),
         ]
+        if obs.moving:  # §18: the field's drift w = sum_k J_k c_dot_k
+            connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in MOVING_OUTPUTS]
         syslist += blocks
         act = ctl  # the block whose outputs drive the robot and are reported
         if cbf:
@@ -437,7 +439,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
                               sent=sent):
                 pose0 = np.array([vals[f"{rb}_x"], vals[f"{rb}_y"], vals[f"{rb}_theta"]])
                 y_tf = tfb.output(0.0, [vals[f"{tf}_zeta"]], [*(pose0 + noise[0][i]), 0.0])
-                m0 = fdb.output(0.0, [], y_tf[:2])[-2:]
+                m0 = fdb.output(0.0, [], y_tf[:2])[6:8]  # m_x, m_y (then w_x, w_y if moving)
                 msg = [*m0, *y_tf[:2]]
                 return {f"delay_{rname}_{s}_{k}": float(msg[c]) for k in range(1, delay + 1)
                         for c, s in enumerate(sent)}

@@ -331,6 +331,38 @@ def _parse_graph(rd, doc, names, order):
     return leader, tuple(edges)
 
 
+def _obstacle_center(rd, ot, p, probe):
+    """``obstacles[k].center``: two numbers, or numbers and expressions in t (§18).
+
+    Returns ``(center, motion)``: the centre at t = 0 as two floats, and the
+    pair of floats and :class:`blocks.expressions.Expression` (None when both
+    are numbers). An expression is parsed, never executed, and probed on the
+    horizon like ``reference.rho``.
+    """
+    key = f"{p}.center"
+    if "center" not in ot:
+        rd.fail(key, "missing required key")
+    raw = ot["center"]
+    if not isinstance(raw, list) or len(raw) != 2:
+        rd.fail(key, f"must be a list of 2 numbers or expressions in t, got {_short(raw)}")
+    if not any(isinstance(v, (str, Expression)) for v in raw):
+        return rd.vector(ot, "center", p, 2), None
+    motion = []
+    for j, v in enumerate(raw):
+        kj = f"{key}[{j}]"
+        if isinstance(v, (str, Expression)):
+            try:
+                f = v if isinstance(v, Expression) else parse_expression(v)
+                f(probe), f.d1(probe)
+            except ExpressionError as exc:
+                rd.fail(kj, str(exc))
+            motion.append(f)
+        else:
+            motion.append(rd.check_number(v, kj))
+    center = tuple(float(f(0.0)) if isinstance(f, Expression) else f for f in motion)
+    return center, tuple(motion)
+
+
 def scenario_fields(doc, source="<scenario>"):
     """Check a TOML document (a dict); return the fields of a :class:`graphs.scenario.Scenario`.
 
@@ -452,12 +484,13 @@ def scenario_fields(doc, source="<scenario>"):
         if not isinstance(ot, dict):
             rd.fail(p, f"must be a table, got {_tname(ot)}")
         rd.no_unknown(ot, p, _OBST)
-        center = rd.vector(ot, "center", p, 2)
+        center, motion = _obstacle_center(rd, ot, p, probe)
         r_in = rd.number(ot, "inner_radius", p, lo=0.0, required=True)
         r_out = rd.number(ot, "outer_radius", p, required=True)
         if r_out <= r_in:
             rd.fail(f"{p}.outer_radius", f"must be > inner_radius ({r_in:g}), got {r_out:g}")
-        obstacles.append(ObstacleSpec(center, r_in, r_out, rd.number(ot, "strength", p, 1.0, lo=0.0)))
+        obstacles.append(ObstacleSpec(center, r_in, r_out, rd.number(ot, "strength", p, 1.0, lo=0.0),
+                                      motion=motion))
     for i, r in enumerate(robots):
         sx, sy = r.s_bar0()
         for k, o in enumerate(obstacles):

@@ -226,7 +226,13 @@ class Scenario:
             [o.inner_radius for o in self.obstacles],
             [o.outer_radius for o in self.obstacles],
             [o.strength for o in self.obstacles],
+            motion=_motions(self.obstacles),
         )
+
+    @property
+    def moving_obstacles(self):
+        """Whether some obstacle's centre moves (docs/departures.md §18)."""
+        return any(getattr(o, "motion", None) is not None for o in self.obstacles)
 
     def replace(self, **changes):
         """A copy with some fields changed (``dataclasses.replace``)."""
@@ -370,8 +376,17 @@ def _obstacle_doc(o):
     """An ``[[obstacles]]`` table from an :class:`ObstacleSpec` (a dict is one already)."""
     if isinstance(o, dict):
         return {k: _listed(v) for k, v in o.items()}
-    return {"center": _listed(o.center), "inner_radius": o.inner_radius,
+    center = _listed(o.center) if o.motion is None else [  # §18: the expressions as text
+        f if isinstance(f, float) else str(f) for f in o.motion]
+    return {"center": center, "inner_radius": o.inner_radius,
             "outer_radius": o.outer_radius, "strength": o.strength}
+
+
+def _motions(obstacles):
+    """Each obstacle's centre as a pair of numbers or expressions, or None if none moves."""
+    if not any(getattr(o, "motion", None) is not None for o in obstacles):
+        return None
+    return [o.center if o.motion is None else o.motion for o in obstacles]
 
 
 def _wall_doc(w):

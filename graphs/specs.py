@@ -267,6 +267,9 @@ class ObstacleSpec:
     inner_radius: float
     outer_radius: float
     strength: float = 1.0
+    #: A moving centre (docs/departures.md §18): two numbers or
+    #: :class:`blocks.expressions.Expression` in t; ``center`` is then its value at t = 0.
+    motion: tuple = None
 
 
 @dataclass(frozen=True)

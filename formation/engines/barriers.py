@@ -21,7 +21,6 @@ pieces of the segments), never by looking at every segment for every robot.
 
 Examples
 --------
->>> import numpy as np
 >>> geo = BarrierGeometry(np.zeros((0, 2)), np.zeros(0), np.array([0.1, 0.1]),
 ...                       np.array([0.1, 0.1]), alpha=10.0, sensing_range=5.0)
 >>> s = np.array([0.0, 1.0]), np.array([0.0, 0.0])
@@ -32,6 +31,8 @@ h = 1 - 2 (0.1 + sqrt(2) 0.1) and b = -(alpha/2) h:
 >>> ax.shape, float(ax[0, 0]), round(float(b[0, 0]), 6), hmin.round(6).tolist()
 ((2, 1), -1.0, -2.585786, [0.517157, inf])
 """
+
+import copy
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -209,6 +210,22 @@ class BarrierGeometry:
                          else 0.0)
         self._pad_max = float(self.pad.max()) if self.pad.size else 0.0
         self.walls = WallIndex(np.zeros((0, 4)) if walls is None else walls)
+        #: The centres' velocities (K, 2) at this geometry's time, or None (still, §19).
+        self.velocities = None
+
+    def at(self, obstacles):
+        """This geometry with the centres and velocities of ``obstacles`` at one time (§19).
+
+        ``obstacles`` is :meth:`blocks.obstacle_field.Obstacles.at` of the
+        scenario's set (in the scenario's order); a still set returns ``self``.
+        """
+        if obstacles.velocities is None:
+            return self
+        geo = copy.copy(self)
+        geo.centers = np.asarray(obstacles.centers, dtype=float)
+        geo.velocities = np.asarray(obstacles.velocities, dtype=float)
+        geo._obstacles = cKDTree(geo.centers) if len(geo.centers) else None
+        return geo
 
     def _wall_rows(self, sx, sy, radius):
         """``(i, ax, ay, b, h)`` of every segment within ``min(radius, sensing_range)``."""
@@ -263,15 +280,19 @@ class BarrierGeometry:
         reach = 2.0 * speed / self.alpha  # beyond this h, a row cannot be active
         cols = []  # (i, ax, ay, b, h) of every kept row
         if self._obstacles is not None:
+            v = self.velocities  # §19: a row binds while alpha h < |nu_nom| + |c_dot|
+            run = 0.0 if v is None else float(np.hypot(v[:, 0], v[:, 1]).max()) / self.alpha
             near = self._obstacles.query_ball_point(np.column_stack([sx, sy]),
-                                                    reach + self._r_o_max + self.pad)
+                                                    reach + run + self._r_o_max + self.pad)
             i = np.repeat(np.arange(n), [len(v) for v in near])
             k = np.fromiter((v for lst in near for v in lst), dtype=np.intp, count=i.size)
             if i.size:
+                moving = {} if v is None else {"cdot_x": v[k, 0], "cdot_y": v[k, 1]}
                 ax, ay, b, h = obstacle_barriers(sx[i], sy[i], self.centers[k, 0],
                                                  self.centers[k, 1],
                                                  obstacle_clearance(self.r_o[k], self.pad[i],
-                                                                    self.floor[k]), self.alpha)
+                                                                    self.floor[k]), self.alpha,
+                                                 **moving)
                 cols.append((i, ax, ay, b, h))
         i, j = self._pairs(sx, sy, hx, hy, 2.0 * reach + 2.0 * self._pad_max)
         if i.size:

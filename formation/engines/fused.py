@@ -56,7 +56,7 @@ import scipy.sparse as sp
 
 from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES
-from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
 from blocks.transformer import transformed_pose, transverse_function
@@ -154,6 +154,12 @@ class FusedFormation:
                    "compiled" if compiled_available() else "scalar")
         if lay.geometry is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
+        if lay.moving is not None:  # §18-§19: the float kernels take still obstacles only
+            if kernel in ("scalar", "compiled"):
+                raise ValueError(f'kernel="{kernel}" takes still obstacles only; moving '
+                                 f'obstacles (docs/departures.md §18) run on kernel="numpy" '
+                                 f'(or "auto")')
+            use = "numpy"
         self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
@@ -200,25 +206,40 @@ class FusedFormation:
             val = cache[t] = reference_tuple(t, *self._ref_args)
         return val
 
-    def signals(self, ref, X):
+    def signals(self, ref, X, t=None):
         """Every signal of the closed loop at states ``X``, shape (nstates,) or (nstates, K).
 
         ``ref`` holds the 12 reference signals: floats, or arrays of shape (K,)
-        (one time per column). Returns a dict of (N,) or (N, K) arrays: the
+        (one time per column). ``t`` is the time (a float, or (K,) times of
+        the columns); moving obstacles need it (docs/departures.md §18-§19).
+        Returns a dict of (N,) or (N, K) arrays: the
         robot's pose, the transformer's and the field's outputs, the law's
         outputs (:data:`blocks.controller.LAW_OUTPUTS`), ``z``, ``m`` and the
         state derivatives ``x_dot, y_dot, theta_dot``.
         """
         two = X.ndim == 2
+        lay = self.layout
+        obs, geo, drift = self.obstacles, lay.geometry, None
+        if lay.moving is not None:
+            if t is None:
+                raise ValueError("moving obstacles: signals() needs the time t")
+            if np.ndim(t) == 1 and two:  # one time per column: column by column
+                cols = [self.signals(tuple(np.asarray(r)[k] for r in ref), X[:, k], float(tk))
+                        for k, tk in enumerate(np.asarray(t, dtype=float).tolist())]
+                return {key: np.stack([np.broadcast_to(c[key], (self.n,)) for c in cols], axis=-1)
+                        for key in cols[0]}
+            obs = obs.at(float(t))
+            geo = None if geo is None else geo.at(lay.moving.at(float(t)))
         col = (lambda v: v[:, None]) if two else (lambda v: v)  # noqa: E731
         G = self._G2 if two else self._G
-        lay = self.layout
         ix, est_rows = lay.index, lay.estimating
         with np.errstate(all="ignore"):  # a non-finite value is a fault code, not a warning
             x, y, th, ze = X[ix["x"]], X[ix["y"]], X[ix["theta"]], X[ix["zeta"]]
             h1, h2, h3, dh1, dh2, dh3 = transverse_function(ze, col(lay.omega1), col(lay.omega2))
             sx, sy, tb = transformed_pose(x, y, th, h1, h2, h3)
-            Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles)
+            Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obs)
+            if obs.velocities is not None:  # §18: the known rate of m not caused by nu
+                drift = field_drift(sx, sy, obs)
             mx, my = exchanged_point(sx, sy, G.qx, G.qy, Ex, Ey)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
             est = None
@@ -228,10 +249,9 @@ class FusedFormation:
                     full = np.zeros(x.shape)
                     full[est_rows] = X[ix[s]]
                     est.append(full)
-            geo = lay.geometry
             safety = None if geo is None else array_filter(geo, sx, sy, sx, sy)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
-                              zy, ref, est, G, lay.estimated_heading, safety=safety)
+                              zy, ref, est, G, lay.estimated_heading, safety=safety, drift=drift)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
@@ -275,12 +295,12 @@ class FusedFormation:
             xl = X.tolist()
             if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
                 return np.array(self._scalar.rhs(ref, xl, key=X.tobytes()))
-        return self._derivatives(self.signals(ref, X), X.shape)
+        return self._derivatives(self.signals(ref, X, t), X.shape)
 
     def rhs_many(self, t, X):
         """dx/dt at the columns of ``X`` (nstates, K), all at time ``t``."""
         X = np.asarray(X, dtype=float)
-        return self._derivatives(self.signals(self.reference(t), X), X.shape)
+        return self._derivatives(self.signals(self.reference(t), X, t), X.shape)
 
     def fault_codes(self, t, X):
         """``(codes, det_IJ)``, each (robots, len(t)): fault codes and det(I - J_E) per column.
@@ -300,7 +320,7 @@ class FusedFormation:
                     for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
                     np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
-        sig = self.signals(self._references(t), X)
+        sig = self.signals(self._references(t), X, t)
         shape = (self.n, t.size)
         return (np.broadcast_to(sig["fault"], shape).copy(),
                 np.broadcast_to(sig["det_IJ"], shape).copy())
@@ -371,7 +391,7 @@ class FusedFormation:
         for lo in range(0, t.size, block):
             hi = min(t.size, lo + block)
             R = self._references(t[lo:hi])
-            sig = self.signals(R, X[:, lo:hi])
+            sig = self.signals(R, X[:, lo:hi], t[lo:hi])
             rep = reported_signals(*(sig[k] for k in ("fault", "z_x", "z_y", "m_x", "m_y", "e_x",
                                                        "e_y", "det_IJ", "det_Q")))
             sig.update(zip(("z_x", "z_y", "m_x", "m_y", "e_x", "e_y", "fault", "det_IJ",

@@ -140,6 +140,11 @@ class FormationLayout:
     geometry : object or None
         The safety filter's geometry (:func:`formation.engines.barriers.geometry`,
         docs/departures.md §16), or None without the CBF.
+    moving : blocks.obstacle_field.Obstacles or None
+        Every obstacle of the scenario (field or barrier) when some centre
+        moves (docs/departures.md §18-§19): the kernels take
+        :meth:`~blocks.obstacle_field.Obstacles.at` of it, and of
+        :attr:`obstacles`, at each time. None when every obstacle is still.
     """
 
     names: tuple
@@ -160,6 +165,7 @@ class FormationLayout:
     obstacles: Any
     estimated_heading: bool
     geometry: Any
+    moving: Any = None
 
     @property
     def n(self):
@@ -248,7 +254,8 @@ def formation_layout(scenario, topo, report=None, pvec=None):
         LU=LU, lu_rows=_rows(LU), edges=edges,
         obstacles=(sc if uses_field(sc) else sc.without_obstacles()).obstacle_set(),
         estimated_heading=sc.reference.heading == "estimated",
-        geometry=geometry(sc, robots))
+        geometry=geometry(sc, robots),
+        moving=sc.obstacle_set() if sc.moving_obstacles else None)
 
 
 def _rows(LU):

@@ -60,11 +60,14 @@ def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
     return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey)
 
 
-def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safety=None):
-    """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS."""
+def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safety=None,
+                      drift=None):
+    """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS.
+
+    ``drift``: moving obstacles' :func:`blocks.obstacle_field.field_drift` (§18), or None."""
     mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey) = front
     law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
-                      ref, est, g, estimated_heading, xp, safety=safety)
+                      ref, est, g, estimated_heading, xp, safety=safety, drift=drift)
     return (mx, my) + tuple(law) + (z_x, z_y, sx, sy, tb, Ex, Ey, inside)
 
 

@@ -39,6 +39,7 @@ from blocks.controller import delayed_consensus_error, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
 from blocks.numerics import ARRAYS
+from blocks.obstacle_field import field_drift
 from blocks.robot import exact_arc
 from blocks.sensor import NoiseTable
 from blocks.transformer import zeta_after_hold
@@ -191,9 +192,15 @@ class SampledFormation:
             est_full = np.zeros((4, self.n))
             for r, s in enumerate(ESTIMATOR_STATES):
                 est_full[r, est_rows] = X[ix[s]]
+        obs, drift = lay.obstacles, None
+        if lay.moving is not None:  # §18-§19: the obstacles where they are at the sample time
+            obs = obs.at(t)
+            geo = None if geo is None else geo.at(lay.moving.at(t))
         with np.errstate(all="ignore"):
             front = controller_front(pose[:, 0], pose[:, 1], pose[:, 2], zeta, lay.omega1,
-                                     lay.omega2, lay.gains, lay.obstacles, ARRAYS)
+                                     lay.omega2, lay.gains, obs, ARRAYS)
+            if obs.velocities is not None:
+                drift = field_drift(front[3][0], front[3][1], obs)
             mx, my = front[0], front[1]
             sx, sy = front[3][0], front[3][1]
             hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard
@@ -207,7 +214,7 @@ class SampledFormation:
             safety = (None if geo is None else
                       self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
             out = controller_sample(front, zx, zy, ref, est, lay.gains, lay.estimated_heading,
-                                    ARRAYS, safety)
+                                    ARRAYS, safety, drift)
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
 
