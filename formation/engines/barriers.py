@@ -204,7 +204,8 @@ class BarrierGeometry:
         self.pad = barrier_pad(np.asarray(body_radius, dtype=float), np.asarray(omega1, dtype=float))
         self.alpha = float(alpha)
         self.sensing_range = float(sensing_range)
-        self._obstacles = cKDTree(self.centers) if len(self.centers) else None
+        #: The cKDTree of the centres (None without obstacles); :meth:`at` rebuilds it.
+        self.obstacle_tree = cKDTree(self.centers) if len(self.centers) else None
         # the largest clearance any robot can have from an obstacle's centre, less its pad
         self._r_o_max = (float(np.maximum(self.r_o, self.floor).max()) if self.r_o.size
                          else 0.0)
@@ -224,7 +225,7 @@ class BarrierGeometry:
         geo = copy.copy(self)
         geo.centers = np.asarray(obstacles.centers, dtype=float)
         geo.velocities = np.asarray(obstacles.velocities, dtype=float)
-        geo._obstacles = cKDTree(geo.centers) if len(geo.centers) else None
+        geo.obstacle_tree = cKDTree(geo.centers) if len(geo.centers) else None
         return geo
 
     def _wall_rows(self, sx, sy, radius):
@@ -279,10 +280,10 @@ class BarrierGeometry:
                  np.hypot(np.asarray(nu_x, dtype=float), np.asarray(nu_y, dtype=float)))
         reach = 2.0 * speed / self.alpha  # beyond this h, a row cannot be active
         cols = []  # (i, ax, ay, b, h) of every kept row
-        if self._obstacles is not None:
+        if self.obstacle_tree is not None:
             v = self.velocities  # §19: a row binds while alpha h < |nu_nom| + |c_dot|
             run = 0.0 if v is None else float(np.hypot(v[:, 0], v[:, 1]).max()) / self.alpha
-            near = self._obstacles.query_ball_point(np.column_stack([sx, sy]),
+            near = self.obstacle_tree.query_ball_point(np.column_stack([sx, sy]),
                                                     reach + run + self._r_o_max + self.pad)
             i = np.repeat(np.arange(n), [len(v) for v in near])
             k = np.fromiter((v for lst in near for v in lst), dtype=np.intp, count=i.size)
