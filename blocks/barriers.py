@@ -25,7 +25,32 @@ from .obstacle_field import Obstacles
 from .safety import (barrier_pad, obstacle_barriers, obstacle_clearance, pack_constraints,
                      robot_barriers, safety_inputs, segment_distance, wall_barriers)
 
-__all__ = ["barrier_inputs", "make_barriers"]
+__all__ = ["BREAK_TOL", "barrier_broken", "barrier_inputs", "make_barriers"]
+
+#: A barrier row ``a . nu >= b`` is broken by an applied nu when ``a . nu < b - BREAK_TOL``
+#: (m/s): far above the filter's own rounding, far below any physical speed.
+BREAK_TOL = 1e-6
+
+
+def barrier_broken(nu_x, nu_y, ax, ay, b, tol=BREAK_TOL):
+    """Which robots' applied ``nu`` breaks one of their rows ``a . nu >= b`` (§19).
+
+    ``nu_x, nu_y`` have shape (N,), the rows ``ax, ay, b`` (N, K) (padded slots
+    :data:`blocks.safety.PAD` never break). The wheel scaling of §13 keeps a
+    still barrier (b <= 0 while h >= 0) but not a moving one: an approaching
+    obstacle makes b > 0, and a shortened nu can fall below it.
+
+    Examples
+    --------
+    >>> ax, ay, b = np.array([[1.0], [1.0]]), np.zeros((2, 1)), np.array([[0.5], [-1.0]])
+    >>> barrier_broken(np.array([0.25, 0.25]), np.zeros(2), ax, ay, b).tolist()
+    [True, False]
+    """
+    nu_x, nu_y = np.asarray(nu_x, dtype=float), np.asarray(nu_y, dtype=float)
+    if np.size(b) == 0:
+        return np.zeros(nu_x.shape, dtype=bool)
+    lhs = ax * nu_x[:, None] + ay * nu_y[:, None]
+    return np.any(lhs < b - tol, axis=1)
 
 
 def barrier_inputs(others):

@@ -128,6 +128,29 @@ class Obstacles:
         """Whether some centre moves (then :meth:`at` gives the set at a time)."""
         return self.motion is not None
 
+    def paths(self, times):
+        """The centres at ``times`` (T,): ``(cx, cy)``, each of shape (n, T).
+
+        Examples
+        --------
+        >>> from blocks.expressions import parse_expression
+        >>> obs = Obstacles([[0.0, 0.0]], 0.5, 2.0, motion=[(parse_expression("0.5*t"), 1.0)])
+        >>> cx, cy = obs.paths([0.0, 2.0])
+        >>> cx.tolist(), cy.tolist()
+        ([[0.0, 1.0]], [[1.0, 1.0]])
+        """
+        times = np.asarray(times, dtype=float).reshape(-1)
+        n = len(self)
+        if self.motion is None:
+            return (np.repeat(self.centers[:, :1], times.size, axis=1),
+                    np.repeat(self.centers[:, 1:], times.size, axis=1))
+        out = [[np.broadcast_to(np.asarray(f(times) if callable(getattr(f, "d1", None)) else f,
+                                           dtype=float), times.shape) for f in row]
+               for row in self.motion]
+        cx = np.array([r[0] for r in out], dtype=float).reshape(n, times.size)
+        cy = np.array([r[1] for r in out], dtype=float).reshape(n, times.size)
+        return cx, cy
+
     def at(self, t):
         """The obstacles at time ``t``: centres c_k(t) and velocities c_dot_k(t) (§18).
 

@@ -31,6 +31,7 @@ import numpy as np
 from formation.engines import ENGINES
 from formation.metrics import PAIRWISE_MAX_ROBOTS, RadioSilenceWarning, silence_message
 from formation.refusal import PROG, MissingExtra, refuse, warn_line
+from formation.simulate import BarrierViolationWarning, violation_message
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
                              load_scenario)
 
@@ -284,6 +285,7 @@ def _run(args):
     try:
         with warnings.catch_warnings():  # written below from metrics.json, as one line
             warnings.simplefilter("ignore", RadioSilenceWarning)
+            warnings.simplefilter("ignore", BarrierViolationWarning)  # one line below
             run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
                                plant=irsim.IrsimPlant(args.verbose) if args.plant == "irsim"
                                else None)
@@ -312,6 +314,10 @@ def _run(args):
                          f"(docs/departures.md §16)\n")
     if (metrics.get("network") or {}).get("silent"):
         warn_line(silence_message(metrics["network"]))
+    broken = {n: r["barrier_violations"] for n, r in metrics["robots"].items()
+              if r.get("barrier_violations")}
+    if broken:  # §19: moving obstacles, never silent
+        warn_line(violation_message(broken, "samples" if scenario.control.rate else "output rows"))
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")

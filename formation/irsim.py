@@ -126,6 +126,9 @@ def refusal(scenario, source="<scenario>"):
     if scenario.control.rate is None:
         return (f"{source}: --plant irsim: needs a sampled scenario ([control] rate): ir-sim steps "
                 "in fixed time")
+    if getattr(scenario, "moving_obstacles", False):
+        return (f"{source}: --plant irsim: moving obstacles (docs/departures.md §18) are not "
+                "placed in ir-sim; run them on the built-in plant")
     try:
         load_irsim()
     except MissingExtra as exc:

@@ -208,8 +208,9 @@ def collisions(response, scenario):
     X, Y = sig.stack(names, "x"), sig.stack(names, "y")
     rho = np.array([r.body_radius for r in robots], dtype=float)
     out = []
+    cx, cy = obstacle_paths(scenario, t)
     for k, o in enumerate(scenario.obstacles):
-        inside = in_contact(np.hypot(X - o.center[0], Y - o.center[1]),
+        inside = in_contact(np.hypot(X - cx[k], Y - cy[k]),
                             o.inner_radius + rho[:, None])
         for i, j in zip(*np.nonzero(_starts(inside))):
             out.append({"t": float(t[j]), "robot": names[i], "with": f"obstacle {k}"})
@@ -581,6 +582,24 @@ def silence_message(network, most=5):
             f"lists them; docs/departures.md §23)")
 
 
+def obstacle_paths(scenario, t):
+    """Each obstacle's centre over the times ``t``: ``(cx, cy)``, K entries each.
+
+    A still centre is its two floats (the numbers of the file, as always); a
+    moving one (docs/departures.md §18) an array c_k(t) of shape (T,).
+    Collisions and clearances are judged against where the obstacle is.
+    """
+    if not getattr(scenario, "moving_obstacles", False):
+        return [o.center[0] for o in scenario.obstacles], [o.center[1] for o in scenario.obstacles]
+    cx, cy = scenario.obstacle_set().paths(t)
+    return list(cx), list(cy)
+
+
+def _at(c, k):
+    """A still centre's coordinate, or a moving one's at row k."""
+    return c if np.ndim(c) == 0 else float(c[k])
+
+
 def run_metrics(result, scenario, lemma1=None, pairwise=False):
     """The ``metrics.json`` document of a run (see README, "Outputs").
 
@@ -615,13 +634,14 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
     gaps_r = nearest_gaps(X, Y, rho, (near_d, near_j))
     zd_max = _zeta_dot_max(scenario)
     dt = np.diff(t)  # each row holds until the next one
+    cx_t, cy_t = obstacle_paths(scenario, t)  # c_k(t) (a still centre: its two numbers)
     robots = {}
     for i, r in enumerate(robots_):
         e = errs[r.name]
         x, y = X[i], Y[i]
         clear, gaps = [], []
         for k, o in enumerate(scenario.obstacles):
-            d = np.hypot(x - o.center[0], y - o.center[1])
+            d = np.hypot(x - cx_t[k], y - cy_t[k])
             kmin = int(np.argmin(d))
             clear.append({
                 "obstacle": k,
@@ -630,8 +650,8 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
                 "outer_radius": o.outer_radius,
                 "t_at_min": float(t[kmin]),
             })
-            gaps.append(float(obstacle_gap(x[kmin], y[kmin], o.center[0], o.center[1],
-                                           o.inner_radius, r.body_radius)))
+            gaps.append(float(obstacle_gap(x[kmin], y[kmin], _at(cx_t[k], kmin),
+                                           _at(cy_t[k], kmin), o.inner_radius, r.body_radius)))
         kn = int(np.argmin(near_d[i])) if t.size else 0
         has_near = t.size and np.isfinite(near_d[i, kn])
         wr, wl = sig(f"{r.name}_w_r"), sig(f"{r.name}_w_l")
@@ -671,10 +691,16 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
     if geo is not None and t.size:  # the smallest barrier value h of each robot over the run
         SX, SY = sig.stack(names, "sx"), sig.stack(names, "sy")
         worst = np.full(len(names), np.inf)
+        moving = scenario.obstacle_set() if scenario.moving_obstacles else None
         for k in range(t.size):
-            worst = np.minimum(worst, geo.margins(SX[:, k], SY[:, k], SX[:, k], SY[:, k]))
+            g = geo if moving is None else geo.at(moving.at(float(t[k])))
+            worst = np.minimum(worst, g.margins(SX[:, k], SY[:, k], SX[:, k], SY[:, k]))
         for n, h in zip(names, worst):
             robots[n]["min_margin"] = float(h)
+    broken = result.extra.get("barrier_violations")
+    if broken is not None:  # §19: moving obstacles with the CBF
+        for n in names:
+            robots[n]["barrier_violations"] = int(broken.get(n, 0))
     if pairwise:
         for n, table in pairwise_distances(sig, scenario).items():
             robots[n]["min_distance_to_each_robot"] = table

@@ -29,6 +29,7 @@ solver goes, so memory is O(outputs x states), not O(steps x states).
 
 import inspect
 import math
+import warnings
 import sys as _sys
 import time
 from dataclasses import dataclass, field
@@ -45,11 +46,29 @@ from graphs.builder import initial_state
 from graphs.scenario import MAX_OUTPUT_SAMPLES
 
 from .engines import as_engine
-from .engines.fused import LSODA_MAX_STATES
+from .engines.fused import LSODA_MAX_STATES, build_fused
 from .faults import NEAR_FOLD, Cause, Fault, first_fault, is_numerical_failure, nearest_fold
 
 __all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times",
-           "check_scipy_bdf"]
+           "check_scipy_bdf", "BarrierViolationWarning", "violation_message"]
+
+
+class BarrierViolationWarning(UserWarning):
+    """The applied nu broke a barrier row of a moving obstacle (docs/departures.md §19)."""
+
+
+def violation_message(counts, unit):
+    """One line: which robots broke a barrier row, how often (``counts``: name -> count)."""
+    bad = {n: c for n, c in counts.items() if c}
+    return (f"the wheel scaling (§13) broke a moving obstacle's barrier at "
+            f"{sum(bad.values())} {unit} ("
+            + ", ".join(f"{n}: {c}" for n, c in bad.items())
+            + "; barrier_violations in metrics.json, docs/departures.md §19)")
+
+
+def _warn_violations(counts, unit):
+    if any(counts.values()):
+        warnings.warn(violation_message(counts, unit), BarrierViolationWarning, stacklevel=3)
 
 
 @dataclass
@@ -363,14 +382,33 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
                "sample_times": np.arange(Y.shape[1]) * T, "sample_outputs": Y, **(extra or {})})
 
 
+def _barrier_violations(eng, t, X):
+    """Per robot, the output rows of a continuous run whose applied nu breaks a barrier (§19).
+
+    Counted by the fused numpy kernel on the run's own states (a blocks-engine
+    run is mapped onto its state layout by label), so every engine is judged
+    by the same rows.
+    """
+    fz = eng if hasattr(eng, "barrier_violations") else build_fused(
+        scenario=eng.formation.scenario, kernel="numpy")
+    if fz is not eng:
+        rows = [list(eng.state_labels).index(s) for s in fz.state_labels]
+        X = X[rows]
+    return dict(zip(fz.formation.robots, fz.barrier_violations(t, X).tolist()))
+
+
 def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
     """A sampled-data run: the engine steps sample by sample; rows come from the exact arcs
     (:func:`sampled_result`)."""
     t0 = time.perf_counter()
     X, Y, kf = eng.run(sample_count(t_final, eng.period), X0)
     cbf = eng.formation.scenario.safety.cbf and hasattr(eng, "cbf_seconds")  # the fused loop's
-    res = sampled_result(eng, t_final, step, X, Y, kf, t0,
-                         extra={"cbf_seconds": eng.cbf_seconds} if cbf else None)
+    extra = {"cbf_seconds": eng.cbf_seconds} if cbf else {}
+    if getattr(eng.formation.scenario, "moving_obstacles", False) and cbf:  # §19, per sample
+        extra["barrier_violations"] = dict(zip(eng.formation.robots,
+                                               eng.barrier_violations.tolist()))
+        _warn_violations(extra["barrier_violations"], "samples")
+    res = sampled_result(eng, t_final, step, X, Y, kf, t0, extra=extra or None)
     if res.fault is not None and raise_on_fault:
         raise SimulationFault(res) from res.fault.error
     return res
@@ -548,6 +586,10 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         title=f"Formation response ({method})", sysname=eng.name, return_x=True, issiso=False,
     )
     extra.update(eng.extra())
+    moving_cbf = eng.formation.scenario
+    if getattr(moving_cbf, "moving_obstacles", False) and moving_cbf.safety.cbf:
+        extra["barrier_violations"] = _barrier_violations(eng, t_out, X)
+        _warn_violations(extra["barrier_violations"], "output rows")
     if njev0 is not None:
         extra["njev"] = eng.njev - njev0
     res = SimulationResult(

@@ -56,6 +56,7 @@ import scipy.sparse as sp
 
 from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.barriers import barrier_broken
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
@@ -250,17 +251,43 @@ class FusedFormation:
                     full[est_rows] = X[ix[s]]
                     est.append(full)
             safety = None if geo is None else array_filter(geo, sx, sy, sx, sy)
+            applied = {}
+            if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
+                safety = _keeping(safety, applied)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
                               zy, ref, est, G, lay.estimated_heading, safety=safety, drift=drift)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
+            if applied and not two:  # the applied nu (scaled, §13) against every row
+                ax_, ay_, b_, _ = geo.rows(sx, sy, sx, sy)
+                ok = code == 0
+                applied["broken"] = ok & barrier_broken(
+                    scale * applied["nu"][0], scale * applied["nu"][1], ax_, ay_, b_)
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
         return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
                     inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
                     a_hat_dot_x=adx, a_hat_dot_y=ady, d_hat_dot_x=ddx, d_hat_dot_y=ddy,
                     e_x=ex, e_y=ey, fault=code, det_IJ=det_ij, det_Q=det_q, scale=scale,
                     cbf_active=active, speed=speed, speed_nom=speed_nom,
-                    x_dot=xd, y_dot=yd, theta_dot=thd)
+                    x_dot=xd, y_dot=yd, theta_dot=thd,
+                    **({"barrier_broken": applied["broken"]} if "broken" in applied else {}))
+
+    def barrier_violations(self, t, X):
+        """Per robot, how many columns of ``X`` (at times ``t``) break a barrier row (§19).
+
+        The applied nu (the filter's, scaled by §13) against every row of
+        :class:`formation.engines.barriers.BarrierGeometry` at that time
+        (:func:`blocks.barriers.barrier_broken`). Zeros without moving
+        obstacles or without the CBF (a still barrier is never broken).
+        """
+        t, X = self._columns(t, X)
+        count = np.zeros(self.n, dtype=int)
+        if self.layout.moving is None or self.layout.geometry is None:
+            return count
+        for k, tk in enumerate(t.tolist()):
+            sig = self.signals(self.reference(tk), X[:, k], tk)
+            count += np.asarray(sig["barrier_broken"], dtype=bool)
+        return count
 
     def _derivatives(self, sig, shape):
         out = np.empty(shape)
@@ -423,6 +450,15 @@ class FusedFormation:
 
     def extra(self):
         return {"jac_groups": self._plan.ngroups, "kernel": self.kernel}
+
+
+def _keeping(safety, into):
+    """The filter hook ``safety``, keeping its output nu in ``into["nu"]``."""
+    def keep(nu_x, nu_y):
+        ux, uy, active = safety(nu_x, nu_y)
+        into["nu"] = (ux, uy)
+        return ux, uy, active
+    return keep
 
 
 def build_fused(graph=None, scenario=None, *, obstacles=True, P=None, name="formation",

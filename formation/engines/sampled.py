@@ -38,6 +38,7 @@ import numpy as np
 from blocks.controller import delayed_consensus_error, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
+from blocks.barriers import barrier_broken
 from blocks.numerics import ARRAYS
 from blocks.obstacle_field import field_drift
 from blocks.robot import exact_arc
@@ -47,7 +48,7 @@ from graphs.builder import ROBOT_OUTPUTS
 
 from .barriers import array_filter
 from .compiled import SampleKernel, compiled_or_none
-from .fused import build_fused
+from .fused import _keeping, build_fused
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
                           advance_floats, controller_front, controller_sample, sample_floats)
 
@@ -141,6 +142,9 @@ class SampledFormation:
         self.n = lay.n
         #: Wall seconds spent in the safety filter since the last :meth:`run` began.
         self.cbf_seconds = 0.0
+        #: Per robot, the samples since the last :meth:`run` began whose held nu broke a
+        #: barrier row (moving obstacles, §19: :func:`blocks.barriers.barrier_broken`).
+        self.barrier_violations = np.zeros(lay.n, dtype=int)
         self.floats = fused.kernel in ("scalar", "compiled") and lay.geometry is None
         self.kernel = fused.kernel
         self.noise_table = NoiseTable(scenario.noise.seed, scenario.noise.pose_std, lay.n)
@@ -213,8 +217,17 @@ class SampledFormation:
             est = None if est_full is None else tuple(est_full)
             safety = (None if geo is None else
                       self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
+            applied = {}
+            if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
+                safety = _keeping(safety, applied)
             out = controller_sample(front, zx, zy, ref, est, lay.gains, lay.estimated_heading,
                                     ARRAYS, safety, drift)
+            if applied:  # the held nu (scaled, §13) against every row at this sample
+                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy)
+                scale = out[SAMPLE_SIGNALS.index("scale")]
+                broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(
+                    scale * applied["nu"][0], scale * applied["nu"][1], ax_, ay_, b_)
+                self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
 
@@ -368,6 +381,7 @@ class SampledFormation:
         """
         X = np.array(self.x0 if X0 is None else X0, dtype=float)
         self.cbf_seconds = 0.0
+        self.barrier_violations = np.zeros(self.n, dtype=int)
         if self.sample_kernel is not None:
             return self._run_compiled(n_samples, X, stop_on_fault)
         if self.floats:
