@@ -151,8 +151,11 @@ CASES = [
     ("wrong-list-length", _set(("robots", 0, "pose"), [1.0, 1.0]), "robots[0].pose", ["must be a list of 3"]),
     ("wrong-list-length-offset", _set(("robots", 1, "offset"), [1.0, 2.0, 3.0]), "robots[1].offset",
      ["must be a list of 2"]),
-    ("string-in-vector", _set(("obstacles", 0, "center"), [18.0, "6.2"]), "obstacles[0].center[1]",
+    # (a string in obstacles[].center is an expression in t: docs/departures.md §18)
+    ("string-in-vector", _set(("robots", 0, "offset"), [2.0, "3.0"]), "robots[0].offset[1]",
      ["must be a number"]),
+    ("center-unknown-name", _set(("obstacles", 0, "center"), [18.0, "6.2 + speed*t"]),
+     "obstacles[0].center[1]", ["speed"]),
     ("string-for-table", _set(("simulation",), "fast"), "simulation", ["must be a table", "a string"]),
     ("number-for-string", _set(("graph", "leader"), 3), "graph.leader", ["must be a string"]),
     ("number-for-robot-name", _set(("robots", 1, "name"), 2), "robots[1].name", ["must be a string"]),
