@@ -31,6 +31,7 @@ def _load(name):
     ("bag_preview", ["bag_preview.png"], 10.0),
     ("irsim_side_by_side", ["irsim_side_by_side.png"], 6.0),
     ("animation_frame", ["animation_frame.png"], 25.0),
+    ("person_crossing", ["person_crossing.png"], 12.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -54,6 +55,12 @@ def test_example_runs(name, figs, t_final, tmp_path):
             assert r["late_max_error"] < 0.08 and r["min_clearance"] > 0.15
             assert r["max_abs_w"] <= 6.67 * (1 + 1e-9) and r["saturated_fraction"] < 0.3
         assert {c["robot"] for c in extra["field_off"]["collisions"]} == {"r1", "r2"}
+    if name == "person_crossing":
+        # docs/departures.md §19: with the c_dot term nobody touches the person (< 0.5 m);
+        # without it (c_dot taken as 0, a construction for the comparison) r2 is hit
+        assert extra["with"]["collisions"] == []
+        assert min(extra["with"]["min_distance_to_person"].values()) > 0.5
+        assert [c["robot"] for c in extra["without"]["collisions"]] == ["r2"]
     if name == "irsim_side_by_side":
         # the exchange of places under the CBF, three ways: ir-sim under our controller stays
         # within 0.3 m of our exact arcs (Euler against exact arcs at 50 Hz), and nobody collides
