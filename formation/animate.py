@@ -184,7 +184,7 @@ class Scene:
         from matplotlib.patches import Circle, FancyArrowPatch
 
         from blocks.transformer import transverse_point
-        from .metrics import run_formation_errors
+        from .metrics import obstacle_paths, run_formation_errors
 
         run = _as_run(run)
         self.run = run
@@ -249,19 +249,26 @@ class Scene:
         pads = {float(barrier_pad(r.body_radius, r.omega1)) for r in robots}
         floors = barrier_floors(sc)
         field = sc.safety.field  # R_o means something only where the field acts
-        for o, floor in zip(sc.obstacles, floors):
+        #: A moving obstacle's circles and its centre over the rows (§18), moved each frame.
+        self.moving = []
+        paths = obstacle_paths(sc, t) if sc.moving_obstacles else None
+        for k, (o, floor) in enumerate(zip(sc.obstacles, floors)):
+            drawn = []
             if field:
-                ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5", alpha=0.08,
-                                    edgecolor="none", zorder=2))
-                ax.add_patch(Circle(o.center, o.outer_radius, fill=False, edgecolor="0.35",
-                                    ls="--", lw=0.9, zorder=2))
+                drawn.append(ax.add_patch(Circle(o.center, o.outer_radius, facecolor="0.5",
+                                                 alpha=0.08, edgecolor="none", zorder=2)))
+                drawn.append(ax.add_patch(Circle(o.center, o.outer_radius, fill=False,
+                                                 edgecolor="0.35", ls="--", lw=0.9, zorder=2)))
             if cbf:
                 for radius in sorted({round(float(obstacle_clearance(o.inner_radius, p, floor)), 12)
                                       for p in pads}):
-                    ax.add_patch(Circle(o.center, radius, fill=False,
-                                        edgecolor="#c00000", ls=":", lw=1.0, zorder=3))
-            ax.add_patch(Circle(o.center, o.inner_radius, facecolor=OBSTACLE_COLOR,
-                                edgecolor=OBSTACLE_COLOR, lw=0.5, zorder=3))
+                    drawn.append(ax.add_patch(Circle(o.center, radius, fill=False,
+                                                     edgecolor="#c00000", ls=":", lw=1.0,
+                                                     zorder=3)))
+            drawn.append(ax.add_patch(Circle(o.center, o.inner_radius, facecolor=OBSTACLE_COLOR,
+                                             edgecolor=OBSTACLE_COLOR, lw=0.5, zorder=3)))
+            if paths is not None and o.motion is not None:
+                self.moving.append((drawn, paths[0][k], paths[1][k]))
         if sc.obstacles:
             handles.append(Line2D([], [], ls="none", marker="o", ms=8, color=OBSTACLE_COLOR,
                                   label="obstacle $r_o$"))
@@ -413,6 +420,9 @@ class Scene:
         for u, v, arrow in self.edges:
             start = (srx, sry) if u is None else (X[u], Y[u])
             arrow.set_positions(start, (X[v], Y[v]))
+        for drawn, ox, oy in self.moving:  # a moving obstacle where it is (§18)
+            for patch in drawn:
+                patch.center = (ox[j], oy[j])
         self.sbar_pts.set_data(self.SX[:, j], self.SY[:, j])
         for i, slot in enumerate(self.slots):
             slot.set_data([srx - self.q[i, 0]], [sry - self.q[i, 1]])
@@ -423,6 +433,7 @@ class Scene:
 
     def artists(self):
         return ([lc for lc, _ in self.trails] + self.bodies + self.marks
+                + [p for drawn, _, _ in self.moving for p in drawn]
                 + [a for *_, a in self.edges]
                 + self.slots + [self.sbar_pts, self.leader_pt, self.clock, self.cursor])
 

@@ -115,12 +115,15 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
     """Robot paths, the reference, the targets' offsets, the obstacles and the walls.
 
     Obstacles are drawn as a black cross with their r_o (solid) and R_o
-    (dotted) circles, walls as grey lines (closed ones filled, :func:`draw_walls`); the arrows on each path show the robot's heading at a
+    (dotted) circles (a moving one, docs/departures.md §18: its path, and its
+    r_o disc where it is at the arrows' times), walls as grey lines (closed ones filled, :func:`draw_walls`); the arrows on each path show the robot's heading at a
     few times (their size is the figure's, not the robot's body). With more
     than :data:`FIGURE_MAX_ROBOTS` robots an even sample of paths is drawn
     over the density of all robots' positions, and the title says so.
     ``xlim``/``ylim`` zoom (for example onto one obstacle). Returns the Axes.
     """
+    from .metrics import obstacle_paths
+
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 5))
@@ -149,7 +152,16 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
                      color=c, width=0.15 * scale, length_includes_head=True)
     draw_walls(ax, scenario)
     if show_field:
-        for o in scenario.obstacles:
+        paths = obstacle_paths(scenario, t) if scenario.moving_obstacles else None
+        for k, o in enumerate(scenario.obstacles):
+            if paths is not None and o.motion is not None:  # §18: its path, and where it is
+                px, py = paths[0][k], paths[1][k]
+                ax.plot(px, py, ":", color="tab:purple", lw=1)
+                for i in idx:
+                    ax.add_patch(plt.Circle((px[i], py[i]), o.inner_radius, color="tab:purple",
+                                            alpha=0.25, lw=0))
+                    ax.annotate(f"{t[i]:g} s", (px[i], py[i]), fontsize=7, color="tab:purple")
+                continue
             cx, cy = o.center
             ax.plot(cx, cy, "kx", ms=8, mew=2)
             for rad, ls in ((o.inner_radius, "-"), (o.outer_radius, ":")):
@@ -340,7 +352,7 @@ def plot_safety(run):
     ``|s_i - p*| - rho_i`` to the nearest segment (negative inside a closed
     wall, :func:`formation.metrics.wall_gaps`). Returns the Figure.
     """
-    from .metrics import nearest_gaps, wall_gaps
+    from .metrics import nearest_gaps, obstacle_paths, wall_gaps
 
     run = _run(run)
     sc = run.scenario
@@ -370,8 +382,9 @@ def plot_safety(run):
     for ax, what in zip(axes, panels):
         if what == "obstacles":
             gap = np.full(X.shape, np.inf)
-            for o in sc.obstacles:
-                d = obstacle_gap(X, Y, o.center[0], o.center[1], o.inner_radius, rho[:, None])
+            cx_t, cy_t = obstacle_paths(sc, t)  # c_k(t) for a moving one (§18)
+            for o, cx_k, cy_k in zip(sc.obstacles, cx_t, cy_t):
+                d = obstacle_gap(X, Y, cx_k, cy_k, o.inner_radius, rho[:, None])
                 gap = np.minimum(gap, d)
             # s_bar is kept at max(r_o + rho_i + delta_i, fold floor) (§16): in this
             # panel's gap, that less r_o + rho_i

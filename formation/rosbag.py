@@ -32,7 +32,8 @@ message per row unless noted (:func:`topics` lists them with their types):
   LINE_LIST arrows, sender -> receiver (namespace ``graph`` between robots,
   ``pinning`` from the reference to the robots that hear the leader);
 - ``/obstacles`` (visualization_msgs/msg/MarkerArray), once, at the first
-  row, offered transient-local (latched): per obstacle an opaque CYLINDER of
+  row (at every row when an obstacle moves, docs/departures.md §18), offered
+  transient-local (latched): per obstacle an opaque CYLINDER of
   radius r_o (namespace ``obstacles``) and a translucent one of R_o
   (``influence``); per wall (docs/departures.md §20) a LINE_STRIP through its
   points, closed walls back to their first point (namespace ``walls``, id the
@@ -64,7 +65,7 @@ import numpy as np
 
 from blocks.robot import body_velocity
 
-from .metrics import run_formation_errors
+from .metrics import obstacle_paths, run_formation_errors
 from .refusal import require
 
 __all__ = ["BAG_FOLDER", "BAG_VERSION", "DEFAULT_START_TIME", "STORAGES", "BagError",
@@ -321,6 +322,8 @@ def _write_messages(writer, ts, latched, run, stamps):
         dim=[T["std_msgs/msg/MultiArrayDimension"](label="robot", size=len(names),
                                                    stride=len(names))], data_offset=0)
     offsets = {r.name: r.offset for r in sc.robots}
+    moving = (obstacle_paths(sc, run.time) if getattr(sc, "moving_obstacles", False)
+              else None)  # c_k(t) at the rows (§18)
 
     for k, stamp in enumerate(stamps):
         transforms = []
@@ -360,15 +363,16 @@ def _write_messages(writer, ts, latched, run, stamps):
             m.marker(stamp, "pinning", 0, m.Marker.LINE_LIST, m.pose(0, 0, 0), (width, 0, 0),
                      (0.2, 0.7, 0.2, 1.0), _arrows(m, [s_r + at[v] for v in pinned], 0.15)),
         ]))
-        if k == 0:
+        if k == 0 or moving is not None:  # moving obstacles (§18): a MarkerArray per row
             obstacles = []
             for i, o in enumerate(sc.obstacles):
                 h = 2.0 * o.inner_radius
+                c = o.center if moving is None else (float(moving[0][i][k]), float(moving[1][i][k]))
                 for ns, radius, color in (("obstacles", o.inner_radius, (0.45, 0.45, 0.45, 1.0)),
                                           ("influence", o.outer_radius, (1.0, 0.55, 0.0, 0.25))):
                     obstacles.append(m.marker(
                         stamp, ns, i, m.Marker.CYLINDER,
-                        m.pose(o.center[0], o.center[1], 0.0, z=0.5 * h),
+                        m.pose(c[0], c[1], 0.0, z=0.5 * h),
                         (2.0 * radius, 2.0 * radius, h), color))
             for i, wall in enumerate(getattr(sc, "walls", ())):  # §20: one LINE_STRIP a wall
                 pts = list(wall.points) + (list(wall.points[:1]) if wall.closed else [])

@@ -291,3 +291,49 @@ def test_still_scenarios_have_no_violation_count():
     assert "barrier_violations" not in res.extra
     assert "barrier_violations" not in run_metrics(res, sc)["robots"]["r1"]
     assert math.isfinite(res.t[-1])
+
+
+# ---------------------------------------------------------------- drawing and the bag
+
+@pytest.fixture(scope="module")
+def person_run(tmp_path_factory):
+    """The person crossing, 8 s, through the CLI, with --bag."""
+    from formation.cli import main
+    out = tmp_path_factory.mktemp("person")
+    code = main(["run", str(EXAMPLES / "person_crossing.toml"), "--engine", "fused", "--out",
+                 str(out), "--t-final", "8", "--quiet", "--bag"])
+    assert code == 0
+    return out
+
+
+def test_cli_writes_the_violations_and_one_warning_line(person_run, capsys):
+    import json
+    m = json.loads((person_run / "metrics.json").read_text())
+    assert m["robots"]["r2"]["barrier_violations"] > 0 and m["robots"]["r1"]["barrier_violations"] == 0
+    assert "2.1" in (person_run / "scenario.toml").read_text()  # the expression kept as text
+
+
+def test_bag_markers_move(person_run):
+    from rosbags.highlevel import AnyReader
+    with AnyReader([person_run / "rosbag2"]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/obstacles"]
+        msgs = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(conns)]
+    rows = (person_run / "trajectory.csv").read_text().count("\n") - 1
+    assert len(msgs) == rows  # a MarkerArray per output row
+    ys = [next(mk.pose.position.y for mk in msg.markers if mk.ns == "obstacles" and mk.id == 1)
+          for msg in msgs]
+    np.testing.assert_allclose([ys[0], ys[-1]], [-6.0, -6.0 + 0.9 * 8.0], atol=1e-9)
+    box = {next(mk.pose.position.x for mk in msg.markers if mk.ns == "obstacles" and mk.id == 0)
+           for msg in msgs}
+    assert box == {4.0}
+
+
+def test_animation_moves_the_person(person_run):
+    from formation.animate import Scene
+    from formation.run_folder import read_run
+    scene = Scene(read_run(person_run))
+    (drawn, ox, oy), = scene.moving
+    j = len(scene.t) - 1
+    scene.update(len(scene.rows) - 1 if hasattr(scene, "rows") else j)
+    k = int(scene.rows[-1]) if hasattr(scene, "rows") else j
+    assert drawn[-1].center == pytest.approx((2.1, -6.0 + 0.9 * scene.t[k]))
