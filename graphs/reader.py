@@ -363,6 +363,25 @@ def _obstacle_center(rd, ot, p, probe):
     return center, tuple(motion)
 
 
+def _probe_moving_centers(rd, obstacles, sim, control):
+    """A moving centre must be finite where the engines evaluate it: the output grid and,
+    sampled, every sample time (on top of the horizon's probe of :func:`_obstacle_center`)."""
+    if not any(o.motion is not None for o in obstacles):
+        return
+    times = [np.arange(0.0, sim.t_final + 0.5 * sim.output_step, sim.output_step)]
+    if control.rate is not None:
+        times.append(np.arange(0.0, sim.t_final + 0.5 * control.period, control.period))
+    for k, o in enumerate(obstacles):
+        for j, f in enumerate(o.motion or ()):
+            if not isinstance(f, Expression):
+                continue
+            for grid in times:
+                try:
+                    f(grid), f.d1(grid)
+                except ExpressionError as exc:
+                    rd.fail(f"obstacles[{k}].center[{j}]", str(exc))
+
+
 def scenario_fields(doc, source="<scenario>"):
     """Check a TOML document (a dict); return the fields of a :class:`graphs.scenario.Scenario`.
 
@@ -500,6 +519,7 @@ def scenario_fields(doc, source="<scenario>"):
                         f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
 
     control, noise = _parse_control(rd, doc)
+    _probe_moving_centers(rd, obstacles, sim, control)
     safety = _parse_safety(rd, doc)
     walls = _parse_walls(rd, doc, safety)
     network = _parse_network(rd, doc, control, safety)

@@ -75,6 +75,7 @@ def test_center_takes_expressions_and_numbers():
     (["1", "__import__('os').system('true')"], "obstacles[0].center[1]", ""),
     (["1", "exp(t)**99"], "obstacles[0].center[1]", "finite"),    # not finite on [0, 9]
     (["1", "log(t - 5)"], "obstacles[0].center[1]", ""),
+    (["1/(t - 5)", "1"], "obstacles[0].center[0]", "not finite at t=5.0"),  # on the output grid
     (["1"], "obstacles[0].center", "2 numbers or expressions"),
     ([1.0, "2", "3"], "obstacles[0].center", "2 numbers or expressions"),
     ([True, "t"], "obstacles[0].center[0]", "number"),
