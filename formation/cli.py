@@ -317,7 +317,7 @@ def _run(args):
     broken = {n: r["barrier_violations"] for n, r in metrics["robots"].items()
               if r.get("barrier_violations")}
     if broken:  # §19: moving obstacles, never silent
-        warn_line(violation_message(broken, "samples" if scenario.control.rate else "output rows"))
+        warn_line(violation_message(broken, "samples" if scenario.control.rate else "accepted steps"))
     for c in metrics["collisions"]:  # never silent, even with --quiet
         sys.stderr.write(f"{PROG}: collision: robot {c['robot']} with {c['with']} at "
                          f"t = {c['t']:.6g} s (docs/departures.md §17)\n")

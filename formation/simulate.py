@@ -383,7 +383,8 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
 
 
 def _barrier_violations(eng, t, X):
-    """Per robot, the output rows of a continuous run whose applied nu breaks a barrier (§19).
+    """Per robot, the accepted steps ``(t, X)`` of a continuous run whose applied nu breaks a
+    barrier row (§19).
 
     Counted by the fused numpy kernel on the run's own states (a blocks-engine
     run is mapped onto its state layout by label), so every engine is judged
@@ -498,6 +499,8 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
     t_tol = 1e-12 * max(1.0, t_final)
     ts, chunks = [0.0], []  # chunks[k]: (lo, hi, X at t_all[lo:hi]) from step k
     pending = []  # accepted steps (t_prev, t, y) whose fault check is still due
+    sc_ = eng.formation.scenario  # §19: the accepted steps, to count the broken barriers
+    accepted = [] if getattr(sc_, "moving_obstacles", False) and sc_.safety.cbf else None
 
     def flush():
         # Check the pending steps in one vectorised call. On a fault, forget
@@ -542,6 +545,8 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
             chunks.append((lo, max(lo, hi), cols))
             ts.append(solver.t)
             pending.append((t_prev, solver.t, solver.y.copy()))
+            if accepted is not None:
+                accepted.append((solver.t, pending[-1][2]))
             h = solver.step_size
             if h is not None and h < _STALL_STEP * max(1.0, abs(solver.t)):
                 fault = flush() or _fold_stall(eng, solver.t, solver.y, h)
@@ -586,10 +591,12 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         title=f"Formation response ({method})", sysname=eng.name, return_x=True, issiso=False,
     )
     extra.update(eng.extra())
-    moving_cbf = eng.formation.scenario
-    if getattr(moving_cbf, "moving_obstacles", False) and moving_cbf.safety.cbf:
-        extra["barrier_violations"] = _barrier_violations(eng, t_out, X)
-        _warn_violations(extra["barrier_violations"], "output rows")
+    if accepted is not None:  # the steps kept (a fault drops the later ones)
+        kept = [(tk, yk) for tk, yk in accepted if ts and tk <= ts[-1]]
+        extra["barrier_violations"] = _barrier_violations(
+            eng, np.array([tk for tk, _ in kept]),
+            np.array([yk for _, yk in kept]).T.reshape(X0.size, len(kept)))
+        _warn_violations(extra["barrier_violations"], "accepted steps")
     if njev0 is not None:
         extra["njev"] = eng.njev - njev0
     res = SimulationResult(

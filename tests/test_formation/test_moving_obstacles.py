@@ -338,3 +338,24 @@ def test_animation_moves_the_person(person_run):
     scene.update(len(scene.rows) - 1 if hasattr(scene, "rows") else j)
     k = int(scene.rows[-1]) if hasattr(scene, "rows") else j
     assert drawn[-1].center == pytest.approx((2.1, -6.0 + 0.9 * scene.t[k]))
+
+
+def test_continuous_counts_accepted_steps_and_engines_map_alike():
+    """Continuous time: the accepted steps where the applied nu breaks a row; a blocks-engine
+    system is judged on the same states by the same rows (mapped by state label)."""
+    from formation.simulate import _barrier_violations
+    from graphs.specs import ControlSpec
+    sc = load_scenario(EXAMPLES / "person_crossing.toml")
+    sc = sc.replace(control=ControlSpec()).with_simulation(t_final=10.0)
+    fz = build_system("fused", None, sc)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = simulate(fz, raise_on_fault=False)
+    counts = res.extra["barrier_violations"]
+    assert counts["r2"] > 0 and counts["r1"] == 0  # measured 416 of 1356 steps
+    assert any("accepted steps" in str(w.message) for w in caught)
+    assert run_metrics(res, sc)["collisions"] == []
+    t, X = res.t[::10], np.asarray(res.response.states)[:, ::10]
+    bl = build_system("blocks", None, sc)
+    rows = [fz.state_labels.index(s) for s in bl.state_labels]
+    assert _barrier_violations(bl, t, X[rows]) == _barrier_violations(fz, t, X)
