@@ -92,6 +92,89 @@ def _place_obstacles(n, count, t_final, seed, spacing=_SPACING):
              "outer_radius": r_out, "strength": 1.0} for c in chosen]
 
 
+#: The benchmark walls: straight segments of this length (m), their midpoints at least
+#: ``_WALL_GAP`` apart, every point of a segment between ``_WALL_NEAR`` of some robot's target
+#: path (so the filter's rows of the robots along the band's edge include it) and, for the
+#: midpoint, ``_WALL_FAR`` (within the 2 m sensing range).
+_WALL_LEN, _WALL_GAP, _WALL_NEAR, _WALL_FAR = 0.6, 0.8, (1.0, 1.25), 1.15
+#: Moving obstacles: radius (inner; outer twice it) and the amplitude (m) and angular
+#: frequency (rad/s) of the wobble about the grid cell's centre they ride along with.
+_MOVER_R, _WOBBLE, _WOBBLE_W = 0.3, 0.2, 0.8
+
+
+def _place_walls(n, count, t_final, seed, spacing=_SPACING):
+    """``count`` one-segment walls along the swept band's edge (``[[walls]]`` tables).
+
+    Inside the swept band every point is within spacing / 2 of some target path,
+    so a segment whose every point is at least ``_WALL_NEAR[0]`` (> spacing / 2
+    for spacings up to 2 m) from every path lies on the band's flanks: the robots
+    of the grid's outer rows drive past it about a metre away, it never stands in
+    anybody's way, and no start point is within 0.9 m of it.
+    """
+    if count == 0:
+        return []
+    rng = np.random.default_rng(seed + 2)
+    t = np.linspace(0.0, t_final, int(t_final / 0.05) + 1)
+    _, paths = _targets(n, t, spacing)
+    pts = paths.reshape(-1, 2)
+    tree = cKDTree(pts)
+    lo, hi = pts.min(axis=0) - 2.0, pts.max(axis=0) + 2.0
+    cand = rng.uniform(lo, hi, size=(200_000, 2))
+    d, j = tree.query(cand)
+    keep = (d >= _WALL_NEAR[0] + 0.05) & (d <= _WALL_FAR)
+    cand, j = cand[keep], j[keep]
+    chosen, walls = [], []
+    along = np.linspace(-0.5, 0.5, 7)[:, None]
+    for c, k in zip(cand, j):
+        if chosen and cKDTree(chosen).query(c)[0] < _WALL_GAP:
+            continue
+        normal = (c - pts[k]) / np.linalg.norm(c - pts[k])
+        tangent = np.array([-normal[1], normal[0]])
+        seg = c + _WALL_LEN * along * tangent  # 7 points along the segment
+        dseg, _ = tree.query(seg)
+        if dseg.min() < _WALL_NEAR[0] or dseg.max() > _WALL_NEAR[1]:
+            continue
+        chosen.append(c)
+        a, b = seg[0], seg[-1]
+        walls.append({"points": [[float(a[0]), float(a[1])], [float(b[0]), float(b[1])]]})
+        if len(walls) == count:
+            return walls
+    raise RuntimeError(f"could place only {len(walls)} of {count} walls")
+
+
+def _moving_obstacles(n, count, seed, spacing=_SPACING):
+    """``count`` obstacles that ride with the formation, each about a grid cell's centre.
+
+    The centre of cell k is c_k + s_r(t) (the reference of :func:`grid_scenario`),
+    plus a wobble of ``_WOBBLE`` m across the direction of travel's axes at
+    ``_WOBBLE_W`` rad/s (phases and axes random), so each obstacle moves relative to
+    its four corner robots (0.16 m/s) and stays within sensing range of them:
+    a cell centre is spacing / sqrt(2) (1.27 m at 1.8 m) from each corner.
+    """
+    if count == 0:
+        return []
+    k = math.ceil(math.sqrt(n))
+    p, _ = _targets(n, np.array([0.0]), spacing)
+    rows = (n + k - 1) // k  # cells have four robots at their corners
+    cells = [(a, b) for a in range(k - 1) for b in range(rows - 1)
+             if (b + 1) * k + a + 1 < n]
+    if len(cells) < count:
+        raise RuntimeError(f"only {len(cells)} grid cells for {count} moving obstacles")
+    rng = np.random.default_rng(seed + 3)
+    out = []
+    for c in rng.choice(len(cells), size=count, replace=False):
+        a, b = cells[int(c)]
+        q = p[b * k + a] + spacing / 2  # the cell's centre (offset from s_r)
+        ph = float(rng.uniform(0.0, 2 * math.pi))
+        ax = rng.normal(size=2)
+        ax = _WOBBLE * ax / np.linalg.norm(ax)
+        w = f"sin({_WOBBLE_W:g}*t + {ph:.4f})"
+        out.append({"center": [f"{q[0]:.4f} + {_R:g}*cos(0.1*t) + {ax[0]:.4f}*{w}",
+                               f"{q[1]:.4f} + {_R:g}*sin(0.1*t) + {ax[1]:.4f}*{w}"],
+                    "inner_radius": _MOVER_R, "outer_radius": 2 * _MOVER_R, "strength": 1.0})
+    return out
+
+
 def real_robot(doc, rate=None, adaptation=None, max_wheel_speed=None, body_radius=None,
                safety=None):
     """Add the real-robot tables to a scenario document (in place) and return it.
@@ -132,12 +215,16 @@ def paper_scenario(obstacles=True, **real):
 
 
 def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0, *,
-                  spacing=_SPACING, P="auto", **real):
+                  spacing=_SPACING, P="auto", walls=0, moving_obstacles=0, **real):
     """``(digraph, Scenario)`` of one benchmark case.
 
     ``spacing`` (m) is the grid's; ``P`` the Lemma 1 P the controllers use
     (``gains.P``: "auto", "paper" or "alternative"); ``real`` (``rate``, ``adaptation``,
     ``max_wheel_speed``, ``body_radius``, ``safety``) as for :func:`real_robot`.
+    ``walls`` one-segment walls on the flanks of the swept band, about a metre from
+    the outer robots' paths (:func:`_place_walls`; they need the safety filter), and
+    ``moving_obstacles`` obstacles riding with the formation about grid cells'
+    centres (:func:`_moving_obstacles`), after the ``n_obstacles`` still ones.
 
     Examples
     --------
@@ -149,6 +236,10 @@ def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0, *
     >>> G, sc = grid_scenario(4, rate=50.0, max_wheel_speed=40.0)
     >>> sc.control.rate, sc.robots[0].max_wheel_speed
     (50.0, 40.0)
+    >>> G, sc = grid_scenario(16, walls=6, moving_obstacles=2, t_final=2.0, rate=50.0,
+    ...                       spacing=1.8, body_radius=0.3, safety={"avoidance": "cbf"})
+    >>> len(sc.walls), len(sc.obstacles), sc.moving_obstacles
+    (6, 2, True)
     """
     G = make_graph(graph, n, seed)
     rng = np.random.default_rng(seed)
@@ -174,7 +265,12 @@ def grid_scenario(n, graph="binary_tree", n_obstacles=0, t_final=20.0, seed=0, *
         "reference": {"rho": ["cos(0.1*t)", "sin(0.1*t)"], "a": [_R, _R]},
         "graph": {"leader": "leader", "edges": edges},
         "robots": robots,
-        "obstacles": _place_obstacles(n, n_obstacles, t_final, seed, spacing),
+        "obstacles": (_place_obstacles(n, n_obstacles, t_final, seed, spacing)
+                      + _moving_obstacles(n, moving_obstacles, seed, spacing)),
     }
+    if walls:
+        doc["walls"] = _place_walls(n, walls, t_final, seed, spacing)
     real_robot(doc, **real)
-    return G, parse_scenario(doc, source=f"<bench {graph} n={n} obstacles={n_obstacles}>")
+    return G, parse_scenario(doc, source=f"<bench {graph} n={n} obstacles={n_obstacles}"
+                                     f"{f' walls={walls}' if walls else ''}"
+                                     f"{f' moving={moving_obstacles}' if moving_obstacles else ''}>")

@@ -21,6 +21,8 @@ Cases (benchmarks/README.md says how to read the table)
   numpy kernel);
 - CBF safety filter (50 Hz, [safety] avoidance = "cbf", sensing range 2 m): N = 100 and 1,000
   (fused), run only if the engine applies the filter (otherwise listed as skipped, with why);
+  and N = 1,000 with 200 wall segments and 20 moving obstacles within the robots' sensing range
+  (``walls=200 moving=20``; benchmarks/cases.py);
 - the whole ``formation-sim run`` (CSV, metrics, figures) of N = 1,000 and 10,000 robots, one
   process each (benchmarks/run_scale.py);
 - the crossover of the fused engine's kernels (benchmarks/crossover.py);
@@ -83,6 +85,10 @@ GRID_SAMPLED = dict(rate=50.0, max_wheel_speed=40.0, P="paper")
 #: reader's default of 10/s (1.7 m) they would be left out and only the search timed.
 CBF_SAFETY = dict(avoidance="cbf", alpha=5.0, sensing_range=2.0)
 CBF_SPACING, CBF_BODY = 1.8, 0.3
+#: The walls-and-movers CBF case (issue 22): wall segments on the flanks of the swept band and
+#: obstacles riding with the formation about grid cells' centres (benchmarks/cases.py).
+CBF_WORLD = dict(walls=200, moving=20)
+CBF_WORLD_QUICK = dict(walls=50, moving=5)
 #: The anchor of the CBF cases: the Robotarium's centralized barrier certificate, s per step.
 ROBOTARIUM = ((10, 0.002), (100, 0.285), (200, 3.7))
 
@@ -94,8 +100,9 @@ NOT_RUN = [
     "case; the chain and the random graph are left out to keep make bench within 30 minutes",
     "plain at N >= 100 (continuous): the plain loop runs the paper scenario and N = 10 only: its "
     "LSODA builds dense finite-difference Jacobians, one evaluation per state",
-    "plain and blocks, sampled at N = 1,000, and all CBF cases: the plain loop would take minutes "
-    "(one robot at a time in Python); the blocks engine as above",
+    "plain and blocks, sampled at N = 1,000, and all CBF cases (with walls and moving obstacles "
+    "too): the plain loop would take minutes (one robot at a time in Python); the blocks engine "
+    "as above, and its barrier block evaluates every wall segment for its robot",
     "N = 10,000 on the chain and the random graph: the binary tree is the scaling case",
 ]
 
@@ -115,8 +122,55 @@ def scenario_of(spec):
     if mode == "sampled":
         kw = dict(GRID_SAMPLED)
     elif mode == "cbf":
-        kw = dict(GRID_SAMPLED, safety=CBF_SAFETY, spacing=CBF_SPACING, body_radius=CBF_BODY)
+        kw = dict(GRID_SAMPLED, safety=CBF_SAFETY, spacing=CBF_SPACING, body_radius=CBF_BODY,
+                  walls=spec.get("walls", 0), moving_obstacles=spec.get("moving", 0))
     return grid_scenario(spec["n"], spec["graph"], spec["obstacles"], spec["t_final"], **kw)
+
+
+def _world_seen(sc, r):
+    """What the robots saw of the walls and the moving obstacles, on the output grid: a dict.
+
+    From the robots' positions s_i (within sqrt(2) omega1 of the s_bar the filter
+    reads): how many walls were some robot's nearest wall within the sensing range
+    (a lower bound on the walls in range: only the nearest is counted), how many
+    moving obstacles came within it of some robot, how many robots had one
+    within range, and the least gaps (a negative one would be a contact).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from formation.metrics import obstacle_paths, wall_gaps
+
+    names = [rb.name for rb in sc.robots]
+    X = np.array([r.signal(f"{n}_x") for n in names])
+    Y = np.array([r.signal(f"{n}_y") for n in names])
+    rng_ = sc.safety.sensing_range
+    body = np.array([rb.body_radius for rb in sc.robots])
+    out = {}
+    if sc.walls:
+        gap, wall = wall_gaps(X, Y, sc)
+        near = (gap + body[:, None]) <= rng_
+        out.update(walls=len(sc.walls), walls_in_range=int(np.unique(wall[near]).size),
+                   robots_near_walls=int(near.any(axis=1).sum()),
+                   min_gap_to_walls=float(np.nanmin(gap)))
+    moving = [k for k, o in enumerate(sc.obstacles) if getattr(o, "motion", None) is not None]
+    if moving:
+        cx, cy = obstacle_paths(sc, r.t)
+        seen, robots, least = 0, set(), np.inf
+        for k in moving:
+            hit = False
+            for j in range(0, len(r.t)):
+                tree = cKDTree(np.stack([X[:, j], Y[:, j]], axis=1))
+                d, i = tree.query([cx[k][j], cy[k][j]])
+                least = min(least, d - sc.obstacles[k].inner_radius - body[i])
+                near = tree.query_ball_point([cx[k][j], cy[k][j]],
+                                             rng_ + sc.obstacles[k].inner_radius)
+                hit |= bool(near)
+                robots.update(near)
+            seen += hit
+        out.update(movers=len(moving), movers_in_range=seen, robots_near_movers=len(robots),
+                   min_gap_to_movers=float(least))
+    return out
 
 
 def _samples(t_final, rate):
@@ -258,6 +312,11 @@ def _engine_run(spec, graph, sc, out):
                   if f"{n}_cbf_active" in labels]
             if ar and mode == "cbf":
                 out["cbf_active"] = float(np.mean(Y[ar] > 0))
+    if mode == "cbf" and (sc.walls or sc.moving_obstacles):
+        out["world"] = _world_seen(sc, r)
+        bv = r.extra.get("barrier_violations")
+        if bv is not None:
+            out["barrier_violations"] = int(sum(bv.values()))
     if mode == "cbf":
         secs, found = _cbf_costs(r.extra, out.get("samples") or r.nfev, r.wall_seconds)
         out["cbf_extra"] = found
@@ -265,7 +324,8 @@ def _engine_run(spec, graph, sc, out):
         # the same loop without any avoidance: is the filter there at all, and what does it cost?
         extra, states = {k: None for k in r.extra}, r.response.states
         del r, Y  # the sample outputs: the second run's peak memory should be its own
-        sc_none = sc.replace(safety=dataclasses.replace(sc.safety, avoidance="none"))
+        # walls act only through the filter (and need it): the loop without avoidance has none
+        sc_none = sc.replace(safety=dataclasses.replace(sc.safety, avoidance="none"), walls=())
         sys_none = build_system(engine, graph, sc_none, **opts)
         c1 = time.process_time()
         ref = simulate(sys_none, t_final, raise_on_fault=False)
@@ -350,10 +410,11 @@ def _child(spec, timeout):
 # --------------------------------------------------------------------------- the plan
 
 
-def _spec(case, mode, n, graph, obstacles, engine, t_final, kernel=None):
-    name = f"{mode} {case} N={n} {graph} obst={obstacles} {engine}"
+def _spec(case, mode, n, graph, obstacles, engine, t_final, kernel=None, walls=0, moving=0):
+    world = (f" walls={walls}" if walls else "") + (f" moving={moving}" if moving else "")
+    name = f"{mode} {case} N={n} {graph} obst={obstacles}{world} {engine}"
     return dict(name=name, case=case, mode=mode, n=n, graph=graph, obstacles=obstacles,
-                engine=engine, t_final=t_final, kernel=kernel)
+                engine=engine, t_final=t_final, kernel=kernel, walls=walls, moving=moving)
 
 
 def plan(quick):
@@ -386,6 +447,10 @@ def plan(quick):
     for n in ((10, 100) if quick else (100, 1000)):
         cases.append(_spec("grid", "cbf", n, "binary_tree", 0, "fused", 2.0 if quick else 20.0,
                            kernel="numpy"))
+    # ... with wall segments and moving obstacles within the robots' sensing range (issue 22)
+    cases.append(_spec("grid", "cbf", 100 if quick else 1000, "binary_tree", 0, "fused",
+                       2.0 if quick else 20.0, kernel="numpy",
+                       **(CBF_WORLD_QUICK if quick else CBF_WORLD)))
     return paper, cases, (small, big)
 
 
@@ -423,14 +488,28 @@ def _notes(r):
             notes.append("no filter timing in result.extra: the whole step is the figure")
         if r.get("none_wall_s") is not None:
             d, dc = r["wall_s"] - r["none_wall_s"], r["cpu_s"] - r["none_cpu_s"]
+            what = ("the filter and the check of every row against the applied nu (§19, "
+                    "barrier_violations) take" if "barrier_violations" in r else "the filter takes")
             notes.append(f'without avoidance (avoidance = "none") {r["none_wall_s"]:.2f} s wall, '
-                         f'{r["none_cpu_s"]:.2f} s CPU, so the filter takes about '
+                         f'{r["none_cpu_s"]:.2f} s CPU, so {what} about '
                          f"{1e3 * d / steps:.2f} ms/step wall ({100 * d / r['wall_s']:.0f}% of the "
                          f"loop), {1e3 * dc / steps:.2f} ms/step CPU "
                          f"({100 * dc / r['cpu_s']:.0f}%)")
         if "cbf_active" in r:
             notes.append(f"filter active in {100 * r['cbf_active']:.1f}% of robot-samples")
         notes.append(f"filter found by: {r.get('cbf_evidence')}")
+        w = r.get("world") or {}
+        if "walls" in w:
+            notes.append(f"{w['walls_in_range']} of {w['walls']} walls were some robot's nearest "
+                         f"wall within sensing range ({w['robots_near_walls']} robots had one); "
+                         f"least gap to a wall {w['min_gap_to_walls']:.3f} m")
+        if "movers" in w:
+            notes.append(f"{w['movers_in_range']} of {w['movers']} moving obstacles within sensing "
+                         f"range of {w['robots_near_movers']} robots; least gap to one "
+                         f"{w['min_gap_to_movers']:.3f} m")
+        if "barrier_violations" in r:
+            notes.append(f"barrier rows broken by the wheel scaling at {r['barrier_violations']} "
+                         f"robot-samples")
     if (r.get("scenario_s") or 0) > 5:
         notes.append(f"making the scenario took {r['scenario_s']:.0f} s")
     if r.get("rss_source") == "ru_maxrss":
@@ -514,11 +593,20 @@ def ratios(rows, scale):
             else:
                 v, what = 1e3 * r["wall_s"] / steps, "the whole step (no filter timing exposed)"
             lim = "<= 5" if r["n"] >= 1000 else "-"
-            out.append((f"CBF ms per control step, N={r['n']:,}, {what}", v, lim,
+            world = (f", {r['walls']} wall segments and {r['moving']} moving obstacles"
+                     if r.get("walls") or r.get("moving") else "")
+            out.append((f"CBF ms per control step, N={r['n']:,}{world}, {what}", v, lim,
                         v <= 5 if r["n"] >= 1000 else None))
+            if r.get("none_cpu_s") is not None and "barrier_violations" in r:
+                # with a moving obstacle every sample also checks every row against the applied
+                # nu (§19): outside the filter's own time, but part of the step
+                v = 1e3 * (r["cpu_s"] - r["none_cpu_s"]) / steps
+                out.append((f"CBF ms per control step, N={r['n']:,}{world}, the filter and the "
+                            f"§19 row check, as the CPU time over the same loop with "
+                            f'avoidance = "none" and no walls', v, "-", None))
             if r.get("none_cpu_s") is not None and r.get("cbf_s") is None:
                 v = 1e3 * (r["cpu_s"] - r["none_cpu_s"]) / steps
-                out.append((f"CBF ms per control step, N={r['n']:,}, the filter, estimated as the "
+                out.append((f"CBF ms per control step, N={r['n']:,}{world}, the filter, estimated as the "
                             f'CPU time over the same loop with avoidance = "none"', v, lim,
                             v <= 5 if r["n"] >= 1000 else None))
     return out
