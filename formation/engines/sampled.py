@@ -222,11 +222,12 @@ class SampledFormation:
                 safety = _keeping(safety, applied)
             out = controller_sample(front, zx, zy, ref, est, lay.gains, lay.estimated_heading,
                                     ARRAYS, safety, drift)
-            if applied:  # the held nu (scaled, §13) against every row at this sample
-                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy)
+            if applied:  # the held nu (scaled, §13) against every row it could break
                 scale = out[SAMPLE_SIGNALS.index("scale")]
-                broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(
-                    scale * applied["nu"][0], scale * applied["nu"][1], ax_, ay_, b_)
+                nux, nuy = scale * applied["nu"][0], scale * applied["nu"][1]
+                # rows pruned for this nu: beyond h = (|nu| + |c_dot|)/alpha none can break
+                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy, nux, nuy)
+                broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(nux, nuy, ax_, ay_, b_)
                 self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
