@@ -120,7 +120,8 @@ def _private_reads(path):
             base = node.value
             if isinstance(base, ast.Name) and base.id in {"self", "cls", "other", *classes}:
                 continue
-            bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: {ast.unparse(node)}")
+            where = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name
+            bad.append(f"{where}:{node.lineno}: {ast.unparse(node)}")
     return bad
 
 
@@ -128,3 +129,10 @@ def _private_reads(path):
 def test_no_module_reads_another_objects_privates(module):
     bad = _private_reads(MODULES[module])
     assert not bad, "\n".join(bad)
+
+
+def test_the_private_read_check_can_fail(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("class K:\n    def g(self, other):\n        return self._a, other._a\n"
+                     "def f(fz):\n    return fz._idx\n")
+    assert _private_reads(probe) == ["probe.py:5: fz._idx"]

@@ -33,7 +33,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from benchmarks.cases import grid_scenario  # noqa: E402
 
 ENGINES = Path(__file__).resolve().parents[2] / "formation" / "engines"
-KERNEL_MODULES = ("fused", "scalar", "sampled", "compiled", "jacobian", "sample_step", "layout")
 
 
 def _random_formation():
@@ -74,33 +73,6 @@ def test_layout_matches_the_block_diagram_and_the_topology():
         assert lay.gains.k1P[r.k] == r.gains.k1P and lay.omega1[r.k] == r.omega1
     with pytest.raises(dataclasses.FrozenInstanceError):
         lay.obstacles = None
-
-
-def _private_reads(path):
-    """``obj._name`` where obj is not ``self`` (nor a class of the module): a reach into
-    another object's privates."""
-    tree = ast.parse(path.read_text())
-    classes = {n.name for n in ast.walk(tree) if isinstance(n, ast.ClassDef)}
-    bad = []
-    for node in ast.walk(tree):
-        if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
-                and not node.attr.startswith("__")):
-            base = node.value
-            if isinstance(base, ast.Name) and base.id in {"self", "cls", *classes}:
-                continue
-            bad.append(f"{path.name}:{node.lineno}: {ast.unparse(node)}")
-    return bad
-
-
-def test_no_kernel_reads_another_objects_privates():
-    bad = [b for m in KERNEL_MODULES for b in _private_reads(ENGINES / f"{m}.py")]
-    assert not bad, "\n".join(bad)
-
-
-def test_the_private_read_check_can_fail(tmp_path):
-    probe = tmp_path / "probe.py"
-    probe.write_text("def f(fz):\n    return fz._idx\n")
-    assert _private_reads(probe) == ["probe.py:2: fz._idx"]
 
 
 def _engine_imports(name):
