@@ -1,8 +1,7 @@
 """The engines' seams: one FormationLayout that every kernel reads, no reach into privates.
 
 - the layout agrees with the block diagram's labels and with the topology's L + U;
-- no engine module reads a private attribute of another object, and the
-  compiled kernels' modules import neither the fused nor the sampled engine
+- the compiled kernels' modules import neither the fused nor the sampled engine
   (the old cycle compiled -> sampled -> fused -> compiled);
 - one forward-difference step, bit for bit the same on floats, arrays and
   traced code, and the scalar Jacobian is that step's difference quotient;
