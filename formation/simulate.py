@@ -350,16 +350,15 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
     T = eng.period
     t_all = output_times(t_final, step)
     fault = None
+    out = {label: i for i, label in enumerate(eng.output_labels)}.__getitem__  # O(1) each
+    st = {label: i for i, label in enumerate(eng.state_labels)}.__getitem__
     if kf is not None:
-        row = {label: i for i, label in enumerate(eng.output_labels)}
-        codes = Y[[row[f"{r}_fault"] for r in eng.formation.robots]][:, [kf]]
+        codes = Y[[out(f"{r}_fault") for r in eng.formation.robots]][:, [kf]]
         _, fault = first_fault([kf * T], codes, eng.formation.robots)
         t_all = t_all[t_all <= kf * T * (1 + 1e-12) + 1e-12]
     k_of = np.minimum(np.floor(t_all / T + 1e-9).astype(int), Y.shape[1] - 1)
     tau = t_all - k_of * T
     Yo, Xo = Y[:, k_of].copy(), X[:, k_of].copy()
-    out = {label: i for i, label in enumerate(eng.output_labels)}.__getitem__  # O(1) each
-    st = {label: i for i, label in enumerate(eng.state_labels)}.__getitem__
     for spec in (eng.formation.scenario.robot(r) for r in eng.formation.robots):
         n_ = spec.name
         o = [out(f"{n_}_{s}") for s in ("x", "y", "theta", "zeta", "w_r", "w_l", "zeta_dot")]

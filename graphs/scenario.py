@@ -57,6 +57,7 @@ import importlib.resources
 import math
 import tomllib
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import networkx as nx
 
@@ -211,11 +212,16 @@ class Scenario:
         return G
 
     def robot(self, name):
-        """The :class:`RobotSpec` called ``name``."""
+        """The :class:`RobotSpec` called ``name`` (a dict look-up: O(1), not a scan)."""
+        return self._robots_by_name[name]
+
+    @cached_property
+    def _robots_by_name(self):
+        # the first of a name, as the scan it replaces (the reader refuses duplicates)
+        by_name = {}
         for r in self.robots:
-            if r.name == name:
-                return r
-        raise KeyError(name)
+            by_name.setdefault(r.name, r)
+        return by_name
 
     def obstacle_set(self):
         """The obstacles as a vectorised :class:`blocks.obstacle_field.Obstacles`."""
