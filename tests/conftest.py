@@ -103,3 +103,15 @@ def assert_untouched(out):
     """Nothing was written into ``out`` (from :func:`sentinel_out`)."""
     assert sorted(os.listdir(out)) == ["SENTINEL"]
     assert (out / "SENTINEL").read_text() == "keep me\n"
+
+
+def assert_robot_outputs_agree(a, b, rel=1e-9):
+    """Every robot output (labels starting with "r") of run ``a`` equal to run ``b``'s, to
+    ``rel`` times max(1, the largest |value| of b's signal)."""
+    import numpy as np
+
+    for lbl in b.response.output_labels:
+        if lbl.startswith("r"):
+            ref = b.signal(lbl)
+            np.testing.assert_allclose(a.signal(lbl), ref, rtol=0,
+                                       atol=rel * max(1.0, np.abs(ref).max()), err_msg=lbl)

@@ -30,7 +30,7 @@ from graphs.builder import check_safe_start, wall_segments
 from graphs.scenario import ScenarioError, WallSpec, load_scenario, parse_scenario
 from graphs.writer import scenario_toml
 
-from conftest import assert_untouched, sentinel_out, write_scenario_file
+from conftest import assert_robot_outputs_agree, assert_untouched, sentinel_out, write_scenario_file
 
 ROOT = Path(__file__).resolve().parents[2]
 GAP = ROOT / "examples" / "walls_gap.toml"
@@ -190,11 +190,7 @@ def test_blocks_equal_fused_with_walls_sampled():
     a, b = run(sc, "blocks"), run(sc, "fused")
     assert a.complete and b.complete
     assert float(np.mean(b.signal("r2_cbf_active"))) > 0.1
-    for lbl in b.response.output_labels:
-        if lbl.startswith("r"):
-            ref = b.signal(lbl)
-            np.testing.assert_allclose(a.signal(lbl), ref, rtol=0,
-                                       atol=1e-9 * max(1.0, np.abs(ref).max()), err_msg=lbl)
+    assert_robot_outputs_agree(a, b)
     ma, mb = run_metrics(a, sc), run_metrics(b, sc)
     assert ma["deadlocks"] == mb["deadlocks"] and ma["collisions"] == mb["collisions"] == []
 

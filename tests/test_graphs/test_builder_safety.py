@@ -24,6 +24,8 @@ from graphs.scenario import parse_scenario
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "test_formation"))
 from test_safety_filter import crossing_doc  # noqa: E402  (the 4-robot exchange of §16)
 
+from conftest import assert_robot_outputs_agree  # noqa: E402  (the shared agreement check)
+
 
 def crossing(av="cbf", rate=None, t_final=10.0, **control):
     doc = crossing_doc(av, rate, t_final=t_final)
@@ -92,11 +94,7 @@ def test_sampled_blocks_equal_fused(control):
     assert a.complete and b.complete
     active = sum(float(np.mean(a.signal(f"{r}_cbf_active"))) for r in ("r1", "r2", "r3", "r4"))
     assert active > 0.01  # the filter acted in this run
-    for lbl in b.response.output_labels:
-        if lbl.startswith("r"):
-            ref = b.signal(lbl)
-            np.testing.assert_allclose(a.signal(lbl), ref, rtol=0,
-                                       atol=1e-9 * max(1.0, np.abs(ref).max()), err_msg=lbl)
+    assert_robot_outputs_agree(a, b)
     ma, mb = run_metrics(a, sc), run_metrics(b, sc)
     assert ma["collisions"] == mb["collisions"] == []
     for r in ("r1", "r3"):
