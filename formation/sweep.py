@@ -28,6 +28,13 @@ are sorted by run number.
   columns load as strings with a plain ``pandas.read_csv``).
 - Ctrl-C cancels the remaining runs, writes the rows finished so far and
   exits 130.
+- Dask's own log (its teardown's ``CommClosedError`` and the like) is kept
+  off stderr: its WARNING and ERROR lines are in ``sweep.json``
+  (``dask_log``, :func:`captured_dask_log`).
+- ``summary.png`` is drawn whatever the rows hold (constant columns, one
+  row, NaN, inf); what a panel cannot show is named in it, and should the
+  figure fail all the same, ``sweep.json`` (``summary``) and one line on
+  stderr say why, and the rows are written.
 
 Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
 ``metrics.json``):
@@ -59,9 +66,12 @@ import time
 import tomllib
 import warnings
 
-from .refusal import PROG, MissingExtra, refuse, require
+import numpy as np
 
-__all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
+from .refusal import PROG, MissingExtra, refuse, require, warn_line
+
+__all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted",
+           "summary_figure", "captured_dask_log", "write_results"]
 
 #: Per-robot columns, ``<robot>.<metric>``.
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
@@ -176,18 +186,78 @@ def _versions():
 # --------------------------------------------------------------------------- the client
 
 
+#: The loggers whose records a sweep keeps off stderr (:func:`captured_dask_log`).
+DASK_LOGGERS = ("distributed", "dask", "tornado", "bokeh", "asyncio")
+#: At most this many of Dask's log lines are kept in ``sweep.json`` (``dask_log``).
+DASK_LOG_LINES = 50
+
+
+class _Capture(logging.Handler):
+    def __init__(self, lines):
+        super().__init__(logging.WARNING)
+        self.lines = lines
+
+    def emit(self, record):
+        if len(self.lines) < DASK_LOG_LINES:
+            try:
+                text = record.getMessage()
+            except Exception:  # noqa: BLE001  (a record that cannot format itself)
+                text = str(record.msg)
+            self.lines.append(f"{record.name} {record.levelname}: {' '.join(text.split())[:300]}")
+
+
 @contextlib.contextmanager
-def _quiet_dask():
-    """Dask's loggers at ERROR while the sweep runs (restored after)."""
-    loggers = [logging.getLogger(n) for n in ("distributed", "dask", "tornado", "asyncio")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        for lg, lv in zip(loggers, levels):
-            lg.setLevel(lv)
+def captured_dask_log(lines=None):
+    """Dask's own log and warnings off stderr while a sweep runs: kept in a list instead.
+
+    Every logger of :data:`DASK_LOGGERS` and below (distributed sets its own
+    handlers on some, ``distributed.client`` among them) writes its records
+    of WARNING and above to the list yielded (at most :data:`DASK_LOG_LINES`),
+    and so do the warnings that distributed raises; everything is restored
+    after. What such records say about a run is in its row already (a task
+    Dask lost is a row with ``fault`` ``lost``); the teardown after the last
+    result (``CommClosedError`` and the like) says nothing about the runs.
+    ``run_sweep`` writes the list to ``sweep.json`` (``dask_log``).
+
+    Examples
+    --------
+    >>> import logging
+    >>> with captured_dask_log() as log:
+    ...     logging.getLogger("distributed.client").error("CommClosedError: in <TCP (closed)>")
+    >>> log
+    ['distributed.client ERROR: CommClosedError: in <TCP (closed)>']
+    """
+    lines = [] if lines is None else lines
+    handler = _Capture(lines)
+    names = {n for n in logging.root.manager.loggerDict
+             if any(n == r or n.startswith(r + ".") for r in DASK_LOGGERS)}
+    saved = []
+    for name in sorted(names | set(DASK_LOGGERS)):
+        lg = logging.getLogger(name)
+        if name in DASK_LOGGERS or lg.handlers or not lg.propagate:
+            saved.append((lg, lg.level, lg.handlers[:], lg.propagate))
+            lg.handlers = [handler]
+            lg.propagate = False
+            if name in DASK_LOGGERS or lg.level:
+                lg.setLevel(logging.WARNING)
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if f"{os.sep}distributed{os.sep}" in str(filename) or f"{os.sep}dask{os.sep}" in str(
+                    filename):
+                if len(lines) < DASK_LOG_LINES:
+                    lines.append(f"warning {category.__name__}: {' '.join(str(message).split())}")
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        try:
+            yield lines
+        finally:
+            for lg, level, handlers, propagate in saved:
+                lg.handlers, lg.propagate = handlers, propagate
+                lg.setLevel(level)
 
 
 def default_workers():
@@ -248,7 +318,7 @@ def _client(workers, scheduler):
     else:
         with _sigint_ignored():  # the worker processes inherit it: Ctrl-C is the client's
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   silence_logs=logging.ERROR, dashboard_address=None)
+                                   silence_logs=logging.CRITICAL, dashboard_address=None)
         client = Client(cluster, set_as_default=False)
     try:
         here = _versions()
@@ -383,10 +453,10 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     sources = [f"{sweep.source} (run {r.run})" for r in runs]
     meta = {"sweep": sweep.to_dict(), "engine": engine, "started": _now()}
     journal = None
-    rows, interrupted = [], False
+    rows, interrupted, dask_log = [], False, []
     t0 = time.perf_counter()
     try:
-        with _quiet_dask(), _client(workers, scheduler) as client:
+        with captured_dask_log(dask_log), _client(workers, scheduler) as client:
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
                         versions=_all_versions())
             if out is not None:  # only now: a sweep refused above writes nothing
@@ -427,6 +497,7 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
                 runs_incomplete=int((~table["complete"]).sum()),
                 seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
+                dask_log=dask_log,
                 runs=[{"run": r.run, "values": r.values} for r in runs])
     table.attrs["sweep"] = meta
     if out is not None:
@@ -461,13 +532,37 @@ def write_results(out, table, sweep, meta):
         meta["parquet"] = "not written: pyarrow is not installed"
     else:
         table.to_parquet(os.path.join(out, "results.parquet"), index=False)
+    figure = os.path.join(out, "summary.png")
+    try:
+        summary_figure(table, sweep, figure)
+    except Exception as exc:  # noqa: BLE001  (a figure never loses a sweep: the rows are written)
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        meta["summary"] = f"summary.png: the figure failed ({reason})"
+        warn_line(f"{meta['summary']}; the rows are in {out}/results.csv")
+        _failed_figure(figure, reason)
     with open(os.path.join(out, "sweep.json"), "w") as fh:
         json.dump(_jsonable(meta), fh, indent=2, allow_nan=False)
         fh.write("\n")
-    summary_figure(table, sweep, os.path.join(out, "summary.png"))
     journal = os.path.join(out, JOURNAL)
     if os.path.exists(journal):
         os.remove(journal)
+
+
+def _failed_figure(path, reason):
+    """``summary.png`` saying why the summary could not be drawn (if even that fails, none)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(6, 1.5))
+        fig.text(0.02, 0.5, f"the summary figure failed:\n{reason}\nthe rows are in results.csv",
+                 va="center", fontsize=8, wrap=True)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    except Exception:  # noqa: BLE001, S110  (already said on stderr and in sweep.json)
+        pass
 
 
 def _jsonable(o):
@@ -484,6 +579,12 @@ def _jsonable(o):
 
 # --------------------------------------------------------------------------- the figure
 
+#: A panel's finite values within this share of their magnitude of each other are one value:
+#: drawn as one bar and named in a note (numpy refuses 20 bins on 20.0 and 20.000000000000004).
+SAME_VALUE = 1e-12
+#: Histograms have at most this many bins (and at least 5).
+MAX_BINS = 20
+
 
 def _worst(table, robots, metric):
     """Per run, the worst robot: the largest error or wheel speed, the smallest clearance."""
@@ -491,18 +592,71 @@ def _worst(table, robots, metric):
     return cols.min(axis=1) if metric == "min_obstacle_clearance" else cols.max(axis=1)
 
 
+def _drawable(y):
+    """``(y with inf as NaN, how many were inf)``: matplotlib scales nothing to an inf."""
+    y = np.asarray(y, dtype=float)
+    inf = np.isinf(y)
+    return np.where(inf, np.nan, y), int(inf.sum())
+
+
+def _one_value(vals):
+    """The value the finite ``vals`` all are (to :data:`SAME_VALUE`), or None.
+
+    Examples
+    --------
+    >>> _one_value(np.array([20.0, 20.000000000000004])), _one_value(np.array([1.0, 1.1]))
+    (20.0, None)
+    """
+    lo, hi = float(vals.min()), float(vals.max())
+    half = hi / 2 - lo / 2  # half the spread, finite even between -1e308 and 1e308
+    return lo if half <= 0.5 * SAME_VALUE * max(abs(lo), abs(hi)) else None
+
+
+def _bin_edges(vals):
+    """Bin edges of finite ``vals``: up to :data:`MAX_BINS` between their extremes, or one bin
+    about the value they all are (:func:`_one_value`). Always finite and increasing.
+
+    Examples
+    --------
+    >>> _bin_edges(np.array([20.0] * 59 + [20.000000000000004])).tolist()
+    [19.98, 20.02]
+    >>> len(_bin_edges(np.arange(100.0))) - 1
+    20
+    """
+    big = np.finfo(float).max
+    c = _one_value(vals)
+    if c is None:
+        lo, hi = float(vals.min()), float(vals.max())
+        n = min(MAX_BINS, max(5, vals.size // 3))
+        edges = 2.0 * np.linspace(lo / 2, hi / 2, n + 1)  # halves: no overflow of hi - lo
+        edges[0], edges[-1] = lo, hi
+        if np.all(edges[1:] > edges[:-1]):
+            return edges
+        c = lo
+    w = 1e-3 * abs(c) if c else 0.5
+    return np.clip(np.array([c - w, c + w]), -big, big)
+
+
+def _notes(ax, notes):
+    """What a panel could not draw, in a few words at its top left."""
+    if notes:
+        ax.text(0.02, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", ha="left",
+                fontsize=7, color="0.2", bbox=dict(facecolor="white", alpha=0.8, lw=0))
+
+
 def summary_figure(table, sweep, path):
     """``summary.png``: each metric against the parameter (one grid key), a heatmap per metric
     (two grid keys, the worst robot), histograms (random draws), else each metric by run.
 
     Incomplete runs are drawn as crosses (1-D, by run) or marked ``F`` (heatmaps) and left out
-    of the histograms.
+    of the histograms. Whatever the table holds, the figure is drawn: what a panel cannot show
+    is named in it (values that are inf, a panel with no finite value, a column that is one
+    value, shown as one bar; on a heatmap, ``-`` marks a run without a row).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     robots = [c[:-len(".final_error")] for c in table.columns if c.endswith(".final_error")]
     metrics = [m for m in METRICS if not table[[f"{n}.{m}" for n in robots]].isna().all().all()]
@@ -515,87 +669,132 @@ def summary_figure(table, sweep, path):
     grid = list(sweep.grid)
     kind = ("random" if sweep.samples else "1d" if len(grid) == 1 else "2d" if len(grid) == 2
             else "runs")
+    runs = table["run"].to_numpy(dtype=int)
 
     def values(metric):
         if metric == "collisions":
             return {"all robots": table["collisions"].astype(float).to_numpy()}
         return {nm: table[f"{nm}.{metric}"].to_numpy(dtype=float) for nm in robots}
 
+    def worst(metric):
+        return (table["collisions"].astype(float) if metric == "collisions"
+                else _worst(table, robots, metric)).to_numpy(dtype=float)
+
     legend_values = None
-    for ax, metric in zip(axes.flat, metrics):
-        ax.set_title(metric.replace("_", " "), fontsize=10)
-        if kind in ("1d", "runs"):
-            xs = table[grid[0]] if kind == "1d" else table["run"]
-            numeric = kind == "runs" or all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                            for v in xs)
-            x = xs.to_numpy(dtype=float) if numeric else np.arange(len(xs))
-            for name, y in values(metric).items():
-                line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
-                if (~ok).any():
-                    ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
-            if not numeric:  # lists (edge lists, centres): numbered, listed under the figure
-                short = all(len(str(v)) <= 12 for v in xs)
-                ax.set_xticks(x, [str(v) if short else f"({k})" for k, v in enumerate(xs)],
-                              fontsize=7)
-                legend_values = None if short else list(xs)
-            ax.set_xlabel(grid[0] if kind == "1d" else "run")
-            if len(robots) > 1 and metric != "collisions":
-                ax.legend(fontsize=7)
-        elif kind == "2d":
-            a, b = grid
-            va, vb = sweep.grid[a], sweep.grid[b]
-            z = (table["collisions"].astype(float) if metric == "collisions"
-                 else _worst(table, robots, metric)).to_numpy(dtype=float).reshape(len(va), len(vb))
-            im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-            ax.grid(False)
-            fig.colorbar(im, ax=ax, shrink=0.85)
-            bad = ~ok.reshape(len(va), len(vb))
-            for i, j in np.ndindex(z.shape):
-                if bad[i, j]:
-                    ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
-                elif z.size <= 64 and np.isfinite(z[i, j]):
-                    light = sum(im.cmap(im.norm(z[i, j]))[:3]) > 1.5  # dark text on light
-                    ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
-                            color="k" if light else "w")
-            ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
-            ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
-            ax.set_ylabel(a, fontsize=8)
-            ax.set_xlabel(b, fontsize=8)
-            if metric != "collisions":
-                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
-        else:  # random draws: a histogram per grid point (pooled beyond 6 points)
-            m = max(sweep.samples, 1)
-            y = (table["collisions"].astype(float) if metric == "collisions"
-                 else _worst(table, robots, metric)).to_numpy(dtype=float)
-            groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
-            for g in groups:
-                sel = ok.copy()
-                if g is not None:
-                    sel &= (table["run"].to_numpy() // m) == g
-                vals = y[sel & np.isfinite(y)]
-                if vals.size:
+    with np.errstate(all="ignore"):
+        for ax, metric in zip(axes.flat, metrics):
+            ax.set_title(metric.replace("_", " "), fontsize=10)
+            notes = []
+            if kind in ("1d", "runs"):
+                xs = table[grid[0]] if kind == "1d" else table["run"]
+                numeric = kind == "runs" or all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
+                x = xs.to_numpy(dtype=float) if numeric else np.arange(len(xs), dtype=float)
+                inf = 0
+                drawn = False
+                for name, y in values(metric).items():
+                    y, k = _drawable(y)
+                    inf += k
+                    drawn |= bool(np.isfinite(y).any())
+                    line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
+                    if (~ok).any():
+                        ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
+                if not numeric:  # lists (edge lists, centres): numbered, listed under the figure
+                    short = all(len(str(v)) <= 12 for v in xs)
+                    ax.set_xticks(x, [str(v) if short else f"({k})" for k, v in enumerate(xs)],
+                                  fontsize=7)
+                    legend_values = None if short else list(xs)
+                ax.set_xlabel(grid[0] if kind == "1d" else "run")
+                if len(robots) > 1 and metric != "collisions":
+                    ax.legend(fontsize=7)
+                if inf:
+                    notes.append(f"{inf} values inf: not drawn")
+                if not drawn:
+                    notes.append("no finite value")
+            elif kind == "2d":
+                a, b = grid
+                va, vb = sweep.grid[a], sweep.grid[b]
+                shape = (len(va), len(vb))
+                z = np.full(shape, np.nan)
+                bad = np.zeros(shape, dtype=bool)
+                have = np.zeros(shape, dtype=bool)
+                inside = (runs >= 0) & (runs < z.size)
+                w, inf = _drawable(worst(metric))
+                z.flat[runs[inside]] = w[inside]  # by run number: an interrupted sweep has holes
+                bad.flat[runs[inside]] = ~ok[inside]
+                have.flat[runs[inside]] = True
+                im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+                ax.grid(False)
+                fig.colorbar(im, ax=ax, shrink=0.85)
+                for i, j in np.ndindex(shape):
+                    if not have[i, j]:
+                        ax.text(j, i, "-", ha="center", va="center", color="0.4", fontsize=9)
+                    elif bad[i, j]:
+                        ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
+                    elif z.size <= 64 and np.isfinite(z[i, j]):
+                        light = sum(im.cmap(im.norm(z[i, j]))[:3]) > 1.5  # dark text on light
+                        ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                                color="k" if light else "w")
+                ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
+                ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
+                ax.set_ylabel(a, fontsize=8)
+                ax.set_xlabel(b, fontsize=8)
+                if metric != "collisions":
+                    ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+                if inf:
+                    notes.append(f"{inf} values inf: not drawn")
+                if not np.isfinite(z).any():
+                    notes.append("no finite value")
+                if not have.all():
+                    notes.append(f"{int((~have).sum())} runs without a row (-)")
+            else:  # random draws: a histogram per grid point (pooled beyond 6 points)
+                m = max(sweep.samples, 1)
+                y = worst(metric)
+                groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
+                labelled = False
+                for g in groups:
+                    sel = ok.copy()
+                    if g is not None:
+                        sel &= (runs // m) == g
                     label = None if g is None else ", ".join(
                         f"{k}={_cell(v)}" for k, v in zip(grid, _point(sweep, g)))
-                    ax.hist(vals, bins=min(20, max(5, vals.size // 3)), alpha=0.6, label=label)
-            if len(groups) > 1:
-                ax.legend(fontsize=6)
-            ax.set_ylabel("runs")
-            if metric != "collisions":
-                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
-    bad = int((~ok).sum())
-    fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
-                 + (f", {bad} incomplete" if bad else ""), fontsize=11)
-    if legend_values is not None:
-        notes = [f"({k}) {str(v)[:110]}" for k, v in enumerate(legend_values[:8])]
-        fig.text(0.01, 0.005, f"{grid[0]}:\n" + "\n".join(notes), fontsize=7, va="bottom",
-                 family="monospace")
-        fig.tight_layout(rect=(0, 0.04 + 0.025 * len(notes), 1, 1))
-    else:
-        fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+                    vals = y[sel & np.isfinite(y)]
+                    odd = int((sel & ~np.isfinite(y)).sum())
+                    if odd:
+                        notes.append(f"{label + ': ' if label else ''}{odd} complete runs not "
+                                     "finite: not drawn")
+                    if not vals.size:
+                        continue
+                    c = _one_value(vals)
+                    if c is not None:
+                        notes.append(f"{label + ': ' if label else ''}all {vals.size} runs: "
+                                     f"{c:.6g}")
+                    ax.hist(vals, bins=_bin_edges(vals), alpha=0.6, label=label)
+                    labelled |= label is not None
+                if labelled:
+                    ax.legend(fontsize=6)
+                if not (ok & np.isfinite(y)).any():
+                    notes.append("no finite value among the complete runs")
+                ax.set_ylabel("runs")
+                if metric != "collisions":
+                    ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+            _notes(ax, notes)
+        for ax in list(axes.flat)[n:]:
+            ax.set_visible(False)
+        bad = int((~ok).sum())
+        fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
+                     + (f", {bad} incomplete" if bad else ""), fontsize=11)
+        if legend_values is not None:
+            notes = [f"({k}) {str(v)[:110]}" for k, v in enumerate(legend_values[:8])]
+            fig.text(0.01, 0.005, f"{grid[0]}:\n" + "\n".join(notes), fontsize=7, va="bottom",
+                     family="monospace")
+            fig.tight_layout(rect=(0, 0.04 + 0.025 * len(notes), 1, 1))
+        else:
+            fig.tight_layout()
+        try:
+            fig.savefig(path, dpi=110)
+        finally:
+            plt.close(fig)
     return path
 
 
