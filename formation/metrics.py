@@ -43,6 +43,14 @@ class RadioSilenceWarning(UserWarning):
 DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
 
 
+#: Up to this many robots the robot-pair metrics (:func:`nearest_robots`, :func:`nearest_gaps`,
+#: the robot-robot contacts of :func:`collisions`) take every pair at every output time at
+#: once, on arrays of pairs x times, instead of a ``cKDTree`` per time: with a few robots the
+#: tree costs more than the pairs (53 ms of the 54 ms of run_metrics for the paper's 2 robots
+#: over 2,001 rows). The numbers are the tree's (the same distance formula).
+DENSE_MAX_ROBOTS = 16
+_DENSE_BLOCK = 1 << 18  # pairs x times per block of the dense path
+
 #: ``run_metrics(..., pairwise=True)`` (``formation-sim run --pairwise-distances``) writes
 #: every robot's minimum distance to every other robot, N^2 numbers: only up to this N.
 PAIRWISE_MAX_ROBOTS = 500
@@ -215,7 +223,19 @@ def collisions(response, scenario):
         for i, j in zip(*np.nonzero(_starts(inside))):
             out.append({"t": float(t[j]), "robot": names[i], "with": f"obstacle {k}"})
     reach = 2.0 * float(rho.max(initial=0.0))
-    if reach > 0.0 and len(robots) > 1:
+    if reach > 0.0 and 1 < len(robots) <= DENSE_MAX_ROBOTS:  # every pair, all rows at once
+        i_, k_ = np.triu_indices(len(robots), 1)
+        reach_ik = (rho[i_] + rho[k_])[:, None]
+        before = np.zeros((i_.size, 1), dtype=bool)  # in contact at the row before the block
+        for lo, hi in _blocks(i_.size, t.size):
+            with np.errstate(invalid="ignore"):  # a position that is not finite: no contact
+                d = np.hypot(X[i_, lo:hi] - X[k_, lo:hi], Y[i_, lo:hi] - Y[k_, lo:hi])
+                hit = in_contact(d, reach_ik)
+            start = hit & ~np.concatenate([before, hit[:, :-1]], axis=1)
+            before = hit[:, -1:]
+            for p, j in zip(*np.nonzero(start)):
+                out.append({"t": float(t[lo + j]), "robot": names[i_[p]], "with": names[k_[p]]})
+    elif reach > 0.0 and len(robots) > 1:
         n = len(robots)
         before = np.zeros(0, dtype=np.int64)
         for j in range(t.size):
@@ -360,6 +380,18 @@ def _starts(inside):
     return inside & ~np.concatenate([np.zeros_like(inside[:, :1]), inside[:, :-1]], axis=1)
 
 
+def _blocks(pairs, T):
+    """``(lo, hi)`` ranges of output rows: about :data:`_DENSE_BLOCK` pairs x rows each."""
+    step = max(1, _DENSE_BLOCK // max(pairs, 1))
+    return [(lo, min(lo + step, T)) for lo in range(0, T, step)]
+
+
+def _tree_distance(dx, dy):
+    """The distance as ``cKDTree`` computes it (``sqrt(dx^2 + dy^2)``, not ``hypot``), so that
+    the dense path and the tree's give the same numbers."""
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def _finite_points(x, y):
     ok = np.isfinite(x) & np.isfinite(y)
     return np.flatnonzero(ok), np.column_stack([x[ok], y[ok]])
@@ -405,6 +437,18 @@ def nearest_robots(X, Y):
     n, T = X.shape
     dist = np.full((n, T), np.inf)
     which = np.full((n, T), -1, dtype=np.intp)
+    if 1 < n <= DENSE_MAX_ROBOTS:  # every pair at every row (module docstring)
+        own = np.eye(n, dtype=bool)[:, :, None]
+        for lo, hi in _blocks(n * n, T):
+            x, y = X[:, lo:hi], Y[:, lo:hi]
+            with np.errstate(invalid="ignore", over="ignore"):
+                D = _tree_distance(x[:, None] - x[None], y[:, None] - y[None])
+            D[np.broadcast_to(own, D.shape) | ~np.isfinite(D)] = np.inf
+            k = D.argmin(axis=1)
+            d = np.take_along_axis(D, k[:, None], axis=1)[:, 0]
+            dist[:, lo:hi] = d
+            which[:, lo:hi] = np.where(np.isfinite(d), k, -1)
+        return dist, which
     for j in range(T):
         idx, pts = _finite_points(X[:, j], Y[:, j])
         if idx.size < 2:
@@ -507,6 +551,16 @@ def nearest_gaps(X, Y, body_radius, nearest=None):
     gap = np.where(j >= 0, d - rho[:, None] - rho[np.maximum(j, 0)], np.inf)
     spread = float(rho.max(initial=0.0) - rho.min(initial=0.0))
     if spread == 0.0:
+        return gap
+    n, T = X.shape
+    if n <= DENSE_MAX_ROBOTS:  # every pair at every row, the ball query's formula
+        for lo, hi in _blocks(n * n, T):
+            x, y = X[:, lo:hi], Y[:, lo:hi]
+            with np.errstate(invalid="ignore", over="ignore"):
+                G = (np.hypot(x[:, None] - x[None], y[:, None] - y[None])
+                     - rho[:, None, None] - rho[None, :, None])
+            G[np.broadcast_to(np.eye(n, dtype=bool)[:, :, None], G.shape) | np.isnan(G)] = np.inf
+            gap[:, lo:hi] = np.minimum(gap[:, lo:hi], G.min(axis=1))
         return gap
     for t in range(X.shape[1]):
         idx, pts = _finite_points(X[:, t], Y[:, t])
