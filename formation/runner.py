@@ -17,17 +17,21 @@ Examples
 (True, ['r1', 'r2'], 0.5)
 """
 
+import time
 import warnings
 from dataclasses import dataclass
 
+from graphs.builder import initial_state
 from graphs.lemma1 import Lemma1Warning
 from graphs.topology import TopologyError
 
 from .engines import build_system
+from .engines.sampled import run_many
 from .metrics import run_metrics
 from .plant import EXACT, Plant
+from .simulate import sample_count, sampled_result
 
-__all__ = ["Run", "RunRefused", "run_scenario"]
+__all__ = ["Run", "RunRefused", "run_scenario", "run_scenarios"]
 
 
 class RunRefused(ValueError):
@@ -43,6 +47,8 @@ class Run:
     system: object
     result: object
     metrics: dict
+    #: Wall seconds of the run: build, simulation and metrics (:func:`run_scenarios`).
+    seconds: float = float("nan")
 
 
 def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, plant=None):
@@ -82,6 +88,12 @@ def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, 
     if not isinstance(plant, Plant):
         raise TypeError(f"plant: need an object with name, refusal(system) and "
                         f"simulate(system, progress=...) (formation.plant.Plant), got {plant!r}")
+    system = _build(scenario, engine, on_warning, plant)
+    return _judged(system, plant.simulate(system, progress=progress), scenario)
+
+
+def _build(scenario, engine, on_warning, plant):
+    """The built loop of a run, its build warnings handed on; RunRefused if it cannot be had."""
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", Lemma1Warning)
@@ -96,9 +108,106 @@ def run_scenario(scenario, engine="blocks", *, progress=False, on_warning=None, 
     problem = plant.refusal(system)
     if problem:
         raise RunRefused(problem)
-    result = plant.simulate(system, progress=progress)
+    return system
+
+
+def _judged(system, result, scenario):
+    """The Run of a simulated loop: RunRefused if the initial state itself faulted."""
     if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
                                           and result.fault.t == 0.0):
         raise RunRefused(f"(initial state): {result.fault.message}")
     info = system.formation
     return Run(system, result, run_metrics(result, scenario, info.lemma1))
+
+
+def _together(system):
+    """Whether a built loop runs in :func:`formation.engines.sampled.run_many`'s compiled loop."""
+    return (getattr(system, "sampled", False) and getattr(system, "sample_kernel", None) is not None
+            and system.radio is None)
+
+
+def run_scenarios(scenarios, engine="blocks", *, on_warning=None):
+    """:func:`run_scenario` of each scenario (the built-in plant), the sampled ones together.
+
+    Each run is built as :func:`run_scenario` builds it: a scenario of the same
+    structure as one before it (only numbers differ: gains, starts, obstacle
+    positions, period) takes the sample kernel already traced
+    (:func:`formation.engines.compiled.sample_kernel`). The sampled runs of a
+    compiled kernel (no radio) then run together, in one compiled loop over
+    runs and samples (:func:`formation.engines.sampled.run_many`), each
+    stopped at its own first fault; the others run one by one. Every run is
+    judged by :func:`formation.metrics.run_metrics`, as :func:`run_scenario`
+    judges it: the same numbers.
+
+    Parameters
+    ----------
+    scenarios : sequence of graphs.scenario.Scenario
+    engine : {"blocks", "fused"}
+    on_warning : callable, optional
+        As for :func:`run_scenario`.
+
+    Returns
+    -------
+    list
+        Per scenario, in order: its :class:`Run`, or the exception its run
+        raised (a :class:`RunRefused`, or any other: one run's failure never
+        stops the others). ``run.seconds`` is the run's own wall time (its
+        build, its share of the loop it ran in, its metrics).
+
+    Examples
+    --------
+    >>> from graphs.scenario import default_scenario, parse_scenario
+    >>> doc = default_scenario().to_document()
+    >>> doc["control"] = {"rate": 50.0}
+    >>> doc["simulation"] = {"t_final": 2.0}
+    >>> scs = [parse_scenario(doc, source="a")]
+    >>> doc["gains"] = {"k1": 3.0, "k2": 2.0}
+    >>> scs.append(parse_scenario(doc, source="b"))
+    >>> a, b = run_scenarios(scs, "fused")
+    >>> one = run_scenario(scs[1], "fused")
+    >>> bool((b.result.response.outputs == one.result.response.outputs).all())
+    True
+    >>> b.metrics["robots"] == one.metrics["robots"], a.metrics["robots"] == b.metrics["robots"]
+    (True, False)
+    """
+    out = [None] * len(scenarios)
+    seconds = [0.0] * len(scenarios)
+    together = {}  # number of samples -> [(index, system)]
+    for i, sc in enumerate(scenarios):
+        t0 = time.perf_counter()
+        try:
+            system = _build(sc, engine, on_warning, EXACT)
+            if _together(system):
+                n = sample_count(float(sc.simulation.t_final), system.period)
+                together.setdefault(n, []).append((i, system))
+            else:
+                out[i] = _judged(system, EXACT.simulate(system), sc)
+        except Exception as exc:  # noqa: BLE001  (returned: the caller decides)
+            out[i] = exc
+        seconds[i] += time.perf_counter() - t0
+    for n, members in together.items():
+        t0 = time.perf_counter()
+        try:
+            runs = run_many([s for _, s in members], n,
+                            [initial_state(s, None) for _, s in members])
+        except Exception:  # noqa: BLE001  (then one by one: a run's failure is its own)
+            runs = [None] * len(members)
+        share = (time.perf_counter() - t0) / len(members)
+        for (i, system), got in zip(members, runs):
+            t1 = time.perf_counter()
+            sc = scenarios[i]
+            try:
+                if got is None:
+                    result = EXACT.simulate(system)
+                else:
+                    sim = sc.simulation
+                    result = sampled_result(system, float(sim.t_final), float(sim.output_step),
+                                            *got, t1 - share)
+                out[i] = _judged(system, result, sc)
+            except Exception as exc:  # noqa: BLE001
+                out[i] = exc
+            seconds[i] += share + time.perf_counter() - t1
+    for run, s in zip(out, seconds):
+        if isinstance(run, Run):
+            run.seconds = s
+    return out

@@ -3,11 +3,25 @@
 The adapter between this library's runs and Dask (``dask[distributed]``),
 pandas and tqdm. The sweep file is read and expanded by
 :mod:`graphs.sweep_file` (every run's scenario validated before anything
-runs); here each run becomes one Dask task, which receives the scenario as
-TOML text (:func:`graphs.writer.scenario_toml`), builds it on the worker and
-computes exactly what ``formation-sim run`` computes
-(:func:`formation.runner.run_scenario`). The rows come back in any order and
-are sorted by run number.
+runs); here the runs go to Dask in tasks, each receiving its runs' scenarios
+(as validated here), and each run computes what ``formation-sim run``
+computes: :func:`formation.runner.run_scenarios` builds each run as
+:func:`formation.runner.run_scenario` does and judges it by the same
+:func:`formation.metrics.run_metrics`, so a row is the numbers of the
+``metrics.json`` of ``formation-sim run`` on the same scenario.
+
+Speed (docs/speed.md, "Monte Carlo"): the runs are grouped by structure
+(:func:`graphs.sweep_file.run_group`: the robots, the graph, the obstacles'
+count, the options; runs of a group differ only in numbers). A task holds up
+to :data:`MAX_TASK_RUNS` sampled runs of one group (about
+:data:`TASKS_PER_WORKER` tasks per worker), so that a worker traces each
+structure's sample kernel once (the compiled code is shared,
+:func:`formation.engines.compiled.sample_kernel`) and runs the task's runs in
+one compiled loop over runs and samples, each stopped at its own first fault
+(:func:`formation.engines.sampled.run_many`); a continuous run is a task of
+its own. The rows come back in any order and are sorted by run number; the
+progress bar counts runs. A task that Dask loses (a worker died) is run
+again run by run, so that only the run that kills a worker is ``lost``.
 
 ::
 
@@ -63,7 +77,6 @@ import math
 import os
 import sys
 import time
-import tomllib
 import warnings
 
 import numpy as np
@@ -147,27 +160,69 @@ def _failed_row(cause, message):
     return {"complete": False, "fault": cause, "fault_message": " ".join(str(message).split())}
 
 
-def _task(run, text, source, engine):
-    """One run on a worker: the scenario from its TOML text, then :func:`run_scenario`."""
-    from graphs.scenario import parse_scenario
+def _task(runs, engine):
+    """Runs of a sweep on a worker: ``[(run, scenario), ...]`` to their rows, in order.
 
+    :func:`formation.runner.run_scenarios` runs them (the sampled ones of one
+    compiled kernel together); each row is :func:`result_row` of the run's
+    ``metrics.json`` document, or the row of its refusal or exception.
+    ``wall_seconds`` is the run's own share of the task.
+    """
     from .metrics import RadioSilenceWarning
-    from .runner import RunRefused, run_scenario
+    from .runner import RunRefused, run_scenarios
 
     t0 = time.perf_counter()
-    try:
-        scenario = parse_scenario(tomllib.loads(text), source=source)
-        with warnings.catch_warnings():  # the network columns say how the radio did
-            warnings.simplefilter("ignore", RadioSilenceWarning)
-            row = result_row(run_scenario(scenario, engine, on_warning=lambda w: None).metrics,
-                             scenario)
-    except RunRefused as exc:
-        row = _failed_row("refused", exc)
-    except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
-        row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
-    row["wall_seconds"] = time.perf_counter() - t0
-    row["run"] = run
-    return row
+    with warnings.catch_warnings():  # the network columns say how the radio did
+        warnings.simplefilter("ignore", RadioSilenceWarning)
+        got = run_scenarios([sc for _, sc in runs], engine, on_warning=lambda w: None)
+    share = time.perf_counter() - t0
+    rows = []
+    for (run, scenario), res in zip(runs, got):
+        t1 = time.perf_counter()
+        if isinstance(res, RunRefused):
+            row = _failed_row("refused", res)
+        elif isinstance(res, Exception):
+            row = _failed_row("exception", f"{type(res).__name__}: {res}")
+        else:
+            try:
+                row = result_row(res.metrics, scenario)
+            except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
+                row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
+        seconds = getattr(res, "seconds", math.nan)
+        row["wall_seconds"] = ((seconds if math.isfinite(seconds) else share / len(runs))
+                               + time.perf_counter() - t1)
+        row["run"] = run
+        rows.append(row)
+    return rows
+
+
+#: At most this many runs in one task (sampled runs of one structure run together in it).
+MAX_TASK_RUNS = 64
+#: About this many tasks per worker (the tail where one worker has finished and another
+#: still runs is at most one task).
+TASKS_PER_WORKER = 4
+
+
+def _tasks(runs, workers):
+    """The runs in tasks: ``[[run, ...], ...]``, by group (:func:`graphs.sweep_file.run_group`).
+
+    Sampled runs (a few ms to a few hundred ms each) go in tasks of up to
+    :data:`MAX_TASK_RUNS` of one group, about :data:`TASKS_PER_WORKER` per
+    worker; a continuous run (LSODA, a fraction of a second to minutes) is a
+    task of its own.
+    """
+    from graphs.sweep_file import run_group
+
+    groups = {}
+    for r in runs:
+        groups.setdefault(run_group(r.document), []).append(r)
+    tasks = []
+    for members in groups.values():
+        sampled = members[0].scenario.control.rate is not None
+        size = (min(MAX_TASK_RUNS, max(1, math.ceil(len(members) / (TASKS_PER_WORKER * workers))))
+                if sampled else 1)
+        tasks += [members[k:k + size] for k in range(0, len(members), size)]
+    return tasks
 
 
 def _versions():
@@ -435,7 +490,6 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     from tqdm import tqdm
 
     from graphs.sweep_file import expand_sweep
-    from graphs.writer import scenario_toml
 
     from .engines import ENGINES
 
@@ -449,8 +503,6 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
         raise SweepSetupError("--workers", f"must be an integer >= 1, got {workers!r}")
     sweep = _read(path_or_text, base_dir)
     runs = expand_sweep(sweep)  # every scenario validated, before anything runs
-    texts = [scenario_toml(r.scenario) for r in runs]
-    sources = [f"{sweep.source} (run {r.run})" for r in runs]
     meta = {"sweep": sweep.to_dict(), "engine": engine, "started": _now()}
     journal = None
     rows, interrupted, dask_log = [], False, []
@@ -463,40 +515,61 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
                 os.makedirs(out, exist_ok=True)
                 journal = open(os.path.join(out, JOURNAL), "w")
             t_ready = time.perf_counter()
-            futures = client.map(_task, [r.run for r in runs], texts, sources,
-                                 [engine] * len(runs), pure=False)
-            which = {f.key: r.run for f, r in zip(futures, runs)}
+            tasks = _tasks(runs, len(client.nthreads()) or 1)
+
+            def submit(task):
+                return client.submit(_task, [(r.run, r.scenario) for r in task], engine,
+                                     pure=False)
+
+            pending = as_completed(loop=client.loop)
+            futures = {}
+            for task in tasks:
+                fut = submit(task)
+                futures[fut.key] = (fut, task)
+                pending.add(fut)
             bar = tqdm(total=len(runs), unit="run", disable=not progress, file=sys.stderr,
                        dynamic_ncols=True)
             failed = 0
             try:
-                for fut in as_completed(futures, loop=client.loop):
+                for fut in pending:
+                    _, task = futures.pop(fut.key)
                     try:
-                        row = fut.result()
-                    except Exception as exc:  # noqa: BLE001  (lost task: a row all the same)
-                        row = _failed_row("lost", f"{type(exc).__name__}: {exc}")
-                        row.update(run=which[fut.key], wall_seconds=math.nan)
+                        got = fut.result()
+                    except Exception as exc:  # noqa: BLE001  (a lost task: rows all the same)
+                        if len(task) > 1:  # its runs again one by one: one lost run, not all
+                            for r in task:
+                                again = submit([r])
+                                futures[again.key] = (again, [r])
+                                pending.add(again)
+                            fut.release()
+                            continue
+                        got = [_failed_row("lost", f"{type(exc).__name__}: {exc}")]
+                        got[0].update(run=task[0].run, wall_seconds=math.nan)
                     fut.release()
-                    rows.append(row)
-                    failed += not row["complete"]
+                    for row in got:
+                        rows.append(row)
+                        failed += not row["complete"]
+                        if journal is not None:
+                            journal.write(json.dumps(row, allow_nan=True) + "\n")
                     if journal is not None:
-                        journal.write(json.dumps(row, allow_nan=True) + "\n")
                         journal.flush()
-                    bar.update(1)
+                    bar.update(len(got))
                     bar.set_postfix(incomplete=failed, refresh=False)
             except KeyboardInterrupt:
                 interrupted = True
-                client.cancel(futures)
+                client.cancel([f for f, _ in futures.values()])
             finally:
                 bar.close()
             t_done = time.perf_counter()
     finally:
         if journal is not None:
             journal.close()
+    t_closed = time.perf_counter()
     table = _table(rows, runs, sweep)
     meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
                 runs_incomplete=int((~table["complete"]).sum()),
                 seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
+                seconds_starting=t_ready - t0, seconds_closing=t_closed - t_done,
                 dask_log=dask_log,
                 runs=[{"run": r.run, "values": r.values} for r in runs])
     table.attrs["sweep"] = meta

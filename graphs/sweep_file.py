@@ -93,7 +93,8 @@ from .reader import did_you_mean
 from .scenario import DEFAULT_SCENARIO, ScenarioError, parse_scenario, read_toml
 
 __all__ = ["MAX_RUNS", "DISTRIBUTIONS", "Sweep", "SweepRun", "parse_path", "set_path",
-           "canonical_path", "read_sweep", "parse_sweep", "expand_sweep"]
+           "canonical_path", "read_sweep", "parse_sweep", "expand_sweep", "run_group",
+           "GROUP_NUMBERS"]
 
 #: At most this many runs in one sweep (each run's document is kept in memory).
 MAX_RUNS = 100_000
@@ -516,6 +517,45 @@ def expand_sweep(sweep):
     if refused:
         _refuse(sweep, refused)
     return runs
+
+
+#: The numbers of a scenario document that :func:`run_group` keeps: they set how many
+#: samples a run has (runs of a group run sample for sample together).
+GROUP_NUMBERS = (("simulation", "t_final"), ("simulation", "output_step"), ("control", "rate"))
+
+
+def run_group(document):
+    """A run's group: its scenario document with every float a mark, as a string.
+
+    Runs of one group have the same structure (the robots, the graph's edges,
+    the number of obstacles and walls, every option, which keys are given)
+    and differ only in numbers (gains, starts, offsets, positions, radii,
+    weights), except :data:`GROUP_NUMBERS`, which are kept. The engines
+    decide for themselves what they can share (a compiled kernel is shared by
+    layouts of one structure, :func:`formation.engines.compiled.sample_kernel`):
+    the group only puts the runs likely to share it side by side.
+
+    Examples
+    --------
+    >>> a = {"gains": {"k1": 1.0}, "control": {"rate": 50.0}, "graph": {"edges": [["l", "r1"]]}}
+    >>> b = {"gains": {"k1": 2.5}, "control": {"rate": 50.0}, "graph": {"edges": [["l", "r1"]]}}
+    >>> c = {"gains": {"k1": 1.0}, "control": {"rate": 40.0}, "graph": {"edges": [["l", "r1"]]}}
+    >>> run_group(a) == run_group(b), run_group(a) == run_group(c)
+    (True, False)
+    """
+    import json
+
+    def mark(v, path=()):
+        if isinstance(v, dict):
+            return {k: (x if (*path, k) in GROUP_NUMBERS else mark(x, (*path, k)))
+                    for k, x in v.items()}
+        if isinstance(v, list):
+            return [mark(x, path) for x in v]
+        if isinstance(v, float):
+            return "#"
+        return v
+
+    return json.dumps(mark(document), sort_keys=True, default=str)
 
 
 def _refuse(sweep, refused):

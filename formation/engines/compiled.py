@@ -45,21 +45,24 @@ True
 True
 """
 
+import collections
 import dataclasses
 import warnings
+from collections.abc import Mapping
 
 import numpy as np
 
 from blocks.controller import ControllerGains
 from blocks.network import held, radio_edges
-from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
+from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, Var, compile_kernel, numba_available
 
 from .jacobian import forward_step
 from .sample_step import SAMPLE_SIGNALS, advance_floats, sample_floats
 from .scalar import ScalarKernel
 
 __all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES",
-           "CompileWarning", "compiled_or_none", "traced_layout"]
+           "CompileWarning", "compiled_or_none", "traced_layout", "layout_structure",
+           "sample_kernel", "KERNELS_KEPT"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
 #: compile time grows faster than the code (docs/speed.md, ``benchmarks/crossover.py
@@ -115,6 +118,67 @@ def traced_layout(layout, par):
                                        gains=par.gains(r.gains)) for r in layout.robots)
     return dataclasses.replace(layout, robots=robots, obstacles=par.obstacles(layout.obstacles),
                                lu_rows=par.rows(layout.lu_rows))
+
+
+#: The fields of a :class:`formation.engines.layout.FormationLayout` that hold the array
+#: kernels' copies of its numbers (and the initial state): the float kernels, so the traced
+#: ones, read ``robots``, ``lu_rows`` and ``obstacles`` instead, which are traced.
+_ARRAY_FORMS = ("x0", "initial", "gains", "omega1", "omega2", "LU", "edges")
+
+
+def _skeleton(v):
+    """``v`` as a hashable value in which every traced number is the same mark: what a traced
+    kernel's code is made of. Any number left (not an input) is kept: it is in the code."""
+    if isinstance(v, Var):
+        return "<input>"
+    if v is None or isinstance(v, (bool, int, str)):
+        return v
+    if isinstance(v, float):
+        return ("float", v.hex())
+    if isinstance(v, np.ndarray):
+        return ("array", v.dtype.str, v.shape, v.tobytes())
+    if isinstance(v, (tuple, list)):
+        return tuple(_skeleton(x) for x in v)
+    if isinstance(v, Mapping):
+        return ("map", tuple((k, _skeleton(x)) for k, x in v.items()))
+    if dataclasses.is_dataclass(v):
+        return (type(v).__qualname__,
+                tuple((f.name, _skeleton(getattr(v, f.name))) for f in dataclasses.fields(v)))
+    slots = getattr(type(v), "__slots__", None)
+    if slots:
+        return (type(v).__qualname__, tuple((a, _skeleton(getattr(v, a))) for a in slots))
+    if hasattr(v, "__dict__"):
+        return (type(v).__qualname__, _skeleton(vars(v)))
+    return ("object", id(v))  # nothing known of it: a structure of its own
+
+
+def layout_structure(layout):
+    """What a kernel traced from ``layout`` is made of besides its inputs: a hashable key.
+
+    Layouts with the same key trace to the same code (the same robots, states,
+    graph pattern, obstacle count and options); they differ only in the numbers
+    :func:`traced_layout` makes inputs. Everything else of the layout is in
+    the key (a number that is not an input is code), except the array
+    kernels' copies of the numbers, which the float kernels do not read.
+
+    Examples
+    --------
+    >>> from graphs.builder import prepare
+    >>> from graphs.scenario import default_scenario
+    >>> from formation.engines.layout import formation_layout
+    >>> sc = default_scenario()
+    >>> a = formation_layout(*prepare(scenario=sc))
+    >>> b = formation_layout(*prepare(scenario=sc.replace(k1=3.0)))
+    >>> c = formation_layout(*prepare(scenario=sc.without_obstacles()))
+    >>> layout_structure(a) == layout_structure(b), layout_structure(a) == layout_structure(c)
+    (True, False)
+    """
+    return _structure(traced_layout(layout, _Params(Tape(), 0)))
+
+
+def _structure(traced):
+    return tuple((f.name, _skeleton(getattr(traced, f.name))) for f in dataclasses.fields(traced)
+                 if f.name not in _ARRAY_FORMS)
 
 
 class _Obstacles:
@@ -266,6 +330,8 @@ class SampleKernel:
         ok = [f > 0.5 for f in tape.inputs(at + 2 * E, E)] if radio else None
         par = _Params(tape, at + 3 * E)
         traced = traced_layout(layout, par)
+        #: What the code is made of (:func:`layout_structure`), with the radio's edges.
+        self.structure = (_structure(traced), radio, E)
         link = _OwnOrHeard(hx, hy, own, last, ok)
         out = sample_floats(traced, 0, x, nk, ref, link, xp=TRACE)
         x_next = advance_floats(traced, x, out, par.var(period), xp=TRACE)
@@ -279,7 +345,7 @@ class SampleKernel:
             tape.output(link.received[1])
         self.n, self.nstates, self.nsig = n, ns, len(SAMPLE_SIGNALS)
         self.source = tape.source("sample_kernel")
-        _check_size(self.source, max_lines)
+        self.lines = _check_size(self.source, max_lines)
         self.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
             "sample_kernel"]
         self.inp = np.empty(at + 3 * E + len(par.values))
@@ -287,6 +353,87 @@ class SampleKernel:
         self.out = np.empty(len(tape.outputs))
         self._ref_at, self._heard_at, self._flag = base, base + 12, base + 12 + 2 * n
         self._radio_at, self.n_edges = at, E
+        self._loop = None
+
+    def for_layout(self, layout, period, max_lines=None):
+        """This kernel's code with the numbers of another ``layout`` and ``period``: a new
+        kernel sharing the compiled function, or None where the structures differ
+        (:func:`layout_structure`); nothing is traced, and the compiled function is
+        :func:`blocks.trace.compile_kernel`'s (kept in memory: a lookup).
+
+        Raises :class:`KernelTooLarge` as building one would, for ``max_lines``.
+        """
+        par = _Params(Tape(), self._radio_at + 3 * self.n_edges)
+        traced = traced_layout(layout, par)
+        if (_structure(traced), *self.structure[1:]) != self.structure:
+            return None
+        if max_lines is not None and self.lines > max_lines:
+            raise KernelTooLarge(f"the traced kernel has {self.lines} lines, more than "
+                                 f"{max_lines}")
+        par.var(period)
+        other = object.__new__(SampleKernel)
+        other.__dict__.update(self.__dict__)
+        # the compiled function as compile_kernel has it (its cache: a lookup, no compiling)
+        other.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
+            "sample_kernel"]
+        other.inp = self.inp.copy()
+        other.inp[par.start:] = par.values
+        other.out = np.empty_like(self.out)
+        return other
+
+    def loop(self):
+        """The compiled loop over runs and samples (:meth:`run_many`), compiled on first use."""
+        if self._loop is None:
+            n, ns, nsig = self.n, self.nstates, self.nsig
+            src = _LOOP.format(
+                nout=self.out.size, ns=ns, nn=3 * n, ref=self._ref_at, flag=self._flag,
+                n2=2 * n, heard=self._heard_at, nsig=n * nsig, sent=n * nsig + ns, n=n,
+                per=nsig, fault=_FAULT, x=n * nsig)
+            self._loop = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE),
+                                         (src, "sample_loop", _LOOP_SIGNATURE)])["sample_loop"]
+        return self._loop
+
+    def run_many(self, inputs, x0, noise, refs, delay, stop_on_fault=True):
+        """Runs of this kernel's code, sample by sample, in one compiled loop.
+
+        What :meth:`formation.engines.sampled.SampledFormation.run` computes
+        sample by sample in Python (without a radio), for R runs at once that
+        differ in their numbers, start and noise.
+
+        Parameters
+        ----------
+        inputs : array (R, len(inp))
+            Each run's input array: :attr:`inp` of its own kernel (:meth:`for_layout`).
+        x0 : array (R, nstates)
+        noise : array (R, K, 3 n)
+            Each run's pose noise at samples 0..K-1.
+        refs : array (K, 12)
+            The reference's signals at samples 0..K-1 (the same for every run).
+        delay : int
+            Samples of delay of the neighbours' messages (:class:`formation.engines.sampled.Link`).
+        stop_on_fault : bool
+
+        Returns
+        -------
+        X : array (R, K + 1, nstates)
+            States at samples 0..K (rows after a run's end are not set).
+        S : array (R, K, n * len(SAMPLE_SIGNALS))
+            The signals of each sample, robot by robot.
+        info : array of int (R, 2)
+            Each run's first sample with a fault (-1: none) and its number of samples.
+        """
+        if self.n_edges:
+            raise ValueError("run_many: a kernel with a radio runs sample by sample (its "
+                             "losses are drawn in Python)")
+        R, K = noise.shape[0], noise.shape[1]
+        X = np.empty((R, K + 1, self.nstates))
+        S = np.empty((R, K, self.n * self.nsig))
+        info = np.zeros((R, 2), dtype=np.int64)
+        self.loop()(np.ascontiguousarray(inputs, dtype=float), np.ascontiguousarray(x0, float),
+                    np.ascontiguousarray(noise, float), np.array(refs, dtype=float, order="C"),
+                    int(delay), bool(stop_on_fault), X, S, np.empty((max(K, 1), 2 * self.n)),
+                    info)
+        return X, S, info
 
     def __call__(self, x, noise_k, ref, heard, radio=None):
         """The outputs at one sample (a work array, overwritten by the next call).
@@ -338,6 +485,87 @@ def _check_size(source, max_lines):
     lines = source.count("\n")
     if max_lines is not None and lines > max_lines:
         raise KernelTooLarge(f"the traced kernel has {lines} lines, more than {max_lines}")
+    return lines
+
+
+_FAULT = SAMPLE_SIGNALS.index("fault")
+
+#: :meth:`SampleKernel.run_many`'s loop: what ``SampledFormation._run_compiled`` does in Python
+#: for each sample (inputs in, the kernel, signals and state out, the messages on a delay
+#: line, the fault codes read), over runs and samples. ``{...}``: the kernel's offsets.
+_LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, info):
+    o = np.empty({nout})
+    for r in range(inputs.shape[0]):
+        inp = inputs[r].copy()
+        for j in range({ns}):
+            X[r, 0, j] = x0[r, j]
+            inp[j] = x0[r, j]
+        kf = -1
+        done = 0
+        for k in range(noise.shape[1]):
+            for j in range({nn}):
+                inp[{ns} + j] = noise[r, k, j]
+            for j in range(12):
+                inp[{ref} + j] = refs[k, j]
+            if delay == 0 or k == 0:
+                inp[{flag}] = 1.0
+            else:
+                src = k - delay if k >= delay else 0
+                for j in range({n2}):
+                    inp[{heard} + j] = sent[src, j]
+                inp[{flag}] = 0.0
+            sample_kernel(inp, o)
+            for j in range({nsig}):
+                S[r, k, j] = o[j]
+            for j in range({n2}):
+                sent[k, j] = o[{sent} + j]
+            done = k + 1
+            bad = False
+            for f in range({n}):
+                if o[{per} * f + {fault}] != 0.0:
+                    bad = True
+            if bad:
+                if kf < 0:
+                    kf = k
+                if stop:
+                    break
+            for j in range({ns}):
+                X[r, k + 1, j] = o[{x} + j]
+                inp[j] = o[{x} + j]
+        info[r, 0] = kf
+        info[r, 1] = done
+'''
+_LOOP_SIGNATURE = ("void(float64[:, ::1], float64[:, ::1], float64[:, :, ::1], float64[:, ::1], "
+                   "int64, boolean, float64[:, :, ::1], float64[:, :, ::1], float64[:, ::1], "
+                   "int64[:, ::1])")
+
+#: Sample kernels kept for reuse by :func:`sample_kernel` (one per structure, the latest).
+KERNELS_KEPT = 16
+_KEPT = collections.OrderedDict()
+
+
+def sample_kernel(layout, period, max_lines=None, radio=False):
+    """A :class:`SampleKernel` of ``layout``: one kept for the same structure
+    (:func:`layout_structure`) with this layout's numbers (:meth:`SampleKernel.for_layout`,
+    nothing traced), or a new one, kept. The last :data:`KERNELS_KEPT` structures are kept.
+
+    Runs that differ only in numbers (a sweep's gains, starts, obstacle
+    positions, period) trace once per process; the compiled function is the
+    same either way (:func:`blocks.trace.compile_kernel` caches it).
+    """
+    par = _Params(Tape(), 0)
+    key = (_structure(traced_layout(layout, par)), bool(radio))
+    kept = _KEPT.get(key)
+    if kept is not None:
+        _KEPT.move_to_end(key)
+        other = kept.for_layout(layout, period, max_lines)
+        if other is not None:
+            return other
+    kern = SampleKernel(layout, period, max_lines=max_lines, radio=radio)
+    _KEPT[key] = kern
+    while len(_KEPT) > KERNELS_KEPT:
+        _KEPT.popitem(last=False)
+    return kern
 
 
 class _OwnOrHeard:

@@ -47,12 +47,13 @@ from blocks.transformer import zeta_after_hold
 from graphs.builder import ROBOT_OUTPUTS
 
 from .barriers import array_filter
-from .compiled import SampleKernel, compiled_or_none
+from .compiled import compiled_or_none, sample_kernel
 from .fused import _keeping, build_fused
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
                           advance_floats, controller_front, controller_sample, sample_floats)
 
-__all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
+__all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS",
+           "run_many", "RUN_MANY_BYTES"]
 
 
 class Link:
@@ -157,9 +158,9 @@ class SampledFormation:
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
             limit = fused.max_kernel_lines  # None: asked for by name, any length
-            self.sample_kernel = compiled_or_none(
-                lambda: SampleKernel(lay, self.period, max_lines=limit,
-                                     radio=self.radio is not None),
+            self.sample_kernel = compiled_or_none(  # one kept for the structure, if any
+                lambda: sample_kernel(lay, self.period, max_lines=limit,
+                                      radio=self.radio is not None),
                 auto=fused.requested_kernel == "auto")
             if self.sample_kernel is None:
                 self.kernel = "scalar"  # this loop's own choice; the fused engine keeps its own
@@ -406,6 +407,89 @@ class SampledFormation:
         S = np.stack(sigs, axis=2)
         K = S.shape[2]
         return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], S), fault
+
+
+#: :func:`run_many` runs at most this many bytes of states and signals in one compiled call.
+RUN_MANY_BYTES = 32 << 20
+_REFS = collections.OrderedDict()  # (reference, period, samples) -> the reference's table
+
+
+def _reference_table(loop, n_samples):
+    """``loop.reference(k T)`` for k < n_samples, as an array (n_samples, 12), kept for the
+    next loop with the same reference and period (the values of the sample-by-sample run)."""
+    ref, T = loop.formation.scenario.reference, loop.period
+    key = (ref.rho_text, tuple(ref.a), tuple(ref.d), T, n_samples)
+    table = _REFS.get(key)
+    if table is None:
+        table = np.array([loop.reference(k * T) for k in range(n_samples)], dtype=float)
+        table = table.reshape(n_samples, 12)
+        table.setflags(write=False)
+        _REFS[key] = table
+        while len(_REFS) > 4:
+            _REFS.popitem(last=False)
+    return table
+
+
+def run_many(loops, n_samples, X0s=None, stop_on_fault=True):
+    """:meth:`SampledFormation.run` of several loops: ``[(X, Y, fault_index), ...]``, the same
+    numbers, with the loops of one compiled kernel run together in one compiled loop.
+
+    Loops whose sample kernels share their code (:func:`formation.engines.compiled.sample_kernel`),
+    with the same period, delay and reference, and no radio, run through
+    :meth:`formation.engines.compiled.SampleKernel.run_many`: one call for many
+    runs, sample by sample in compiled code, each run stopped at its own first
+    fault; the others run by :meth:`SampledFormation.run`.
+
+    Parameters
+    ----------
+    loops : sequence of SampledFormation
+    n_samples : int
+    X0s : sequence of arrays, optional
+        Each loop's initial state (default its ``x0``).
+    stop_on_fault : bool
+    """
+    loops = list(loops)
+    X0s = [lp.x0 if X0s is None or X0s[i] is None else X0s[i] for i, lp in enumerate(loops)]
+    out = [None] * len(loops)
+    groups = {}
+    for i, lp in enumerate(loops):
+        kern = lp.sample_kernel
+        if kern is None or lp.radio is not None or n_samples < 1:
+            out[i] = lp.run(n_samples, X0s[i], stop_on_fault)
+            continue
+        ref = lp.formation.scenario.reference
+        key = (id(kern.fn), kern.structure, lp.period, lp.delay, ref.rho_text, tuple(ref.a),
+               tuple(ref.d))
+        groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        first = loops[members[0]]
+        kern, n, ns, nsig = first.sample_kernel, first.n, first.nstates, first.sample_kernel.nsig
+        refs = _reference_table(first, n_samples)
+        per_run = 8 * (n_samples + 1) * (ns + n * nsig + 3 * n)
+        chunk = max(1, RUN_MANY_BYTES // per_run)
+        for at in range(0, len(members), chunk):
+            part = members[at:at + chunk]
+            for i in part:
+                loops[i].cbf_seconds = 0.0
+                loops[i].barrier_violations = np.zeros(n, dtype=int)
+            X, S, info = kern.run_many(
+                np.stack([loops[i].sample_kernel.inp for i in part]),
+                np.stack([np.asarray(X0s[i], dtype=float) for i in part]),
+                np.stack([loops[i].noise(n_samples).reshape(n_samples, -1) for i in part]),
+                refs, first.delay, stop_on_fault)
+            for r, i in enumerate(part):
+                kf, K = int(info[r, 0]), int(info[r, 1])
+                fault = None if kf < 0 else kf
+                keep = K + 1 if fault is None or not stop_on_fault else K
+                Xr = np.ascontiguousarray(X[r, :keep].T)
+                if not K:
+                    out[i] = (Xr, np.zeros((loops[i].noutputs, 0)), fault)
+                    continue
+                # (signals, robots, samples), each row contiguous: 4x faster to read below
+                Sig = np.ascontiguousarray(S[r, :K].reshape(K, n, nsig).transpose(2, 1, 0))
+                out[i] = (Xr, loops[i].outputs_at_samples(np.arange(K) * loops[i].period,
+                                                          Xr[:, :K], Sig, refs[:K]), fault)
+    return out
 
 
 def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):
