@@ -26,7 +26,9 @@ Cases (benchmarks/README.md says how to read the table)
 - the whole ``formation-sim run`` (CSV, metrics, figures) of N = 1,000 and 10,000 robots, one
   process each (benchmarks/run_scale.py);
 - the crossover of the fused engine's kernels (benchmarks/crossover.py);
-- sweeps on Dask: runs per second with 1 and 2 local workers (benchmarks/sweep_bench.py).
+- sweeps on Dask: runs per second with 1 and 2 local workers, and Monte Carlo sweeps of the
+  paper (sampled and continuous, 2 workers) with one run from the command line against their
+  integrations (benchmarks/sweep_bench.py).
 
 The paper cases are repeated, interleaved, and the fastest run of each kept. Every case runs
 in its own subprocess, under ``/usr/bin/time -f %M`` when it exists, so that its peak resident
@@ -719,6 +721,15 @@ def main(argv=None):
         s0 = time.perf_counter()
         sweep_rows = sweep_measure()
         sweep_s = time.perf_counter() - s0
+    goals, goals_s = None, 0.0
+    if not args.only or re.search(args.only, "sweep"):
+        from benchmarks.sweep_bench import measure_goals
+
+        print("[Monte Carlo: sampled and continuous sweeps, one run from the command line]",
+              flush=True)
+        s0 = time.perf_counter()
+        goals = measure_goals(args.quick)
+        goals_s = time.perf_counter() - s0
     scale_run, scale_s = None, 0.0
     if not args.only or re.search(args.only, "whole run"):
         from benchmarks.run_scale import SIZES as SCALE_SIZES, measure as scale_measure
@@ -750,6 +761,10 @@ def main(argv=None):
         q = sweep_ratio(sweep_rows)
         rat.append(("sweep of 8 one-second runs: running time, 2 workers / 1 worker", q,
                     f"<= {GOAL}", q <= GOAL))
+    if goals is not None:
+        from benchmarks.sweep_bench import goal_ratios
+
+        rat += goal_ratios(goals)
     if scale_run is not None:
         from benchmarks.run_scale import RATIO_TARGET, RSS_TARGET_KB
 
@@ -820,6 +835,22 @@ of 2 worker processes. "running" is from submission to the last result (workers 
 warm); "total" includes starting and stopping the cluster.
 
 {sweep_table(sweep_rows)}
+"""
+    if goals is not None:
+        from benchmarks.sweep_bench import goals_table
+
+        md += f"""
+### Monte Carlo
+
+`benchmarks/sweep_bench.py` (`measure_goals`), in the same run ({goals_s:.0f} s): the paper's
+data with random starts (r1's x, r2's y), as `formation-sim sweep --workers 2 --engine fused`
+processes: sampled at 50 Hz (wheel limits 20 rad/s, normalized adaptation) and in
+continuous time; runs per second per worker against the kernel's own cost per run (its
+compiled loop alone, warm: the physical limit here); and one `formation-sim run --engine
+fused --no-plots` of the paper against its integration. Command: {_command(argv)}
+(alone: `.venv/bin/python benchmarks/sweep_bench.py --goals`).
+
+{goals_table(goals)}
 """
     if scale_run is not None:
         lines = []

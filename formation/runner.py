@@ -26,12 +26,12 @@ from graphs.lemma1 import Lemma1Warning
 from graphs.topology import TopologyError
 
 from .engines import build_system
-from .engines.sampled import run_many
+from .engines.sampled import iter_many
 from .metrics import run_metrics
 from .plant import EXACT, Plant
 from .simulate import sample_count, sampled_result
 
-__all__ = ["Run", "RunRefused", "run_scenario", "run_scenarios"]
+__all__ = ["Run", "RunRefused", "run_scenario", "run_scenarios", "iter_scenarios"]
 
 
 class RunRefused(ValueError):
@@ -126,6 +126,18 @@ def _together(system):
             and system.radio is None)
 
 
+def _judged_sampled(system, got, scenario, loop_seconds):
+    """The Run of a sampled loop run by :func:`formation.engines.sampled.iter_many`, or the
+    exception judging it raised; its integration took ``loop_seconds`` so far."""
+    sim = scenario.simulation
+    try:
+        result = sampled_result(system, float(sim.t_final), float(sim.output_step), *got,
+                                time.perf_counter() - loop_seconds)
+        return _judged(system, result, scenario)
+    except Exception as exc:  # noqa: BLE001  (returned: the caller decides)
+        return exc
+
+
 def run_scenarios(scenarios, engine="blocks", *, on_warning=None):
     """:func:`run_scenario` of each scenario (the built-in plant), the sampled ones together.
 
@@ -134,8 +146,9 @@ def run_scenarios(scenarios, engine="blocks", *, on_warning=None):
     positions, period) takes the sample kernel already traced
     (:func:`formation.engines.compiled.sample_kernel`). The sampled runs of a
     compiled kernel (no radio) then run together, in one compiled loop over
-    runs and samples (:func:`formation.engines.sampled.run_many`), each
-    stopped at its own first fault; the others run one by one. Every run is
+    runs and samples (:func:`formation.engines.sampled.iter_many`), each
+    stopped at its own first fault, and each is judged as soon as it is done
+    (one run's outputs held at a time); the others run one by one. Every run is
     judged by :func:`formation.metrics.run_metrics`, as :func:`run_scenario`
     judges it: the same numbers.
 
@@ -171,43 +184,51 @@ def run_scenarios(scenarios, engine="blocks", *, on_warning=None):
     (True, False)
     """
     out = [None] * len(scenarios)
-    seconds = [0.0] * len(scenarios)
-    together = {}  # number of samples -> [(index, system)]
+    for i, run, _ in iter_scenarios(scenarios, engine, on_warning=on_warning):
+        out[i] = run
+    return out
+
+
+def iter_scenarios(scenarios, engine="blocks", *, on_warning=None):
+    """:func:`run_scenarios` as ``(index, Run or exception, seconds)``, each as soon as it is
+    judged (``seconds``: the run's own wall time, as ``Run.seconds``): a caller who keeps
+    only what it needs of each holds one run at a time."""
+    together = {}  # number of samples -> [(index, system, build seconds)]
     for i, sc in enumerate(scenarios):
         t0 = time.perf_counter()
         try:
             system = _build(sc, engine, on_warning, EXACT)
             if _together(system):
                 n = sample_count(float(sc.simulation.t_final), system.period)
-                together.setdefault(n, []).append((i, system))
-            else:
-                out[i] = _judged(system, EXACT.simulate(system), sc)
+                together.setdefault(n, []).append((i, system, time.perf_counter() - t0))
+                continue
+            run = _judged(system, EXACT.simulate(system), sc)
         except Exception as exc:  # noqa: BLE001  (returned: the caller decides)
-            out[i] = exc
-        seconds[i] += time.perf_counter() - t0
+            run = exc
+        yield i, run, _timed(run, time.perf_counter() - t0)
     for n, members in together.items():
-        t0 = time.perf_counter()
+        done = set()
         try:
-            runs = run_many([s for _, s in members], n,
-                            [initial_state(s, None) for _, s in members])
-        except Exception:  # noqa: BLE001  (then one by one: a run's failure is its own)
-            runs = [None] * len(members)
-        share = (time.perf_counter() - t0) / len(members)
-        for (i, system), got in zip(members, runs):
-            t1 = time.perf_counter()
-            sc = scenarios[i]
-            try:
-                if got is None:
-                    result = EXACT.simulate(system)
-                else:
-                    sim = sc.simulation
-                    result = sampled_result(system, float(sim.t_final), float(sim.output_step),
-                                            *got, t1 - share)
-                out[i] = _judged(system, result, sc)
-            except Exception as exc:  # noqa: BLE001
-                out[i] = exc
-            seconds[i] += share + time.perf_counter() - t1
-    for run, s in zip(out, seconds):
-        if isinstance(run, Run):
-            run.seconds = s
-    return out
+            for j, got, loop in iter_many([s for _, s, _ in members], n,
+                                          [initial_state(s, None) for _, s, _ in members]):
+                t0 = time.perf_counter()
+                i, system, built = members[j]
+                run = _judged_sampled(system, got, scenarios[i], loop)
+                done.add(j)
+                yield i, run, _timed(run, built + loop + time.perf_counter() - t0)
+        except Exception:  # noqa: BLE001  (the rest one by one: a run's failure is its own)
+            pass
+        for j, (i, system, built) in enumerate(members):
+            if j not in done:
+                t0 = time.perf_counter()
+                try:
+                    run = _judged(system, EXACT.simulate(system), scenarios[i])
+                except Exception as exc:  # noqa: BLE001
+                    run = exc
+                yield i, run, _timed(run, built + time.perf_counter() - t0)
+
+
+def _timed(run, seconds):
+    if isinstance(run, Run):
+        run.seconds = seconds
+    return seconds

@@ -169,31 +169,49 @@ def _task(runs, engine):
     ``wall_seconds`` is the run's own share of the task.
     """
     from .metrics import RadioSilenceWarning
-    from .runner import RunRefused, run_scenarios
+    from .runner import RunRefused, iter_scenarios
 
-    t0 = time.perf_counter()
+    rows = [None] * len(runs)
     with warnings.catch_warnings():  # the network columns say how the radio did
         warnings.simplefilter("ignore", RadioSilenceWarning)
-        got = run_scenarios([sc for _, sc in runs], engine, on_warning=lambda w: None)
-    share = time.perf_counter() - t0
-    rows = []
-    for (run, scenario), res in zip(runs, got):
-        t1 = time.perf_counter()
-        if isinstance(res, RunRefused):
-            row = _failed_row("refused", res)
-        elif isinstance(res, Exception):
-            row = _failed_row("exception", f"{type(res).__name__}: {res}")
-        else:
-            try:
-                row = result_row(res.metrics, scenario)
-            except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
-                row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
-        seconds = getattr(res, "seconds", math.nan)
-        row["wall_seconds"] = ((seconds if math.isfinite(seconds) else share / len(runs))
-                               + time.perf_counter() - t1)
-        row["run"] = run
-        rows.append(row)
+        for k, res, seconds in iter_scenarios([sc for _, sc in runs], engine,
+                                              on_warning=lambda w: None):
+            rows[k] = _row(*runs[k], res, seconds)  # the run let go: one run held at a time
     return rows
+
+
+def _row(run, scenario, res, seconds):
+    """The row of one run: ``res`` is its :class:`formation.runner.Run` or exception, which
+    took ``seconds``."""
+    from .runner import RunRefused
+
+    t1 = time.perf_counter()
+    if isinstance(res, RunRefused):
+        row = _failed_row("refused", res)
+    elif isinstance(res, Exception):
+        row = _failed_row("exception", f"{type(res).__name__}: {res}")
+    else:
+        try:
+            row = result_row(res.metrics, scenario)
+        except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
+            row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
+    row["wall_seconds"] = seconds + time.perf_counter() - t1
+    row["run"] = run
+    result = getattr(res, "result", None)
+    row[_INTEGRATING] = math.nan if result is None else float(result.wall_seconds)
+    return row
+
+
+#: A row's integration seconds (the simulation alone), summed in ``sweep.json``, not a column.
+_INTEGRATING = "_seconds_integrating"
+
+
+def _peak_rss_kb():
+    """This process's peak resident memory, kB (``ru_maxrss``; Linux counts kB, macOS bytes)."""
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak // 1024 if sys.platform == "darwin" else peak
 
 
 #: At most this many runs in one task (sampled runs of one structure run together in it).
@@ -225,9 +243,29 @@ def _tasks(runs, workers):
     return tasks
 
 
-def _versions():
-    """The versions of :data:`SAME_VERSIONS` here (run on every worker, which also warms it)."""
+def _exit_now():
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    os._exit(0)
+
+
+def _versions(own_worker=False):
+    """The versions of :data:`SAME_VERSIONS` here (run on every worker, which also warms it).
+
+    ``own_worker``: a worker of the sweep's own local cluster, which ends with it. Its
+    interpreter then exits without tearing its modules down (``os._exit`` from its last
+    ``atexit`` handler, after Dask has closed it and flushed its streams): closing two
+    workers that imported scipy, numba and python-control took 1.5-1.8 s, and 0.1 s so.
+    """
     from . import runner  # noqa: F401  (the imports a task needs, once per worker)
+
+    if own_worker:
+        import atexit
+
+        atexit.register(_exit_now)  # registered last: runs first, after Dask's close
 
     out = {}
     for p in SAME_VERSIONS:
@@ -357,7 +395,7 @@ def _sigint_ignored():
 def _client(workers, scheduler):
     from dask.distributed import Client, LocalCluster
 
-    cluster = None
+    cluster = session = None
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
@@ -378,7 +416,7 @@ def _client(workers, scheduler):
     try:
         here = _versions()
         try:
-            there = client.run(_versions)
+            there = client.run(_versions, cluster is not None)
         except Exception as exc:  # noqa: BLE001  (a worker that cannot import formation)
             raise SweepSetupError("--scheduler" if scheduler else "--workers",
                                   f"the workers cannot run formation-tf ({type(exc).__name__}: "
@@ -390,9 +428,41 @@ def _client(workers, scheduler):
                 raise SweepSetupError("--scheduler" if scheduler else "--workers",
                                       f"worker {addr} has other versions: {', '.join(diff)}; "
                                       "the workers need the same package versions")
-        yield client
+        session = _Session(client, cluster)
+        yield session
     finally:
+        if session is None:
+            _close(client, cluster)
+        else:
+            session.join()
+
+
+class _Session:
+    """The client of a sweep, and the closing of it and its cluster, which may run while the
+    rows are written (:meth:`close_in_background`)."""
+
+    def __init__(self, client, cluster):
+        self.client, self.cluster, self._closing = client, cluster, None
+
+    def close_in_background(self):
+        import threading
+
+        if self._closing is None:
+            self._closing = threading.Thread(target=_close, args=(self.client, self.cluster),
+                                             name="formation-sweep-close", daemon=True)
+            self._closing.start()
+
+    def join(self):
+        if self._closing is None:
+            _close(self.client, self.cluster)
+        else:
+            self._closing.join()
+
+
+def _close(client, cluster):
+    try:
         client.close()
+    finally:
         if cluster is not None:
             cluster.close()
 
@@ -508,7 +578,8 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     rows, interrupted, dask_log = [], False, []
     t0 = time.perf_counter()
     try:
-        with captured_dask_log(dask_log), _client(workers, scheduler) as client:
+        with captured_dask_log(dask_log), _client(workers, scheduler) as session:
+            client = session.client
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
                         versions=_all_versions())
             if out is not None:  # only now: a sweep refused above writes nothing
@@ -550,7 +621,9 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
                         rows.append(row)
                         failed += not row["complete"]
                         if journal is not None:
-                            journal.write(json.dumps(row, allow_nan=True) + "\n")
+                            journal.write(json.dumps({k: v for k, v in row.items()
+                                                      if k != _INTEGRATING}, allow_nan=True)
+                                          + "\n")
                     if journal is not None:
                         journal.flush()
                     bar.update(len(got))
@@ -561,20 +634,29 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
             finally:
                 bar.close()
             t_done = time.perf_counter()
+            try:
+                peaks = client.run(_peak_rss_kb)
+            except Exception:  # noqa: BLE001  (a worker gone: no figure, the rows are there)
+                peaks = {}
+            if journal is not None:
+                journal.close()
+                journal = None
+            session.close_in_background()  # the workers stop while the rows are written
+            table = _table(rows, runs, sweep)
+            meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
+                        runs_incomplete=int((~table["complete"]).sum()),
+                        seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
+                        seconds_starting=t_ready - t0,
+                        seconds_integrating=math.fsum(
+                            v for r in rows if math.isfinite(v := r.pop(_INTEGRATING, math.nan))),
+                        worker_peak_rss_kb=peaks, dask_log=dask_log,
+                        runs=[{"run": r.run, "values": r.values} for r in runs])
+            table.attrs["sweep"] = meta
+            if out is not None:
+                write_results(out, table, sweep, meta)
     finally:
         if journal is not None:
             journal.close()
-    t_closed = time.perf_counter()
-    table = _table(rows, runs, sweep)
-    meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
-                runs_incomplete=int((~table["complete"]).sum()),
-                seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
-                seconds_starting=t_ready - t0, seconds_closing=t_closed - t_done,
-                dask_log=dask_log,
-                runs=[{"run": r.run, "values": r.values} for r in runs])
-    table.attrs["sweep"] = meta
-    if out is not None:
-        write_results(out, table, sweep, meta)
     if interrupted:
         raise SweepInterrupted(table)
     return table

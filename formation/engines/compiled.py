@@ -367,6 +367,10 @@ class SampleKernel:
         traced = traced_layout(layout, par)
         if (_structure(traced), *self.structure[1:]) != self.structure:
             return None
+        return self._with(par, period, max_lines)
+
+    def _with(self, par, period, max_lines):
+        """A kernel of this code with the numbers ``par.values`` (of a layout of its structure)."""
         if max_lines is not None and self.lines > max_lines:
             raise KernelTooLarge(f"the traced kernel has {self.lines} lines, more than "
                                  f"{max_lines}")
@@ -415,10 +419,11 @@ class SampleKernel:
 
         Returns
         -------
-        X : array (R, K + 1, nstates)
-            States at samples 0..K (rows after a run's end are not set).
-        S : array (R, K, n * len(SAMPLE_SIGNALS))
-            The signals of each sample, robot by robot.
+        X : array (R, nstates, K + 1)
+            States at samples 0..K (columns after a run's end are not set).
+        S : array (R, n * len(SAMPLE_SIGNALS), K)
+            The signals of each sample, robot by robot (row ``i * len(SAMPLE_SIGNALS) + s``
+            is robot i's signal s).
         info : array of int (R, 2)
             Each run's first sample with a fault (-1: none) and its number of samples.
         """
@@ -426,8 +431,8 @@ class SampleKernel:
             raise ValueError("run_many: a kernel with a radio runs sample by sample (its "
                              "losses are drawn in Python)")
         R, K = noise.shape[0], noise.shape[1]
-        X = np.empty((R, K + 1, self.nstates))
-        S = np.empty((R, K, self.n * self.nsig))
+        X = np.empty((R, self.nstates, K + 1))
+        S = np.empty((R, self.n * self.nsig, K))
         info = np.zeros((R, 2), dtype=np.int64)
         self.loop()(np.ascontiguousarray(inputs, dtype=float), np.ascontiguousarray(x0, float),
                     np.ascontiguousarray(noise, float), np.array(refs, dtype=float, order="C"),
@@ -498,7 +503,7 @@ _LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, inf
     for r in range(inputs.shape[0]):
         inp = inputs[r].copy()
         for j in range({ns}):
-            X[r, 0, j] = x0[r, j]
+            X[r, j, 0] = x0[r, j]
             inp[j] = x0[r, j]
         kf = -1
         done = 0
@@ -516,7 +521,7 @@ _LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, inf
                 inp[{flag}] = 0.0
             sample_kernel(inp, o)
             for j in range({nsig}):
-                S[r, k, j] = o[j]
+                S[r, j, k] = o[j]
             for j in range({n2}):
                 sent[k, j] = o[{sent} + j]
             done = k + 1
@@ -530,7 +535,7 @@ _LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, inf
                 if stop:
                     break
             for j in range({ns}):
-                X[r, k + 1, j] = o[{x} + j]
+                X[r, j, k + 1] = o[{x} + j]
                 inp[j] = o[{x} + j]
         info[r, 0] = kf
         info[r, 1] = done
@@ -558,9 +563,8 @@ def sample_kernel(layout, period, max_lines=None, radio=False):
     kept = _KEPT.get(key)
     if kept is not None:
         _KEPT.move_to_end(key)
-        other = kept.for_layout(layout, period, max_lines)
-        if other is not None:
-            return other
+        par.start = kept._radio_at + 3 * kept.n_edges  # the same numbers, at the kernel's place
+        return kept._with(par, period, max_lines)
     kern = SampleKernel(layout, period, max_lines=max_lines, radio=radio)
     _KEPT[key] = kern
     while len(_KEPT) > KERNELS_KEPT:

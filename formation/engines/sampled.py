@@ -53,7 +53,7 @@ from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_
                           advance_floats, controller_front, controller_sample, sample_floats)
 
 __all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS",
-           "run_many", "RUN_MANY_BYTES"]
+           "run_many", "iter_many", "RUN_MANY_BYTES"]
 
 
 class Link:
@@ -434,11 +434,27 @@ def run_many(loops, n_samples, X0s=None, stop_on_fault=True):
     """:meth:`SampledFormation.run` of several loops: ``[(X, Y, fault_index), ...]``, the same
     numbers, with the loops of one compiled kernel run together in one compiled loop.
 
+    The list of :func:`iter_many`'s results, in the order of ``loops``.
+    """
+    out = [None] * len(loops)
+    for i, got, _ in iter_many(loops, n_samples, X0s, stop_on_fault):
+        out[i] = got
+    return out
+
+
+def iter_many(loops, n_samples, X0s=None, stop_on_fault=True):
+    """:meth:`SampledFormation.run` of several loops, as ``(index, (X, Y, fault_index),
+    seconds)`` in the order they are done: the same numbers, the loops of one compiled kernel
+    together. ``seconds`` is the run's share of the wall time of the loop it ran in (its
+    own time when it ran alone), its outputs' included.
+
     Loops whose sample kernels share their code (:func:`formation.engines.compiled.sample_kernel`),
     with the same period, delay and reference, and no radio, run through
-    :meth:`formation.engines.compiled.SampleKernel.run_many`: one call for many
-    runs, sample by sample in compiled code, each run stopped at its own first
-    fault; the others run by :meth:`SampledFormation.run`.
+    :meth:`formation.engines.compiled.SampleKernel.run_many`: one compiled call
+    for up to :data:`RUN_MANY_BYTES` of states and signals, sample by sample,
+    each run stopped at its own first fault; the others run by
+    :meth:`SampledFormation.run`. Each result is made as it is yielded, so that
+    a caller who judges it and lets it go holds one run's outputs at a time.
 
     Parameters
     ----------
@@ -450,12 +466,13 @@ def run_many(loops, n_samples, X0s=None, stop_on_fault=True):
     """
     loops = list(loops)
     X0s = [lp.x0 if X0s is None or X0s[i] is None else X0s[i] for i, lp in enumerate(loops)]
-    out = [None] * len(loops)
     groups = {}
     for i, lp in enumerate(loops):
         kern = lp.sample_kernel
         if kern is None or lp.radio is not None or n_samples < 1:
-            out[i] = lp.run(n_samples, X0s[i], stop_on_fault)
+            t0 = time.perf_counter()
+            got = lp.run(n_samples, X0s[i], stop_on_fault)
+            yield i, got, time.perf_counter() - t0
             continue
         ref = lp.formation.scenario.reference
         key = (id(kern.fn), kern.structure, lp.period, lp.delay, ref.rho_text, tuple(ref.a),
@@ -465,31 +482,35 @@ def run_many(loops, n_samples, X0s=None, stop_on_fault=True):
         first = loops[members[0]]
         kern, n, ns, nsig = first.sample_kernel, first.n, first.nstates, first.sample_kernel.nsig
         refs = _reference_table(first, n_samples)
-        per_run = 8 * (n_samples + 1) * (ns + n * nsig + 3 * n)
+        per_run = 8 * (n_samples + 1) * (ns + n * nsig + 3 * n)  # X, S and the noise
         chunk = max(1, RUN_MANY_BYTES // per_run)
         for at in range(0, len(members), chunk):
             part = members[at:at + chunk]
             for i in part:
                 loops[i].cbf_seconds = 0.0
                 loops[i].barrier_violations = np.zeros(n, dtype=int)
+            t0 = time.perf_counter()
             X, S, info = kern.run_many(
                 np.stack([loops[i].sample_kernel.inp for i in part]),
                 np.stack([np.asarray(X0s[i], dtype=float) for i in part]),
                 np.stack([loops[i].noise(n_samples).reshape(n_samples, -1) for i in part]),
                 refs, first.delay, stop_on_fault)
+            share = (time.perf_counter() - t0) / len(part)
             for r, i in enumerate(part):
+                t1 = time.perf_counter()
                 kf, K = int(info[r, 0]), int(info[r, 1])
                 fault = None if kf < 0 else kf
                 keep = K + 1 if fault is None or not stop_on_fault else K
-                Xr = np.ascontiguousarray(X[r, :keep].T)
+                Xr = X[r, :, :keep].copy()  # its own: the chunk's arrays go with the chunk
                 if not K:
-                    out[i] = (Xr, np.zeros((loops[i].noutputs, 0)), fault)
+                    yield i, (Xr, np.zeros((loops[i].noutputs, 0)), fault), share
                     continue
-                # (signals, robots, samples), each row contiguous: 4x faster to read below
-                Sig = np.ascontiguousarray(S[r, :K].reshape(K, n, nsig).transpose(2, 1, 0))
-                out[i] = (Xr, loops[i].outputs_at_samples(np.arange(K) * loops[i].period,
-                                                          Xr[:, :K], Sig, refs[:K]), fault)
-    return out
+                # (signals, robots, samples); each row contiguous, as outputs_at_samples reads it
+                Sig = S[r, :, :K].reshape(n, nsig, K).transpose(1, 0, 2)
+                Y = loops[i].outputs_at_samples(np.arange(K) * loops[i].period, Xr[:, :K], Sig,
+                                                refs[:K])
+                yield i, (Xr, Y, fault), share + time.perf_counter() - t1
+            del X, S
 
 
 def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):
