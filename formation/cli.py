@@ -35,7 +35,7 @@ from formation.simulate import BarrierViolationWarning, violation_message
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
                              load_scenario)
 
-__all__ = ["main"]
+__all__ = ["main", "entry"]
 
 
 class _Parser(argparse.ArgumentParser):
@@ -381,5 +381,36 @@ def main(argv=None):
         return 130
 
 
+def entry():
+    """The ``formation-sim`` program: :func:`main`, then the process ends at once.
+
+    Every file is written and closed (and a sweep's cluster closed) before
+    :func:`main` returns; the streams are flushed here and the interpreter
+    exits without tearing its modules down (``os._exit``): for the paper's run
+    that teardown (numba, scipy, python-control) took 0.3-0.7 s of a 2.5 s
+    process (docs/speed.md). Call :func:`main` instead from Python.
+    """
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse's exit, --help
+        code = exc.code
+    except BrokenPipeError:  # formation-sim graph ... | head: the reader has gone
+        os._exit(1)
+    if code is None:
+        code = 0
+    elif not isinstance(code, int):
+        sys.stderr.write(f"{code}\n")
+        code = 1
+    import logging
+
+    logging.shutdown()  # flushes the handlers
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (formation-sim ... | head)
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+    entry()
