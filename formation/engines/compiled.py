@@ -62,7 +62,7 @@ from .scalar import ScalarKernel
 
 __all__ = ["ContinuousKernel", "SampleKernel", "available", "KernelTooLarge", "AUTO_MAX_LINES",
            "CompileWarning", "compiled_or_none", "traced_layout", "layout_structure",
-           "sample_kernel", "KERNELS_KEPT"]
+           "sample_kernel", "continuous_kernel", "forget_kernels", "KERNELS_KEPT"]
 
 #: ``kernel="auto"`` compiles a traced kernel only up to this many lines. numba's
 #: compile time grows faster than the code (docs/speed.md, ``benchmarks/crossover.py
@@ -249,7 +249,7 @@ class ContinuousKernel:
             (self.source, "rhs_kernel", KERNEL_SIGNATURE),
             (_step_source("step_kernel"), "step_kernel", KERNEL_SIGNATURE),
             (_JAC.format(name="jac_kernel", rhs="rhs_kernel", step="step_kernel"), "jac_kernel",
-             _JAC_SIGNATURE)])
+             _JAC_SIGNATURE)])  # the same list as self._sources below
         self._rhs, self._jac = fns["rhs_kernel"], fns["jac_kernel"]
         self._inp = np.empty(ns + 12 + len(par.values))
         self._inp[ns + 12:] = par.values
@@ -259,6 +259,31 @@ class ContinuousKernel:
         self._J = np.empty((len(self._cols), ns))
         self._scalar = scalar
         self._ref = None
+        #: What the code is made of (:func:`layout_structure`).
+        self.structure = _structure(view.layout)
+        self._sources = [(self.source, "rhs_kernel", KERNEL_SIGNATURE),
+                         (_step_source("step_kernel"), "step_kernel", KERNEL_SIGNATURE),
+                         (_JAC.format(name="jac_kernel", rhs="rhs_kernel", step="step_kernel"),
+                          "jac_kernel", _JAC_SIGNATURE)]
+        self.lines = self.source.count("\n")
+
+    def _with(self, scalar, values, max_lines):
+        """This kernel's code for ``scalar`` (a ScalarKernel of a layout of its structure) with
+        the numbers ``values``; the compiled functions are compile_kernel's (a lookup)."""
+        if max_lines is not None and self.lines > max_lines:
+            raise KernelTooLarge(f"the traced kernel has {self.lines} lines, more than "
+                                 f"{max_lines}")
+        other = object.__new__(ContinuousKernel)
+        other.__dict__.update(self.__dict__)
+        fns = compile_kernel(self._sources)
+        other._rhs, other._jac = fns["rhs_kernel"], fns["jac_kernel"]
+        other._inp = self._inp.copy()
+        other._inp[self.nstates + 12:] = values
+        other._out, other._f0 = np.empty_like(self._out), np.empty_like(self._f0)
+        other._cols = scalar.jacobian_columns
+        other._J = np.empty((len(other._cols), self.nstates))
+        other._scalar, other._ref = scalar, None
+        return other
 
     def _load(self, ref, x):
         ns = self.nstates
@@ -547,6 +572,29 @@ _LOOP_SIGNATURE = ("void(float64[:, ::1], float64[:, ::1], float64[:, :, ::1], f
 #: Sample kernels kept for reuse by :func:`sample_kernel` (one per structure, the latest).
 KERNELS_KEPT = 16
 _KEPT = collections.OrderedDict()
+
+
+def forget_kernels():
+    """Keep no kernel for reuse (:func:`sample_kernel`, :func:`continuous_kernel`): the next
+    build of every structure traces it again (the compiled code stays cached)."""
+    _KEPT.clear()
+
+
+def continuous_kernel(scalar, max_lines=None):
+    """A :class:`ContinuousKernel` of ``scalar`` (a :class:`formation.engines.scalar.ScalarKernel`):
+    one kept for the same structure (:func:`layout_structure`) with this layout's numbers,
+    nothing traced, or a new one, kept (as :func:`sample_kernel`)."""
+    par = _Params(Tape(), scalar.nstates + 12)
+    key = ("continuous", _structure(traced_layout(scalar.layout, par)))
+    kept = _KEPT.get(key)
+    if kept is not None and len(par.values) == len(kept._inp) - kept.nstates - 12:
+        _KEPT.move_to_end(key)
+        return kept._with(scalar, par.values, max_lines)
+    kern = ContinuousKernel(scalar, max_lines=max_lines)
+    _KEPT[key] = kern
+    while len(_KEPT) > KERNELS_KEPT:
+        _KEPT.popitem(last=False)
+    return kern
 
 
 def sample_kernel(layout, period, max_lines=None, radio=False):

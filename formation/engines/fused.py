@@ -65,7 +65,7 @@ from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
 from graphs.scenario import default_scenario
 
 from .barriers import array_filter
-from .compiled import AUTO_MAX_LINES, ContinuousKernel, compiled_or_none
+from .compiled import AUTO_MAX_LINES, compiled_or_none, continuous_kernel
 from .compiled import available as compiled_available
 from .jacobian import JacobianPlan
 from .layout import formation_layout
@@ -168,7 +168,8 @@ class FusedFormation:
         if use == "compiled" and sc.control.rate is None:
             limit = self.max_kernel_lines
             self._compiled = compiled_or_none(
-                lambda: ContinuousKernel(self._scalar, max_lines=limit), auto=kernel == "auto")
+                lambda: continuous_kernel(self._scalar, max_lines=limit),  # kept, if any
+                auto=kernel == "auto")
             use = "compiled" if self._compiled is not None else "scalar"
         self.kernel = use
         self._scalar_jac = use == "scalar" and (kernel == "scalar" or N <= SCALAR_JAC_MAX_ROBOTS)

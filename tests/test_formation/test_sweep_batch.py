@@ -246,3 +246,39 @@ def test_a_kept_kernel_takes_the_numbers_of_its_new_layout():
     k2 = sample_kernel(a, 0.025)
     assert np.flatnonzero(k2.inp[tail] != ka.inp[tail]).tolist() == [19]  # the period, last
     assert (k2.inp[-1], ka.inp[-1]) == (0.025, 0.05)
+
+
+@pytest.mark.parametrize("sampled", [True, False])
+def test_a_kept_kernel_runs_as_a_freshly_traced_one(sampled, monkeypatch):
+    """Scenario b built after a (the same structure: a's kernel kept, b's numbers given to it,
+    nothing traced) runs exactly as b built alone with nothing kept (traced for itself)."""
+    import formation.engines.compiled as compiled
+    from formation.engines import build_system
+    from formation.simulate import simulate
+
+    docs = []
+    for k1, pose in ((2.0, [-1.0, -3.5, 0.0]), (3.5, [-0.7, -3.2, 0.3])):
+        doc = base_doc()
+        doc["gains"]["k1"] = k1
+        doc["robots"][1]["pose"] = pose
+        doc["simulation"]["t_final"] = 3.0
+        if not sampled:
+            del doc["control"]
+        docs.append(doc)
+    a, b = (parse_scenario(d, source=f"s{k}") for k, d in enumerate(docs))
+    cls = compiled.SampleKernel if sampled else compiled.ContinuousKernel
+    traced = []
+    init = cls.__init__
+    monkeypatch.setattr(cls, "__init__", lambda self, *a, **k: (traced.append(1),
+                                                                init(self, *a, **k))[1])
+    compiled.forget_kernels()
+    want = simulate(build_system("fused", None, b), raise_on_fault=False)
+    assert len(traced) == 1
+    compiled.forget_kernels()
+    build_system("fused", None, a)
+    kept = build_system("fused", None, b)
+    assert len(traced) == 2  # a's, kept for b
+    got = simulate(kept, raise_on_fault=False)
+    np.testing.assert_array_equal(np.asarray(got.response.outputs),
+                                  np.asarray(want.response.outputs))
+    assert got.nfev == want.nfev and got.complete == want.complete
