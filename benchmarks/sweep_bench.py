@@ -21,9 +21,9 @@ Monte Carlo at the speed of the kernel (issue 26, :func:`measure_goals`), as rat
   normalized adaptation; random starts: r1's x and r2's y uniform within 0.5 m of the
   paper's) as one ``formation-sim sweep --workers 2 --engine fused`` process, all in (the
   process: imports, cluster start, builds, metrics, the table, the figure), against 200 x
-  the integration of one such run (``metrics.json``'s ``wall_seconds`` of
-  ``formation-sim run --engine fused --no-plots`` of the sweep's first run, the fastest of 3
-  processes); each worker's peak RSS (``sweep.json``: ``worker_peak_rss_kb``) against that
+  the integration of one such run (the sweep's first run simulated again in one process,
+  warm, the fastest of 4: ``SimulationResult.wall_seconds``; ``formation-sim run``'s own
+  ``metrics.json`` figure, from a new process, is printed too); each worker's peak RSS (``sweep.json``: ``worker_peak_rss_kb``) against that
   ``formation-sim run`` process's (``/usr/bin/time -f %M``); and the kernel's own cost per run
   (:meth:`formation.engines.compiled.SampleKernel.run_many` alone, warm): the physical limit;
 - **continuous**: the same 200 runs without ``[control]``: the overhead per run beyond its
@@ -223,7 +223,9 @@ for _ in range(3):
     t0 = time.perf_counter()
     kern.run_many(*args)
     best = min(best, time.perf_counter() - t0)
-print(json.dumps({"per_run": best / len(loops), "samples": n}))
+from formation.simulate import simulate
+warm = min(simulate(loops[0], raise_on_fault=False).wall_seconds for _ in range(4))
+print(json.dumps({"per_run": best / len(loops), "samples": n, "integration_warm": warm}))
 """
 
 
@@ -236,8 +238,9 @@ def _kernel_cost(path):
 def measure_goals(quick=False, folder=None):
     """The three goals of issue 26, measured in one run (module docstring): a dict.
 
-    ``sampled``: ``runs``, ``all_in`` (s), ``integration`` (one run's, s), ``ratio`` (all in
-    / runs x integration), ``kernel_per_run`` (s), ``kernel_ratio`` (all in / runs x kernel
+    ``sampled``: ``runs``, ``all_in`` (s), ``integration`` (one run's, warm, s), ``ratio``
+    (all in / runs x integration), ``integration_cli`` and ``ratio_cli`` (with
+    ``formation-sim run``'s own figure), ``kernel_per_run`` (s), ``kernel_ratio`` (all in / runs x kernel
     per run), ``worker_rss_kb`` (per worker), ``run_rss_kb``, ``memory_ratio`` (the largest
     worker / one run), ``runs_per_second_per_worker``, ``meta`` (sweep.json's timings);
     ``continuous``: ``runs``, ``all_in``, ``integrating`` (the runs' sum, s), ``overhead``
@@ -258,9 +261,11 @@ def measure_goals(quick=False, folder=None):
         assert rows == n_s, (rows, n_s)
         cost = _kernel_cost(path)
         peaks = [v for v in meta.get("worker_peak_rss_kb", {}).values() if v]
+        warm = cost["integration_warm"]
         res["sampled"] = {
-            "runs": n_s, "t_final": t_s, "all_in": wall, "integration": one["integration"],
-            "ratio": wall / (n_s * one["integration"]), "kernel_per_run": cost["per_run"],
+            "runs": n_s, "t_final": t_s, "all_in": wall, "integration": warm,
+            "integration_cli": one["integration"], "ratio": wall / (n_s * warm),
+            "ratio_cli": wall / (n_s * one["integration"]), "kernel_per_run": cost["per_run"],
             "kernel_ratio": wall / (n_s * cost["per_run"]), "worker_rss_kb": peaks,
             "run_rss_kb": one["rss_kb"],
             "memory_ratio": (max(peaks) / one["rss_kb"]) if peaks and one["rss_kb"] else None,
@@ -326,14 +331,17 @@ def goals_table(res):
         "kernel per run (s) | all in / (runs x integration) | all in / (runs x kernel) |",
         "|---|---|---|---|---|---|---|---|",
         f"| sampled, 50 Hz, {s['t_final']:g} s | {s['runs']} | {s['all_in']:.1f} | "
-        f"{s['runs_per_second_per_worker']:.1f} | {s['integration']:.3f} (one run) | "
+        f"{s['runs_per_second_per_worker']:.1f} | {s['integration']:.3f} (one run, warm) | "
         f"{s['kernel_per_run']:.4f} | {s['ratio']:.2f} | {s['kernel_ratio']:.1f} |",
         f"| continuous, {c['t_final']:g} s | {c['runs']} | {c['all_in']:.1f} | "
         f"{c['runs_per_second_per_worker']:.2f} | {c['mean_integration']:.3f} (mean) | - | "
         f"{c['all_in'] / c['integrating']:.2f} | - |",
         "",
-        f"Sampled: peak RSS per worker {', '.join(mb) or 'n/a'} MB, one `formation-sim run` "
-        f"{_mb(s['run_rss_kb'])}; "
+        f"Sampled: one run's integration is {s['integration']:.3f} s warm (the run again in "
+        f"the same process, the fastest of 4) and {s['integration_cli']:.3f} s in "
+        f"`formation-sim run`'s metrics.json (a new process: its first samples pay the first "
+        f"calls), so all in / (runs x that) = {s['ratio_cli']:.2f}. Peak RSS per worker "
+        f"{', '.join(mb) or 'n/a'} MB, one `formation-sim run` {_mb(s['run_rss_kb'])}; "
         f"the sweep's phases (sweep.json): "
         + ", ".join(f"{k[8:]} {v:.1f} s" for k, v in s["meta"].items()) + ".",
         f"Continuous: overhead per run beyond its integration {100 * c['overhead']:.1f} % of "
