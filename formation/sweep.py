@@ -67,6 +67,13 @@ Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
   ``network.packets_lost``, ``network.packets_out_of_range`` and
   ``network.mean_burst`` (NaN without a loss), from metrics.json's ``network`` object;
 - ``collisions``: the number of contact episodes (metrics.json's list).
+
+``sweep.json`` records the sweep (its file resolved, every run's values, the
+versions) and its times: ``seconds_total`` (to the table), ``seconds_starting``
+(the cluster up and its workers' imports done), ``seconds_running`` (the
+first task submitted to the last row), ``seconds_integrating`` (the runs'
+simulations alone, summed), and ``worker_peak_rss_kb`` (each worker's peak
+resident memory).
 """
 
 import contextlib
