@@ -47,6 +47,7 @@ True
 
 import collections
 import dataclasses
+import threading
 import warnings
 from collections.abc import Mapping
 
@@ -572,12 +573,29 @@ _LOOP_SIGNATURE = ("void(float64[:, ::1], float64[:, ::1], float64[:, :, ::1], f
 #: Sample kernels kept for reuse by :func:`sample_kernel` (one per structure, the latest).
 KERNELS_KEPT = 16
 _KEPT = collections.OrderedDict()
+_KEPT_LOCK = threading.Lock()  # a Dask worker of several threads builds in several at once
+
+
+def _kept(key):
+    with _KEPT_LOCK:
+        kept = _KEPT.get(key)
+        if kept is not None:
+            _KEPT.move_to_end(key)
+        return kept
+
+
+def _keep(key, kern):
+    with _KEPT_LOCK:
+        _KEPT[key] = kern
+        while len(_KEPT) > KERNELS_KEPT:
+            _KEPT.popitem(last=False)
 
 
 def forget_kernels():
     """Keep no kernel for reuse (:func:`sample_kernel`, :func:`continuous_kernel`): the next
     build of every structure traces it again (the compiled code stays cached)."""
-    _KEPT.clear()
+    with _KEPT_LOCK:
+        _KEPT.clear()
 
 
 def continuous_kernel(scalar, max_lines=None):
@@ -586,14 +604,11 @@ def continuous_kernel(scalar, max_lines=None):
     nothing traced, or a new one, kept (as :func:`sample_kernel`)."""
     par = _Params(Tape(), scalar.nstates + 12)
     key = ("continuous", _structure(traced_layout(scalar.layout, par)))
-    kept = _KEPT.get(key)
+    kept = _kept(key)
     if kept is not None and len(par.values) == len(kept._inp) - kept.nstates - 12:
-        _KEPT.move_to_end(key)
         return kept._with(scalar, par.values, max_lines)
     kern = ContinuousKernel(scalar, max_lines=max_lines)
-    _KEPT[key] = kern
-    while len(_KEPT) > KERNELS_KEPT:
-        _KEPT.popitem(last=False)
+    _keep(key, kern)
     return kern
 
 
@@ -608,15 +623,12 @@ def sample_kernel(layout, period, max_lines=None, radio=False):
     """
     par = _Params(Tape(), 0)
     key = (_structure(traced_layout(layout, par)), bool(radio))
-    kept = _KEPT.get(key)
+    kept = _kept(key)
     if kept is not None:
-        _KEPT.move_to_end(key)
         par.start = kept._radio_at + 3 * kept.n_edges  # the same numbers, at the kernel's place
         return kept._with(par, period, max_lines)
     kern = SampleKernel(layout, period, max_lines=max_lines, radio=radio)
-    _KEPT[key] = kern
-    while len(_KEPT) > KERNELS_KEPT:
-        _KEPT.popitem(last=False)
+    _keep(key, kern)
     return kern
 
 

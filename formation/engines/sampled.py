@@ -30,6 +30,7 @@ Examples
 """
 
 import collections
+import threading
 import time
 import weakref
 
@@ -412,6 +413,7 @@ class SampledFormation:
 #: :func:`run_many` runs at most this many bytes of states and signals in one compiled call.
 RUN_MANY_BYTES = 32 << 20
 _REFS = collections.OrderedDict()  # (reference, period, samples) -> the reference's table
+_REFS_LOCK = threading.Lock()
 
 
 def _reference_table(loop, n_samples):
@@ -419,14 +421,16 @@ def _reference_table(loop, n_samples):
     next loop with the same reference and period (the values of the sample-by-sample run)."""
     ref, T = loop.formation.scenario.reference, loop.period
     key = (ref.rho_text, tuple(ref.a), tuple(ref.d), T, n_samples)
-    table = _REFS.get(key)
+    with _REFS_LOCK:
+        table = _REFS.get(key)
     if table is None:
         table = np.array([loop.reference(k * T) for k in range(n_samples)], dtype=float)
         table = table.reshape(n_samples, 12)
         table.setflags(write=False)
-        _REFS[key] = table
-        while len(_REFS) > 4:
-            _REFS.popitem(last=False)
+        with _REFS_LOCK:
+            _REFS[key] = table
+            while len(_REFS) > 4:
+                _REFS.popitem(last=False)
     return table
 
 
