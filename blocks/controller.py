@@ -13,9 +13,14 @@ For robot i with neighbours j (weights a_ij) and pinning gain mu_i:
     u1 = v / r,   u2 = (b/r) (W + dh3 zeta_dot)       (so theta_bar_dot = W, (14))
     w_r = u1 + u2,  w_l = u1 - u2
 
-Offsets are constant here, so ``q_i_dot = 0``. With this law the error
-``e_i = m_i - s_hat_r,i`` obeys (14): ``e_i_dot = -k1 P_i z_i`` and
-``d/dt theta_bar_i = W`` exactly, obstacles included.
+``q_i_dot`` is 0 for a constant offset. An offset that changes
+(:mod:`blocks.offsets`, docs/departures.md §21) and moving obstacles (§18)
+move m_i by a rate nu_i does not cause, ``w = q_i_dot + sum_k J_k c_dot_k``
+(:func:`known_rate`, the one place it is formed), and the law asks
+``(I - J_E) s_bar_dot = Omega0 - w`` with Omega0 without ``- q_i_dot``.
+With this law the error ``e_i = m_i - s_hat_r,i`` obeys (14):
+``e_i_dot = -k1 P_i z_i`` and ``d/dt theta_bar_i = W`` exactly, obstacles
+and changing offsets included.
 
 The law is written once, in :func:`control_law`, for one robot (Python
 floats) or for arrays over robots: this block calls it with floats, the
@@ -35,7 +40,9 @@ inputs  : ``sx, sy, theta_bar, theta, h1, h2, dh1, dh2, dh3`` (transformer, robo
           ``sr_x, sr_y, vr_x, vr_y, theta_r, theta_r_dot,
           rho_x, rho_y, rho_dot_x, rho_dot_y`` (reference),
           ``a_hat_x, a_hat_y, d_hat_x, d_hat_y`` (estimator; only if not pinned),
-          ``m_x_<j>, m_y_<j>`` for each neighbour j, in the order given.
+          ``m_x_<j>, m_y_<j>`` for each neighbour j, in the order given;
+          ``w_x, w_y`` (moving obstacles, the field) and ``q_x, q_y, q_dot_x,
+          q_dot_y`` (an offset that changes, :func:`blocks.offsets.make_offset`) last.
 outputs : ``w_r, w_l, zeta_dot, z_x, z_y, m_x, m_y, e_x, e_y,
           fault, det_IJ, det_Q``
 """
@@ -67,6 +74,7 @@ __all__ = [
     "consensus_error",
     "delayed_consensus_error",
     "wheel_scaling",
+    "known_rate",
     "actuation",
     "control_law",
     "reported_signals",
@@ -76,6 +84,7 @@ __all__ = [
     "FIELD_INPUTS",
     "REFERENCE_INPUTS",
     "ESTIMATE_INPUTS",
+    "OFFSET_INPUTS",
     "OUTPUTS",
     "LAW_OUTPUTS",
 ]
@@ -87,6 +96,8 @@ REFERENCE_INPUTS = [
     "rho_x", "rho_y", "rho_dot_x", "rho_dot_y",
 ]
 ESTIMATE_INPUTS = ["a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"]
+#: What a controller reads of an offset that changes (docs/departures.md §21).
+OFFSET_INPUTS = ["q_x", "q_y", "q_dot_x", "q_dot_y"]
 OUTPUTS = [
     "w_r", "w_l", "zeta_dot", "z_x", "z_y", "m_x", "m_y", "e_x", "e_y",
     "fault", "det_IJ", "det_Q", "scale", "cbf_active", "speed", "speed_nom",
@@ -312,6 +323,27 @@ def wheel_scaling(w_r, w_l, zeta_dot, w_max, zeta_dot_max, xp=None):
     return xp.minimum(c_w, c_z)
 
 
+def known_rate(offset_rate=None, field_rate=None):
+    """``w``: the rate of m_i = s_bar_i + q_i - E_i that nu_i does not cause (§18, §21).
+
+    ``dm_i/dt = (I - J_E) nu_i + w`` with ``w = q_dot_i + sum_k J_k c_dot_k``:
+    ``offset_rate`` is q_dot_i (:meth:`blocks.offsets.Offsets.at`),
+    ``field_rate`` the moving obstacles' :func:`blocks.obstacle_field.field_drift`;
+    either may be None (a constant offset, still obstacles). The law's ``drift``
+    (:func:`law_nominal`); None when both are None. Floats or arrays.
+
+    Examples
+    --------
+    >>> known_rate((0.5, -1.0), (0.25, 2.0)), known_rate(None, (0.25, 2.0)), known_rate()
+    ((0.75, 1.0), (0.25, 2.0), None)
+    """
+    if offset_rate is None:
+        return field_rate
+    if field_rate is None:
+        return offset_rate
+    return offset_rate[0] + field_rate[0], offset_rate[1] + field_rate[1]
+
+
 def actuation(sdx, sdy, W, dRh_x, dRh_y, q11, q21, q12, q22, det_q, dh3, r, b_over_r):
     """The last step of (13): from s_bar_dot and W to the inputs of (1).
 
@@ -391,10 +423,11 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         caller's rows). The wheel scaling of :func:`wheel_scaling` keeps it
         safe (§13).
     drift : pair, optional
-        ``(w_x, w_y)``: the known rate of m_i that nu_i does not cause
-        (moving obstacles: :func:`blocks.obstacle_field.field_drift`,
-        docs/departures.md §18). The law asks ``(I - J_E) nu = Omega0 - w``,
-        so that dm_i/dt = Omega0 exactly. None: no such term (still obstacles).
+        ``(w_x, w_y)``: the known rate of m_i that nu_i does not cause,
+        :func:`known_rate` of the offset's q_dot_i (docs/departures.md §21) and the moving
+        obstacles' :func:`blocks.obstacle_field.field_drift` (§18). The law asks
+        ``(I - J_E) nu = Omega0 - w``, so that dm_i/dt = Omega0 exactly. None: no
+        such term (a constant offset among still obstacles).
 
     Returns
     -------
@@ -416,7 +449,7 @@ def control_law(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
                = rho_dot ⊙ a_hat + rho ⊙ a_hat_dot + d_hat_dot   otherwise (§5)
         W      = -k2 wrap(theta_bar - theta_r) + theta_r_dot
         Omega0 = -k1 P_i z_i + ff
-        s_bar_dot = (I - J_E)^-1 Omega0                    (§10)
+        s_bar_dot = (I - J_E)^-1 (Omega0 - w)              (§10, §18, §21)
         then :func:`actuation`.
 
     Faults are checked in this order: a non-finite value (4), s_bar inside
@@ -485,7 +518,7 @@ def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
     k1P = g.k1P
     o0x = -k1P * z_x + ffx
     o0y = -k1P * z_y + ffy
-    if drift is not None:  # §18: dm/dt = (I - J_E) nu + w, asked to be Omega0
+    if drift is not None:  # §18, §21: dm/dt = (I - J_E) nu + w, asked to be Omega0
         o0x, o0y = o0x - drift[0], o0y - drift[1]
     # (I - J_E) s_bar_dot = Omega0 - w   (§10, §18)
     a11, a12, a22 = 1.0 - Jxx, -Jxy, 1.0 - Jyy
@@ -577,7 +610,7 @@ def controller_inputs(neighbors, pinned, heading="broadcast"):
 
 
 def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, safety=False,
-                    lu_row=None, drift=False):
+                    lu_row=None, drift=False, offset=False):
     """Formation-controller block, corrected (13).
 
     Parameters
@@ -610,7 +643,13 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     drift : bool
         Moving obstacles (docs/departures.md §18): the block also reads
         ``w_x, w_y`` (the field block's :func:`blocks.obstacle_field.field_drift`),
-        its last two inputs, and passes them to the law as ``drift``.
+        and passes them to the law in ``drift`` (:func:`known_rate`).
+    offset : bool
+        An offset that changes (docs/departures.md §21): the block reads
+        :data:`OFFSET_INPUTS` (``q_x, q_y, q_dot_x, q_dot_y``, from
+        :func:`blocks.offsets.make_offset`), its last four inputs, in place of the
+        constant offset of ``gains``: m_i carries q_i(t), and q_dot_i goes into
+        ``drift`` (:func:`known_rate`).
 
     Returns
     -------
@@ -640,6 +679,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     names = controller_inputs([j for j, _ in neighbors], gains.pinned, heading)
     if drift:
         names = names + ["w_x", "w_y"]
+    if offset:
+        names = names + OFFSET_INPUTS
     n_fixed = len(OWN_INPUTS) + len(FIELD_INPUTS) + len(REFERENCE_INPUTS)
     i_ref = len(OWN_INPUTS) + len(FIELD_INPUTS)
     i_est = n_fixed
@@ -660,10 +701,13 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
         Ex, Ey, Jxx, Jxy, Jyy, inside = u[len(OWN_INPUTS):i_ref]
         ref = u[i_ref:n_fixed] + (u[i_est + 4:i_est + 6] if estimated else [0.0, 0.0])
         est = None if gains.pinned else u[i_est:i_est + 4]
-        w = None
+        w, q, qd = None, (gains.qx, gains.qy), None
+        if offset:  # §21: q_i(t) and q_dot_i(t), the last four inputs
+            q, qd, u = u[-4:-2], u[-2:], u[:-4]
         if drift:
             w, u = u[-2:], u[:-2]
-        mx, my = exchanged_point(sx, sy, gains.qx, gains.qy, Ex, Ey)
+        w = known_rate(qd, w)
+        mx, my = exchanged_point(sx, sy, q[0], q[1], Ex, Ey)
         zx, zy = consensus_error(np.array([mx] + u[i_m::2]), np.array([my] + u[i_m + 1::2]),
                                  ref[0], ref[1], row)
         zx, zy = float(zx), float(zy)

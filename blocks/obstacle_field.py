@@ -19,7 +19,8 @@ with the robot, the time and the cause.
 
 Signals
 -------
-inputs  : ``px``, ``py`` (the point where the field is evaluated, s_bar)
+inputs  : ``px``, ``py`` (the point where the field is evaluated, s_bar); with an
+          offset that changes also ``q_x``, ``q_y`` (q_i(t), :mod:`blocks.offsets`, §21)
 outputs : ``Ex``, ``Ey``, ``Jxx``, ``Jxy``, ``Jyy`` (J_E is symmetric), ``inside``,
           ``m_x``, ``m_y``; with moving obstacles also ``w_x``, ``w_y``
           (:func:`field_drift`, docs/departures.md §18): the block evaluates
@@ -437,6 +438,10 @@ def field_terms(px, py, obstacles):
 def exchanged_point(sx, sy, qx, qy, Ex, Ey):
     """``m = s_bar + q - E``: what a robot's neighbours receive (the terms of z in (13)).
 
+    ``q`` is the robot's offset at that time: a constant, or q_i(t) of an offset
+    that changes (:meth:`blocks.offsets.Offsets.at`, docs/departures.md §21), so
+    m_j carries q_j(t). Floats or arrays.
+
     Examples
     --------
     >>> exchanged_point(1.0, 2.0, 3.0, -5.0, 0.5, 0.0)
@@ -453,7 +458,7 @@ def field_output(t, x, u, params):
     return np.array([Ex, Ey, Jxx, Jxy, Jyy, float(inside), mx, my])
 
 
-def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None):
+def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None, offset_inputs=False):
     """Static obstacle-field block, (7)-(8).
 
     Parameters
@@ -464,6 +469,10 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None):
         The obstacles; none by default (then E = J = 0).
     offset : pair of float
         The robot's formation offset q_i, used only for the ``m`` outputs.
+    offset_inputs : bool
+        An offset that changes (docs/departures.md §21): the block reads q_i(t)
+        as its inputs ``q_x, q_y`` (:func:`blocks.offsets.make_offset`) instead
+        of ``offset``.
 
     Returns
     -------
@@ -483,17 +492,24 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None):
     qx, qy = (float(v) for v in offset)
     local = {"obstacles": obs, "offset": (qx, qy)}
     outputs = OUTPUTS
+    inputs = INPUTS + ["q_x", "q_y"] if offset_inputs else INPUTS
 
     def output(t, x, u, params):
         return field_output(t, x, u, local)
+
+    if offset_inputs:  # §21: q_i(t) as a signal
+
+        def output(t, x, u, params):
+            return field_output(t, x, u, {"obstacles": obs, "offset": (float(u[2]), float(u[3]))})
 
     if obs.moving:  # §18: the set at the block's time t, and the drift w_x, w_y
         outputs = OUTPUTS + MOVING_OUTPUTS
 
         def output(t, x, u, params):
-            now = {"obstacles": obs.at(t), "offset": (qx, qy)}
+            q = (float(u[2]), float(u[3])) if offset_inputs else (qx, qy)
+            now = {"obstacles": obs.at(t), "offset": q}
             w = field_drift(float(u[0]), float(u[1]), now["obstacles"])
             return np.concatenate([field_output(t, x, u, now), w])
 
-    return ct.nlsys(None, output, inputs=INPUTS, outputs=outputs, name=name,
+    return ct.nlsys(None, output, inputs=inputs, outputs=outputs, name=name,
                     dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -8,7 +8,8 @@ It reads only what ``formation-sim run`` wrote (:func:`formation.run_folder.read
   with a heading mark (its length the body radius, or the half axle for a
   point robot), its transformed point s̄ (the point the law controls, (5))
   and a fading trail;
-- the reference s_r (the leader) and each robot's target slot s_r − q_i;
+- the reference s_r (the leader) and each robot's target slot s_r − q_i (q_i(t) where the
+  offset changes, docs/departures.md §21: the slot moves);
 - the communication digraph: an arrow from sender to receiver for each edge
   between robots, and from s_r to each pinned robot;
 - the obstacles: r_o filled, R_o as a ring, and with ``[safety]`` CBF the
@@ -184,7 +185,7 @@ class Scene:
         from matplotlib.patches import Circle, FancyArrowPatch
 
         from blocks.transformer import transverse_point
-        from .metrics import obstacle_paths, run_formation_errors
+        from .metrics import obstacle_paths, offset_paths, run_formation_errors
 
         run = _as_run(run)
         self.run = run
@@ -201,7 +202,10 @@ class Scene:
         # the heading stroke's length: the body radius, or the half axle for a point robot
         self.glyph = np.where(self.radius > 0, self.radius,
                               np.array([r.half_axle for r in robots], dtype=float))
-        self.q = np.array([r.offset for r in robots], dtype=float).reshape(-1, 2)
+        # each robot's offset at every row, (N, T): its slot s_r - q_i(t) moves where q changes
+        qx, qy = offset_paths(sc, t)
+        self.QX = np.array([np.broadcast_to(q, t.shape) for q in qx], dtype=float).reshape(-1, t.size)
+        self.QY = np.array([np.broadcast_to(q, t.shape) for q in qy], dtype=float).reshape(-1, t.size)
         SB = [transverse_point(X[i], Y[i], TH[i], run.column(r.name, "zeta"), r.omega1, r.omega2)
               if run.has(r.name, "zeta") else (X[i], Y[i], TH[i]) for i, r in enumerate(robots)]
         self.SX = np.array([s[0] for s in SB])
@@ -218,8 +222,8 @@ class Scene:
         # the view's centre, the mean of the robots and s_r
         self.cx = (X.sum(0) + srx) / (len(robots) + 1)
         self.cy = (Y.sum(0) + sry) / (len(robots) + 1)
-        px = np.concatenate([X, srx[None], srx[None] - self.q[:, :1]])
-        py = np.concatenate([Y, sry[None], sry[None] - self.q[:, 1:]])
+        px = np.concatenate([X, srx[None], srx[None] - self.QX])
+        py = np.concatenate([Y, sry[None], sry[None] - self.QY])
         pad = 1.5 * float(self.glyph.max()) + 1.0
         ex = float(np.abs(px - self.cx).max()) + pad
         ey = float(np.abs(py - self.cy).max()) + pad
@@ -425,7 +429,7 @@ class Scene:
                 patch.center = (ox[j], oy[j])
         self.sbar_pts.set_data(self.SX[:, j], self.SY[:, j])
         for i, slot in enumerate(self.slots):
-            slot.set_data([srx - self.q[i, 0]], [sry - self.q[i, 1]])
+            slot.set_data([srx - self.QX[i, j]], [sry - self.QY[i, j]])  # s_r - q_i(t), §21
         self.leader_pt.set_data([srx], [sry])
         self.clock.set_text(f"t = {self.t[j]:7.2f} s")
         self.cursor.set_xdata([self.t[j], self.t[j]])

@@ -155,9 +155,11 @@ def _slots(eng, t_final, count=200):
     """Every robot's slot s_r(t) - q_i at ``count`` times over the run: (x, y) pairs."""
     sc = eng.formation.scenario
     out = []
-    for t in np.linspace(0.0, t_final, count):
+    times = np.linspace(0.0, t_final, count)
+    qx, qy = sc.offset_set().paths(times)  # q_i(t), docs/departures.md §21
+    for k, t in enumerate(times):
         sr = eng.reference(float(t))
-        out += [(sr[0] - r.offset[0], sr[1] - r.offset[1]) for r in sc.robots]
+        out += [(sr[0] - qx[i, k], sr[1] - qy[i, k]) for i in range(len(sc.robots))]
     return out
 
 
@@ -504,7 +506,9 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     T = float(scenario.control.period)
     eng = build_system("fused", None, scenario)  # for its reference s_r(t) only
     sr = eng.reference(t_final)
-    goals = {r.name: (sr[0] - r.offset[0], sr[1] - r.offset[1]) for r in scenario.robots}
+    qx, qy = scenario.offset_set().paths([t_final])[:2]  # the final slots, q_i(t_final) (§21)
+    goals = {r.name: (sr[0] - float(qx[i, 0]), sr[1] - float(qy[i, 0]))
+             for i, r in enumerate(scenario.robots)}
     names = [r.name for r in scenario.robots]
     env = _make_env(irsim, world_document(scenario, names, goals=goals,
                                           slots=_slots(eng, t_final)), verbose)

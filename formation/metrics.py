@@ -2,7 +2,8 @@
 
 All errors here are of the *actual* robot position ``s_i`` (not the
 transformed point), ``|s_i - s_r + q_i|`` (docs/departures.md §9 for the
-paper's measured values). Theorem 1 drives the *transformed* point's error to
+paper's measured values), with the offset of that time where it changes
+(q_i(t), docs/departures.md §21: :func:`offset_paths`). Theorem 1 drives the *transformed* point's error to
 zero; the robot itself stays within ``offset_bound = sqrt(2) omega1`` of its
 transformed point ((21): ``|s - s_bar| <= sqrt(2) omega1``), so its error
 settles at an offset of that order, not below it.
@@ -27,7 +28,8 @@ from graphs.builder import wall_of_segment, wall_segments
 
 from .engines.barriers import WallIndex, geometry
 
-__all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
+__all__ = ["formation_error", "formation_errors", "run_formation_errors", "offset_paths",
+           "run_lyapunov",
            "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
            "PAIRWISE_MAX_ROBOTS", "network_metrics", "silence_message", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
 
@@ -65,7 +67,7 @@ class _Signals:
 
 
 def formation_errors(response, scenario):
-    """``{robot: |s_i - s_r + q_i|}`` over the response's time grid.
+    """``{robot: |s_i - s_r + q_i(t)|}`` over the response's time grid (:func:`offset_paths`).
 
     Examples
     --------
@@ -79,8 +81,9 @@ def formation_errors(response, scenario):
     """
     sig = response if isinstance(response, _Signals) else _Signals(response)
     srx, sry = sig("ref_sr_x"), sig("ref_sr_y")
-    return {r.name: formation_error(sig(f"{r.name}_x"), sig(f"{r.name}_y"), srx, sry, r.offset)
-            for r in scenario.robots}
+    qx, qy = offset_paths(scenario, sig.time)
+    return {r.name: formation_error(sig(f"{r.name}_x"), sig(f"{r.name}_y"), srx, sry,
+                                    (qx[i], qy[i])) for i, r in enumerate(scenario.robots)}
 
 
 def formation_error(x, y, sr_x, sr_y, offset):
@@ -95,10 +98,35 @@ def formation_error(x, y, sr_x, sr_y, offset):
 
 
 def run_formation_errors(run):
-    """``{robot: |s_i - s_r + q_i|}`` of a run folder (:func:`formation.run_folder.read_run`)."""
+    """``{robot: |s_i - s_r + q_i(t)|}`` of a run folder (:func:`formation.run_folder.read_run`)."""
     srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
+    qx, qy = offset_paths(run.scenario, run.time)
     return {r.name: formation_error(run.column(r.name, "x"), run.column(r.name, "y"), srx, sry,
-                                    r.offset) for r in run.scenario.robots}
+                                    (qx[i], qy[i])) for i, r in enumerate(run.scenario.robots)}
+
+
+def offset_paths(scenario, t):
+    """Each robot's offset over the times ``t``: ``(q_x, q_y)``, one entry per robot each.
+
+    A constant offset is its two floats (the numbers of the file, as always);
+    one that changes (an expression in t or a reshape, docs/departures.md §21)
+    an array q_i(t) of shape (T,), from :meth:`graphs.scenario.Scenario.offset_set`.
+    The formation error, the figures, the animation's slots and the bag's
+    targets are judged against the offset of that time.
+
+    Examples
+    --------
+    >>> from graphs.scenario import default_scenario
+    >>> offset_paths(default_scenario(), [0.0, 1.0])
+    ([2.0, 3.0], [3.0, -5.0])
+    """
+    if not getattr(scenario, "changing_offsets", False):
+        return [r.offset[0] for r in scenario.robots], [r.offset[1] for r in scenario.robots]
+    offs = scenario.offset_set()
+    qx, qy = offs.paths(t)
+    keep = [offs.changes(i) for i in range(len(offs))]
+    return ([q if c else r.offset[0] for q, c, r in zip(qx, keep, scenario.robots)],
+            [q if c else r.offset[1] for q, c, r in zip(qy, keep, scenario.robots)])
 
 
 def run_lyapunov(run, parts=False):

@@ -114,21 +114,23 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
                       xlim=None, ylim=None):
     """Robot paths, the reference, the targets' offsets, the obstacles and the walls.
 
-    Obstacles are drawn as a black cross with their r_o (solid) and R_o
-    (dotted) circles (a moving one, docs/departures.md §18: its path, and its
+    Where an offset changes (docs/departures.md §21) the robot's slot
+    s_r - q_i(t) is drawn too, thin and dotted in its colour. Obstacles are
+    drawn as a black cross with their r_o (solid) and R_o (dotted) circles (a moving one, docs/departures.md §18: its path, and its
     r_o disc where it is at the arrows' times), walls as grey lines (closed ones filled, :func:`draw_walls`); the arrows on each path show the robot's heading at a
     few times (their size is the figure's, not the robot's body). With more
     than :data:`FIGURE_MAX_ROBOTS` robots an even sample of paths is drawn
     over the density of all robots' positions, and the title says so.
     ``xlim``/``ylim`` zoom (for example onto one obstacle). Returns the Axes.
     """
-    from .metrics import obstacle_paths
+    from .metrics import obstacle_paths, offset_paths
 
     plt = _plt()
     if ax is None:
         _, ax = plt.subplots(figsize=(9, 5))
     sig = _Signals(response)
     t = np.asarray(response.time)
+    slots = offset_paths(scenario, t) if scenario.changing_offsets else None  # §21
     ax.plot(sig("ref_sr_x"), sig("ref_sr_y"), "k--", lw=1, label="reference $s_r$")
     idx = np.linspace(0, t.size - 1, markers + 1).astype(int) if t.size > 1 else [0]
     robots = list(scenario.robots)
@@ -147,6 +149,9 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
         (line,) = ax.plot(x, y, lw=1.5, label=f"{r.name}")
         c = line.get_color()
         ax.plot(x[0], y[0], "o", color=c, ms=4)
+        if slots is not None and np.ndim(slots[0][k]):  # its slot s_r - q_i(t), §21
+            ax.plot(sig("ref_sr_x") - slots[0][k], sig("ref_sr_y") - slots[1][k], ":", color=c,
+                    lw=0.9, label=f"{r.name}'s slot $s_r - q(t)$")
         for i in idx:
             ax.arrow(x[i], y[i], scale * math.cos(th[i]), scale * math.sin(th[i]),
                      color=c, width=0.15 * scale, length_includes_head=True)
@@ -184,29 +189,33 @@ def plot_trajectories(response, scenario, ax=None, title=None, markers=4, show_f
 
 
 def plot_errors(response, scenario, axes=None, title=None, bound=True, ylim=None):
-    """Formation errors ``s_i - s_r + q_i`` in x and y over time (Figures 8, 10).
+    """Formation errors ``s_i - s_r + q_i`` in x and y over time (Figures 8, 10), with the
+    offset of that time where it changes (docs/departures.md §21).
 
     With ``bound`` the offset bound ``±sqrt(2) omega1`` of (21) is drawn; the
     start-up transient is metres, so pass e.g. ``ylim=(-0.5, 0.5)`` to see it.
     Returns the array of two Axes.
     """
+    from .metrics import offset_paths
+
     plt = _plt()
     if axes is None:
         _, axes = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     t = np.asarray(response.time)
     sig = _Signals(response)
     srx, sry = sig("ref_sr_x"), sig("ref_sr_y")
+    q = offset_paths(scenario, t)  # q_i(t): a constant offset is its two numbers
     robots = list(scenario.robots)
     shown = robot_sample(len(robots))
     if shown.size < len(robots):
         for ax, axis, ref in ((axes[0], "x", srx), (axes[1], "y", sry)):
-            E = np.array([sig(f"{r.name}_{axis}") - ref + r.offset["xy".index(axis)]
-                          for r in robots])
+            c = "xy".index(axis)
+            E = np.array([sig(f"{r.name}_{axis}") - ref + q[c][i] for i, r in enumerate(robots)])
             _band(ax, t, E)
     for k in shown:
         r = robots[k]
-        ex = sig(f"{r.name}_x") - srx + r.offset[0]
-        ey = sig(f"{r.name}_y") - sry + r.offset[1]
+        ex = sig(f"{r.name}_x") - srx + q[0][k]
+        ey = sig(f"{r.name}_y") - sry + q[1][k]
         axes[0].plot(t, ex, lw=1.2, label=r.name)
         axes[1].plot(t, ey, lw=1.2, label=r.name)
     if bound and scenario.robots:

@@ -21,11 +21,11 @@ message per row unless noted (:func:`topics` lists them with their types):
   ``<robot>/wheel_right`` and ``<robot>/wheel_left``, applied speeds in
   ``velocity`` (rad/s);
 - ``/<robot>/target`` (geometry_msgs/msg/PoseStamped): s_r - q_i with heading
-  theta_r;
+  theta_r (q_i(t) where the offset changes, docs/departures.md §21);
 - ``/tf`` (tf2_msgs/msg/TFMessage): map -> ``<robot>/base_link`` for every
   robot and map -> ``<leader>`` (the reference s_r, theta_r), in one message;
 - ``/formation/reference`` (geometry_msgs/msg/PoseStamped): s_r, theta_r;
-- ``/formation/error`` (std_msgs/msg/Float64MultiArray): ``|s_i - s_r + q_i|``
+- ``/formation/error`` (std_msgs/msg/Float64MultiArray): ``|s_i - s_r + q_i(t)|``
   per robot, in scenario order (``layout.dim[0]``: label ``robot``; the order
   is also ``custom_data["formation.robots"]`` in ``metadata.yaml``);
 - ``/formation/graph`` (visualization_msgs/msg/MarkerArray): the digraph as
@@ -65,7 +65,7 @@ import numpy as np
 
 from blocks.robot import body_velocity
 
-from .metrics import obstacle_paths, run_formation_errors
+from .metrics import obstacle_paths, offset_paths, run_formation_errors
 from .refusal import require
 
 __all__ = ["BAG_FOLDER", "BAG_VERSION", "DEFAULT_START_TIME", "STORAGES", "BagError",
@@ -321,7 +321,8 @@ def _write_messages(writer, ts, latched, run, stamps):
     layout = T["std_msgs/msg/MultiArrayLayout"](
         dim=[T["std_msgs/msg/MultiArrayDimension"](label="robot", size=len(names),
                                                    stride=len(names))], data_offset=0)
-    offsets = {r.name: r.offset for r in sc.robots}
+    qx, qy = offset_paths(sc, run.time)  # q_i(t) where an offset changes (§21)
+    offsets = {r.name: (qx[i], qy[i]) for i, r in enumerate(sc.robots)}
     moving = (obstacle_paths(sc, run.time) if getattr(sc, "moving_obstacles", False)
               else None)  # c_k(t) at the rows (§18)
 
@@ -341,7 +342,7 @@ def _write_messages(writer, ts, latched, run, stamps):
                 header=m.header(stamp, f"{n}/base_link"),
                 name=[f"{n}/wheel_right", f"{n}/wheel_left"], position=m.none_f8,
                 velocity=np.array([WR[n][k], WL[n][k]], dtype=np.float64), effort=m.none_f8))
-            q = offsets[n]
+            q = [float(np.ravel(v)[k] if np.ndim(v) else v) for v in offsets[n]]
             put(f"/{n}/target", stamp, m.pose_stamped(stamp, srx[k] - q[0], sry[k] - q[1],
                                                       float(thr[k])))
             transforms.append((f"{n}/base_link", pose))

@@ -32,13 +32,17 @@ with delay, s_bar_j is heard through the delay line with m_j. With a lossy
 radio (``[network]``, docs/departures.md §23) each edge i <- j has a block
 ``radio_<i>_<j>`` between ``field_<j>`` (or ``delay_<j>``) and
 ``controller_<i>``: m_j as received, the last value where the packet is lost.
+A robot whose offset changes (docs/departures.md §21) has a block
+``offset_<n>`` (no inputs) whose q_i(t) goes into ``field_<n>`` (m_i carries
+it) and whose q_i(t), q_dot_i(t) go into ``controller_<n>``.
 
 Naming
 ------
 Blocks are ``robot_<n>``, ``transformer_<n>``, ``field_<n>``,
 ``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader),
 ``barriers_<n>``, ``cbf_<n>`` and ``actuation_<n>`` (with the safety filter),
-``sensor_<n>``, ``delay_<n>`` and ``radio_<i>_<j>`` (sampled) and one ``reference``. python-control forbids ``.`` in signal names, so the
+``sensor_<n>``, ``delay_<n>`` and ``radio_<i>_<j>`` (sampled), ``offset_<n>`` (an offset
+that changes) and one ``reference``. python-control forbids ``.`` in signal names, so the
 closed loop's outputs are ``<n>_<signal>`` (``r1_x``, ``r2_a_hat_y``) and the
 reference's are ``ref_<signal>`` (``ref_sr_x``); states are
 ``<block>_<state>`` (``robot_r1_theta``, ``transformer_r2_zeta``).
@@ -69,6 +73,7 @@ from blocks.controller import (
 )
 from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
 from blocks.obstacle_field import MOVING_OUTPUTS, make_obstacle_field
+from blocks.offsets import OUTPUTS as OFFSET_OUTPUTS, make_offset
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
@@ -153,7 +158,8 @@ def uses_field(scenario):
 def controller_gains(scenario, spec, P_i, mu_i):
     """Robot ``spec``'s constants of (13), as every engine gives them to the law.
 
-    The gains k1, k2 and P_i, the pinning mu_i, the offset, the wheels, gamma,
+    The gains k1, k2 and P_i, the pinning mu_i, the offset (its value at t = 0:
+    an offset that changes is a time signal of its own, docs/departures.md §21), the wheels, gamma,
     the wheel-speed limit and, in sampled time, the zeta step limit
     ``zeta_step * rate`` (docs/departures.md §13-§14) and the adaptation (§15).
 
@@ -170,7 +176,7 @@ def controller_gains(scenario, spec, P_i, mu_i):
     if sampled and ctl.zeta_step is not None:
         zd_max = ctl.zeta_step * ctl.rate
     return ControllerGains(
-        k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset,
+        k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset_at(0.0),
         wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
         max_wheel_speed=getattr(spec, "max_wheel_speed", math.inf), zeta_dot_max=zd_max,
         normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized")
@@ -379,6 +385,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         (topo.followers[i], topo.followers[j]): e
         for e, (i, j) in enumerate(zip(radio.recv.tolist(), radio.send.tolist()))}
     links = []  # the radio blocks, after the delay lines
+    offsets = sc.offset_set(topo.followers)  # q_i(t), §21
 
     syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
                               dt=T)]
@@ -396,15 +403,21 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         gains = controller_gains(sc, spec, pvec[i], mu)
         rb, tf, fd, ctl, est, sn = (f"{k}_{rname}" for k in ("robot", "transformer", "field",
                                                               "controller", "estimator", "sensor"))
+        changes = offsets.changes(i)  # §21: q_i(t) from its own block
         blocks = [
             make_robot(rb, spec.wheel_radius, spec.half_axle, dt=T),
             make_transformer(tf, spec.omega1, spec.omega2, dt=T),
-            make_obstacle_field(fd, obs, spec.offset, dt=T),
+            make_obstacle_field(fd, obs, spec.offset_at(0.0), dt=T, offset_inputs=changes),
             make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf,
-                            lu_row=topo.lu_row(rname), drift=obs.moving),
+                            lu_row=topo.lu_row(rname), drift=obs.moving, offset=changes),
         ]
         if obs.moving:  # §18: the field's drift w = sum_k J_k c_dot_k
             connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in MOVING_OUTPUTS]
+        if changes:
+            ofs = f"offset_{rname}"
+            blocks.append(make_offset(ofs, offsets.robot(i), dt=T))
+            connections += [(f"{fd}.{s}", f"{ofs}.{s}") for s in ("q_x", "q_y")]
+            connections += [(f"{ctl}.{s}", f"{ofs}.{s}") for s in OFFSET_OUTPUTS]
         syslist += blocks
         act = ctl  # the block whose outputs drive the robot and are reported
         if cbf:
@@ -435,11 +448,13 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             sent = ["m_x", "m_y"] + (["sx", "sy"] if cbf else [])  # s_bar_j too, for the barriers
 
             # the first message, sent at sample 0 from the measured pose: the blocks' own outputs
+            q0 = [float(v[0]) for v in offsets.robot(i).at(0.0)[:2]] if changes else []  # §21
+
             def first_message(vals, rb=rb, tf=tf, tfb=blocks[1], fdb=blocks[2], i=i, rname=rname,
-                              sent=sent):
+                              sent=sent, q0=q0):
                 pose0 = np.array([vals[f"{rb}_x"], vals[f"{rb}_y"], vals[f"{rb}_theta"]])
                 y_tf = tfb.output(0.0, [vals[f"{tf}_zeta"]], [*(pose0 + noise[0][i]), 0.0])
-                m0 = fdb.output(0.0, [], y_tf[:2])[6:8]  # m_x, m_y (then w_x, w_y if moving)
+                m0 = fdb.output(0.0, [], [*y_tf[:2], *q0])[6:8]  # m_x, m_y (then w_x, w_y)
                 msg = [*m0, *y_tf[:2]]
                 return {f"delay_{rname}_{s}_{k}": float(msg[c]) for k in range(1, delay + 1)
                         for c, s in enumerate(sent)}

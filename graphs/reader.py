@@ -42,6 +42,7 @@ from .specs import (  # the model the reader fills
     RobotSpec,
     ObstacleSpec,
     WallSpec,
+    ReshapeSpec,
 )
 
 __all__ = ["scenario_fields", "graph_section", "read_toml", "did_you_mean"]
@@ -177,7 +178,7 @@ def _short(v):
 
 
 _TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
-        "control", "noise", "safety", "walls", "network"}
+        "control", "noise", "safety", "walls", "network", "reshape"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
 _REF = {"rho", "a", "d", "heading"}
@@ -190,6 +191,7 @@ _NOISE = {"pose_std", "seed"}
 _NETWORK = {"loss", "burst", "range", "seed"}
 _SAFETY = {"avoidance", "alpha", "sensing_range"}
 _WALL = {"points", "closed"}
+_RESHAPE = {"t", "duration", "offsets"}
 _NEEDS_RATE = "needs control.rate (sampled-data control)"
 
 
@@ -331,22 +333,20 @@ def _parse_graph(rd, doc, names, order):
     return leader, tuple(edges)
 
 
-def _obstacle_center(rd, ot, p, probe):
-    """``obstacles[k].center``: two numbers, or numbers and expressions in t (§18).
+def _pair_in_t(rd, tbl, name, p, probe):
+    """``tbl[name]``: two numbers, or numbers and expressions in t (§18, §21).
 
-    Returns ``(center, motion)``: the centre at t = 0 as two floats, and the
-    pair of floats and :class:`blocks.expressions.Expression` (None when both
-    are numbers). An expression is parsed, never executed, and probed on the
-    horizon like ``reference.rho``.
+    Returns the pair of floats and :class:`blocks.expressions.Expression`, or
+    None when both are numbers (then :meth:`_Reader.vector` reads it). An
+    expression is parsed, never executed, and probed on the horizon like
+    ``reference.rho``.
     """
-    key = f"{p}.center"
-    if "center" not in ot:
-        rd.fail(key, "missing required key")
-    raw = ot["center"]
+    key = f"{p}.{name}"
+    raw = tbl[name]
     if not isinstance(raw, list) or len(raw) != 2:
         rd.fail(key, f"must be a list of 2 numbers or expressions in t, got {_short(raw)}")
     if not any(isinstance(v, (str, Expression)) for v in raw):
-        return rd.vector(ot, "center", p, 2), None
+        return None
     motion = []
     for j, v in enumerate(raw):
         kj = f"{key}[{j}]"
@@ -359,27 +359,53 @@ def _obstacle_center(rd, ot, p, probe):
             motion.append(f)
         else:
             motion.append(rd.check_number(v, kj))
+    return tuple(motion)
+
+
+def _obstacle_center(rd, ot, p, probe):
+    """``obstacles[k].center``: two numbers, or numbers and expressions in t (§18).
+
+    Returns ``(center, motion)``: the centre at t = 0 as two floats, and the
+    pair of floats and :class:`blocks.expressions.Expression` (None when both
+    are numbers), :func:`_pair_in_t`.
+    """
+    if "center" not in ot:
+        rd.fail(f"{p}.center", "missing required key")
+    motion = _pair_in_t(rd, ot, "center", p, probe)
+    if motion is None:
+        return rd.vector(ot, "center", p, 2), None
     center = tuple(float(f(0.0)) if isinstance(f, Expression) else f for f in motion)
-    return center, tuple(motion)
+    return center, motion
 
 
-def _probe_moving_centers(rd, obstacles, sim, control):
-    """A moving centre must be finite where the engines evaluate it: the output grid and,
-    sampled, every sample time (on top of the horizon's probe of :func:`_obstacle_center`)."""
-    if not any(o.motion is not None for o in obstacles):
+def _robot_offset(rd, rt, p, probe):
+    """``robots[i].offset``: two numbers, or numbers and expressions in t (§21), as a tuple."""
+    if "offset" not in rt:
+        return (0.0, 0.0)
+    return _pair_in_t(rd, rt, "offset", p, probe) or rd.vector(rt, "offset", p, 2)
+
+
+def _probe_moving_centers(rd, obstacles, sim, control, robots=()):
+    """A moving centre, or an offset in t (§21), must be finite where the engines evaluate
+    it: the output grid and, sampled, every sample time (on top of the horizon's probe of
+    :func:`_pair_in_t`)."""
+    pairs = [(f"obstacles[{k}].center", o.motion) for k, o in enumerate(obstacles)
+             if o.motion is not None]
+    pairs += [(f"robots[{i}].offset", r.offset) for i, r in enumerate(robots) if r.offset_moves]
+    if not pairs:
         return
     times = [np.arange(0.0, sim.t_final + 0.5 * sim.output_step, sim.output_step)]
     if control.rate is not None:
         times.append(np.arange(0.0, sim.t_final + 0.5 * control.period, control.period))
-    for k, o in enumerate(obstacles):
-        for j, f in enumerate(o.motion or ()):
+    for key, pair in pairs:
+        for j, f in enumerate(pair):
             if not isinstance(f, Expression):
                 continue
             for grid in times:
                 try:
                     f(grid), f.d1(grid)
                 except ExpressionError as exc:
-                    rd.fail(f"obstacles[{k}].center[{j}]", str(exc))
+                    rd.fail(f"{key}[{j}]", str(exc))
 
 
 def scenario_fields(doc, source="<scenario>"):
@@ -479,7 +505,7 @@ def scenario_fields(doc, source="<scenario>"):
                 name=name,
                 pose=rd.vector(rt, "pose", p, 3),
                 zeta=rd.number(rt, "zeta", p, 0.0),
-                offset=rd.vector(rt, "offset", p, 2, default=(0.0, 0.0)),
+                offset=_robot_offset(rd, rt, p, probe),
                 wheel_radius=rd.number(rt, "wheel_radius", p, lo=0.0, required=True),
                 half_axle=rd.number(rt, "half_axle", p, lo=0.0, required=True),
                 omega1=rd.number(rt, "omega1", p, lo=0.0, required=True),
@@ -518,8 +544,9 @@ def scenario_fields(doc, source="<scenario>"):
                 rd.fail(f"robots[{i}].pose", f"transformed start point ({sx:.4g}, {sy:.4g}) is inside "
                         f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
 
+    reshapes = _parse_reshapes(rd, doc, robots)
     control, noise = _parse_control(rd, doc)
-    _probe_moving_centers(rd, obstacles, sim, control)
+    _probe_moving_centers(rd, obstacles, sim, control, robots)
     safety = _parse_safety(rd, doc)
     walls = _parse_walls(rd, doc, safety)
     network = _parse_network(rd, doc, control, safety)
@@ -529,6 +556,7 @@ def scenario_fields(doc, source="<scenario>"):
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
         control=control, noise=noise, safety=safety, walls=walls, network=network,
+        reshapes=reshapes,
     )
 
 
@@ -580,6 +608,62 @@ def _parse_walls(rd, doc, safety):
                 f"{safety.avoidance!r}: a wall acts only through the safety filter (it has no "
                 "potential field)")
     return tuple(walls)
+
+
+def _parse_reshapes(rd, doc, robots):
+    """``[[reshape]]``: a tuple of :class:`ReshapeSpec` (docs/departures.md §21).
+
+    Each table has ``t`` (s, >= 0), ``duration`` (s, > 0) and ``offsets``, a
+    non-empty table of robot names to their new offsets ``[x, y]``. A name
+    that is not a robot, a robot whose offset is an expression in t, and two
+    reshapes of one robot that overlap in time (one starting before the
+    other ends; touching is allowed) are refused.
+    """
+    raw = doc.get("reshape", [])
+    if not isinstance(raw, list):
+        rd.fail("reshape", "must be an array of tables ([[reshape]])")
+    index = {r.name: i for i, r in enumerate(robots)}
+    out, spans = [], {}
+    for k, rt in enumerate(raw):
+        p = f"reshape[{k}]"
+        if not isinstance(rt, dict):
+            rd.fail(p, f"must be a table, got {_tname(rt)}")
+        rd.no_unknown(rt, p, _RESHAPE)
+        t0 = rd.number(rt, "t", p, lo=0.0, lo_open=False, required=True)
+        dur = rd.number(rt, "duration", p, lo=0.0, required=True)
+        if not math.isfinite(t0 + dur):
+            rd.fail(f"{p}.duration", f"t + duration must be finite, got {t0:g} + {dur:g}")
+        if "offsets" not in rt:
+            rd.fail(f"{p}.offsets", "missing required key")
+        offs = rt["offsets"]
+        if isinstance(offs, (tuple, list)) and all(isinstance(e, (tuple, list)) and len(e) == 2
+                                                   for e in offs):
+            offs = dict(offs)  # from Python: ReshapeSpec's ((name, (x, y)), ...)
+        if not isinstance(offs, dict) or not offs:
+            rd.fail(f"{p}.offsets", "must be a non-empty table of robot names to new offsets "
+                    f"[x, y], got {_short(offs)}")
+        pairs = []
+        for name in offs:
+            q = f"{p}.offsets.{name}"
+            if name not in index:
+                rd.fail(q, f"unknown robot {name!r} (not in [[robots]])"
+                        + did_you_mean(name, index))
+            i = index[name]
+            if robots[i].offset_moves:
+                rd.fail(q, f"robot {name!r}'s offset is an expression in t (robots[{i}].offset): "
+                        "only a numeric offset is reshaped")
+            value = offs[name]
+            if isinstance(value, tuple):
+                value = list(value)
+            pairs.append((name, rd.vector({name: value}, name, f"{p}.offsets", 2)))
+            for k0, a, b in spans.get(name, ()):
+                if t0 < b and a < t0 + dur:
+                    rd.fail(q, f"overlaps reshape[{k0}] ({name!r} reshapes over [{a:g}, {b:g}] "
+                            f"s there, over [{t0:g}, {t0 + dur:g}] s here): one robot's reshapes "
+                            "must not overlap")
+            spans.setdefault(name, []).append((k, t0, t0 + dur))
+        out.append(ReshapeSpec(t0, dur, tuple(pairs)))
+    return tuple(out)
 
 
 def _own_basis(f):

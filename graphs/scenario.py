@@ -62,6 +62,7 @@ from functools import cached_property
 import networkx as nx
 
 from blocks.obstacle_field import Obstacles
+from blocks.offsets import Offsets
 
 from .reader import graph_section, read_toml, scenario_fields
 from .specs import (
@@ -76,6 +77,7 @@ from .specs import (
     NoiseSpec,
     ObstacleSpec,
     ReferenceSpec,
+    ReshapeSpec,
     RobotSpec,
     SafetySpec,
     ScenarioError,
@@ -95,6 +97,7 @@ __all__ = [
     "RobotSpec",
     "ObstacleSpec",
     "WallSpec",
+    "ReshapeSpec",
     "Scenario",
     "load_scenario",
     "read_toml",
@@ -164,6 +167,8 @@ class Scenario:
     safety: SafetySpec = SafetySpec()
     walls: tuple = ()
     network: NetworkSpec = NetworkSpec()
+    #: ``[[reshape]]`` (docs/departures.md §21): :class:`ReshapeSpec` in the file's order.
+    reshapes: tuple = ()
 
     def __post_init__(self):
         # The reader of files checks it; its values replace the ones given.
@@ -186,7 +191,7 @@ class Scenario:
                 raise ScenarioError(self.source, name, f"must be a {spec.__name__}, "
                                     f"got {type(value).__name__}")
         for name, spec in (("robots", RobotSpec), ("obstacles", ObstacleSpec),
-                           ("walls", WallSpec)):
+                           ("walls", WallSpec), ("reshapes", ReshapeSpec)):
             value = getattr(self, name)
             if not isinstance(value, (tuple, list)) or not all(isinstance(v, (spec, dict))
                                                                for v in value):
@@ -200,6 +205,9 @@ class Scenario:
                                 f"must be a list of 2 expression strings, got {_short(rho)}")
         doc = self.to_document()
         doc["reference"]["rho"] = list(rho)  # strings, Expressions or bases, as given
+        for rt, r in zip(doc["robots"], self.robots):  # offsets as given too (§21)
+            if isinstance(r, RobotSpec):
+                rt["offset"] = list(r.offset)
         return doc
 
     def graph(self):
@@ -234,6 +242,29 @@ class Scenario:
             [o.strength for o in self.obstacles],
             motion=_motions(self.obstacles),
         )
+
+    def offset_set(self, order=None):
+        """Every robot's offset q_i(t) with the reshapes, :class:`blocks.offsets.Offsets`
+        (docs/departures.md §21), robots in ``order`` (names; default the scenario's).
+
+        Examples
+        --------
+        >>> sc = default_scenario()
+        >>> [q.tolist() for q in sc.offset_set().at(3.0)]      # the paper's: constant
+        [[2.0, 3.0], [3.0, -5.0], [0.0, 0.0], [0.0, 0.0]]
+        >>> sc.offset_set(["r2", "r1"]).at(3.0)[0].tolist()
+        [3.0, 2.0]
+        """
+        names = [r.name for r in self.robots] if order is None else list(order)
+        where = {n: i for i, n in enumerate(names)}
+        moves = [(where[name], rs.t, rs.duration, q) for rs in self.reshapes
+                 for name, q in rs.offsets]
+        return Offsets([self.robot(n).offset for n in names], moves)
+
+    @property
+    def changing_offsets(self):
+        """Whether some robot's offset changes with time (an expression in t or a reshape, §21)."""
+        return bool(self.reshapes) or any(r.offset_moves for r in self.robots)
 
     @property
     def moving_obstacles(self):
@@ -288,6 +319,8 @@ class Scenario:
                                 if s.sensing_range != math.inf else {})}
         if self.walls:
             doc["walls"] = [_wall_doc(w) for w in self.walls]
+        if self.reshapes:
+            doc["reshape"] = [_reshape_doc(r) for r in self.reshapes]
         doc.update(self.extra)
         return doc
 
@@ -367,7 +400,8 @@ def _robot_doc(r):
     """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already)."""
     if isinstance(r, dict):
         return {k: _listed(v) for k, v in r.items()}
-    doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": _listed(r.offset),
+    offset = [f if isinstance(f, (int, float)) else str(f) for f in r.offset]  # §21: as text
+    doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": offset,
            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
            "omega2": r.omega2, "gamma": r.gamma, "a_hat": _listed(r.a_hat),
            "d_hat": _listed(r.d_hat)}
@@ -400,6 +434,21 @@ def _wall_doc(w):
     if isinstance(w, dict):
         return {k: _listed(v) for k, v in w.items()}
     return {"points": _listed(w.points), "closed": w.closed}
+
+
+def _reshape_doc(r):
+    """A ``[[reshape]]`` table from a :class:`ReshapeSpec` (a dict is one already)."""
+    if isinstance(r, dict):
+        return {k: _offsets_doc(v) if k == "offsets" else _listed(v) for k, v in r.items()}
+    return {"t": r.t, "duration": r.duration, "offsets": _offsets_doc(r.offsets)}
+
+
+def _offsets_doc(v):
+    """A reshape's ``offsets`` as a table of lists: from a dict or ``((name, (x, y)), ...)``."""
+    try:
+        return {n: _listed(q) for n, q in dict(v).items()}
+    except (TypeError, ValueError):  # not a table: the reader refuses it as it is
+        return _listed(v)
 
 
 def _listed(v):

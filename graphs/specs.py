@@ -33,6 +33,7 @@ __all__ = [
     "RobotSpec",
     "ObstacleSpec",
     "WallSpec",
+    "ReshapeSpec",
     "DEFAULT_SCENARIO",
     "P_CHOICES",
     "METHODS",
@@ -232,9 +233,26 @@ class ReferenceSpec:
         return hash(self._key())
 
 
+def _texts(pair):
+    """A pair of numbers and expressions with each expression as its text (for equality)."""
+    return tuple(f if isinstance(f, (int, float)) else getattr(f, "text", f) for f in pair)
+
+
 @dataclass(frozen=True)
 class RobotSpec:
-    """One robot (``[[robots]]``): pose, transverse function, offset, estimator."""
+    """One robot (``[[robots]]``): pose, transverse function, offset, estimator.
+
+    ``offset`` is two numbers, or numbers and :class:`blocks.expressions.Expression`
+    in t (docs/departures.md §21; expression strings given in Python are parsed
+    when the scenario is built): :meth:`offset_at` is its value at a time,
+    :meth:`graphs.scenario.Scenario.offset_set` every robot's q_i(t) with the
+    reshapes. Two robots are the same when their offsets' texts are.
+
+    Examples
+    --------
+    >>> RobotSpec("r1", (0.0, 0.0, 0.0), 0.1, 0.2, 0.1, 1.0, offset=(1.0, 2.0)).offset_at(0.0)
+    (1.0, 2.0)
+    """
 
     name: str
     pose: tuple
@@ -257,6 +275,28 @@ class RobotSpec:
         x, y, th = self.pose
         sx, sy, _ = transverse_point(x, y, th, self.zeta, self.omega1, self.omega2)
         return sx, sy
+
+    @property
+    def offset_moves(self):
+        """Whether the offset has an expression in t (§21; a reshape is the scenario's)."""
+        return any(callable(getattr(f, "d1", None)) for f in self.offset)
+
+    def offset_at(self, t):
+        """The offset's own value at ``t`` (floats), without the scenario's reshapes."""
+        return tuple(float(f(t)) if callable(getattr(f, "d1", None)) else float(f)
+                     for f in self.offset)
+
+    def _key(self):
+        return tuple(_texts(v) if f == "offset" else v
+                     for f, v in ((f, getattr(self, f)) for f in self.__dataclass_fields__))
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
 
 
 @dataclass(frozen=True)
@@ -294,3 +334,29 @@ class WallSpec:
         pts = tuple(self.points)
         ends = pts[1:] + (pts[:1] if self.closed else ())
         return tuple(zip(pts, ends))
+
+
+@dataclass(frozen=True)
+class ReshapeSpec:
+    """One reshape (``[[reshape]]``, docs/departures.md §21).
+
+    From ``t`` (s) over ``duration`` (s, > 0), each robot named in
+    ``offsets`` goes from the numeric offset it has to the one given, along
+    the quintic of :func:`blocks.offsets.quintic`; the robots not named keep
+    theirs. ``offsets`` is ``((name, (x, y)), ...)`` in the file's order (a
+    dict given in Python becomes that).
+
+    Examples
+    --------
+    >>> ReshapeSpec(8.0, 4.0, (("r2", (1.2, 0.0)),)).end
+    12.0
+    """
+
+    t: float
+    duration: float
+    offsets: tuple
+
+    @property
+    def end(self):
+        """When the reshape ends, ``t + duration``."""
+        return self.t + self.duration

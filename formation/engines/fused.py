@@ -54,7 +54,8 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
+from blocks.controller import (ControllerGains, consensus_error, control_law, known_rate,
+                               reported_signals)
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.barriers import barrier_broken
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
@@ -161,6 +162,12 @@ class FusedFormation:
                                  f'obstacles (docs/departures.md §18) run on kernel="numpy" '
                                  f'(or "auto")')
             use = "numpy"
+        if lay.offsets is not None:  # §21: the float kernels take constant offsets only
+            if kernel in ("scalar", "compiled"):
+                raise ValueError(f'kernel="{kernel}" takes constant offsets only; offsets that '
+                                 f'change (docs/departures.md §21) run on kernel="numpy" '
+                                 f'(or "auto")')
+            use = "numpy"
         self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
@@ -212,7 +219,8 @@ class FusedFormation:
 
         ``ref`` holds the 12 reference signals: floats, or arrays of shape (K,)
         (one time per column). ``t`` is the time (a float, or (K,) times of
-        the columns); moving obstacles need it (docs/departures.md §18-§19).
+        the columns); moving obstacles and offsets that change need it
+        (docs/departures.md §18-§19, §21).
         Returns a dict of (N,) or (N, K) arrays: the
         robot's pose, the transformer's and the field's outputs, the law's
         outputs (:data:`blocks.controller.LAW_OUTPUTS`), ``z``, ``m`` and the
@@ -241,7 +249,15 @@ class FusedFormation:
             Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obs)
             if obs.velocities is not None:  # §18: the known rate of m not caused by nu
                 drift = field_drift(sx, sy, obs)
-            mx, my = exchanged_point(sx, sy, G.qx, G.qy, Ex, Ey)
+            qx, qy = G.qx, G.qy
+            if lay.offsets is not None:  # §21: q_i(t), and q_dot_i joins the drift
+                if t is None:
+                    raise ValueError("offsets that change: signals() needs the time t")
+                qx, qy, qdx, qdy = lay.offsets.at(t)  # (N,), or (N, K) for K times
+                if two and np.ndim(t) == 0:
+                    qx, qy, qdx, qdy = col(qx), col(qy), col(qdx), col(qdy)
+                drift = known_rate((qdx, qdy), drift)
+            mx, my = exchanged_point(sx, sy, qx, qy, Ex, Ey)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
             est = None
             if est_rows.size:

@@ -145,6 +145,11 @@ class FormationLayout:
         moves (docs/departures.md §18-§19): the kernels take
         :meth:`~blocks.obstacle_field.Obstacles.at` of it, and of
         :attr:`obstacles`, at each time. None when every obstacle is still.
+    offsets : blocks.offsets.Offsets or None
+        Every robot's offset q_i(t) with the reshapes, in :attr:`names` order,
+        when some offset changes (docs/departures.md §21): the kernels take
+        :meth:`~blocks.offsets.Offsets.at` of it at each time, in place of the
+        gains' constant offset. None when every offset is constant.
     """
 
     names: tuple
@@ -166,6 +171,7 @@ class FormationLayout:
     estimated_heading: bool
     geometry: Any
     moving: Any = None
+    offsets: Any = None
 
     @property
     def n(self):
@@ -255,7 +261,8 @@ def formation_layout(scenario, topo, report=None, pvec=None):
         obstacles=(sc if uses_field(sc) else sc.without_obstacles()).obstacle_set(),
         estimated_heading=sc.reference.heading == "estimated",
         geometry=geometry(sc, robots),
-        moving=sc.obstacle_set() if sc.moving_obstacles else None)
+        moving=sc.obstacle_set() if sc.moving_obstacles else None,
+        offsets=sc.offset_set(names) if sc.changing_offsets else None)
 
 
 def _rows(LU):

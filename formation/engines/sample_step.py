@@ -51,12 +51,16 @@ ESTIMATE_RATES = tuple(SAMPLE_SIGNALS.index(s.replace("_hat_", "_hat_dot_"))
                        for s in ESTIMATOR_STATES)
 
 
-def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp):
-    """The transformer (3), (5) and the field (7)-(8) at the measured pose: m and the pieces."""
+def controller_front(x, y, theta, zeta, w1, w2, g, obstacles, xp, q=None):
+    """The transformer (3), (5) and the field (7)-(8) at the measured pose: m and the pieces.
+
+    ``q``: the offsets ``(q_x, q_y)`` at the sample time where they change
+    (docs/departures.md §21); None takes the gains' constant offset."""
     h1, h2, h3, dh1, dh2, dh3 = transverse_function(zeta, w1, w2, xp)
     sx, sy, tb = transformed_pose(x, y, theta, h1, h2, h3, xp)
     Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obstacles)
-    mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
+    qx, qy = (g.qx, g.qy) if q is None else q
+    mx, my = exchanged_point(sx, sy, qx, qy, Ex, Ey)
     return mx, my, (theta, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey)
 
 
@@ -64,7 +68,8 @@ def controller_sample(front, z_x, z_y, ref, est, g, estimated_heading, xp, safet
                       drift=None):
     """The law (13), (15) at one sample from :func:`controller_front` and z; see SAMPLE_SIGNALS.
 
-    ``drift``: moving obstacles' :func:`blocks.obstacle_field.field_drift` (§18), or None."""
+    ``drift``: :func:`blocks.controller.known_rate` of the offsets' q_dot (§21) and the moving
+    obstacles' :func:`blocks.obstacle_field.field_drift` (§18), or None."""
     mx, my, (th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside), (sx, sy, Ex, Ey) = front
     law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, z_x, z_y,
                       ref, est, g, estimated_heading, xp, safety=safety, drift=drift)

@@ -35,7 +35,7 @@ import weakref
 
 import numpy as np
 
-from blocks.controller import delayed_consensus_error, reported_signals
+from blocks.controller import delayed_consensus_error, known_rate, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
 from blocks.barriers import barrier_broken
@@ -200,11 +200,16 @@ class SampledFormation:
         if lay.moving is not None:  # §18-§19: the obstacles where they are at the sample time
             obs = obs.at(t)
             geo = None if geo is None else geo.at(lay.moving.at(t))
+        q = qd = None
+        if lay.offsets is not None:  # §21: q_i and q_dot_i at the sample time
+            qx, qy, qdx, qdy = lay.offsets.at(t)
+            q, qd = (qx, qy), (qdx, qdy)
         with np.errstate(all="ignore"):
             front = controller_front(pose[:, 0], pose[:, 1], pose[:, 2], zeta, lay.omega1,
-                                     lay.omega2, lay.gains, obs, ARRAYS)
+                                     lay.omega2, lay.gains, obs, ARRAYS, q)
             if obs.velocities is not None:
                 drift = field_drift(front[3][0], front[3][1], obs)
+            drift = known_rate(qd, drift)
             mx, my = front[0], front[1]
             sx, sy = front[3][0], front[3][1]
             hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard

@@ -70,6 +70,16 @@ def _del(path):
     return mutate
 
 
+def _reshape(then=None, **change):
+    """A mutation: one ``[[reshape]]`` of r2 from t = 8 s over 4 s (keys changed, None removed),
+    and a second table ``then``."""
+    def mutate(doc):
+        table = {"t": 8.0, "duration": 4.0, "offsets": {"r2": [1.2, 0.0]}, **change}
+        doc["reshape"] = [{k: v for k, v in table.items() if v is not None}] + (
+            [then] if then else [])
+    return mutate
+
+
 def _edges(*edges):
     return _set(("graph", "edges"), [list(e) for e in edges])
 
@@ -151,9 +161,44 @@ CASES = [
     ("wrong-list-length", _set(("robots", 0, "pose"), [1.0, 1.0]), "robots[0].pose", ["must be a list of 3"]),
     ("wrong-list-length-offset", _set(("robots", 1, "offset"), [1.0, 2.0, 3.0]), "robots[1].offset",
      ["must be a list of 2"]),
-    # (a string in obstacles[].center is an expression in t: docs/departures.md §18)
-    ("string-in-vector", _set(("robots", 0, "offset"), [2.0, "3.0"]), "robots[0].offset[1]",
+    # (a string in obstacles[].center or robots[].offset is an expression in t: §18, §21)
+    ("string-in-vector", _set(("robots", 1, "a_hat"), [0.8, "1.2"]), "robots[1].a_hat[1]",
      ["must be a number"]),
+    # offsets that change and [[reshape]] (docs/departures.md §21)
+    ("offset-unknown-function", _set(("robots", 1, "offset"), ["3*cosh(t)", "-5"]),
+     "robots[1].offset[0]", ["'cosh' is not allowed"]),
+    ("offset-unknown-name", _set(("robots", 0, "offset"), ["2", "3 + w*t"]), "robots[0].offset[1]",
+     ["unsupported name 'w'"]),
+    ("offset-injection", _set(("robots", 0, "offset"), [INJECTION, "3"]), "robots[0].offset[0]",
+     ["'__import__' is not allowed"]),
+    ("offset-not-finite", _set(("robots", 0, "offset"), ["1/(t - 50)", "3"]), "robots[0].offset[0]",
+     ["not finite at t=50.0"]),
+    ("offset-boolean", _set(("robots", 0, "offset"), [True, "t"]), "robots[0].offset[0]",
+     ["must be a number"]),
+    ("reshape-unknown-robot", _reshape(offsets={"r9": [1.0, 0.0]}), "reshape[0].offsets.r9",
+     ["unknown robot 'r9'"]),
+    ("reshape-misspelt-robot", _reshape(offsets={"r_2": [1.0, 0.0]}), "reshape[0].offsets.r_2",
+     ["unknown robot", "did you mean `r2`?"]),
+    ("reshape-zero-duration", _reshape(duration=0.0), "reshape[0].duration", ["must be > 0"]),
+    ("reshape-negative-duration", _reshape(duration=-2.0), "reshape[0].duration", ["must be > 0"]),
+    ("reshape-negative-t", _reshape(t=-1.0), "reshape[0].t", ["must be >= 0"]),
+    ("reshape-missing-t", _reshape(t=None), "reshape[0].t", ["missing required key"]),
+    ("reshape-overlap", _reshape(then={"t": 11.0, "duration": 2.0, "offsets": {"r2": [0.0, 1.0]}}),
+     "reshape[1].offsets.r2", ["overlaps reshape[0]", "[8, 12]", "[11, 13]"]),
+    ("reshape-overlap-earlier", _reshape(then={"t": 7.0, "duration": 2.0,
+                                               "offsets": {"r2": [0.0, 1.0]}}),
+     "reshape[1].offsets.r2", ["overlaps reshape[0]"]),
+    ("reshape-of-an-expression", _both(_set(("robots", 1, "offset"), ["3*cos(0.1*t)", "-5"]),
+                                       _reshape()), "reshape[0].offsets.r2",
+     ["offset is an expression in t", "robots[1].offset"]),
+    ("reshape-unknown-key", _reshape(speed=2.0), "reshape[0].speed",
+     ["unknown key (allowed: duration, offsets, t)"]),
+    ("reshape-offsets-empty", _reshape(offsets={}), "reshape[0].offsets", ["non-empty table"]),
+    ("reshape-offset-three", _reshape(offsets={"r2": [1.0, 2.0, 3.0]}), "reshape[0].offsets.r2",
+     ["must be a list of 2"]),
+    ("reshape-offset-expression", _reshape(offsets={"r2": ["t", 0.0]}), "reshape[0].offsets.r2[0]",
+     ["must be a number"]),
+    ("reshape-not-array", _set(("reshape",), {"t": 1.0}), "reshape", ["array of tables"]),
     ("center-unknown-name", _set(("obstacles", 0, "center"), [18.0, "6.2 + speed*t"]),
      "obstacles[0].center[1]", ["speed"]),
     ("string-for-table", _set(("simulation",), "fast"), "simulation", ["must be a table", "a string"]),
@@ -516,7 +561,8 @@ def _cli(args, cwd):
                           cwd=cwd, env=env, timeout=120)
 
 
-SUBPROCESS_CASES = ["rho-injection", "nan-omega2", "not-rooted-cycle", "huge-integer"]
+SUBPROCESS_CASES = ["rho-injection", "nan-omega2", "not-rooted-cycle", "huge-integer",
+                    "offset-injection", "reshape-overlap"]
 
 
 @pytest.mark.parametrize("case_id", SUBPROCESS_CASES)
