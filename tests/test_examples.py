@@ -32,6 +32,7 @@ def _load(name):
     ("irsim_side_by_side", ["irsim_side_by_side.png"], 6.0),
     ("animation_frame", ["animation_frame.png"], 25.0),
     ("person_crossing", ["person_crossing.png"], 12.0),
+    ("doorway", ["doorway.png"], 40.0),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -61,6 +62,18 @@ def test_example_runs(name, figs, t_final, tmp_path):
         assert extra["with"]["collisions"] == []
         assert min(extra["with"]["min_distance_to_person"].values()) > 0.5
         assert [c["robot"] for c in extra["without"]["collisions"]] == ["r2"]
+    if name == "doorway":
+        # docs/departures.md §21: reshaped into a column and back, the triangle passes the
+        # 1.2 m gap with every error within 0.11 m (omega1 = 0.1 m is the floor, (21)), no
+        # collision, no deadlock; never reshaped (walls_gap.toml), the side robots are held
+        door, gap = extra["doorway"], extra["walls_gap"]
+        assert door["complete"] and res.complete and door["collisions"] == []
+        assert door["deadlocks"] == [] and max(door["max_error"].values()) <= 0.11
+        assert min(door["max_error"].values()) >= 0.0999  # the floor is reached: not vacuous
+        assert all(g > 0.3 for g in door["min_gap_to_walls"].values())
+        assert gap["collisions"] == [] and sorted(d["robot"] for d in gap["deadlocks"]) == ["r2",
+                                                                                          "r3"]
+        assert gap["max_error"]["r2"] > 10.0 and gap["max_error"]["r1"] <= 0.11
     if name == "irsim_side_by_side":
         # the exchange of places under the CBF, three ways: ir-sim under our controller stays
         # within 0.3 m of our exact arcs (Euler against exact arcs at 50 Hz), and nobody collides
