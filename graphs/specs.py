@@ -311,6 +311,20 @@ class ObstacleSpec:
     #: :class:`blocks.expressions.Expression` in t; ``center`` is then its value at t = 0.
     motion: tuple = None
 
+    # An Expression compares by identity; two obstacles are the same when their motions'
+    # texts are (so that parse_scenario(sc.to_document()) == sc with a moving obstacle).
+    def _key(self):
+        return (self.center, self.inner_radius, self.outer_radius, self.strength,
+                None if self.motion is None else _texts(self.motion))
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
 
 @dataclass(frozen=True)
 class WallSpec:
