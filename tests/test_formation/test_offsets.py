@@ -174,11 +174,13 @@ def test_continuous_fused_equals_blocks_with_field_and_cbf():
             np.testing.assert_allclose(rf.signal(f"{n}_{s}"), rb.signal(f"{n}_{s}"), atol=1e-5)
 
 
-@pytest.mark.parametrize("avoidance", ["field", "cbf"])
+@pytest.mark.parametrize("avoidance", ["field", "cbf", "field, radio"])
 def test_sampled_fused_equals_blocks(avoidance):
     doc = changing_doc()
     doc["control"] = {"rate": 50.0, "delay_samples": 1}
-    doc["safety"] = {"avoidance": avoidance, "alpha": 10.0}
+    doc["safety"] = {"avoidance": avoidance.split(",")[0], "alpha": 10.0}
+    if "radio" in avoidance:  # m_j with q_j(t) through a lossy radio (§23)
+        doc["network"] = {"loss": 0.3, "burst": 2.0, "seed": 3}
     sc = _scenario(doc)
     fz, bl = _build("fused", sc), _build("blocks", sc)
     assert fz.kernel == "numpy" and not fz.floats
