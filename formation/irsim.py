@@ -13,7 +13,9 @@ Euler steps, shapely geometry for the collision checks, behaviours of its own
   (none, :data:`UNLIMITED`, without one), so that ir-sim never clips a command and
   the direction-preserving scaling of docs/departures.md §13 stays in
   charge; one static circle obstacle of radius r_o per scenario obstacle,
-  named ``obstacle <k>`` as in :func:`formation.metrics.collisions`; one
+  named ``obstacle <k>`` as in :func:`formation.metrics.collisions`, at
+  c_k(0) (a moving centre, docs/departures.md §18, is moved each step: see
+  below); one
   obstacle per wall (docs/departures.md §20), named ``wall <w>``: a closed
   wall as ir-sim's ``polygon`` (a filled area), a polyline as its
   ``linestring``, at ``state [0, 0, 0]`` (ir-sim's default state would shift
@@ -26,10 +28,15 @@ Euler steps, shapely geometry for the collision checks, behaviours of its own
   last one); :meth:`formation.engines.sampled.SampledFormation.controller_step`
   runs the controller on them, the same call the built-in sampled engine
   makes, with its sensor noise and its delay line; the wheel speeds become
-  ``(v, omega)`` by :func:`blocks.robot.body_velocity`; ``env.step`` moves
-  the robots; :meth:`~formation.engines.sampled.SampledFormation.advance_controller`
+  ``(v, omega)`` by :func:`blocks.robot.body_velocity`; every moving
+  obstacle is placed at c_k((k + 1) T) by ``set_state`` (the time the step
+  reaches: ir-sim moves the robots, then judges them against the obstacles
+  where they now are); ``env.step`` moves the robots;
+  :meth:`~formation.engines.sampled.SampledFormation.advance_controller`
   moves the controller's own states (zeta, a_hat, d_hat). The poses come
-  from ir-sim, never from this library's model.
+  from ir-sim, never from this library's model. A moving obstacle has no
+  kinematics and no behaviour in ir-sim (it would move it again after
+  ``set_state``): it is where c_k(t) says at every step, and only there.
 - **Collisions:** the world runs in ir-sim's ``collision_mode:
   unobstructed``: ir-sim tests every robot against every other object and
   sets its flags, but stops no one, so the run goes on as with the built-in
@@ -66,6 +73,7 @@ import os
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,9 +134,6 @@ def refusal(scenario, source="<scenario>"):
     if scenario.control.rate is None:
         return (f"{source}: --plant irsim: needs a sampled scenario ([control] rate): ir-sim steps "
                 "in fixed time")
-    if getattr(scenario, "moving_obstacles", False):
-        return (f"{source}: --plant irsim: moving obstacles (docs/departures.md §18) are not "
-                "placed in ir-sim; run them on the built-in plant")
     try:
         load_irsim()
     except MissingExtra as exc:
@@ -159,6 +164,33 @@ def _slots(eng, t_final, count=200):
         sr = eng.reference(float(t))
         out += [(sr[0] - r.offset[0], sr[1] - r.offset[1]) for r in sc.robots]
     return out
+
+
+def _obstacle_path_points(scenario, t_final, count=200):
+    """Points on the moving obstacles' discs (c_k(t) +- R_o) over [0, t_final], for the extent."""
+    if not getattr(scenario, "moving_obstacles", False):
+        return []
+    cx, cy = scenario.obstacle_set().paths(np.linspace(0.0, float(t_final), count))
+    out = []
+    for k, o in enumerate(scenario.obstacles):
+        for s in (-1.0, 1.0):
+            out += list(zip((cx[k] + s * o.outer_radius).tolist(),
+                            (cy[k] + s * o.outer_radius).tolist()))
+    return out
+
+
+def _moving_obstacles(env, scenario):
+    """``[(k, ir-sim object)]`` of the obstacles whose centre moves (§18), by their names."""
+    motion = [getattr(o, "motion", None) for o in scenario.obstacles]
+    moving = [k for k, m in enumerate(motion) if m is not None]
+    return [(k, env.get_object_by_name(f"obstacle {k}")) for k in moving]
+
+
+def _place_obstacles(movers, centres, j):
+    """Put each moving obstacle at its centre of column ``j`` of ``centres`` ((cx, cy), (K, T))."""
+    cx, cy = centres
+    for k, ob in movers:
+        ob.set_state([float(cx[k, j]), float(cy[k, j]), 0.0])  # exactly 3 floats
 
 
 def world_document(scenario, order=None, *, goals=None, slots=None):
@@ -346,7 +378,7 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
         False).
     """
     from .engines.sampled import SAMPLE_SIGNALS, Link
-    from .simulate import sample_count, sampled_result
+    from .simulate import BarrierViolationWarning, sample_count, sampled_result, violation_message
 
     if not (getattr(eng, "sampled", False) and hasattr(eng, "controller_step")):
         raise ValueError("the ir-sim plant needs the fused engine's sampled loop (a scenario with "
@@ -365,14 +397,17 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
     start = np.array([s.pose for s in specs], dtype=float)
     if not np.array_equal(np.stack([X[ix[s]] for s in ("x", "y", "theta")], axis=1), start):
         raise ValueError("the ir-sim plant starts from the scenario's poses; x0 moves a robot")
-    env = _make_env(irsim, world_document(sc, names,
-                                          slots=_slots(eng, t_final)), verbose)
+    env = _make_env(irsim, world_document(
+        sc, names, slots=_slots(eng, t_final) + _obstacle_path_points(sc, t_final)), verbose)
     t0 = time.perf_counter()
+    eng.barrier_violations = np.zeros(eng.n, dtype=int)  # counted by controller_step (§19)
     try:
         robots = env.robot_list
         if [r.name for r in robots] != names:  # ids 0..n-1 are the robots, in the world's order
             raise RuntimeError(f"ir-sim's robots {[r.name for r in robots]} are not {names}")
         ids = [r.id for r in robots]
+        movers = _moving_obstacles(env, sc)  # §18: placed at c_k(t) before every step
+        centres = sc.obstacle_set().paths(np.arange(n + 1) * T) if movers else None
         link = Link(eng.delay)
         S_ = {s: k for k, s in enumerate(SAMPLE_SIGNALS)}
         env.refresh()  # the status (collision flags) at t = 0
@@ -393,6 +428,8 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
                 break
             v, om = body_velocity(sig[S_["w_r"]], sig[S_["w_l"]], r_, b_)
             cmd = np.stack([v, om], axis=1)
+            if movers:  # where the obstacles are at the time this step reaches, t = (k + 1) T
+                _place_obstacles(movers, centres, k + 1)
             env.step([c.reshape(2, 1) for c in cmd], action_id=ids)
             done = np.array([r.velocity[:2, 0] for r in robots], dtype=float)
             if not np.allclose(done, cmd, rtol=1e-12, atol=0.0):
@@ -412,8 +449,13 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
         Y = np.zeros((eng.noutputs, 0))
     report = {"irsim_version": version, "irsim_collision_mode": COLLISION_MODE,
               "irsim_collisions": flags, "irsim_collision_onsets": collision_onsets(flags, sc, T)}
-    res = sampled_result(eng, t_final, step, Xs, Y, kf, t0, motion=euler_step,
-                         extra={"plant": "irsim", "plant_metrics": report})
+    extra = {"plant": "irsim", "plant_metrics": report}
+    if getattr(sc, "moving_obstacles", False) and sc.safety.cbf:  # §19, per sample, as built in
+        extra["barrier_violations"] = dict(zip(names, eng.barrier_violations.tolist()))
+        if any(extra["barrier_violations"].values()):
+            warnings.warn(violation_message(extra["barrier_violations"], "samples"),
+                          BarrierViolationWarning, stacklevel=2)
+    res = sampled_result(eng, t_final, step, Xs, Y, kf, t0, motion=euler_step, extra=extra)
     res.method = f"sampled at {1 / T:g} Hz, ir-sim {version} plant"
     return res
 
@@ -494,7 +536,10 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     ``scenario`` needs ``[control] rate`` (ir-sim's step). The world of
     :func:`world_document` with each robot's goal at
     s_r(t_final) - q_i and ``vel_max`` its wheel limit (ir-sim's default
-    1 m/s, 1 rad/s without one); ir-sim then moves every robot itself.
+    1 m/s, 1 rad/s without one); ir-sim then moves every robot itself. A
+    moving obstacle is placed at c_k(t) before each step as in
+    :func:`simulate_irsim` (ir-sim's ``rvo`` sees it as a still object that
+    is somewhere else at every step).
     What an ir-sim user would do instead of a formation controller.
     """
     from .engines import build_system
@@ -506,16 +551,21 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     sr = eng.reference(t_final)
     goals = {r.name: (sr[0] - r.offset[0], sr[1] - r.offset[1]) for r in scenario.robots}
     names = [r.name for r in scenario.robots]
-    env = _make_env(irsim, world_document(scenario, names, goals=goals,
-                                          slots=_slots(eng, t_final)), verbose)
+    env = _make_env(irsim, world_document(
+        scenario, names, goals=goals,
+        slots=_slots(eng, t_final) + _obstacle_path_points(scenario, t_final)), verbose)
     n = int(math.floor(t_final / T + 1e-9))
     t0 = time.perf_counter()
     try:
         robots = env.robot_list
+        movers = _moving_obstacles(env, scenario)  # placed at c_k(t), as in simulate_irsim
+        centres = scenario.obstacle_set().paths(np.arange(n + 1) * T) if movers else None
         env.refresh()
         flags = _flags(env, 0.0)
         poses = [np.array([r.state[:3, 0] for r in robots], dtype=float)]
         for k in range(n):
+            if movers:
+                _place_obstacles(movers, centres, k + 1)
             env.step()
             poses.append(np.array([r.state[:3, 0] for r in robots], dtype=float))
             flags += _flags(env, (k + 1) * T)

@@ -225,14 +225,6 @@ def test_float_kernels_refuse_moving_obstacles(kernel):
         assert build_system("fused", None, sc).kernel == "numpy"
 
 
-def test_irsim_refuses_moving_obstacles():
-    from formation.irsim import refusal
-    doc = moving_cycle3_doc()
-    doc["control"] = {"rate": 50.0}
-    msg = refusal(parse_scenario(doc, source="m.toml"), "m.toml")
-    assert "\n" not in msg and "moving obstacles" in msg
-
-
 # ---------------------------------------------------------------- measurements pinned
 
 def test_paper_crossing_at_0_61_keeps_the_error_dynamics():
