@@ -23,12 +23,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap, segments_cross
+from blocks.transformer import transverse_point
 from graphs.builder import wall_of_segment, wall_segments
 
 from .engines.barriers import WallIndex, geometry
 
 __all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
-           "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
+           "collisions", "deadlocks", "held_windows", "deadlock_allowance", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
            "PAIRWISE_MAX_ROBOTS", "network_metrics", "silence_message", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
 
 #: A robot that heard none of its neighbours this long (s) is warned about (§23).
@@ -41,6 +42,9 @@ class RadioSilenceWarning(UserWarning):
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
 DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
+#: With pose noise (:func:`held_windows`): the filter active for this share of a window,
+#: and the noise's allowance this many of its standard deviations (:func:`deadlock_allowance`).
+DEADLOCK_ACTIVE, DEADLOCK_NOISE_SIGMAS = 0.9, 4.0
 
 
 #: ``run_metrics(..., pairwise=True)`` (``formation-sim run --pairwise-distances``) writes
@@ -419,20 +423,37 @@ def nearest_robots(X, Y):
 
 
 def deadlocks(response, scenario):
-    """Where the safety filter holds a robot still against its will (docs/departures.md §16).
+    """Where the safety filter holds a robot still against its will (docs/departures.md §16, §20).
 
-    A deadlock is a stretch of at least DEADLOCK_SECONDS during which
-    ``|nu| < DEADLOCK_SHARE |nu_nom|`` while ``|nu_nom| > DEADLOCK_SPEED``:
-    the controller asks to move, the filter allows almost nothing (the known
-    limit of reciprocal barriers in symmetric exchanges). One entry
-    ``{robot, t_start, t_end}`` per stretch.
+    A deadlock is a stretch of at least DEADLOCK_SECONDS during which the
+    controller asks to move and the filter allows almost nothing (the known
+    limit of reciprocal barriers in symmetric exchanges, and of a robot held
+    at a wall). One entry ``{robot, t_start, t_end}`` per stretch. A row is
+    held when
+
+    - (every run) ``|nu| < DEADLOCK_SHARE |nu_nom|`` while ``|nu_nom| >
+      DEADLOCK_SPEED``: the filter's output, sample by sample; or
+    - (runs with pose noise, ``[noise]``) it lies in a window of
+      DEADLOCK_SECONDS that is held by :func:`held_windows`: the filter is
+      active on most of the window and the robot's transformed point has
+      made no progress there beyond what the noise explains. With noise the
+      filter's output jitters (its rows are computed from a noisy s_bar), so
+      the first test breaks at every other sample; the net displacement over
+      the window does not.
+
+    Without noise only the first test applies, and its results are those of
+    the detector before the second existed.
     """
     sig = response if isinstance(response, _Signals) else _Signals(response)
-    t = np.asarray(sig.time)
+    t = np.asarray(sig.time, dtype=float)
+    noise = getattr(scenario, "noise", None)
+    noisy = noise is not None and noise.active and t.size > 1
     out = []
     for r in scenario.robots:
         v, v0 = sig(f"{r.name}_speed"), sig(f"{r.name}_speed_nom")
         stuck = (v0 > DEADLOCK_SPEED) & (v < DEADLOCK_SHARE * v0)
+        if noisy:
+            stuck = stuck | held_windows(sig, r, noise.pose_std)
         if not stuck.any():
             continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], stuck.astype(int), [0]])))
@@ -441,6 +462,88 @@ def deadlocks(response, scenario):
             if t1 - t0 >= DEADLOCK_SECONDS:
                 out.append({"robot": r.name, "t_start": t0, "t_end": t1})
     return out
+
+
+def deadlock_allowance(robot, pose_std):
+    """How far (m) pose noise alone moves a held robot's s_bar over a window: the
+    allowance of :func:`held_windows`.
+
+    The filter keeps the *measured* s_bar at its barrier. The measured point is
+    s_bar + e, with e the error the pose noise causes: (sigma_x, sigma_y) of
+    the position, and theta's sigma_theta turns R(theta_bar) h12, of length
+    at most delta = sqrt(2) omega1 (§2), by the same angle. So each coordinate
+    of e has a standard deviation of at most sigma = sqrt(max(sigma_x,
+    sigma_y)^2 + (delta sigma_theta)^2), and the true s_bar of a held robot
+    moves between two times by the difference of two such errors: per
+    coordinate at most sqrt(2) sigma, its length Rayleigh-distributed, beyond
+    DEADLOCK_NOISE_SIGMAS times that with probability exp(-k^2 / 2) (3e-4 for
+    k = 4). The allowance is ``DEADLOCK_NOISE_SIGMAS * sqrt(2) * sigma``.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as R
+    >>> round(deadlock_allowance(R(omega1=0.1), (0.01, 0.01, 0.0)), 6)   # 4 sqrt(2) 0.01
+    0.056569
+    >>> deadlock_allowance(R(omega1=0.1), (0.0, 0.0, 0.0))
+    0.0
+    """
+    sx, sy, sth = (float(v) for v in pose_std)
+    sigma = math.hypot(max(sx, sy), margin(robot.omega1) * sth)
+    return DEADLOCK_NOISE_SIGMAS * math.sqrt(2.0) * sigma
+
+
+def held_windows(response, robot, pose_std):
+    """Per output row: does it lie in a window of DEADLOCK_SECONDS over which ``robot`` is held?
+
+    A window [t_j, t_k] (t_k - t_j >= DEADLOCK_SECONDS, the shortest such) is
+    held when, over it (each row holding until the next),
+
+    - the filter is active (``cbf_active``) for at least DEADLOCK_ACTIVE of the time,
+    - the nominal path length L = int |nu_nom| dt exceeds DEADLOCK_SPEED times the
+      window's length, and
+    - the robot's true transformed point (from its true pose and zeta by (5),
+      :func:`blocks.transformer.transverse_point`) moved less than
+      ``DEADLOCK_SHARE * L + deadlock_allowance(robot, pose_std)``.
+
+    Without noise the allowance is 0 and the test asks for less progress than
+    the per-sample share test of :func:`deadlocks` allows. A robot sliding
+    along a barrier, or one at rest whose nominal only jitters with the noise
+    (the filter inactive), is not held. Slower than about the allowance over
+    DEADLOCK_SECONDS, a crawl cannot be told from a stop at this noise level:
+    it is reported as held.
+
+    Returns
+    -------
+    numpy.ndarray of bool, one per output row.
+    """
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    t = np.asarray(sig.time, dtype=float)
+    n = t.size
+    held = np.zeros(n, dtype=bool)
+    if n < 2:
+        return held
+    name = robot.name
+    sx, sy, _ = transverse_point(sig(f"{name}_x"), sig(f"{name}_y"), sig(f"{name}_theta"),
+                                 sig(f"{name}_zeta"), robot.omega1, robot.omega2)
+    dt = np.append(np.diff(t), 0.0)  # each row holds until the next one
+    active = np.concatenate([[0.0], np.cumsum(dt * (sig(f"{name}_cbf_active") > 0))])
+    path = np.concatenate([[0.0], np.cumsum(dt * sig(f"{name}_speed_nom"))])
+    k = np.arange(n)
+    j = np.searchsorted(t, t - DEADLOCK_SECONDS * (1.0 - 1e-9), side="right") - 1
+    ok = t - t[0] >= DEADLOCK_SECONDS * (1.0 - 1e-9)
+    k, j = k[ok], j[ok]
+    if not k.size:
+        return held
+    span = t[k] - t[j]
+    on = (active[k] - active[j]) >= DEADLOCK_ACTIVE * span
+    L = path[k] - path[j]
+    moved = np.hypot(sx[k] - sx[j], sy[k] - sy[j])
+    win = on & (L > DEADLOCK_SPEED * span) & (
+        moved < DEADLOCK_SHARE * L + deadlock_allowance(robot, pose_std))
+    mark = np.zeros(n + 1, dtype=np.int64)  # rows j..k of every held window
+    np.add.at(mark, j[win], 1)
+    np.add.at(mark, k[win] + 1, -1)
+    return np.cumsum(mark[:n]) > 0
 
 
 def pairwise_distances(response, scenario):
