@@ -1,7 +1,7 @@
 """A lossy radio between the robots of a sampled loop (docs/departures.md §23).
 
 At each sample k every robot-to-robot edge (i <- j) of the graph carries one
-packet: robot j's m_j as it arrives at robot i (through the delay line of
+packet: robot j's m_j (and s_bar_j with the safety filter) as it arrives at robot i (through the delay line of
 :mod:`blocks.delay` when ``delay_samples > 0``). The packet is delivered
 or not; robot i uses
 
@@ -27,12 +27,15 @@ edge, sample by sample (samples 1, 2, ...), and within a sample in edge order
 (:func:`radio_edges`: by receiver, then by sender, the order of L + U's rows),
 so every engine and every kernel sees the same chain.
 
+With the safety filter the same packet carries s_bar_j (``sx``, ``sy``):
+delivered or held together with m_j (docs/departures.md §23).
+
 Signals of :func:`make_radio_link`
 ----------------------------------
-states  : ``m_x``, ``m_y`` (the last value received)
-inputs  : ``m_x``, ``m_y`` (as arrived), and with a range ``x_i``, ``y_i``,
-          ``x_j``, ``y_j`` (the two robots' true positions)
-outputs : ``m_x``, ``m_y`` (as received)
+states  : ``m_x``, ``m_y`` (the last value received), and with the filter ``sx``, ``sy``
+inputs  : ``m_x``, ``m_y`` (as arrived), with the filter ``sx``, ``sy``, and with a
+          range ``x_i``, ``y_i``, ``x_j``, ``y_j`` (the two robots' true positions)
+outputs : ``m_x``, ``m_y`` (as received), with the filter ``sx``, ``sy``
 """
 
 import math
@@ -329,14 +332,15 @@ def radio_report(radio, PX, PY, period, n_robots, silence=2.0):
             "mean_burst": n_lost / runs if runs else None, "robots": robots, "silent": silent}
 
 
-def make_radio_link(name, radio, edge, dt):
+def make_radio_link(name, radio, edge, dt, signals=("m_x", "m_y")):
     """The radio on edge ``edge`` (:func:`radio_edges` order) for a block diagram.
 
     A discrete-time block: at ``t = k T`` its output is :func:`held` of its
-    inputs ``m_x, m_y`` (as arrived) and its state (the last received), by
-    :meth:`Radio.delivered` at the true positions of its inputs ``x_i, y_i,
-    x_j, y_j`` (inputs only when the radio has a range); the state becomes
-    the output.
+    inputs ``signals`` (as arrived: ``m_x, m_y``, and with the safety filter
+    ``sx, sy``, the sender's s_bar in the same packet) and its state (the
+    last received), by :meth:`Radio.delivered` at the true positions of its
+    inputs ``x_i, y_i, x_j, y_j`` (inputs only when the radio has a range);
+    the state becomes the output.
 
     Examples
     --------
@@ -346,10 +350,15 @@ def make_radio_link(name, radio, edge, dt):
     >>> link = make_radio_link("radio_r2_r1", rd, 0, 0.1)
     >>> link.output(0.1, [5.0, 6.0], [1.0, 2.0]).tolist()
     [1.0, 2.0]
+    >>> both = make_radio_link("radio_r2_r1", rd, 0, 0.1, ("m_x", "m_y", "sx", "sy"))
+    >>> both.output_labels, both.output(0.1, [5.0, 6.0, 7.0, 8.0], [1.0, 2.0, 3.0, 4.0]).tolist()
+    (['m_x', 'm_y', 'sx', 'sy'], [1.0, 2.0, 3.0, 4.0])
     """
     T = _period(dt, name)
     ranged = radio.range is not None
-    inputs = ["m_x", "m_y"] + (["x_i", "y_i", "x_j", "y_j"] if ranged else [])
+    signals = list(signals)
+    n = len(signals)
+    inputs = signals + (["x_i", "y_i", "x_j", "y_j"] if ranged else [])
 
     def delivered(t, u):
         k = max(0, int(round(float(t) / T)))
@@ -357,15 +366,15 @@ def make_radio_link(name, radio, edge, dt):
             return True
         if bool(radio.table[k][edge]):
             return False
-        return not ranged or bool(in_range(u[2], u[3], u[4], u[5], radio.range))
+        return not ranged or bool(in_range(u[n], u[n + 1], u[n + 2], u[n + 3], radio.range))
 
     def output(t, x, u, params):
         u = np.asarray(u, dtype=float)
         ok = delivered(t, u)
-        return np.array(held([ok, ok], u[:2].tolist(), np.asarray(x, float).tolist()))
+        return np.array(held([ok] * n, u[:n].tolist(), np.asarray(x, float).tolist()))
 
     def update(t, x, u, params):
         return output(t, x, u, params)
 
-    return ct.nlsys(update, output, inputs=inputs, outputs=["m_x", "m_y"],
-                    states=["m_x", "m_y"], name=name, dt=T)
+    return ct.nlsys(update, output, inputs=inputs, outputs=signals, states=signals, name=name,
+                    dt=T)

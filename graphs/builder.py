@@ -31,7 +31,9 @@ between it and the wheels::
 with delay, s_bar_j is heard through the delay line with m_j. With a lossy
 radio (``[network]``, docs/departures.md §23) each edge i <- j has a block
 ``radio_<i>_<j>`` between ``field_<j>`` (or ``delay_<j>``) and
-``controller_<i>``: m_j as received, the last value where the packet is lost.
+``controller_<i>``: m_j as received, the last value where the packet is lost;
+with the safety filter it carries s_bar_j too, which ``barriers_<i>`` reads
+from it (a robot that is not a neighbour is read as without a radio).
 
 Naming
 ------
@@ -418,6 +420,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             connections += [(f"{brr}.{s}", f"{tf}.{s}") for s in ("sx", "sy")]
             for o in others:  # s_bar_j as heard: like m_j, through the delay line
                 src = f"delay_{o.name}" if delay else f"transformer_{o.name}"
+                if (rname, o.name) in radio_of:  # §23: a neighbour's, as received on its edge
+                    src = f"radio_{rname}_{o.name}"
                 connections += [(f"{brr}.{s}_{o.name}", f"{src}.{s}") for s in ("sx", "sy")]
             connections += [(f"{flt}.{s}", f"{brr}.{s}") for s in safety_inputs(nrows)[2:]]
             connections += [(f"{flt}.{s}", f"{ctl}.{s}") for s in ("nu_nom_x", "nu_nom_y")]
@@ -462,13 +466,17 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         for j, _w in nbrs:
             if radio is not None:  # controller <- radio_<i>_<j> <- sender_<j>
                 rl = f"radio_{rname}_{j}"
-                links.append(make_radio_link(rl, radio, radio_of[rname, j], T))
+                carried = ("m_x", "m_y") + (("sx", "sy") if cbf else ())  # s_bar_j: §23
+                links.append(make_radio_link(rl, radio, radio_of[rname, j], T, carried))
                 connections += [(f"{rl}.{s}", f"{sender}_{j}.{s}") for s in ("m_x", "m_y")]
+                if cbf:  # s_bar_j as sent: the transformer's, or the delay line's
+                    s_src = f"delay_{j}" if delay else f"transformer_{j}"
+                    connections += [(f"{rl}.{s}", f"{s_src}.{s}") for s in ("sx", "sy")]
                 if radio.range is not None:  # the true positions, what the radio sees
                     connections += [(f"{rl}.{s}_{w}", f"robot_{who}.{s}") for who, w in
                                     ((rname, "i"), (j, "j")) for s in ("x", "y")]
                 connections += [(f"{ctl}.m_x_{j}", f"{rl}.m_x"), (f"{ctl}.m_y_{j}", f"{rl}.m_y")]
-                x0.update({f"{rl}_m_x": 0.0, f"{rl}_m_y": 0.0})  # sample 0 always delivers
+                x0.update({f"{rl}_{s}": 0.0 for s in carried})  # sample 0 always delivers
                 continue
             connections += [(f"{ctl}.m_x_{j}", f"{sender}_{j}.m_x"),
                             (f"{ctl}.m_y_{j}", f"{sender}_{j}.m_y")]

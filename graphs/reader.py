@@ -224,13 +224,13 @@ def _parse_control(rd, doc):
     return control, noise
 
 
-def _parse_network(rd, doc, control, safety):
+def _parse_network(rd, doc, control):
     """``[network]``: a :class:`NetworkSpec`; an absent table gives the default (a perfect radio).
 
     ``loss`` in [0, 1); ``burst`` >= 1 and >= loss / (1 - loss) (no chain of
     loss fraction p has shorter runs on average); ``range`` > 0; ``seed`` an
-    integer >= 0. Needs ``control.rate``; the safety filter's s_bar_j are not
-    carried by the radio yet, so ``[network]`` with the CBF is refused.
+    integer >= 0. Needs ``control.rate``. With the safety filter the packet of
+    an edge carries s_bar_j with m_j (docs/departures.md §23).
     """
     nt = rd.table(doc, "network", "network", _NETWORK, required=False)
     if nt is None:
@@ -248,9 +248,6 @@ def _parse_network(rd, doc, control, safety):
                       seed=rd.integer(nt, "seed", "network", 0), present=True)
     if not control.sampled:
         rd.fail("network", f"{_NEEDS_RATE}; remove [network] for continuous time")
-    if safety.cbf:
-        rd.fail("network", f"the radio carries m_j only, not the safety filter's s_bar_j; "
-                f"[network] needs avoidance = \"field\" or \"none\", got {safety.avoidance!r}")
     return net
 
 
@@ -522,7 +519,7 @@ def scenario_fields(doc, source="<scenario>"):
     _probe_moving_centers(rd, obstacles, sim, control)
     safety = _parse_safety(rd, doc)
     walls = _parse_walls(rd, doc, safety)
-    network = _parse_network(rd, doc, control, safety)
+    network = _parse_network(rd, doc, control)
 
     return dict(
         simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,

@@ -266,13 +266,41 @@ class BarrierGeometry:
         keep = i != j
         return i[keep], j[keep]
 
-    def rows(self, sx, sy, hx, hy, nu_x=None, nu_y=None):
+    def _edge_pairs(self, i, j, ox, oy, sx, sy, radius, received):
+        """The robot pairs with a radio (§23): ``(i, j, ox, oy)``, sorted by i, then j.
+
+        A pair (i, j) that is a radio edge i <- j takes robot j's s_bar as
+        robot i received it on that edge (``received``: ``(recv, send, ex,
+        ey)``), found by its distance to that value within ``radius`` and the
+        sensing range, as :meth:`_pairs` finds the others by the value heard;
+        the pairs without an edge keep theirs. Sorted as :meth:`_pairs`
+        returns them, so that with every packet delivered the rows are those
+        of the run without a radio.
+        """
+        recv, send, ex, ey = received
+        recv, send = np.asarray(recv, dtype=np.intp), np.asarray(send, dtype=np.intp)
+        ex, ey = np.asarray(ex, dtype=float), np.asarray(ey, dtype=float)
+        n = np.size(sx)
+        other = ~np.isin(i.astype(np.int64) * n + j, recv.astype(np.int64) * n + send)
+        d = np.hypot(sx[recv] - ex, sy[recv] - ey)
+        near = d <= np.minimum(np.broadcast_to(radius, (n,))[recv], self.sensing_range)
+        i = np.concatenate([i[other], recv[near]])
+        j = np.concatenate([j[other], send[near]])
+        ox, oy = np.concatenate([ox[other], ex[near]]), np.concatenate([oy[other], ey[near]])
+        order = np.lexsort((j, i))
+        return i[order], j[order], ox[order], oy[order]
+
+    def rows(self, sx, sy, hx, hy, nu_x=None, nu_y=None, received=None):
         """Constraint rows ``(ax, ay, b, h_min)``, each robot's rows padded to a common width.
 
         ``sx, sy`` are the robots' own s_bar (N,), ``hx, hy`` the s_bar they
         hear from each other (delayed in sampled time; the same arrays
         otherwise). With ``nu_x, nu_y`` (nu_nom) the rows that cannot be
-        active are left out (module docstring).
+        active are left out (module docstring). ``received`` (a lossy radio,
+        docs/departures.md §23): ``(recv, send, ex, ey)``, per radio edge
+        recv <- send the s_bar_send that robot recv last received on it; the
+        pair row of a receiver and its neighbour then uses that value
+        (:meth:`_edge_pairs`), every other pair ``hx, hy``.
         """
         sx, sy, hx, hy = (np.asarray(v, dtype=float) for v in (sx, sy, hx, hy))
         n = sx.size
@@ -295,9 +323,13 @@ class BarrierGeometry:
                                                                     self.floor[k]), self.alpha,
                                                  **moving)
                 cols.append((i, ax, ay, b, h))
-        i, j = self._pairs(sx, sy, hx, hy, 2.0 * reach + 2.0 * self._pad_max)
+        radius = 2.0 * reach + 2.0 * self._pad_max
+        i, j = self._pairs(sx, sy, hx, hy, radius)
+        ox, oy = hx[j], hy[j]  # the other robot's s_bar as robot i knows it
+        if received is not None:
+            i, j, ox, oy = self._edge_pairs(i, j, ox, oy, sx, sy, radius, received)
         if i.size:
-            ax, ay, b, h = robot_barriers(sx[i], sy[i], hx[j], hy[j], self.pad[i] + self.pad[j],
+            ax, ay, b, h = robot_barriers(sx[i], sy[i], ox, oy, self.pad[i] + self.pad[j],
                                           self.alpha)
             cols.append((i, ax, ay, b, h))
         if len(self.walls):
@@ -341,15 +373,17 @@ def geometry(scenario, robots):
                            walls=wall_segments(scenario))
 
 
-def array_filter(geo, sx, sy, hx, hy):
+def array_filter(geo, sx, sy, hx, hy, received=None):
     """The law's ``safety`` hook for all robots at once: (N,) or (N, K) points.
 
     ``sx, sy`` are the robots' own s_bar, ``hx, hy`` what they hear of each
     other's. Each column of an (N, K) batch is filtered on its own.
+    ``received``: a lossy radio's s_bar per edge (:meth:`BarrierGeometry.rows`,
+    (N,) points only).
     """
     def safe(nu_x, nu_y):
         if np.ndim(sx) == 1:
-            ax, ay, b, _ = geo.rows(sx, sy, hx, hy, nu_x, nu_y)
+            ax, ay, b, _ = geo.rows(sx, sy, hx, hy, nu_x, nu_y, received)
             ux, uy, active, _ = filter_velocity(np.asarray(nu_x, dtype=float),
                                                 np.asarray(nu_y, dtype=float), ax, ay, b)
             return ux, uy, active.astype(float)

@@ -173,17 +173,24 @@ class RadioLink:
         xs = np.asarray(x, dtype=float)
         return self.radio.delivered(k, xs[layout.index["x"]], xs[layout.index["y"]])
 
-    def receive(self, k, hx, hy, x, layout):
-        """Each edge's m as received at sample k: ``(rec_x, rec_y)``, lists or arrays as ``hx``."""
+    def receive(self, k, hx, hy, x, layout, *more):
+        """Each edge's m as received at sample k: ``(rec_x, rec_y)``, lists or arrays as ``hx``.
+
+        ``more`` (the safety filter's s_bar_x, s_bar_y as arrived, one per
+        sender): they travel in the same packet as m, so each edge receives
+        them or keeps its last ones with it; then ``(rec_x, rec_y, rec_sx,
+        rec_sy)``.
+        """
         ok = self.flags(k, x, layout)
         send = self.radio.send
+        vals = (hx, hy) + tuple(more)
         if isinstance(hx, np.ndarray):
-            ax, ay = hx[send], hy[send]
+            arrived = tuple(np.asarray(v)[send] for v in vals)
         else:
-            ok = ok.tolist()
-            ax, ay = [hx[j] for j in send.tolist()], [hy[j] for j in send.tolist()]
-        last = (ax, ay) if self.last is None else self.last  # sample 0 delivers everything
-        self.last = held(ok, ax, last[0]), held(ok, ay, last[1])
+            ok, send = ok.tolist(), send.tolist()
+            arrived = tuple([v[j] for j in send] for v in vals)
+        last = arrived if self.last is None else self.last  # sample 0 delivers everything
+        self.last = tuple(held(ok, a, b) for a, b in zip(arrived, last))
         return self.last
 
     def kernel_inputs(self, k, x, layout):

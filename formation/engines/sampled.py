@@ -94,9 +94,9 @@ class Link:
             self._first = m if k == 0 else self._first
             self._sent.append(m)
 
-    def receive(self, k, hx, hy, x, layout):
-        """Each edge's m as received: None, a perfect radio (what is heard is received;
-        :class:`formation.engines.sample_step.RadioLink` is the lossy one)."""
+    def receive(self, k, hx, hy, x, layout, *more):
+        """Each edge's m (and ``more``: s_bar) as received: None, a perfect radio (what is
+        heard is received; :class:`formation.engines.sample_step.RadioLink` is the lossy one)."""
         return None
 
     def kernel_inputs(self, k, x, layout):
@@ -209,14 +209,19 @@ class SampledFormation:
             sx, sy = front[3][0], front[3][1]
             hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard
             zx, zy = delayed_consensus_error(mx, my, hx, hy, ref[0], ref[1], lay.LU, self._diag)
-            rec = None if link is None else link.receive(k, hx, hy, X, lay)
+            # §23: the packet of edge i <- j carries m_j and, for the filter, s_bar_j
+            more = () if geo is None else (hsx, hsy)
+            rec = None if link is None else link.receive(k, hx, hy, X, lay, *more)
+            received = None  # each edge's s_bar as received, for the filter's pair rows
             if rec is not None:
                 rd = self.radio
                 zx, zy = held_consensus_error(zx, zy, hx, hy, rec[0], rec[1],
                                               (rd.recv, rd.send, rd.lu))
+                if more:
+                    received = (rd.recv, rd.send, rec[2], rec[3])
             est = None if est_full is None else tuple(est_full)
-            safety = (None if geo is None else
-                      self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
+            safety = (None if geo is None else  # s_bar_j heard like m_j, received on its edge
+                      self._timed(array_filter(geo, sx, sy, hsx, hsy, received)))
             applied = {}
             if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
                 safety = _keeping(safety, applied)
@@ -226,7 +231,7 @@ class SampledFormation:
                 scale = out[SAMPLE_SIGNALS.index("scale")]
                 nux, nuy = scale * applied["nu"][0], scale * applied["nu"][1]
                 # rows pruned for this nu: beyond h = (|nu| + |c_dot|)/alpha none can break
-                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy, nux, nuy)
+                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy, nux, nuy, received)
                 broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(nux, nuy, ax_, ay_, b_)
                 self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])

@@ -203,13 +203,6 @@ def test_sweeps_vary_network_loss():
         parse_sweep(text.replace("0.3]", "1.3]"), source="s.toml")
 
 
-def test_network_with_the_cbf_is_refused():
-    doc = paper_doc(LOSSY)
-    doc["safety"] = {"avoidance": "cbf"}
-    with pytest.raises(ScenarioError, match=r"network: the radio carries m_j only"):
-        scenario(doc)
-
-
 # ------------------------------------------------------------- the measurement
 
 
