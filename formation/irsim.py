@@ -138,12 +138,51 @@ def refusal(scenario, source="<scenario>"):
         load_irsim()
     except MissingExtra as exc:
         return str(exc)
+    problem = _moving_refusal(scenario, source)
+    if problem is not None:
+        return problem
     from shapely.geometry import Polygon  # ir-sim's own dependency
 
     for w, wall in enumerate(getattr(scenario, "walls", ())):
         if wall.closed and not Polygon(wall.points).is_valid:
             return (f"{source}: --plant irsim: walls[{w}] is a self-intersecting polygon, which "
                     "ir-sim would replace by its bounding box")
+    return None
+
+
+def _moving_refusal(scenario, source):
+    """A moving centre that ir-sim's last step cannot place (one line), or None.
+
+    ir-sim's step after the last sample reaches t = n T, past ``t_final`` by
+    up to one period, where the scenario's own probe (the output grid and the
+    sample times) has not looked: a centre must be finite there too.
+
+    Examples
+    --------
+    >>> from graphs.scenario import load_scenario
+    >>> doc = load_scenario("examples/person_crossing.toml").to_document()
+    >>> doc["simulation"]["t_final"] = 2.0
+    >>> doc["obstacles"][1]["center"] = ["2.1", "-6 + sqrt(2.01 - t)"]
+    >>> from graphs.scenario import parse_scenario
+    >>> _moving_refusal(parse_scenario(doc, source="p.toml"), "p.toml")
+    "p.toml: obstacles[1].center[1]: --plant irsim places the obstacle at t = 2.02 s (the last step's end): not finite at t=2.02 in '-6 + sqrt(2.01 - t)'"
+    """
+    if not getattr(scenario, "moving_obstacles", False):
+        return None
+    from blocks.expressions import ExpressionError
+
+    T = float(scenario.control.period)
+    n = int(math.floor(float(scenario.simulation.t_final) / T + 1e-9)) + 1  # the samples
+    times = np.arange(n + 1) * T
+    for k, o in enumerate(scenario.obstacles):
+        for j, f in enumerate(getattr(o, "motion", None) or ()):
+            if not callable(getattr(f, "d1", None)):
+                continue
+            try:
+                f(times)
+            except ExpressionError as exc:
+                return (f"{source}: obstacles[{k}].center[{j}]: --plant irsim places the "
+                        f"obstacle at t = {times[-1]:g} s (the last step's end): {exc}")
     return None
 
 

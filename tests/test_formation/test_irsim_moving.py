@@ -177,3 +177,26 @@ def test_rvo_places_the_moving_obstacle_too(recorded):
     for k, obs in enumerate(recorded):
         np.testing.assert_allclose(obs["obstacle 0"], _crossing((k + 1) * 0.02), rtol=0,
                                    atol=1e-12)
+
+
+def test_cli_refuses_a_centre_irsims_last_step_cannot_place(tmp_path, capsys):
+    """ir-sim's last step ends at n T = 2.02 s, past t_final = 2 s: sqrt(2.01 - t) is finite
+    on the run's own grids (so the scenario is accepted) but not there."""
+    from formation.cli import main
+    from graphs.writer import dumps
+
+    doc = load_scenario(EXAMPLES / "person_crossing.toml").to_document()
+    doc["simulation"]["t_final"] = 2.0
+    doc["obstacles"][1]["center"] = ["2.1", "-6 + sqrt(2.01 - t)"]
+    path = tmp_path / "late.toml"
+    path.write_text(dumps(doc))
+    out = tmp_path / "run"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BarrierViolationWarning)
+        assert main(["run", str(path), "--no-plots", "--quiet", "--out",
+                     str(tmp_path / "exact")]) == 0  # the built-in plant runs it
+    capsys.readouterr()
+    code = main(["run", str(path), "--plant", "irsim", "--no-plots", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and not out.exists() and err.count("\n") == 1 and "Traceback" not in err
+    assert str(path) in err and "obstacles[1].center[1]" in err and "t = 2.02 s" in err
