@@ -85,7 +85,8 @@ from .refusal import MissingExtra, require
 
 __all__ = ["IRSIM_INSTALL", "IrsimUnavailable", "COLLISION_MODE", "DEFAULT_BODY", "VEL_HEADROOM",
            "UNLIMITED", "load_irsim", "refusal", "world_document", "write_world",
-           "simulate_irsim", "IrsimPlant", "collision_onsets", "run_rvo", "RvoRun"]
+           "simulate_irsim", "IrsimPlant", "collision_onsets", "run_rvo", "RvoRun",
+           "obstacle_path_points"]
 
 #: What to run when ir-sim is missing.
 IRSIM_INSTALL = "pip install 'formation-tf[irsim]'"
@@ -205,8 +206,19 @@ def _slots(eng, t_final, count=200):
     return out
 
 
-def _obstacle_path_points(scenario, t_final, count=200):
-    """Points on the moving obstacles' discs (c_k(t) +- R_o) over [0, t_final], for the extent."""
+def obstacle_path_points(scenario, t_final, count=200):
+    """Points on every obstacle's disc (c_k(t) +- R_o) over [0, t_final] when some centre
+    moves: what the world's extent must cover besides :func:`world_document`'s own (its
+    ``slots``); none when every obstacle is still.
+
+    Examples
+    --------
+    >>> from graphs.scenario import load_scenario
+    >>> pts = obstacle_path_points(load_scenario("examples/person_crossing.toml"), 10.0, count=2)
+    >>> [(round(x, 6), round(y, 6)) for x, y in pts]   # the box (4, 1.1) +- 1, the person
+    ... # (2.1, -6 + 0.9 t) +- 0.6, at t = 0 and 10
+    [(3.0, 0.1), (3.0, 0.1), (5.0, 2.1), (5.0, 2.1), (1.5, -6.6), (1.5, 2.4), (2.7, -5.4), (2.7, 3.6)]
+    """
     if not getattr(scenario, "moving_obstacles", False):
         return []
     cx, cy = scenario.obstacle_set().paths(np.linspace(0.0, float(t_final), count))
@@ -437,7 +449,7 @@ def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=Fals
     if not np.array_equal(np.stack([X[ix[s]] for s in ("x", "y", "theta")], axis=1), start):
         raise ValueError("the ir-sim plant starts from the scenario's poses; x0 moves a robot")
     env = _make_env(irsim, world_document(
-        sc, names, slots=_slots(eng, t_final) + _obstacle_path_points(sc, t_final)), verbose)
+        sc, names, slots=_slots(eng, t_final) + obstacle_path_points(sc, t_final)), verbose)
     t0 = time.perf_counter()
     eng.barrier_violations = np.zeros(eng.n, dtype=int)  # counted by controller_step (§19)
     try:
@@ -592,7 +604,7 @@ def run_rvo(scenario, t_final=None, *, verbose=False):
     names = [r.name for r in scenario.robots]
     env = _make_env(irsim, world_document(
         scenario, names, goals=goals,
-        slots=_slots(eng, t_final) + _obstacle_path_points(scenario, t_final)), verbose)
+        slots=_slots(eng, t_final) + obstacle_path_points(scenario, t_final)), verbose)
     n = int(math.floor(t_final / T + 1e-9))
     t0 = time.perf_counter()
     try:

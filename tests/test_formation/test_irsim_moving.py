@@ -99,7 +99,7 @@ def test_the_obstacle_in_irsim_is_at_c_of_t_at_every_step(recorded):
 
 def test_the_world_starts_with_the_obstacle_at_c_of_0_and_frames_its_path(tmp_path):
     sc = _crossing_scenario(10.0)
-    doc = adapter.world_document(sc, slots=adapter._obstacle_path_points(sc, 10.0))
+    doc = adapter.world_document(sc, slots=adapter.obstacle_path_points(sc, 10.0))
     ob = doc["obstacle"][1]
     assert ob["name"] == "obstacle 1" and ob["state"] == [2.1, -6.0, 0.0]
     assert "kinematics" not in ob and "behavior" not in ob  # ir-sim must not move it itself
