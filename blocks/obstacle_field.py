@@ -383,12 +383,13 @@ def field_drift(px, py, obstacles, xp=None):
     xp = xp or namespace(px, py)
     v = obstacles.velocities
     if xp is not ARRAYS:
+        floats = xp is FLOATS
         wx = wy = 0.0
         if v is None:
             return wx, wy
         for (cx, cy, r, R, z), (vx, vy) in zip(obstacles.rows, v.tolist()):
             dx, dy = px - cx, py - cy
-            if dx * dx + dy * dy >= R * R:
+            if floats and dx * dx + dy * dy >= R * R:  # traced: no branch on a value
                 continue
             _, _, jxx, jxy, jyy, _ = obstacle_terms(dx, dy, r, R, z, xp)
             wx += jxx * vx + jxy * vy

@@ -11,13 +11,24 @@ sample, §14) records when it runs on a copy of the formation's
 values (:func:`traced_layout`).
 
 Only the structure is traced: the number of robots, which are pinned, the
-graph's edges, the number of obstacles and the options (wheel limits,
-adaptation, heading). Gains, offsets, wheel geometry, amplitudes,
-obstacle positions and radii, edge weights and the period are inputs of
-the kernel. Scenarios that differ only in those numbers (a sweep over
-gains, starts or obstacle positions) share one compiled kernel, and
+graph's edges, the number of obstacles, whether they move, and the options
+(wheel limits, adaptation, heading). Gains, offsets, wheel geometry,
+amplitudes, obstacle positions and radii, edge weights and the period are
+inputs of the kernel. Scenarios that differ only in those numbers (a sweep
+over gains, starts or obstacle positions) share one compiled kernel, and
 numba's cache keeps it across processes (the user's kernel folder,
 :func:`blocks.trace.kernel_cache`).
+
+What varies in time enters each call with the reference: the kernels' *time
+inputs* u(t) are the reference's 12 signals followed by the layout's time
+signals (:mod:`formation.engines.layout`, "Time signals": the moving
+obstacles' centres c_k(t) and velocities c_dot_k(t), evaluated outside the
+kernel by the jets of the centre expressions). The traced code reads them as
+inputs and the drift of §18 is :func:`blocks.obstacle_field.field_drift`
+traced, so scenarios that differ only in the centre expressions share one
+kernel too. A new time signal joins as a :class:`~formation.engines.layout.TimeSignal`
+of the layout; the kernels here need no change (their time inputs grow by
+its size).
 
 - :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
   call, and the forward-difference Jacobian of
@@ -55,6 +66,7 @@ from blocks.network import held, radio_edges
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, compile_kernel, numba_available
 
 from .jacobian import forward_step
+from .layout import REFERENCE_SIZE, ObstaclesAt
 from .sample_step import SAMPLE_SIGNALS, advance_floats, sample_floats
 from .scalar import ScalarKernel
 
@@ -101,7 +113,7 @@ class _Params:
         return out
 
     def obstacles(self, obstacles):
-        return _Obstacles(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
+        return ObstaclesAt(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
 
     def rows(self, rows):
         return tuple(tuple((j, self.var(w)) for j, w in row) for row in rows)
@@ -115,16 +127,6 @@ def traced_layout(layout, par):
                                        gains=par.gains(r.gains)) for r in layout.robots)
     return dataclasses.replace(layout, robots=robots, obstacles=par.obstacles(layout.obstacles),
                                lu_rows=par.rows(layout.lu_rows))
-
-
-class _Obstacles:
-    """What :func:`blocks.obstacle_field.field_sums` reads of an obstacle set, traced."""
-
-    def __init__(self, rows):
-        self.rows = rows
-
-    def __len__(self):
-        return len(self.rows)
 
 
 # ---------------------------------------------------------------------- continuous time
@@ -159,8 +161,8 @@ _JAC_SIGNATURE = "void(float64[::1], float64[::1], float64[::1], intp[::1], intp
 class ContinuousKernel:
     """:class:`formation.engines.scalar.ScalarKernel` compiled.
 
-    Inputs: the state, the 12 reference signals, then the formation's
-    numbers. Outputs: dx/dt, each robot's fault code, each robot's
+    Inputs: the state, the time inputs (the 12 reference signals, then the
+    time signals' values), then the formation's numbers. Outputs: dx/dt, each robot's fault code, each robot's
     det(I - J_E) (0 after a non-finite value), as
     :meth:`ScalarKernel.rhs <formation.engines.scalar.ScalarKernel.rhs>` and
     :meth:`ScalarKernel.fault_codes <formation.engines.scalar.ScalarKernel.fault_codes>`
@@ -169,13 +171,14 @@ class ContinuousKernel:
 
     def __init__(self, scalar, max_lines=None):
         ns, n = scalar.nstates, scalar.n
+        nu = REFERENCE_SIZE + scalar.layout.time_size  # the time inputs
         tape = Tape()
         x = tape.inputs(0, ns)
-        ref = tuple(tape.inputs(ns, 12))
-        par = _Params(tape, ns + 12)
+        u = tuple(tape.inputs(ns, nu))
+        par = _Params(tape, ns + nu)
         view = ScalarKernel(traced_layout(scalar.layout, par), xp=TRACE)
-        tape.output(view.rhs(ref, x))
-        codes, dets = view.fault_codes(ref, x)
+        tape.output(view.rhs(u, x))
+        codes, dets = view.fault_codes(u, x)
         tape.output(codes)
         tape.output(dets)
         self.n, self.nstates = n, ns
@@ -187,8 +190,11 @@ class ContinuousKernel:
             (_JAC.format(name="jac_kernel", rhs="rhs_kernel", step="step_kernel"), "jac_kernel",
              _JAC_SIGNATURE)])
         self._rhs, self._jac = fns["rhs_kernel"], fns["jac_kernel"]
-        self._inp = np.empty(ns + 12 + len(par.values))
-        self._inp[ns + 12:] = par.values
+        #: The compiled right-hand side (a numba dispatcher): one object per traced structure.
+        self.fn = self._rhs
+        self._nu = nu
+        self._inp = np.empty(ns + nu + len(par.values))
+        self._inp[ns + nu:] = par.values
         self._out = np.empty(ns + 2 * n)
         self._f0 = np.empty(ns + 2 * n)
         self._cols = scalar.jacobian_columns
@@ -196,29 +202,29 @@ class ContinuousKernel:
         self._scalar = scalar
         self._ref = None
 
-    def _load(self, ref, x):
+    def _load(self, u, x):
         ns = self.nstates
         inp = self._inp
         inp[:ns] = x
-        if ref is not self._ref:  # the solver asks at one t several times
-            inp[ns:ns + 12] = ref
-            self._ref = ref
+        if u is not self._ref:  # the solver asks at one t several times
+            inp[ns:ns + self._nu] = u
+            self._ref = u
         return inp
 
-    def rhs(self, ref, x):
-        """dx/dt at the finite state ``x`` (a new array)."""
+    def rhs(self, u, x):
+        """dx/dt at the finite state ``x`` (a new array); ``u`` the time inputs."""
         out = self._out
-        self._rhs(self._load(ref, x), out)
+        self._rhs(self._load(u, x), out)
         return out[:self.nstates].copy()
 
-    def fault_codes(self, ref, x):
+    def fault_codes(self, u, x):
         """``(codes, det_IJ)`` at the finite state ``x``, as two lists over robots."""
         out = self._out
-        self._rhs(self._load(ref, x), out)
+        self._rhs(self._load(u, x), out)
         ns, n = self.nstates, self.n
         return out[ns:ns + n].tolist(), out[ns + n:].tolist()
 
-    def jac(self, ref, x, dense=True):
+    def jac(self, u, x, dense=True):
         """The forward-difference Jacobian of :meth:`ScalarKernel.jac
         <formation.engines.scalar.ScalarKernel.jac>` (the same columns and steps), or
         None if x or an entry is not finite."""
@@ -226,7 +232,7 @@ class ContinuousKernel:
         if not np.isfinite(x).all():
             return None
         J = self._J
-        self._jac(self._load(ref, x), self._out, self._f0, self._cols, self.nstates, J)
+        self._jac(self._load(u, x), self._out, self._f0, self._cols, self.nstates, J)
         return self._scalar.on_pattern(J, dense)
 
 
@@ -239,8 +245,8 @@ class SampleKernel:
     :func:`~formation.engines.sample_step.advance_floats` of ``layout`` with period
     ``period``, traced.
 
-    Inputs: the state, each robot's noise (x, y, theta), the 12 reference
-    signals, the messages heard (m_x, then m_y, per robot), a flag (1:
+    Inputs: the state, each robot's noise (x, y, theta), the time inputs (the
+    12 reference signals, then the time signals' values), the messages heard (m_x, then m_y, per robot), a flag (1:
     hear this sample's own messages, as without delay and at sample 0), with
     ``radio`` each edge's last received m (x for every edge, then y) and its
     delivery flag (1: delivered; :class:`formation.engines.sample_step.RadioLink`),
@@ -257,17 +263,18 @@ class SampleKernel:
         x = tape.inputs(0, ns)
         nk = [tape.inputs(ns + 3 * i, 3) for i in range(n)]
         base = ns + 3 * n
-        ref = tuple(tape.inputs(base, 12))
-        hx, hy = tape.inputs(base + 12, n), tape.inputs(base + 12 + n, n)
-        own = tape.input(base + 12 + 2 * n) > 0.5
+        nu = REFERENCE_SIZE + layout.time_size  # the time inputs
+        u = tuple(tape.inputs(base, nu))
+        hx, hy = tape.inputs(base + nu, n), tape.inputs(base + nu + n, n)
+        own = tape.input(base + nu + 2 * n) > 0.5
         E = len(radio_edges(layout.lu_rows)[0]) if radio else 0
-        at = base + 13 + 2 * n
+        at = base + nu + 1 + 2 * n
         last = (tape.inputs(at, E), tape.inputs(at + E, E)) if radio else None
         ok = [f > 0.5 for f in tape.inputs(at + 2 * E, E)] if radio else None
         par = _Params(tape, at + 3 * E)
         traced = traced_layout(layout, par)
         link = _OwnOrHeard(hx, hy, own, last, ok)
-        out = sample_floats(traced, 0, x, nk, ref, link, xp=TRACE)
+        out = sample_floats(traced, 0, x, nk, u, link, xp=TRACE)
         x_next = advance_floats(traced, x, out, par.var(period), xp=TRACE)
         for o in out:
             tape.output(o)
@@ -285,11 +292,14 @@ class SampleKernel:
         self.inp = np.empty(at + 3 * E + len(par.values))
         self.inp[at + 3 * E:] = par.values
         self.out = np.empty(len(tape.outputs))
-        self._ref_at, self._heard_at, self._flag = base, base + 12, base + 12 + 2 * n
+        self._ref_at, self._heard_at, self._flag = base, base + nu, base + nu + 2 * n
         self._radio_at, self.n_edges = at, E
 
-    def __call__(self, x, noise_k, ref, heard, radio=None):
+    def __call__(self, x, noise_k, u, heard, radio=None):
         """The outputs at one sample (a work array, overwritten by the next call).
+
+        ``u``: the time inputs at the sample (the reference's 12 signals, then the
+        time signals' values).
 
         ``heard``: the messages as received (2 n floats), or None for this
         sample's own; ``radio`` (a kernel built with one): the edges' last
@@ -300,7 +310,7 @@ class SampleKernel:
         ns, n, inp = self.nstates, self.n, self.inp
         inp[:ns] = x
         inp[ns:ns + 3 * n] = noise_k
-        inp[self._ref_at:self._heard_at] = ref
+        inp[self._ref_at:self._heard_at] = u
         if heard is None:
             inp[self._flag] = 1.0
         else:

@@ -30,7 +30,9 @@ One state is evaluated by one of three kernels (``kernel=``):
 ``"auto"`` takes the compiled kernel up to :data:`SCALAR_MAX_ROBOTS` robots
 (the scalar one, with its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`, when
 numba is missing), numpy beyond; ``benchmarks/crossover.py`` measures the
-crossover. With the safety filter every kernel is numpy's.
+crossover. With the safety filter every kernel is numpy's. Moving obstacles
+(docs/departures.md §18) run on every kernel: the float kernels take their
+centres and velocities at t as time inputs (:meth:`FusedFormation.time_inputs`).
 
 Jacobian
 --------
@@ -155,12 +157,9 @@ class FusedFormation:
                    "compiled" if compiled_available() else "scalar")
         if lay.geometry is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
-        if lay.moving is not None:  # §18-§19: the float kernels take still obstacles only
-            if kernel in ("scalar", "compiled"):
-                raise ValueError(f'kernel="{kernel}" takes still obstacles only; moving '
-                                 f'obstacles (docs/departures.md §18) run on kernel="numpy" '
-                                 f'(or "auto")')
-            use = "numpy"
+        # the float kernels' inputs per time: the reference, then the time signals (moving
+        # obstacles, formation.engines.layout); the same cache when there are none
+        self._u_cache = {} if lay.time_signals else self._ref_cache
         self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
@@ -187,6 +186,12 @@ class FusedFormation:
         self.njev = 0
         self._block_lu = None
 
+    @property
+    def compiled_kernel(self):
+        """The compiled kernel of continuous time
+        (:class:`formation.engines.compiled.ContinuousKernel`), or None."""
+        return self._compiled
+
     def __repr__(self):
         return (f"FusedFormation(robots={self.n}, estimating={self.layout.estimating.size}, "
                 f"obstacles={len(self.obstacles)}, states={self.nstates}, kernel={self.kernel!r})")
@@ -205,6 +210,22 @@ class FusedFormation:
             if len(cache) >= _REF_CACHE:  # forget the oldest: the solver's t moves on
                 del cache[next(iter(cache))]
             val = cache[t] = reference_tuple(t, *self._ref_args)
+        return val
+
+    def time_inputs(self, t):
+        """What the float kernels take at ``t`` besides the state: the reference's 12
+        signals (:meth:`reference`), then the layout's time signals' values (the moving
+        obstacles' c_k(t), c_dot_k(t); :mod:`formation.engines.layout`), cached.
+        Without time signals, :meth:`reference` itself."""
+        if self._u_cache is self._ref_cache:
+            return self.reference(t)
+        t = float(t)
+        cache = self._u_cache
+        val = cache.get(t)
+        if val is None:
+            if len(cache) >= _REF_CACHE:
+                del cache[next(iter(cache))]
+            val = cache[t] = self.reference(t) + self.layout.time_values(t)
         return val
 
     def signals(self, ref, X, t=None):
@@ -313,16 +334,16 @@ class FusedFormation:
         """
         self.nfev += 1
         # the cache first, without a call (the solver's t is a float)
-        ref = (self._ref_cache.get(t) if type(t) is float else None) or self.reference(t)
+        u = (self._u_cache.get(t) if type(t) is float else None) or self.time_inputs(t)
         X = np.asarray(x, dtype=float)
         if self._compiled is not None:
             if np.isfinite(X).all():
-                return self._compiled.rhs(ref, X)
+                return self._compiled.rhs(u, X)
         elif self._scalar is not None:
             xl = X.tolist()
             if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
-                return np.array(self._scalar.rhs(ref, xl, key=X.tobytes()))
-        return self._derivatives(self.signals(ref, X, t), X.shape)
+                return np.array(self._scalar.rhs(u, xl, key=X.tobytes()))
+        return self._derivatives(self.signals(self.reference(t), X, t), X.shape)
 
     def rhs_many(self, t, X):
         """dx/dt at the columns of ``X`` (nstates, K), all at time ``t``."""
@@ -342,8 +363,8 @@ class FusedFormation:
         t, X = self._columns(t, X)
         if self._one is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
-            codes, cache = self._one.fault_codes, self._ref_cache
-            cols = [codes(cache.get(tk) or self.reference(tk), xk)
+            codes, cache = self._one.fault_codes, self._u_cache
+            cols = [codes(cache.get(tk) or self.time_inputs(tk), xk)
                     for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
                     np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
@@ -363,7 +384,7 @@ class FusedFormation:
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
         self.njev += 1
         if self._jac_one is not None:
-            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
+            J = self._jac_one.jac(self.time_inputs(t), np.asarray(x, dtype=float), dense=False)
             if J is not None:
                 return sp.csc_array(J, shape=(self.nstates,) * 2)
         return self._plan.batched(self, t, np.asarray(x, dtype=float))
@@ -372,7 +393,7 @@ class FusedFormation:
         """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
         self.njev += 1
         if self._jac_one is not None:
-            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
+            J = self._jac_one.jac(self.time_inputs(t), np.asarray(x, dtype=float), dense=True)
             if J is not None:
                 return J
         return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()

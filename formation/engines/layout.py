@@ -24,6 +24,35 @@ The compiled kernels trace the float kernels on a copy whose numbers are
 traced values (``dataclasses.replace`` of ``robots``, ``lu_rows`` and
 ``obstacles``): the structure stays, the numbers become the kernel's inputs.
 
+Time signals
+------------
+Some numbers of a formation are functions of time only: the centres c_k(t)
+and velocities c_dot_k(t) of moving obstacles (docs/departures.md §18). They
+are :attr:`FormationLayout.time_signals`, each a :class:`TimeSignal`
+evaluated *outside* the kernels at every call (:meth:`FormationLayout.time_values`,
+the jets of the scenario's expressions) and handed to them as inputs, after
+the reference's 12 signals: a kernel's *time inputs* are
+
+    u(t) = (the reference's 12 signals, then every time signal's values, in order)
+
+and a kernel takes u where it took the reference. It places the values
+(:meth:`FormationLayout.split_inputs`: a copy of the layout with them in
+place) and runs the same blocks functions on that copy. In a traced kernel
+the values are inputs like the reference's, so the traced structure does
+not depend on them: scenarios that differ only in the centre expressions
+share one compiled kernel.
+
+A new time signal (time-varying formation offsets q_i(t), say) joins in two
+steps: a :class:`TimeSignal` in :func:`time_signals` (its ``size``, its
+``values(t)`` from the scenario's jets, and ``place(layout, values)`` that
+puts the values, floats or traced, into the layout fields the equations
+read: e.g. each robot's ``gains.qx, gains.qy``); and, where the equations
+need a rate of it (a known rate of m_i goes into the law's ``drift``, as the
+field's w does), the blocks function that turns it into that term, called where
+:class:`formation.engines.scalar.ScalarKernel` and
+:func:`formation.engines.sample_step.sample_floats` compute the drift. No
+kernel signature changes.
+
 Examples
 --------
 >>> from graphs.builder import prepare
@@ -50,7 +79,11 @@ from graphs.builder import ROBOT_OUTPUTS, controller_gains, uses_field
 
 from .barriers import geometry
 
-__all__ = ["RobotSlots", "FormationLayout", "formation_layout", "POSE_STATES"]
+__all__ = ["RobotSlots", "FormationLayout", "formation_layout", "POSE_STATES", "TimeSignal",
+           "ObstaclesAt", "time_signals", "REFERENCE_SIZE"]
+
+#: The reference's signals at the head of a kernel's time inputs (module docstring).
+REFERENCE_SIZE = len(REFERENCE_OUTPUTS)
 
 #: A robot's own states, in the order they sit from :attr:`RobotSlots.x` on.
 POSE_STATES = ("x", "y", "theta", "zeta")
@@ -145,6 +178,10 @@ class FormationLayout:
         moves (docs/departures.md §18-§19): the kernels take
         :meth:`~blocks.obstacle_field.Obstacles.at` of it, and of
         :attr:`obstacles`, at each time. None when every obstacle is still.
+    time_signals : tuple of TimeSignal
+        The numbers the kernels read that are functions of time only, in the
+        order they follow the reference in the kernels' time inputs (module
+        docstring); empty when nothing moves.
     """
 
     names: tuple
@@ -166,6 +203,7 @@ class FormationLayout:
     estimated_heading: bool
     geometry: Any
     moving: Any = None
+    time_signals: tuple = ()
 
     @property
     def n(self):
@@ -185,9 +223,125 @@ class FormationLayout:
     def noutputs(self):
         return len(self.output_labels)
 
+    @property
+    def time_size(self):
+        """How many values the time signals hand the kernels (0: none)."""
+        return sum(s.size for s in self.time_signals)
+
+    def time_values(self, t):
+        """The time signals' values at ``t``, in order: a tuple of Python floats."""
+        out = ()
+        for s in self.time_signals:
+            out += tuple(s.values(t))
+        return out
+
+    def split_inputs(self, u):
+        """``(ref, layout)`` of the time inputs ``u`` (module docstring): the reference's
+        12 signals, and this layout with the time signals' values ``u[12:]`` in place
+        (floats or traced values). Without time signals ``(u, self)``.
+        """
+        if not self.time_signals:
+            return u, self
+        lay, at = self, REFERENCE_SIZE
+        for s in self.time_signals:
+            lay = s.place(lay, u[at:at + s.size])
+            at += s.size
+        return u[:REFERENCE_SIZE], lay
+
     def __repr__(self):
         return (f"FormationLayout(robots={self.n}, estimating={self.estimating.size}, "
                 f"states={self.nstates}, obstacles={len(self.obstacles)})")
+
+
+@dataclasses.dataclass(frozen=True)
+class TimeSignal:
+    """Numbers of the formation that are functions of time only: kernel inputs per call.
+
+    Attributes
+    ----------
+    name : str
+    size : int
+        How many values it hands the kernels.
+    values : callable
+        ``values(t)``: its ``size`` values at time t, Python floats.
+    place : callable
+        ``place(layout, values)``: a copy of ``layout`` with ``values`` (floats
+        or traced values) where the equations read them.
+    """
+
+    name: str
+    size: int
+    values: Any
+    place: Any
+
+
+class ObstaclesAt:
+    """What the float kernels read of the field's obstacles at one time.
+
+    ``rows``: ``(cx, cy, r_o, R_o, strength)`` per obstacle, as
+    :attr:`blocks.obstacle_field.Obstacles.rows`; ``velocities``: the
+    centres' ``(vx, vy)`` per obstacle, or None (still). Floats or traced
+    values; :func:`blocks.obstacle_field.field_sums` and
+    :func:`~blocks.obstacle_field.field_drift` read it as they read
+    :class:`~blocks.obstacle_field.Obstacles`.
+    """
+
+    __slots__ = ("rows", "velocities")
+
+    def __init__(self, rows, velocities=None):
+        self.rows = tuple(rows)
+        self.velocities = None if velocities is None else _Pairs(velocities)
+
+    def __len__(self):
+        return len(self.rows)
+
+    def __repr__(self):
+        return f"ObstaclesAt(n={len(self)}, moving={self.velocities is not None})"
+
+
+class _Pairs(tuple):
+    """The velocities as a tuple of pairs, read like the array they replace (``tolist``)."""
+
+    def tolist(self):
+        return [list(p) for p in self]
+
+
+def time_signals(obstacles):
+    """The :class:`TimeSignal` s of a formation whose field obstacles are ``obstacles``.
+
+    With a moving centre among them, one signal ``"obstacles"`` of 4 values per
+    obstacle (cx, cy, vx, vy at t, from :meth:`blocks.obstacle_field.Obstacles.at`;
+    a still obstacle's velocity is 0), every obstacle's, so that which one moves
+    is not structure. Placed, the layout's ``obstacles`` is an :class:`ObstaclesAt`.
+
+    Examples
+    --------
+    >>> from blocks.expressions import parse_expression
+    >>> from blocks.obstacle_field import Obstacles
+    >>> obs = Obstacles([[0.0, 0.0], [5.0, 1.0]], 0.5, 2.0,
+    ...                 motion=[(parse_expression("3 - 0.5*t"), 1.0), (5.0, 1.0)])
+    >>> (sig,) = time_signals(obs)
+    >>> sig.name, sig.size, sig.values(2.0)
+    ('obstacles', 8, (2.0, 1.0, -0.5, 0.0, 5.0, 1.0, 0.0, 0.0))
+    >>> time_signals(Obstacles([[0.0, 0.0]], 0.5, 2.0))
+    ()
+    """
+    if not getattr(obstacles, "moving", False):
+        return ()
+    K = len(obstacles)
+
+    def values(t):
+        now = obstacles.at(t)
+        c, v = now.centers.tolist(), now.velocities.tolist()
+        return tuple(q for k in range(K) for q in (c[k][0], c[k][1], v[k][0], v[k][1]))
+
+    def place(layout, vals):
+        rows = tuple((vals[4 * k], vals[4 * k + 1]) + tuple(row[2:])
+                     for k, row in enumerate(layout.obstacles.rows))
+        vel = tuple((vals[4 * k + 2], vals[4 * k + 3]) for k in range(K))
+        return dataclasses.replace(layout, obstacles=ObstaclesAt(rows, vel))
+
+    return (TimeSignal("obstacles", 4 * K, values, place),)
 
 
 def formation_layout(scenario, topo, report=None, pvec=None):
@@ -244,6 +398,7 @@ def formation_layout(scenario, topo, report=None, pvec=None):
     edges = tuple(_readonly(a) for a in (
         np.repeat(np.arange(A.shape[0], dtype=np.intp), np.diff(A.indptr)),
         A.indices.astype(np.intp), A.data.astype(float)))
+    field = (sc if uses_field(sc) else sc.without_obstacles()).obstacle_set()
     return FormationLayout(
         names=tuple(names), state_labels=tuple(labels), output_labels=tuple(olabels),
         x0=_readonly(np.array([initial[s] for s in labels], dtype=float)), initial=initial,
@@ -252,10 +407,11 @@ def formation_layout(scenario, topo, report=None, pvec=None):
         omega1=_readonly(np.array([s.omega1 for s in slots])),
         omega2=_readonly(np.array([s.omega2 for s in slots])),
         LU=LU, lu_rows=_rows(LU), edges=edges,
-        obstacles=(sc if uses_field(sc) else sc.without_obstacles()).obstacle_set(),
+        obstacles=field,
         estimated_heading=sc.reference.heading == "estimated",
         geometry=geometry(sc, robots),
-        moving=sc.obstacle_set() if sc.moving_obstacles else None)
+        moving=sc.obstacle_set() if sc.moving_obstacles else None,
+        time_signals=time_signals(field))
 
 
 def _rows(LU):

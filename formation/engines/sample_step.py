@@ -7,6 +7,7 @@ a :class:`formation.engines.layout.FormationLayout` whose numbers are traced.
 No formula is written here:
 
     controller_front:  transverse_function -> transformed_pose -> field_sums -> exchanged_point
+                       (and field_drift with moving obstacles, §18)
     z:                 delayed_consensus_error (the neighbours' m as heard), and with a
                        radio (§23) held_consensus_error (as received on each edge)
     controller_sample: control_law
@@ -32,7 +33,7 @@ from blocks.controller import control_law, delayed_consensus_error
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import held, held_consensus_error, radio_edges
 from blocks.numerics import FLOATS
-from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.robot import exact_arc
 from blocks.transformer import transformed_pose, transverse_function, zeta_after_hold
 
@@ -85,7 +86,9 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
     noise_k : sequence
         Sample k's pose noise, (x, y, theta) per robot.
     ref : sequence
-        The reference's 12 signals at sample k.
+        The time inputs at sample k: the reference's 12 signals, then the
+        layout's time signals (:mod:`formation.engines.layout`, "Time
+        signals": moving obstacles' c_k(t), c_dot_k(t)), placed here.
     link
         What the neighbours hear: ``link.hear(k, (m_x, m_y))`` gives the
         m heard, ``link.send(k, (m_x, m_y))`` sends this sample's
@@ -93,12 +96,16 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
     xp : namespace
         ``FLOATS``, or ``TRACE`` (:mod:`formation.engines.compiled`).
     """
+    ref, layout = layout.split_inputs(ref)  # the time signals in place
     obstacles = layout.obstacles
-    fronts = []
+    moving = obstacles.velocities is not None
+    fronts, drifts = [], []
     for r, nk in zip(layout.robots, noise_k):
         i = r.x
-        fronts.append(controller_front(x[i] + nk[0], x[i + 1] + nk[1], x[i + 2] + nk[2], x[i + 3],
-                                       r.omega1, r.omega2, r.gains, obstacles, xp))
+        f = controller_front(x[i] + nk[0], x[i + 1] + nk[1], x[i + 2] + nk[2], x[i + 3],
+                             r.omega1, r.omega2, r.gains, obstacles, xp)
+        fronts.append(f)
+        drifts.append(field_drift(f[3][0], f[3][1], obstacles, xp) if moving else None)
     mx = [f[0] for f in fronts]
     my = [f[1] for f in fronts]
     hx, hy = link.hear(k, (mx, my))
@@ -113,7 +120,7 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
         est = r.estimates
         out.append(controller_sample(fronts[i], zx[i], zy[i], ref,
                                      None if est is None else [x[j] for j in est], r.gains,
-                                     heading, xp))
+                                     heading, xp, drift=drifts[i]))
     return out
 
 

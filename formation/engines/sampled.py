@@ -256,7 +256,7 @@ class SampledFormation:
         if self.floats:
             return np.array(sample_floats(self.layout, k, np.asarray(X, float).tolist(),
                                           self.noise_table[k].tolist(),
-                                          self.reference(k * self.period), link),
+                                          self.fused.time_inputs(k * self.period), link),
                             dtype=float).T
         sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k), link, k)
         link.send(k, m)
@@ -322,9 +322,8 @@ class SampledFormation:
         link = self.new_link()
         lay = self.layout
         for k in range(n_samples):
-            ref = self.reference(k * T)
-            out = sample_floats(lay, k, x, noise[k], ref, link)
-            refs.append(ref)
+            refs.append(self.reference(k * T))
+            out = sample_floats(lay, k, x, noise[k], self.fused.time_inputs(k * T), link)
             sigs.append(out)
             if any(o[FAULT] for o in out):
                 fault = k if fault is None else fault  # the first
@@ -352,9 +351,9 @@ class SampledFormation:
         faults = np.arange(n) * nsig + FAULT
         x, k = X[:, 0], 0
         for k in range(n_samples):
-            ref = self.reference(k * T)
-            refs.append(ref)
-            out = kern(x, noise[k], ref, link.heard(k), link.kernel_inputs(k, x, lay))
+            refs.append(self.reference(k * T))
+            out = kern(x, noise[k], self.fused.time_inputs(k * T), link.heard(k),
+                       link.kernel_inputs(k, x, lay))
             S[k] = out[:n * nsig]
             link.send(k, out[n * nsig + ns:n * nsig + ns + 2 * n].copy())
             if self.radio is not None:

@@ -6,8 +6,15 @@ functions of :mod:`blocks` as the numpy kernel, only on floats (they pick
 ``math`` for floats, :mod:`blocks.numerics`):
 
     front(k): transverse_function -> transformed_pose -> field_sums -> exchanged_point
+              (-> field_drift, with moving obstacles)
     z:        consensus_error over the rows of L + U
     back(k):  control_law -> unicycle_rates
+
+Each method takes the kernel's *time inputs* ``u`` where it would take the
+reference: the reference's 12 signals, then the layout's time signals
+(:mod:`formation.engines.layout`, "Time signals"; the moving obstacles'
+c_k(t), c_dot_k(t)), evaluated by the caller from t alone. Without time
+signals u is the reference itself.
 
 Its Jacobian (:meth:`ScalarKernel.jac`) is forward differences column by
 column on the fused pattern, evaluating again only what a perturbed state
@@ -29,7 +36,7 @@ import numpy as np
 
 from blocks.controller import FaultCode, consensus_error, control_law
 from blocks.numerics import FLOATS
-from blocks.obstacle_field import exchanged_point, field_sums
+from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.robot import unicycle_rates
 from blocks.transformer import transformed_pose, transverse_function
 
@@ -62,16 +69,35 @@ class ScalarKernel:
         self.xp = xp
         self.n = layout.n
         self.nstates = layout.nstates
-        self.robots = [(r.x, r.omega1, r.omega2, r.gains, r.estimate) for r in layout.robots]
+        self.robots = self._robot_rows(layout)
         self.obstacles = layout.obstacles
+        self._timed = bool(layout.time_signals)
+        self._u = self._ref = None  # the time inputs placed last, their reference
         self.LU = layout.lu_rows
         self.estimated_heading = layout.estimated_heading
-        self._last = None  # (state bytes, ref, fronts, rhs, z_x, z_y) of the last keyed rhs
+        self._last = None  # (state bytes, u, fronts, rhs, z_x, z_y) of the last keyed rhs
         #: The Jacobian's non-empty columns, in the order :meth:`jac` fills them (None
         #: without a plan).
         self.jacobian_columns = None
         if plan is not None:
             self._plan_jacobian(plan)
+
+    @staticmethod
+    def _robot_rows(layout):
+        return [(r.x, r.omega1, r.omega2, r.gains, r.estimate) for r in layout.robots]
+
+    def at(self, u):
+        """The reference's 12 signals of the time inputs ``u``, with the time signals'
+        values placed for :meth:`front` (the same ``u`` again: nothing to do)."""
+        if not self._timed:
+            return u
+        if u is not self._u:
+            ref, lay = self.layout.split_inputs(u)
+            self._u, self._ref = u, ref
+            self.obstacles = lay.obstacles
+            if lay.robots is not self.layout.robots:
+                self.robots = self._robot_rows(lay)
+        return self._ref
 
     def _plan_jacobian(self, plan):
         # one entry per non-empty column of the fused pattern:
@@ -112,17 +138,21 @@ class ScalarKernel:
         """Robot k's transformer (3), (5), field (7)-(8) and m_k at the state list ``x``.
 
         Returns ``(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, m_x,
-        m_y)``: the first arguments of :func:`blocks.controller.control_law`. ``tf``
-        is robot k's :meth:`transverse` at x when the caller has it.
+        m_y, drift)``: the first arguments of :func:`blocks.controller.control_law`, and
+        its ``drift`` (:func:`blocks.obstacle_field.field_drift` with moving obstacles,
+        placed by :meth:`at`; else None). ``tf`` is robot k's :meth:`transverse` at x
+        when the caller has it.
         """
         o, w1, w2, g, _ie = self.robots[k]
         th = x[o + 2]
         xp = self.xp
         h1, h2, h3, dh1, dh2, dh3 = tf or transverse_function(x[o + 3], w1, w2, xp)
         sx, sy, tb = transformed_pose(x[o], x[o + 1], th, h1, h2, h3, xp)
-        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, self.obstacles, xp)
+        obs = self.obstacles
+        Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obs, xp)
         mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
-        return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my
+        drift = None if obs.velocities is None else field_drift(sx, sy, obs, xp)  # §18
+        return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, drift
 
     def fronts(self, x):
         """Every robot's :meth:`front` at the state list ``x``, and the lists of their m."""
@@ -141,25 +171,28 @@ class ScalarKernel:
                                self.LU if rows is None else rows)
 
     def law(self, k, front, zx, zy, ref, x):
-        """Robot k's :func:`blocks.controller.control_law` (13), (15) from its :meth:`front`."""
+        """Robot k's :func:`blocks.controller.control_law` (13), (15) from its :meth:`front`
+        (``ref``: the reference's 12 signals, :meth:`at`)."""
         ie = self.robots[k][4]
-        return control_law(*front, zx, zy, ref, None if ie is None else x[ie:ie + 4],
-                           self.robots[k][3], self.estimated_heading, self.xp)
+        return control_law(*front[:13], zx, zy, ref, None if ie is None else x[ie:ie + 4],
+                           self.robots[k][3], self.estimated_heading, self.xp, None, front[13])
 
     def back(self, k, front, zx, zy, ref, x, out):
         """Robot k's control law (13), (15) and state equations, written into ``out``."""
         o, _w1, _w2, g, ie = self.robots[k]
         xp = self.xp
         wr, wl, zd, adx, ady, ddx, ddy = control_law(
-            *front, zx, zy, ref, None if ie is None else x[ie:ie + 4], g,
-            self.estimated_heading, xp)[:7]  # a slice: cheaper than *_
+            *front[:13], zx, zy, ref, None if ie is None else x[ie:ie + 4], g,
+            self.estimated_heading, xp, None, front[13])[:7]  # a slice: cheaper than *_
         out[o], out[o + 1], out[o + 2] = unicycle_rates(front[0], wr, wl, g.r, g.b, xp)
         out[o + 3] = zd
         if ie is not None:
             out[ie], out[ie + 1], out[ie + 2], out[ie + 3] = adx, ady, ddx, ddy
 
-    def fault_codes(self, ref, x):
-        """``(codes, det_IJ)`` per robot at the state list ``x`` (floats, as :meth:`rhs`)."""
+    def fault_codes(self, u, x):
+        """``(codes, det_IJ)`` per robot at the state list ``x`` (floats, as :meth:`rhs`);
+        ``u`` the time inputs."""
+        ref = self.at(u) if self._timed else u
         fronts, mx, my = self.fronts(x)
         zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
         codes, dets = [], []
@@ -171,8 +204,9 @@ class ScalarKernel:
             dets.append(where(code == _NON_FINITE, 0.0, det_ij))
         return codes, dets
 
-    def rhs(self, ref, x, fronts=None, key=None):
-        """dx/dt as a list of floats; ``x`` is the state as a list of finite floats.
+    def rhs(self, u, x, fronts=None, key=None):
+        """dx/dt as a list of floats; ``x`` is the state as a list of finite floats, ``u``
+        the time inputs (module docstring).
 
         With ``key`` (the state's bytes) the fronts and the result are kept for
         :meth:`jac` (LSODA asks for the Jacobian at the state it has just
@@ -181,8 +215,9 @@ class ScalarKernel:
         """
         if key is not None:
             last = self._last
-            if last is not None and last[0] == key and (last[1] is ref or last[1] == ref):
+            if last is not None and last[0] == key and (last[1] is u or last[1] == u):
                 return last[3]  # asked again at the same state
+        ref = self.at(u) if self._timed else u
         if fronts is None:
             fronts, mx, my = self.fronts(x)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
@@ -193,10 +228,10 @@ class ScalarKernel:
         for k in range(self.n):
             back(k, fronts[k], zx[k], zy[k], ref, x, out)
         if key is not None:
-            self._last = (key, ref, fronts, out, zx, zy)
+            self._last = (key, u, fronts, out, zx, zy)
         return out
 
-    def jac(self, ref, x, dense=True):
+    def jac(self, u, x, dense=True):
         """Forward-difference Jacobian on the fused pattern, or None if x is not finite.
 
         ``dense=True``: an (nstates, nstates) array (for LSODA, which takes
@@ -210,13 +245,14 @@ class ScalarKernel:
         xl = x.tolist()
         if not math.isfinite(sum(xl)):
             return None
+        ref = self.at(u) if self._timed else u
         tf0 = [self.transverse(k, xl) for k in range(self.n)]
         last = self._last
-        if last is not None and last[0] == x.tobytes() and last[1] == ref:
-            _key, _ref, base, f0, zx0, zy0 = last  # the rhs just evaluated here: the same values
+        if last is not None and last[0] == x.tobytes() and last[1] == u:
+            _key, _u, base, f0, zx0, zy0 = last  # the rhs just evaluated here: the same values
         else:
             base = [self.front(k, xl, tf0[k]) for k in range(self.n)]
-            f0 = self.rhs(ref, xl, base)
+            f0 = self.rhs(u, xl, base)
             zx0, zy0 = self.consensus(base, ref)
         mx0, my0 = [f[11] for f in base], [f[12] for f in base]
         sr_x, sr_y = ref[0], ref[1]

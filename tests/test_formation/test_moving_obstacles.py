@@ -6,7 +6,7 @@ c_dot term, the engines' agreement, the refusals and the measurements pinned.
   construction: the fused engine's ``field_drift`` replaced by zeros) missing (14);
 - ``field_drift`` against the finite difference of E along the obstacle's motion;
 - the CBF row against its definition h_dot = n . (nu - c_dot);
-- fused numpy vs blocks (continuous, sampled), the float kernels refused;
+- fused numpy vs blocks (continuous, sampled), the float kernels taking them;
 - bad input refused in one line.
 """
 
@@ -41,10 +41,10 @@ def moving_cycle3_doc():
     return doc
 
 
-def _fused(doc, source="moving"):
+def _fused(doc, source="moving", kernel="auto"):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", Lemma1Warning)
-        return build_system("fused", None, parse_scenario(doc, source=source))
+        return build_system("fused", None, parse_scenario(doc, source=source), kernel=kernel)
 
 
 @pytest.fixture(scope="module")
@@ -165,9 +165,10 @@ def test_error_dynamics_14_with_a_moving_obstacle(moving3):
 
 
 def test_without_the_drift_term_14_fails(monkeypatch):
-    """The test-only construction: w = 0. Then d e_3/dt misses -k1 P z by ~ |w|."""
+    """The test-only construction: w = 0 (in the numpy kernel, whose field_drift it
+    replaces). Then d e_3/dt misses -k1 P z by ~ |w|."""
     monkeypatch.setattr(fused_module, "field_drift", lambda px, py, obs, xp=None: (0 * px, 0 * py))
-    sys = _fused(moving_cycle3_doc())
+    sys = _fused(moving_cycle3_doc(), kernel="numpy")
     res = simulate(sys, 9.0, output_step=STEP, **TIGHT)
     run = Run(sys, res, res.rtol, res.atol)
     P = run.sys.formation.P["r3"]
@@ -214,15 +215,22 @@ def test_sampled_fused_equals_blocks(avoidance):
 
 
 @pytest.mark.parametrize("kernel", ["scalar", "compiled"])
-def test_float_kernels_refuse_moving_obstacles(kernel):
+def test_float_kernels_take_moving_obstacles(kernel):
+    """They refused moving obstacles once; they take them now (their agreement with numpy
+    is tests/test_formation/test_moving_kernels.py), and "auto" picks by the usual rules."""
+    from formation.engines.compiled import available
+    if kernel == "compiled" and not available():
+        pytest.skip("numba is not installed")
     sc = parse_scenario(moving_cycle3_doc(), source="m")
-    with pytest.raises(ValueError, match="still obstacles only"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Lemma1Warning)
-            build_system("fused", None, sc, kernel=kernel)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", Lemma1Warning)
-        assert build_system("fused", None, sc).kernel == "numpy"
+        fz = build_system("fused", None, sc, kernel=kernel)
+        auto = build_system("fused", None, sc)
+        fv = build_system("fused", None, sc, kernel="numpy")
+    assert fz.kernel == kernel
+    assert auto.kernel == ("compiled" if available() else "scalar")  # three robots
+    x, t = fz.x0 + 0.1, 2.5
+    np.testing.assert_allclose(fz.rhs(t, x), fv.rhs(t, x), rtol=1e-12, atol=1e-12)
 
 
 def test_irsim_refuses_moving_obstacles():

@@ -1,0 +1,220 @@
+"""Moving obstacles in the float kernels (docs/departures.md §18): ``kernel="scalar"`` and
+``"compiled"`` take the obstacles' centres c_k(t) and velocities c_dot_k(t) as time inputs
+(formation.engines.layout, "Time signals") and give what the numpy kernel gives.
+
+- dx/dt and the fault codes at a state where two robots sit in two moving obstacles'
+  fields (several robots, headings and estimates away from 0), and the rows that the
+  drift w = sum_k J_k c_dot_k must change do change (against the same centres frozen);
+- the Jacobian of each kernel against central finite differences of the numpy rhs;
+- whole runs, continuous and sampled at 50 Hz (with a delay);
+- one compiled kernel for scenarios that differ only in the centre expressions.
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from blocks.obstacle_field import field_drift
+from formation.engines import build_system
+from formation.engines.compiled import available as compiled_available
+from formation.engines.sampled import build_sampled
+from formation.simulate import simulate
+from graphs.lemma1 import Lemma1Warning
+from graphs.scenario import parse_scenario
+
+from test_closed_loop_math import TIGHT, cycle3_doc
+
+FLOAT_KERNELS = ["scalar", pytest.param("compiled", marks=pytest.mark.skipif(
+    not compiled_available(), reason="numba is not installed"))]
+
+#: Obstacle 0 crosses r3's path on a curve; obstacle 1 moves along r1's path.
+FIRST = ["4.3 + 0.2*sin(0.7*t)", "8.2 - 0.5*t"]
+SECOND = ["1.0 + 0.25*t", "2.5"]
+T_STATE = 3.0  # the time of the state checks: c_0 = (4.47, 6.7), c_1 = (1.75, 2.5)
+
+
+def moving_doc(first=FIRST, second=SECOND, control=None):
+    """test_closed_loop_math's cycle3 (three robots, r2 and r3 estimating) among two
+    obstacles given by ``first`` and ``second`` (numbers or expressions in t)."""
+    doc = cycle3_doc()
+    doc["obstacles"] = [
+        {"center": list(first), "inner_radius": 0.4, "outer_radius": 1.8, "strength": 1.0},
+        {"center": list(second), "inner_radius": 0.3, "outer_radius": 1.4, "strength": 0.8}]
+    if control is not None:
+        doc["control"] = dict(control)
+    return doc
+
+
+def _scenario(doc, source="moving"):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Lemma1Warning)
+        return parse_scenario(doc, source=source)
+
+
+def _fused(sc, kernel):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", Lemma1Warning)
+        return build_system("fused", None, sc, kernel=kernel)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return _scenario(moving_doc())
+
+
+@pytest.fixture(scope="module")
+def engines(scenario):
+    return {k: _fused(scenario, k) for k in ("numpy", "scalar")
+            + (("compiled",) if compiled_available() else ())}
+
+
+def _state(fz, t=T_STATE):
+    """r3 and r1 inside the rings of obstacles 0 and 1 at time t; every heading, zeta and
+    estimate off its start."""
+    lay = fz.layout
+    ix = lay.index
+    c = lay.obstacles.at(t).centers
+    x = fz.x0.copy()
+    x[ix["x"][2]], x[ix["y"][2]] = c[0, 0] + 0.9, c[0, 1] - 0.5
+    x[ix["x"][0]], x[ix["y"][0]] = c[1, 0] + 0.5, c[1, 1] + 0.8
+    x[ix["theta"]] += [0.4, -0.7, 1.1]
+    x[ix["zeta"]] += [0.3, 0.5, -0.2]
+    for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"):
+        x[ix[s]] += [0.05, -0.1]
+    return x
+
+
+def test_the_state_puts_two_robots_in_moving_fields(engines):
+    """The checks below are about the moving field: the drift is far from 0 for r1 and r3
+    (and 0 for r2, outside every field)."""
+    fz = engines["numpy"]
+    x = _state(fz)
+    sig = fz.signals(fz.reference(T_STATE), x, T_STATE)
+    wx, wy = field_drift(sig["sx"], sig["sy"], fz.layout.obstacles.at(T_STATE))
+    w = np.hypot(wx, wy)
+    assert w[0] > 0.05 and w[2] > 0.05 and w[1] == 0.0
+    assert not sig["fault"].any()
+
+
+@pytest.mark.parametrize("kernel", FLOAT_KERNELS)
+def test_rhs_and_fault_codes_equal_numpy(engines, kernel):
+    fz, fv = engines[kernel], engines["numpy"]
+    assert fz.kernel == kernel
+    for t in (T_STATE, T_STATE + 0.37):
+        x = _state(fv, t)
+        f = fv.rhs(t, x)
+        np.testing.assert_allclose(fz.rhs(t, x), f, rtol=1e-12, atol=1e-12 * np.abs(f).max())
+        (cz, dz), (cv, dv) = fz.fault_codes([t], x[:, None]), fv.fault_codes([t], x[:, None])
+        np.testing.assert_array_equal(cz, cv)
+        np.testing.assert_allclose(dz, dv, rtol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", ["numpy"] + FLOAT_KERNELS)
+def test_only_the_drift_separates_moving_centres_from_the_same_centres_frozen(engines, kernel):
+    """The scenario with every centre frozen at c_k(t) (numbers) gives the same dx/dt
+    except in the rows of the robots with a drift, r1 (pinned) and r3: the kernel reads the
+    centres at t, and the velocities change exactly those rows."""
+    fz = engines[kernel]
+    c = fz.layout.obstacles.at(T_STATE).centers.tolist()
+    frozen = _fused(_scenario(moving_doc(first=c[0], second=c[1]), source="frozen"), kernel)
+    x = _state(fz)
+    f, g = fz.rhs(T_STATE, x), frozen.rhs(T_STATE, x)
+    lay = fz.layout
+    for k, moved in ((0, True), (1, False), (2, True)):
+        rows = [lay.index[s][k] for s in ("x", "y", "theta", "zeta")]
+        if k in lay.estimating.tolist():
+            p = lay.estimating.tolist().index(k)
+            rows += [lay.index[s][p] for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
+        if moved:
+            assert np.abs(f[rows] - g[rows]).max() > 1e-2
+        else:
+            np.testing.assert_allclose(f[rows], g[rows], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("kernel", ["numpy"] + FLOAT_KERNELS)
+def test_jacobian_equals_central_differences_of_the_numpy_rhs(engines, kernel):
+    fz, fv = engines[kernel], engines["numpy"]
+    t = T_STATE
+    x = _state(fv)
+    J = fz.jac_dense(t, x)
+    Js = fz.jac(t, x).toarray()
+    np.testing.assert_array_equal(Js, J)
+    fd = np.empty_like(J)
+    for c in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[c]))
+        xp, xm = x.copy(), x.copy()
+        xp[c] += h
+        xm[c] -= h
+        fd[:, c] = (fv.rhs(t, xp) - fv.rhs(t, xm)) / (2 * h)
+    scale = np.maximum(1.0, np.abs(fd))
+    np.testing.assert_allclose(J / scale, fd / scale, rtol=0, atol=2e-5)
+    # the moving fields couple r1 and r3 to their own poses: entries well away from 0
+    assert np.abs(fd).max() > 1.0 and np.count_nonzero(J) > 3 * x.size
+    assert not (J[~fz.jac_sparsity.toarray().astype(bool)]).any()
+
+
+@pytest.mark.parametrize("kernel", FLOAT_KERNELS)
+def test_continuous_runs_equal_numpy(scenario, kernel):
+    """0-9 s at rtol 1e-10: the float kernels' trajectory is the numpy kernel's to the
+    solver's own accuracy (their right-hand sides differ in the last bits, so the
+    solver's steps may too)."""
+    runs = {k: simulate(_fused(scenario, k), 9.0, raise_on_fault=False, **TIGHT)
+            for k in ("numpy", kernel)}
+    assert all(r.complete for r in runs.values())
+    Xv, Xk = (np.asarray(runs[k].response.states) for k in ("numpy", kernel))
+    np.testing.assert_allclose(Xk, Xv, rtol=1e-10, atol=1e-10)
+    # the run goes through the moving fields (their drift acts), r1 within obstacle 1's R_o
+    obs = scenario.obstacle_set()
+    t = runs["numpy"].t
+    cx, cy = obs.paths(t)
+    d = np.hypot(runs["numpy"].signal("r1_x") - cx[1], runs["numpy"].signal("r1_y") - cy[1])
+    assert d.min() < 1.4
+
+
+@pytest.mark.parametrize("control", [
+    {"rate": 50.0},
+    # with the delay, plain (15) drives r3 onto the fold at 5.44 s; normalized does not
+    {"rate": 50.0, "delay_samples": 1, "adaptation": "normalized"}])
+@pytest.mark.parametrize("kernel", FLOAT_KERNELS)
+def test_sampled_runs_equal_numpy(kernel, control):
+    sc = _scenario(moving_doc(control=control))
+    (Xv, Yv, fv), (Xk, Yk, fk) = (build_sampled(scenario=sc, kernel=k).run(450)
+                                  for k in ("numpy", kernel))
+    assert build_sampled(scenario=sc, kernel=kernel).kernel == kernel
+    assert fv is None and fk is None and Xk.shape == Xv.shape
+    np.testing.assert_allclose(Xk, Xv, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(Yk, Yv, rtol=1e-12, atol=1e-12 * np.abs(Yv).max())
+
+
+@pytest.mark.skipif(not compiled_available(), reason="numba is not installed")
+def test_scenarios_that_differ_only_in_the_centre_expressions_share_one_kernel():
+    """Other expressions (obstacle 1 even still) are other time inputs, not another trace:
+    the same compiled function, continuous and sampled; each scenario its own numbers."""
+    other = dict(first=["4.0 + 0.1*t", "8.5 - 0.7*t + 0.05*t**2"], second=[1.0, 2.5])
+    a, b = _scenario(moving_doc()), _scenario(moving_doc(**other), source="other")
+    fa, fb = _fused(a, "compiled"), _fused(b, "compiled")
+    assert fa.compiled_kernel.source == fb.compiled_kernel.source
+    assert fa.compiled_kernel.fn is fb.compiled_kernel.fn
+    x = _state(fa)
+    ra, rb = fa.rhs(T_STATE, x), fb.rhs(T_STATE, x)
+    assert np.abs(ra - rb).max() > 1e-2
+    for sc, fz in ((a, fa), (b, fb)):
+        f = _fused(sc, "numpy").rhs(T_STATE, x)
+        np.testing.assert_allclose(fz.rhs(T_STATE, x), f, rtol=1e-12,
+                                   atol=1e-12 * np.abs(f).max())
+    rate = {"rate": 50.0}
+    sa, sb = (build_sampled(scenario=_scenario(moving_doc(control=rate, **kw)), kernel="compiled")
+              for kw in ({}, other))
+    assert sa.sample_kernel.source == sb.sample_kernel.source
+    assert sa.sample_kernel.fn is sb.sample_kernel.fn
+    assert not np.allclose(sa.run(100)[0], sb.run(100)[0])
+
+
+def test_auto_picks_a_float_kernel_without_the_cbf_and_numpy_with_it(scenario):
+    """No refusal any more: "auto" takes moving obstacles by the usual rules (a few robots:
+    compiled or scalar); the CBF still runs on numpy."""
+    assert _fused(scenario, "auto").kernel in ("compiled", "scalar")
+    doc = moving_doc()
+    doc["safety"] = {"avoidance": "field+cbf", "alpha": 10.0}
+    assert _fused(_scenario(doc, source="cbf"), "auto").kernel == "numpy"
