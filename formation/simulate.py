@@ -47,6 +47,7 @@ from graphs.scenario import MAX_OUTPUT_SAMPLES
 
 from .engines import as_engine
 from .engines.fused import LSODA_MAX_STATES, build_fused
+from .engines.sampled import build_sampled
 from .faults import NEAR_FOLD, Cause, Fault, first_fault, is_numerical_failure, nearest_fold
 
 __all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times",
@@ -399,16 +400,26 @@ def _barrier_violations(eng, t, X):
     return dict(zip(fz.formation.robots, fz.barrier_violations(t, X).tolist()))
 
 
+def _sampled_violations(eng, X, n_samples):
+    """Per robot, the samples of another engine's sampled run (the blocks engine's) whose
+    held nu breaks a barrier row (§19): replayed by the fused loop on arrays on the run's
+    own states (mapped by label), so every engine is judged by the same rows."""
+    sf = build_sampled(scenario=eng.formation.scenario, kernel="numpy")
+    rows = [list(eng.state_labels).index(s) for s in sf.state_labels]
+    return sf.replay_violations(np.asarray(X)[rows], n_samples)
+
+
 def _simulate_sampled(eng, t_final, step, X0, raise_on_fault):
     """A sampled-data run: the engine steps sample by sample; rows come from the exact arcs
     (:func:`sampled_result`)."""
     t0 = time.perf_counter()
     X, Y, kf = eng.run(sample_count(t_final, eng.period), X0)
-    cbf = eng.formation.scenario.safety.cbf and hasattr(eng, "cbf_seconds")  # the fused loop's
+    sc = eng.formation.scenario
+    cbf = sc.safety.cbf and hasattr(eng, "cbf_seconds")  # the fused loop's
     extra = {"cbf_seconds": eng.cbf_seconds} if cbf else {}
-    if getattr(eng.formation.scenario, "moving_obstacles", False) and cbf:  # §19, per sample
-        extra["barrier_violations"] = dict(zip(eng.formation.robots,
-                                               eng.barrier_violations.tolist()))
+    if getattr(sc, "moving_obstacles", False) and sc.safety.cbf:  # §19, per sample
+        counts = eng.barrier_violations if cbf else _sampled_violations(eng, X, Y.shape[1])
+        extra["barrier_violations"] = dict(zip(eng.formation.robots, counts.tolist()))
         _warn_violations(extra["barrier_violations"], "samples")
     res = sampled_result(eng, t_final, step, X, Y, kf, t0, extra=extra or None)
     if res.fault is not None and raise_on_fault:

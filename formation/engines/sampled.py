@@ -370,6 +370,32 @@ class SampledFormation:
         Sig = S[:K].reshape(K, n, nsig).transpose(2, 1, 0)  # (signals, robots, samples)
         return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], Sig, refs), fault
 
+    def replay_violations(self, X, n_samples):
+        """Per robot, how many of samples 0..n_samples-1 of the states ``X`` (nstates,
+        >= n_samples columns, the true state at each sample) hold a nu that breaks a barrier
+        row (§19), as :meth:`run` counts them in :attr:`barrier_violations`.
+
+        Each sample is evaluated again on arrays (:meth:`sample`: the sensor's noise of
+        that sample, the neighbours' data through a new link, the filter, the check), so
+        another engine's sampled run (the blocks engine's) is judged by the same rows.
+        Zeros without moving obstacles or without the CBF. :attr:`barrier_violations`
+        and :attr:`cbf_seconds` are left as they were.
+        """
+        X = np.asarray(X, dtype=float)
+        kept = self.barrier_violations, self.cbf_seconds
+        self.barrier_violations = np.zeros(self.n, dtype=int)
+        try:
+            if self.layout.moving is not None and self.layout.geometry is not None:
+                noise = self.noise(n_samples)
+                link = self.new_link()
+                for k in range(n_samples):
+                    _sig, m = self.sample(k * self.period, X[:, k], noise[k], link.heard(k),
+                                          link, k)
+                    link.send(k, m)
+            return self.barrier_violations
+        finally:
+            self.barrier_violations, self.cbf_seconds = kept
+
     def run(self, n_samples, X0=None, stop_on_fault=True):
         """Samples 0..n_samples-1: ``(X, Y, fault_index)``.
 

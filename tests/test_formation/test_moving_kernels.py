@@ -218,3 +218,46 @@ def test_auto_picks_a_float_kernel_without_the_cbf_and_numpy_with_it(scenario):
     doc = moving_doc()
     doc["safety"] = {"avoidance": "field+cbf", "alpha": 10.0}
     assert _fused(_scenario(doc, source="cbf"), "auto").kernel == "numpy"
+
+
+# ---------------------------------------------------------------- §19 in sampled runs
+
+def test_a_sampled_blocks_run_counts_barrier_violations_as_the_fused_one():
+    """examples/person_crossing.toml (50 Hz, CBF, a person crossing at 0.9 m/s): the wheel
+    scaling breaks r2's moving barrier at some samples. The blocks engine's run counts,
+    warns and reports them as the fused engine's does: the same samples."""
+    from pathlib import Path
+
+    from formation.metrics import run_metrics
+    from formation.simulate import BarrierViolationWarning
+    from graphs.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "examples" / "person_crossing.toml")
+    counts = {}
+    for engine in ("fused", "blocks"):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            res = simulate(build_system(engine, None, sc), 12.0)
+        assert any(issubclass(w.category, BarrierViolationWarning) for w in caught)
+        m = run_metrics(res, sc)
+        counts[engine] = {n: m["robots"][n]["barrier_violations"] for n in ("r1", "r2", "r3")}
+        assert counts[engine] == res.extra["barrier_violations"]
+    assert counts["blocks"] == counts["fused"]
+    assert counts["fused"]["r2"] > 0 and counts["fused"]["r1"] == 0
+
+
+def test_the_replay_counts_what_the_run_counted():
+    """SampledFormation.replay_violations (the blocks run's count) on the fused loop's own
+    states gives its own counter, and leaves that counter as it was."""
+    from pathlib import Path
+
+    from graphs.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "examples" / "person_crossing.toml")
+    sf = build_sampled(scenario=sc)
+    X, Y, _ = sf.run(500)
+    ran = sf.barrier_violations.copy()
+    assert ran.sum() > 0
+    np.testing.assert_array_equal(sf.replay_violations(X, Y.shape[1]), ran)
+    np.testing.assert_array_equal(sf.barrier_violations, ran)
+    assert sf.replay_violations(X, 300).sum() < ran.sum()  # fewer samples, fewer counted
