@@ -37,11 +37,12 @@ import copy
 import numpy as np
 from scipy.spatial import cKDTree
 
+from blocks.barriers import barrier_broken
 from blocks.safety import (barrier_pad, filter_velocity, obstacle_barriers, obstacle_clearance,
                            pack_constraints, robot_barriers, segment_distance, wall_barriers)
 from graphs.builder import barrier_floors, wall_segments
 
-__all__ = ["BarrierGeometry", "WallIndex", "geometry", "array_filter"]
+__all__ = ["BarrierGeometry", "WallIndex", "geometry", "array_filter", "applied_broken"]
 
 
 class WallIndex:
@@ -341,15 +342,20 @@ def geometry(scenario, robots):
                            walls=wall_segments(scenario))
 
 
-def array_filter(geo, sx, sy, hx, hy):
+def array_filter(geo, sx, sy, hx, hy, keep=None):
     """The law's ``safety`` hook for all robots at once: (N,) or (N, K) points.
 
     ``sx, sy`` are the robots' own s_bar, ``hx, hy`` what they hear of each
-    other's. Each column of an (N, K) batch is filtered on its own.
+    other's. Each column of an (N, K) batch is filtered on its own. With
+    ``keep`` (a dict) the hook of (N,) points leaves there the rows it built,
+    ``keep["rows"] = (ax, ay, b)``, and the nominal ``keep["nu_nom"] = (nu_x,
+    nu_y)`` they were pruned for, for :func:`applied_broken`.
     """
     def safe(nu_x, nu_y):
         if np.ndim(sx) == 1:
             ax, ay, b, _ = geo.rows(sx, sy, hx, hy, nu_x, nu_y)
+            if keep is not None:
+                keep["rows"], keep["nu_nom"] = (ax, ay, b), (nu_x, nu_y)
             ux, uy, active, _ = filter_velocity(np.asarray(nu_x, dtype=float),
                                                 np.asarray(nu_y, dtype=float), ax, ay, b)
             return ux, uy, active.astype(float)
@@ -363,3 +369,25 @@ def array_filter(geo, sx, sy, hx, hy):
         return ux, uy, active.astype(float)
 
     return safe
+
+
+def applied_broken(geo, kept, sx, sy, hx, hy, nu_x, nu_y):
+    """Which robots' applied ``nu`` (N,) breaks a barrier row (§19), from the filter's rows.
+
+    ``kept`` is what :func:`array_filter` left in its ``keep`` dict at the same
+    points. Its rows were pruned for nu_nom (module docstring), and they hold
+    every row a velocity no longer than ``2 |nu_nom|`` can break: an obstacle's
+    row ``n . nu >= -alpha h + n . c_dot`` breaks only while ``alpha h < |nu| +
+    |c_dot|``, a neighbour's (``-(alpha/2) h``) while ``alpha h < 2 |nu|``, a
+    wall's while ``alpha h < |nu|``, all within the pruning's reach for such a
+    nu. So the rows are not queried a second time, unless some robot's applied
+    nu is longer (nu = 0 infeasible against an approaching obstacle) or not
+    finite: then they are queried again for that nu, exactly as
+    :meth:`BarrierGeometry.rows` prunes them.
+    """
+    ax, ay, b = kept["rows"]
+    nom_x, nom_y = kept["nu_nom"]
+    longer = ~(np.hypot(nu_x, nu_y) <= 2.0 * np.hypot(nom_x, nom_y))
+    if longer.any():
+        ax, ay, b, _ = geo.rows(sx, sy, hx, hy, nu_x, nu_y)
+    return barrier_broken(nu_x, nu_y, ax, ay, b)

@@ -58,7 +58,6 @@ import scipy.sparse as sp
 
 from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES
-from blocks.barriers import barrier_broken
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
@@ -66,7 +65,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
 from graphs.scenario import default_scenario
 
-from .barriers import array_filter
+from .barriers import applied_broken, array_filter
 from .compiled import AUTO_MAX_LINES, ContinuousKernel, compiled_or_none
 from .compiled import available as compiled_available
 from .jacobian import JacobianPlan
@@ -271,19 +270,18 @@ class FusedFormation:
                     full = np.zeros(x.shape)
                     full[est_rows] = X[ix[s]]
                     est.append(full)
-            safety = None if geo is None else array_filter(geo, sx, sy, sx, sy)
-            applied = {}
-            if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
+            applied = {}  # §19: the filter's rows and the nu it returns, for the check
+            safety = None if geo is None else array_filter(geo, sx, sy, sx, sy, keep=applied)
+            if safety is not None and lay.moving is not None:
                 safety = _keeping(safety, applied)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
                               zy, ref, est, G, lay.estimated_heading, safety=safety, drift=drift)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
-            if applied and not two:  # the applied nu (scaled, §13) against every row
-                ax_, ay_, b_, _ = geo.rows(sx, sy, sx, sy)
-                ok = code == 0
-                applied["broken"] = ok & barrier_broken(
-                    scale * applied["nu"][0], scale * applied["nu"][1], ax_, ay_, b_)
+            if "nu" in applied and not two:  # the applied nu (scaled, §13) against the rows
+                applied["broken"] = (code == 0) & applied_broken(  # the filter's: no new query
+                    geo, applied, sx, sy, sx, sy, scale * applied["nu"][0],
+                    scale * applied["nu"][1])
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
         return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
                     inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
@@ -297,8 +295,8 @@ class FusedFormation:
         """Per robot, how many columns of ``X`` (at times ``t``) break a barrier row (§19).
 
         The applied nu (the filter's, scaled by §13) against every row of
-        :class:`formation.engines.barriers.BarrierGeometry` at that time
-        (:func:`blocks.barriers.barrier_broken`). Zeros without moving
+        :class:`formation.engines.barriers.BarrierGeometry` at that time that such
+        a nu can break (:func:`formation.engines.barriers.applied_broken`). Zeros without moving
         obstacles or without the CBF (a still barrier is never broken).
         """
         t, X = self._columns(t, X)

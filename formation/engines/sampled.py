@@ -38,7 +38,6 @@ import numpy as np
 from blocks.controller import delayed_consensus_error, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
-from blocks.barriers import barrier_broken
 from blocks.numerics import ARRAYS
 from blocks.obstacle_field import field_drift
 from blocks.robot import exact_arc
@@ -46,7 +45,7 @@ from blocks.sensor import NoiseTable
 from blocks.transformer import zeta_after_hold
 from graphs.builder import ROBOT_OUTPUTS
 
-from .barriers import array_filter
+from .barriers import applied_broken, array_filter
 from .compiled import SampleKernel, compiled_or_none
 from .fused import _keeping, build_fused
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
@@ -215,19 +214,19 @@ class SampledFormation:
                 zx, zy = held_consensus_error(zx, zy, hx, hy, rec[0], rec[1],
                                               (rd.recv, rd.send, rd.lu))
             est = None if est_full is None else tuple(est_full)
-            safety = (None if geo is None else
-                      self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
-            applied = {}
+            applied = {}  # §19: the filter's rows and the nu it returns, for the check
+            safety = (None if geo is None else  # s_bar_j heard like m_j
+                      self._timed(array_filter(geo, sx, sy, hsx, hsy, keep=applied)))
             if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
                 safety = _keeping(safety, applied)
             out = controller_sample(front, zx, zy, ref, est, lay.gains, lay.estimated_heading,
                                     ARRAYS, safety, drift)
-            if applied:  # the held nu (scaled, §13) against every row it could break
+            if "nu" in applied:  # the held nu (scaled, §13) against every row it could break
                 scale = out[SAMPLE_SIGNALS.index("scale")]
                 nux, nuy = scale * applied["nu"][0], scale * applied["nu"][1]
-                # rows pruned for this nu: beyond h = (|nu| + |c_dot|)/alpha none can break
-                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy, nux, nuy)
-                broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(nux, nuy, ax_, ay_, b_)
+                # the filter's own rows: no second query (barriers.applied_broken)
+                broken = (np.asarray(out[FAULT]) == 0) & applied_broken(
+                    geo, applied, sx, sy, hsx, hsy, nux, nuy)
                 self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)

@@ -261,3 +261,98 @@ def test_the_replay_counts_what_the_run_counted():
     np.testing.assert_array_equal(sf.replay_violations(X, Y.shape[1]), ran)
     np.testing.assert_array_equal(sf.barrier_violations, ran)
     assert sf.replay_violations(X, 300).sum() < ran.sum()  # fewer samples, fewer counted
+
+
+def _crowd(seed):
+    """Forty robots' s_bar among six moving obstacles and five wall segments, the filter's
+    rows for random nominal velocities kept (formation.engines.barriers)."""
+    from blocks.obstacle_field import Obstacles
+    from formation.engines.barriers import BarrierGeometry, array_filter
+
+    rng = np.random.default_rng(seed)
+    n, K = 40, 6
+    c = rng.uniform(0.0, 10.0, (K, 2))
+    walls = np.column_stack([rng.uniform(0, 10, (5, 2)), rng.uniform(0, 10, (5, 2))])
+    geo = BarrierGeometry(c, np.full(K, 0.4), np.full(n, 0.15), np.full(n, 0.1), alpha=4.0,
+                          sensing_range=3.0, walls=walls)
+    geo = geo.at(Obstacles(c, 0.4, 1.0, velocities=rng.uniform(-2.0, 2.0, (K, 2))))
+    # robots outside every margin: the filter's QP starts from h >= 0
+    sx, sy = [], []
+    while len(sx) < n:
+        p = rng.uniform(0.0, 10.0, 2)
+        if np.hypot(*(c - p).T).min() > 0.8 and all(np.hypot(p[0] - a, p[1] - b) > 0.5
+                                                    for a, b in zip(sx, sy)):
+            sx.append(p[0])
+            sy.append(p[1])
+    sx, sy = np.array(sx), np.array(sy)
+    nom_x, nom_y = rng.normal(0.0, 0.8, n), rng.normal(0.0, 0.8, n)
+    kept = {}
+    ux, uy, _ = array_filter(geo, sx, sy, sx, sy, keep=kept)(nom_x, nom_y)
+    return rng, geo, kept, sx, sy, ux, uy
+
+
+def test_the_filters_rows_decide_what_every_row_decides(monkeypatch):
+    """formation.engines.barriers.applied_broken (the check of §19 on the filter's own rows)
+    against barrier_broken on every row in sensing range, for applied velocities scaled as
+    §13 does and, for some robots, three times longer: the rows are queried again only
+    when some applied nu is longer than the filter's bound 2 |nu_nom|, and the answer is
+    the same either way."""
+    import formation.engines.barriers as engine_barriers
+    from blocks.barriers import barrier_broken
+    from formation.engines.barriers import applied_broken
+
+    calls = []
+    real_rows = engine_barriers.BarrierGeometry.rows
+    monkeypatch.setattr(engine_barriers.BarrierGeometry, "rows",
+                        lambda self, *a, **k: calls.append(1) or real_rows(self, *a, **k))
+    seen = {False: 0, True: 0}  # broken robots found, without and with a second query
+    for seed in range(12):
+        rng, geo, kept, sx, sy, ux, uy = _crowd(seed)
+        every = real_rows(geo, sx, sy, sx, sy)[:3]  # no nu: nothing pruned
+        bound = 2.0 * np.hypot(*kept["nu_nom"])
+        scale = rng.uniform(0.1, 1.0, sx.size)
+        longer = np.where(scale < 0.3, 3.0, scale)
+        for nux, nuy in ((scale * ux, scale * uy), (longer * ux, longer * uy)):
+            calls.clear()
+            got = applied_broken(geo, kept, sx, sy, sx, sy, nux, nuy)
+            np.testing.assert_array_equal(got, barrier_broken(nux, nuy, *every))
+            again = bool((np.hypot(nux, nuy) > bound).any())
+            assert len(calls) == int(again)
+            seen[again] += int(got.sum())
+    assert seen[False] > 0 and seen[True] > 0
+    # where the second query matters: a slow robot (|nu_nom| = 0.01) before an obstacle
+    # approaching at 0.9 m/s, alpha h = 1: beyond the filter's reach (alpha h < 2 |nu_nom| +
+    # |c_dot| = 0.92), its row n . nu >= -1 + 0.9 is broken by nu = (0.2, 0)
+    from blocks.obstacle_field import Obstacles
+    from blocks.safety import barrier_pad
+    from formation.engines.barriers import BarrierGeometry, array_filter
+
+    alpha, pad = 4.0, float(barrier_pad(0.15, 0.1))
+    d = 0.4 + pad + 1.0 / alpha
+    geo = BarrierGeometry([[d, 0.0]], [0.4], [0.15], [0.1], alpha=alpha, sensing_range=3.0)
+    geo = geo.at(Obstacles([[d, 0.0]], 0.4, 1.0, velocities=[[-0.9, 0.0]]))
+    kept, zero = {}, np.zeros(1)
+    ux, uy, _ = array_filter(geo, zero, zero, zero, zero, keep=kept)(np.array([0.01]), zero)
+    assert kept["rows"][2].size == 0 and ux[0] == 0.01  # no row within the filter's reach
+    calls.clear()
+    assert applied_broken(geo, kept, zero, zero, zero, zero, np.array([0.2]), zero).tolist() \
+        == [True] and len(calls) == 1
+
+
+def test_a_sampled_run_queries_the_barrier_rows_once_per_sample(monkeypatch):
+    """The person crossing: one BarrierGeometry.rows per sample (the filter's), and the
+    violations still counted."""
+    from pathlib import Path
+
+    import formation.engines.barriers as engine_barriers
+    from graphs.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parents[2] / "examples" / "person_crossing.toml")
+    sf = build_sampled(scenario=sc)
+    calls = []
+    real_rows = engine_barriers.BarrierGeometry.rows
+    monkeypatch.setattr(engine_barriers.BarrierGeometry, "rows",
+                        lambda self, *a, **k: calls.append(1) or real_rows(self, *a, **k))
+    X, Y, _ = sf.run(500)
+    assert len(calls) == Y.shape[1] == 500
+    assert sf.barrier_violations.sum() > 0
