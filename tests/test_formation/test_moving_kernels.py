@@ -7,7 +7,11 @@
   drift w = sum_k J_k c_dot_k must change do change (against the same centres frozen);
 - the Jacobian of each kernel against central finite differences of the numpy rhs;
 - whole runs, continuous and sampled at 50 Hz (with a delay);
-- one compiled kernel for scenarios that differ only in the centre expressions.
+- one compiled kernel for scenarios that differ only in the centre expressions;
+- §19's barrier violations: counted in a sampled run of the blocks engine as in the fused
+  one, and judged on the filter's own rows (one query per sample) with the answer of every
+  row in range;
+- a sweep whose [grid] varies the centre expressions, row by row against single runs.
 """
 
 import warnings
@@ -356,3 +360,56 @@ def test_a_sampled_run_queries_the_barrier_rows_once_per_sample(monkeypatch):
     X, Y, _ = sf.run(500)
     assert len(calls) == Y.shape[1] == 500
     assert sf.barrier_violations.sum() > 0
+
+
+# ---------------------------------------------------------------- a sweep over the motion
+
+MOVING_SWEEP = """base = "base.toml"
+[set]
+"simulation.t_final" = 6.0
+"simulation.output_step" = 0.1
+[grid]
+"obstacles[0].center" = [["3.0", "-6.0 + 0.8*t"], ["3.0 - 0.2*t", "-6.0 + 1.6*t"]]
+"gains.k1" = [2.0, 3.0]
+"""
+
+
+def test_a_sweep_over_centre_expressions_equals_the_single_runs(tmp_path):
+    """A [grid] over an obstacle's centre expressions (two speeds across r2's path) and a
+    gain, through formation.sweep.run_sweep on the fused engine (whose float kernels take
+    the motion as time inputs): every row is what formation-sim run says of that scenario,
+    written here by hand."""
+    pytest.importorskip("dask.distributed")
+    import json
+
+    from formation.cli import main
+    from formation.sweep import run_sweep
+    from graphs.writer import dumps
+
+    from test_faults import trap_doc
+    from test_sweep import _assert_row_matches
+
+    base = trap_doc(6.0)
+    base["obstacles"][0]["center"] = [3.0, -6.0]
+    (tmp_path / "base.toml").write_text(dumps(base))
+    (tmp_path / "sweep.toml").write_text(MOVING_SWEEP)
+    table = run_sweep(tmp_path / "sweep.toml", tmp_path / "out", workers=1, engine="fused",
+                      progress=False)
+    centres = [["3.0", "-6.0 + 0.8*t"], ["3.0 - 0.2*t", "-6.0 + 1.6*t"]]
+    assert [json.loads(c) for c in table["obstacles[0].center"]] == [centres[0]] * 2 + \
+        [centres[1]] * 2
+    for row in table.to_dict("records"):
+        doc = trap_doc(6.0)
+        doc["simulation"]["output_step"] = 0.1
+        doc["obstacles"][0]["center"] = json.loads(row["obstacles[0].center"])
+        doc["gains"]["k1"] = row["gains.k1"]
+        f = tmp_path / f"run-{row['run']}.toml"
+        f.write_text(dumps(doc))
+        out = tmp_path / f"run-{row['run']}"
+        code = main(["run", str(f), "--out", str(out), "--engine", "fused", "--quiet",
+                     "--no-plots"])
+        m = json.loads((out / "metrics.json").read_text())
+        assert code == (0 if row["complete"] else 3)
+        _assert_row_matches(row, m)
+    # the two motions are two runs (r2 meets the obstacle differently), not one run twice
+    assert table["r2.min_obstacle_clearance"].nunique() == 4
