@@ -172,6 +172,23 @@ class Obstacles:
         c, v = _motion_at(self.motion, float(t))
         return Obstacles(c, self.inner_radius, self.outer_radius, self.strength, velocities=v)
 
+    def motion_at(self, t):
+        """The centres and velocities at ``t`` as lists of ``[x, y]`` Python floats (the
+        numbers of :meth:`at`, without building a set: the float kernels' time inputs).
+
+        Examples
+        --------
+        >>> from blocks.expressions import parse_expression
+        >>> obs = Obstacles([[0.0, 0.0]], 0.5, 2.0, motion=[(parse_expression("3 - 0.5*t"), 1.0)])
+        >>> obs.motion_at(2.0)
+        ([[2.0, 1.0]], [[-0.5, 0.0]])
+        >>> Obstacles([[1.0, 2.0]], 0.5, 2.0).motion_at(5.0)
+        ([[1.0, 2.0]], [[0.0, 0.0]])
+        """
+        if self.motion is None:
+            return self.centers.tolist(), [[0.0, 0.0] for _ in range(len(self))]
+        return _motion_at(self.motion, float(t))
+
     @classmethod
     def none(cls):
         """The empty obstacle set."""

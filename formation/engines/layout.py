@@ -310,7 +310,7 @@ def time_signals(obstacles):
     """The :class:`TimeSignal` s of a formation whose field obstacles are ``obstacles``.
 
     With a moving centre among them, one signal ``"obstacles"`` of 4 values per
-    obstacle (cx, cy, vx, vy at t, from :meth:`blocks.obstacle_field.Obstacles.at`;
+    obstacle (cx, cy, vx, vy at t, from :meth:`blocks.obstacle_field.Obstacles.motion_at`;
     a still obstacle's velocity is 0), every obstacle's, so that which one moves
     is not structure. Placed, the layout's ``obstacles`` is an :class:`ObstaclesAt`.
 
@@ -331,8 +331,7 @@ def time_signals(obstacles):
     K = len(obstacles)
 
     def values(t):
-        now = obstacles.at(t)
-        c, v = now.centers.tolist(), now.velocities.tolist()
+        c, v = obstacles.motion_at(t)  # the numbers of obstacles.at(t)
         return tuple(q for k in range(K) for q in (c[k][0], c[k][1], v[k][0], v[k][1]))
 
     def place(layout, vals):
