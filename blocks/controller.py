@@ -66,6 +66,7 @@ __all__ = [
     "ControllerGains",
     "consensus_error",
     "delayed_consensus_error",
+    "nominal_rate",
     "wheel_scaling",
     "actuation",
     "control_law",
@@ -281,6 +282,23 @@ def delayed_consensus_error(m_x, m_y, heard_x, heard_y, sr_x, sr_y, LU, diag=Non
     return zx + diag * (m_x - heard_x), zy + diag * (m_y - heard_y)
 
 
+def nominal_rate(z_x, z_y, ff_x, ff_y, k1P):
+    """``Omega0 = -k1 P_i z_i + ff_i``: the rate (13) asks of robot i's exchanged point m_i.
+
+    ``z`` is the consensus error (:func:`consensus_error`), ``ff`` the
+    feed-forward (``s_r_dot`` for a pinned robot, the estimated reference's
+    rate otherwise, §5) and ``k1P`` the product k1 P_i. :func:`law_nominal`
+    takes it for the transformed point; the ``nid`` and ``orca`` baselines of
+    ``formation-sim compare`` for their look-ahead point. Floats or arrays.
+
+    Examples
+    --------
+    >>> nominal_rate(0.5, -1.0, 0.25, 0.0, 2.0)
+    (-0.75, 2.0)
+    """
+    return -k1P * z_x + ff_x, -k1P * z_y + ff_y
+
+
 def _diagonal(i, row):
     for j, w in row:
         if j == i:
@@ -482,9 +500,7 @@ def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
             th_r, thd_r = th_e, thd_e
 
     W = -g.k2 * xp.wrap(theta_bar - th_r) + thd_r
-    k1P = g.k1P
-    o0x = -k1P * z_x + ffx
-    o0y = -k1P * z_y + ffy
+    o0x, o0y = nominal_rate(z_x, z_y, ffx, ffy, g.k1P)
     if drift is not None:  # §18: dm/dt = (I - J_E) nu + w, asked to be Omega0
         o0x, o0y = o0x - drift[0], o0y - drift[1]
     # (I - J_E) s_bar_dot = Omega0 - w   (§10, §18)

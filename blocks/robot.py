@@ -19,9 +19,9 @@ import control as ct
 import numpy as np
 
 from .numerics import FLOATS, namespace
-from .transformer import _period as check_period, sinc_cosc
+from .transformer import _period as check_period, sinc_cosc, transformed_pose
 
-__all__ = ["body_velocity", "unicycle_rates", "exact_arc", "euler_step", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
+__all__ = ["body_velocity", "wheels_for", "lookahead_point", "lookahead_inputs", "unicycle_rates", "exact_arc", "euler_step", "check_period", "robot_update", "robot_output", "wheel_speeds", "make_robot", "STATES", "INPUTS"]
 
 STATES = ["x", "y", "theta"]
 INPUTS = ["w_r", "w_l"]
@@ -39,6 +39,58 @@ def body_velocity(w_r, w_l, r, b):
     (0.5, 0.3333333333333333)
     """
     return 0.5 * r * (w_r + w_l), 0.5 * r / b * (w_r - w_l)
+
+
+def wheels_for(v, omega, r, b):
+    """The inverse of :func:`body_velocity`: ``(w_r, w_l)`` for a forward speed and turn rate.
+
+    ``w_r = (v + b omega)/r``, ``w_l = (v - b omega)/r``. Floats or arrays.
+
+    Examples
+    --------
+    >>> wheels_for(0.5, 1.0 / 3.0, 0.25, 0.75)
+    (3.0, 1.0)
+    >>> body_velocity(*wheels_for(-0.3, 2.0, 0.05, 0.15), 0.05, 0.15)  # round trip
+    (-0.3, 2.0)
+    """
+    return (v + b * omega) / r, (v - b * omega) / r
+
+
+def lookahead_point(x, y, theta, l, xp=None):
+    """The look-ahead (near-identity) point ``p = s + l (cos theta, sin theta)``.
+
+    The coordinate change (5) with the constant ``h = (l, 0, 0)``
+    (:func:`blocks.transformer.transformed_pose`): the point a distance l
+    ahead of the wheel axle, whose velocity the inputs (v, omega) set
+    directly (:func:`lookahead_inputs`). The baselines of ``formation-sim
+    compare`` steer it. Floats or arrays.
+
+    Examples
+    --------
+    >>> px, py = lookahead_point(1.0, 2.0, math.pi / 2, 0.5)
+    >>> round(px, 12), py
+    (1.0, 2.5)
+    """
+    px, py, _ = transformed_pose(x, y, theta, l, 0.0, 0.0, xp)
+    return px, py
+
+
+def lookahead_inputs(nu_x, nu_y, theta, l, xp=None):
+    """``(v, omega)`` that move the look-ahead point (:func:`lookahead_point`) at ``nu``.
+
+    ``p_dot = v (cos, sin)(theta) + l omega (-sin, cos)(theta)``, an
+    invertible map for l > 0, so ``v = cos theta nu_x + sin theta nu_y`` and
+    ``omega = (-sin theta nu_x + cos theta nu_y)/l``. Floats or arrays.
+
+    Examples
+    --------
+    >>> v, w = lookahead_inputs(0.0, 1.0, 0.0, 0.5)   # sideways: turn, no forward speed
+    >>> v, w
+    (0.0, 2.0)
+    """
+    xp = xp or namespace(nu_x, theta)
+    c, s = xp.cos(theta), xp.sin(theta)
+    return c * nu_x + s * nu_y, (c * nu_y - s * nu_x) / l
 
 
 def unicycle_rates(theta, w_r, w_l, r, b, xp=None):
