@@ -12,6 +12,8 @@
                       [--max-frames 400]
     formation-sim sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]
                         [--engine blocks|fused] [--quiet]        (formation/sweep.py)
+    formation-sim compare SUITE.toml --out DIR [--workers N] [--scheduler ADDRESS]
+                          [--keep-runs] [--quiet]                (formation/compare/)
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
@@ -51,7 +53,7 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run,export,animate,sweep}",
+    sub = p.add_subparsers(dest="command", metavar="{graph,run,export,animate,sweep,compare}",
                            parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file (checked as run checks it; the report "
@@ -93,6 +95,9 @@ def _parser():
     from .sweep import add_parser as _sweep_parser  # the sweep verb's own module
 
     _sweep_parser(sub)
+    from .compare import add_parser as _compare_parser  # the compare verb's own package
+
+    _compare_parser(sub)
     return p
 
 
@@ -373,6 +378,10 @@ def main(argv=None):
             from .sweep import cli as _sweep
 
             return _sweep(args)
+        if args.command == "compare":
+            from .compare import cli as _compare
+
+            return _compare(args)
         return _run(args)
     except MissingExtra as exc:  # an optional extra the verb needs is not installed
         return refuse(exc)
