@@ -174,16 +174,20 @@ class BarrierCertificate:
         u = np.array(sol["x"]).reshape(-1)
         return u[0:2 * N:2], u[1:2 * N:2]
 
+    def unicycle_commands(self, ux, uy, theta):
+        """Step 5: ``(w_r, w_l)`` for the points' velocities: v and omega clipped each on its
+        own (``set_velocities``), then each wheel on its own (``_threshold``)."""
+        v, omega = lookahead_inputs(ux, uy, theta, self.l)
+        v = np.clip(v, -self.max_speed, self.max_speed)
+        omega = np.clip(omega, -self.max_turn, self.max_turn)
+        wr, wl = wheels_for(v, omega, self.r, self.b)
+        return np.clip(wr, -self.w_max, self.w_max), np.clip(wl, -self.w_max, self.w_max)
+
     def step(self, t, x, y, theta, ref):
         px, py = lookahead_point(x, y, theta, self.l)
         gx, gy = slots(self.scenario, ref[0], ref[1])
         ux, uy = self.certificate(*self.goal_velocity(px, py, gx, gy), px, py)
-        v, omega = lookahead_inputs(ux, uy, theta, self.l)
-        v = np.clip(v, -self.max_speed, self.max_speed)          # set_velocities
-        omega = np.clip(omega, -self.max_turn, self.max_turn)
-        wr, wl = wheels_for(v, omega, self.r, self.b)
-        return (np.clip(wr, -self.w_max, self.w_max),                # each wheel on its own
-                np.clip(wl, -self.w_max, self.w_max))
+        return self.unicycle_commands(ux, uy, theta)
 
     def facts(self):
         return {"look_ahead": self.l.tolist(), "barrier_gain": BARRIER_GAIN,
