@@ -103,6 +103,11 @@ def summary_markdown(table, suite, meta=None, command=None):
     return "\n".join(lines)
 
 
+def _bars(y, lo, hi):
+    """Error bars below and above y, never negative (an interval's end rounds past y)."""
+    return [np.maximum(np.nan_to_num(y - lo), 0.0), np.maximum(np.nan_to_num(hi - y), 0.0)]
+
+
 def _against_n(table, column, path, ylabel, rate=False):
     import matplotlib
 
@@ -120,13 +125,13 @@ def _against_n(table, column, path, ylabel, rate=False):
                 y = np.array([r["success_rate"] for r in rs])
                 lo = np.array([r["wilson"][0] for r in rs])
                 hi = np.array([r["wilson"][1] for r in rs])
-                ax.errorbar(n, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=c)
+                ax.errorbar(n, y, yerr=_bars(y, lo, hi), marker="o", capsize=3, label=c)
             else:
                 q = [r[column] for r in rs]
                 y = np.array([np.nan if v is None else v[0] for v in q])
                 lo = np.array([np.nan if v is None else v[1] for v in q])
                 hi = np.array([np.nan if v is None else v[2] for v in q])
-                ax.errorbar(n, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=c)
+                ax.errorbar(n, y, yerr=_bars(y, lo, hi), marker="o", capsize=3, label=c)
         ax.set_title(sc, fontsize=10)
         ax.set_xlabel("n (robots)")
         ax.set_ylabel(ylabel)
