@@ -12,11 +12,20 @@
                       [--max-frames 400]
     formation-sim sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]
                         [--engine blocks|fused] [--quiet]        (formation/sweep.py)
+    formation-sim live SCENARIO.toml [--robot NAME] [--lockstep] [--out DIR] [--quiet]
+                       [--no-plots] [--t-final T] [--cmd-vel twist|twist_stamped]
+                       [--namespace NS] [--odom-timeout S] [--wait S] [--start EPOCH]
+                       [--foxglove [PORT]]                       (formation/live*.py)
+    formation-sim fake-robots SCENARIO.toml [--lockstep] [--noise] [--cmd-vel ...]
+                       [--namespace NS] [--quiet]
 
 Exit codes: 0 success; 2 refused input (one line on stderr naming the file,
 the key and the reason; nothing written); 3 the run stopped early (fault or
 solver failure): the partial trajectory and ``metrics.json`` with
-``"complete": false`` are written.
+``"complete": false`` are written. ``live`` exits 3 too when a robot's
+odometry went stale, the controller faulted or could not keep up (zero
+twists were sent to every robot first), and 0 when it was stopped by
+SIGINT or SIGTERM (zero twists first).
 """
 
 import argparse
@@ -51,7 +60,8 @@ def _warn_line(w):
 def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
-    sub = p.add_subparsers(dest="command", metavar="{graph,run,export,animate,sweep}",
+    sub = p.add_subparsers(dest="command",
+                           metavar="{graph,run,export,animate,sweep,live,fake-robots}",
                            parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file (checked as run checks it; the report "
@@ -93,6 +103,7 @@ def _parser():
     from .sweep import add_parser as _sweep_parser  # the sweep verb's own module
 
     _sweep_parser(sub)
+    _live_parsers(sub)
     return p
 
 
@@ -356,6 +367,274 @@ def _animate(run_dir, out=None, fps=20.0, speed=1.0, max_frames=400, quiet=False
     return 0
 
 
+# ---------------------------------------------------------------------------- live
+
+
+def _live_parsers(sub):
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("scenario", help="scenario TOML file with [control] rate (and "
+                        "optionally [live])")
+    common.add_argument("--cmd-vel", choices=("twist", "twist_stamped"), default=None,
+                        help="override [live] cmd_vel: geometry_msgs/Twist (default) or "
+                        "TwistStamped")
+    common.add_argument("--namespace", default=None, help="override [live] namespace: a "
+                        "prefix of every topic (/NS/<robot>/odom)")
+    common.add_argument("--lockstep", action="store_true",
+                        help="one period per full set of odometry (live) or of commands "
+                        "(fake-robots): deterministic, equal to formation-sim run")
+    common.add_argument("--quiet", action="store_true", help="nothing on stdout")
+    lv = sub.add_parser("live", parents=[common], help="run the sampled controller on robots "
+                        "over ROS 2 (/<robot>/odom in, /<robot>/cmd_vel out)")
+    lv.add_argument("--robot", default=None, help="run this robot's controller only "
+                    "(distributed: one node per robot, exchanging m and s_bar)")
+    lv.add_argument("--out", default=None, help="write a run folder (scenario.toml, "
+                    "trajectory.csv, metrics.json, live_samples.csv, figures)")
+    lv.add_argument("--no-plots", action="store_true", help="--out: no figures")
+    lv.add_argument("--t-final", type=float, default=None, help="override [simulation].t_final")
+    lv.add_argument("--odom-timeout", type=float, default=None,
+                    help="override [live] odom_timeout (s; default 5 periods)")
+    lv.add_argument("--wait", type=float, default=30.0,
+                    help="s to wait for the robots' first odometry (default 30)")
+    lv.add_argument("--start", type=float, default=None,
+                    help="--robot in real time: ROS time (epoch seconds) of sample 0, the same "
+                    "for every node")
+    lv.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                    help="stream the run to Foxglove on ws://127.0.0.1:PORT (default 8765; "
+                    "the [live] extra)")
+    fk = sub.add_parser("fake-robots", parents=[common], help="stand-in robots for live: "
+                        "exact arcs of the commanded twists, odometry at the rate")
+    fk.add_argument("--noise", action="store_true",
+                    help="add the scenario's [noise] to the published odometry")
+
+
+def _live_setup(args):
+    """The scenario and settings of live / fake-robots, checked: ``(scenario, settings)``,
+    or an exit code."""
+    import dataclasses
+
+    from .live import live_refusal, load_live
+    from .live_ros import load_rclpy, topic_refusal
+
+    try:
+        scenario, settings = load_live(args.scenario)
+    except ScenarioError as exc:
+        return refuse(exc), None
+    src = args.scenario
+    over = {k: v for k, v in (("cmd_vel", args.cmd_vel), ("namespace", args.namespace),
+                              ("odom_timeout", getattr(args, "odom_timeout", None)))
+            if v is not None}
+    if "odom_timeout" in over and not (math.isfinite(over["odom_timeout"])
+                                       and over["odom_timeout"] > 0):
+        return refuse(f"--odom-timeout: must be a number of seconds > 0, got "
+                      f"{over['odom_timeout']}"), None
+    settings = dataclasses.replace(settings, **over)
+    problem = live_refusal(scenario, src, getattr(args, "robot", None))
+    if problem:
+        return refuse(problem), None
+    load_rclpy(f"formation-sim {args.command}")
+    problem = topic_refusal(settings, [r.name for r in scenario.robots], src)
+    if problem:
+        return refuse(problem), None
+    return scenario, settings
+
+
+def _build_live(scenario, src):
+    """The live engine (warnings as lines), or a refusal's exit code."""
+    from graphs.lemma1 import Lemma1Warning
+    from graphs.topology import TopologyError
+
+    from .live import build_live_engine
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", Lemma1Warning)
+            eng = build_live_engine(scenario)
+    except (TopologyError, ValueError) as exc:
+        return refuse(f"{src}: {exc}")
+    for w in caught:
+        _warn_line(w)
+    return eng
+
+
+def _live(args):
+    from .live import RobotLoop, CentralLoop, live_result, samples_table
+    from .simulate import sample_count
+
+    scenario, settings = _live_setup(args)
+    if settings is None:
+        return scenario
+    src = args.scenario
+    if args.t_final is not None:
+        if not (math.isfinite(args.t_final) and args.t_final > 0):
+            return refuse(f"--t-final: must be a finite number > 0, got {args.t_final}")
+        scenario = scenario.with_simulation(t_final=args.t_final,
+                                            output_step=min(scenario.simulation.output_step,
+                                                            args.t_final))
+    if args.start is not None and (args.robot is None or args.lockstep):
+        return refuse("--start: the common start of the nodes of a distributed run in real "
+                      "time; it needs --robot and no --lockstep")
+    if args.robot is not None and not args.lockstep and args.start is None:
+        return refuse("--robot in real time needs --start EPOCH (ROS time of sample 0, the "
+                      "same for every node: their reference clocks must agree; docs/live.md)")
+    if not (math.isfinite(args.wait) and args.wait > 0):
+        return refuse(f"--wait: must be a number of seconds > 0, got {args.wait}")
+    if args.out is not None:
+        probe = os.path.abspath(args.out)
+        if os.path.exists(probe) and not os.path.isdir(probe):
+            return refuse(f"--out: {args.out} exists and is not a folder")
+        while not os.path.exists(probe):
+            probe = os.path.dirname(probe)
+        if not os.access(probe, os.W_OK):
+            return refuse(f"--out: {args.out} cannot be created or written ({probe})")
+    if args.robot is not None:
+        scenario = _distributed_scenario(scenario)
+    eng = _build_live(scenario, src)
+    if isinstance(eng, int):
+        return eng
+    fox = None
+    if args.foxglove is not None:
+        from .live_foxglove import FoxgloveView, foxglove_refusal
+
+        problem = foxglove_refusal(args.foxglove)
+        if problem:
+            return refuse(problem)
+        fox = FoxgloveView(eng, args.foxglove, robot=args.robot)
+    n = sample_count(scenario.simulation.t_final, eng.period)
+    mode = "lockstep" if args.lockstep else "real time"
+    if not args.quiet:
+        who = f"robot {args.robot}" if args.robot else f"{len(scenario.robots)} robots"
+        sys.stdout.write(f"live: {who} at {1 / eng.period:g} Hz ({mode}), {n} samples; "
+                         f"commands on {settings.topic('<robot>', 'cmd_vel')}"
+                         + (f", Foxglove on ws://127.0.0.1:{args.foxglove}" if fox else "")
+                         + "\n")
+        sys.stdout.flush()
+    from . import live_ros
+
+    import time as _time
+
+    t0 = _time.perf_counter()
+    try:
+        if args.robot is None:
+            loop = CentralLoop(eng)
+            if fox is not None:
+                fox.attach(loop)
+            outcome = live_ros.run_central(loop, settings, n_samples=n, lockstep=args.lockstep,
+                                           wait=args.wait, observer=fox)
+        else:
+            loop = RobotLoop(eng, args.robot)
+            if fox is not None:
+                fox.attach(loop)
+            outcome = live_ros.run_robot(loop, settings, n_samples=n, lockstep=args.lockstep,
+                                         start=args.start, wait=args.wait, observer=fox)
+    finally:
+        if fox is not None:
+            fox.close()
+    wall = _time.perf_counter() - t0
+    stop = outcome.stop
+    live_doc = {"mode": mode, "robot": args.robot, "stop": stop.to_dict(),
+                "cmd_vel": settings.cmd_vel, "namespace": settings.namespace,
+                "odom_timeout": settings.timeout(eng.period), **outcome.stats.summary(lockstep=args.lockstep)}
+    if args.robot is not None:
+        live_doc.update(_lags(outcome.extra))
+    if fox is not None:
+        live_doc["parameter_changes"] = fox.changes
+    if args.out is not None and loop.signals:
+        os.makedirs(args.out, exist_ok=True)
+        names, data = samples_table(loop)
+        np.savetxt(os.path.join(args.out, "live_samples.csv"), data, delimiter=",",
+                   header=",".join(names), comments="", fmt="%.17g")
+        if args.robot is None:
+            from .metrics import run_metrics
+            from .runner import Run
+
+            res = live_result(loop, wall, scenario.simulation.t_final,
+                              complete=stop.reason == "complete", mode=mode)
+            sc = eng.formation.scenario
+            metrics = run_metrics(res, sc, eng.formation.lemma1)
+            metrics["live"] = live_doc
+            _write_outputs(args.out, Run(eng, res, metrics), sc, plots=not args.no_plots)
+        else:
+            with open(os.path.join(args.out, "live.json"), "w") as fh:
+                json.dump(_finite_or_null(live_doc), fh, indent=2, allow_nan=False,
+                          default=_json_default)
+                fh.write("\n")
+    if not args.quiet:
+        sys.stdout.write(_live_summary(live_doc, args.out) + "\n")
+    if stop.reason != "complete":
+        sys.stderr.write(f"{PROG}: live: {stop.message}\n")
+    return stop.code
+
+
+def _lags(extra):
+    """A distributed node's statistics of what it heard: samples of lag per robot."""
+    from .live import percentiles
+
+    return {"needs": extra.get("needs", []), "waiting_samples": extra.get("waiting_samples", 0),
+            "heard_lag_samples": {r: percentiles(v) for r, v in extra.get("heard_lag",
+                                                                           {}).items()}}
+
+
+def _distributed_scenario(scenario):
+    """A distributed node hears what the network delivers: the scenario's simulated delay
+    and radio are not applied (a warning says so)."""
+    import dataclasses
+
+    from graphs.specs import NetworkSpec
+
+    if scenario.control.delay_samples or scenario.network.present:
+        warn_line("--robot: [control] delay_samples and [network] model a radio; a distributed "
+                  "node hears what the real network delivers, so they are not applied")
+        scenario = scenario.replace(control=dataclasses.replace(scenario.control,
+                                                                delay_samples=0),
+                                    network=NetworkSpec())
+    return scenario
+
+
+def _live_summary(doc, out):
+    def ms(d):
+        return "n/a" if not d else f"p50 {d['p50']:.3g} ms, p99 {d['p99']:.3g} ms, max {d['max']:.3g} ms"
+
+    lines = [f"live ({doc['mode']}): {doc['samples']} samples; {doc['stop']['message']}"]
+    if doc["mode"] == "real time":
+        lines.append(f"  period jitter {ms(doc['jitter_ms'])}; lateness {ms(doc['lateness_ms'])}; "
+                     f"{doc['late_commands']} commands late beyond one period")
+        for r, a in doc["odom_age_ms"].items():
+            lines.append(f"  {r}: odometry age at use {ms(a)}")
+    lines.append(f"  compute per sample {ms(doc['compute_ms'])}"
+                 + (f"; interval between samples {ms(doc['interval_ms'])}"
+                    if doc["mode"] == "lockstep" else ""))
+    if out:
+        lines.append(f"wrote {out}/")
+    return "\n".join(lines)
+
+
+def _fake_robots(args):
+    from .live_fake import run_fake
+
+    scenario, settings = _live_setup(args)
+    if settings is None:
+        return scenario
+    if args.noise and not scenario.noise.active:
+        return refuse(f"{args.scenario}: --noise: the scenario has no [noise] pose_std > 0")
+    from .engines import build_system
+
+    try:
+        eng = build_system("fused", None, scenario)
+    except ValueError as exc:
+        return refuse(f"{args.scenario}: {exc}")
+
+    def ready(names):
+        if not args.quiet:
+            sys.stdout.write(f"fake-robots: {', '.join(names)} on "
+                             f"{settings.topic('<robot>', 'odom')} at {1 / eng.period:g} Hz"
+                             f"{' (lockstep)' if args.lockstep else ''}"
+                             f"{', with the scenario noise' if args.noise else ''}\n")
+            sys.stdout.flush()
+
+    run_fake(eng, settings, lockstep=args.lockstep, noise=args.noise, on_ready=ready)
+    return 0
+
+
 def main(argv=None):
     """Entry point of the ``formation-sim`` console script."""
     args = _parser().parse_args(argv)
@@ -373,6 +652,10 @@ def main(argv=None):
             from .sweep import cli as _sweep
 
             return _sweep(args)
+        if args.command == "live":
+            return _live(args)
+        if args.command == "fake-robots":
+            return _fake_robots(args)
         return _run(args)
     except MissingExtra as exc:  # an optional extra the verb needs is not installed
         return refuse(exc)

@@ -262,6 +262,18 @@ class SampledFormation:
         link.send(k, m)
         return sig
 
+    def exchanged(self, k, X):
+        """What every robot sends its neighbours at sample k: ``(m_x, m_y, s_bar_x, s_bar_y)``,
+        arrays over robots, from the state ``X`` read through the sensor.
+
+        One :meth:`sample` with this sample's own data (nothing is sent on
+        any link). A controller that runs one robot
+        (:mod:`formation.live`'s distributed node) sends its own entries
+        before it hears its neighbours', then calls :meth:`controller_step`.
+        """
+        return self.sample(k * self.period, np.asarray(X, dtype=float), self.noise_table[k],
+                           None)[1]
+
     def _behind_radio(self, link):
         """``link`` behind :attr:`radio`: a :class:`Link` gets one RadioLink for its life."""
         if self.radio is None or isinstance(link, RadioLink):
