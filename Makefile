@@ -14,7 +14,7 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	touch $@
 
 $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[test,sweep,ros,irsim,video]'
+	$(BIN)/python -m pip install --quiet -e '.[test,sweep,ros,irsim,video,live]'
 	touch $@ $(VENV)/.installed
 
 demo: $(VENV)/.installed

@@ -258,6 +258,13 @@ class CentralLoop:
         self.k = k + 1
         return sig
 
+    def retune(self, eng):
+        """From the next sample on, the controller is ``eng``'s: the same robots and states,
+        other gains (the Foxglove view's parameters)."""
+        if tuple(eng.layout.names) != self.names or eng.nstates != self.eng.nstates:
+            raise ValueError("retune: another formation (robots or states differ)")
+        self.eng = eng
+
     def commands(self, sig):
         """``(v, omega)`` of every robot from a sample's signals: (2) of the held wheels."""
         from .engines.sample_step import SAMPLE_SIGNALS
@@ -382,6 +389,11 @@ class RobotLoop(CentralLoop):
         self.heard_link.own(sent)
         self._pending = (k, X)
         return tuple(float(v[self.i]) for v in sent)
+
+    def heard_point(self, j):
+        """The s_bar last heard from robot index ``j``, or None."""
+        vals = self.heard_link.received.get(j)
+        return None if vals is None else (vals[2], vals[3])
 
     def sample(self, k, heard):
         """Sample ``k``'s second half: the law on ``heard`` (what arrived from the robots of

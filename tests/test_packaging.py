@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-EXTRAS = ("dask", "distributed", "pandas", "tqdm", "rosbags")
+EXTRAS = ("dask", "distributed", "pandas", "tqdm", "rosbags", "rclpy", "geometry_msgs", "nav_msgs",
+          "foxglove")
 
 # Runs `formation.cli.main(argv)` with EXTRAS unimportable; prints the exit code and the
 # extras something tried to import, as JSON, on the last line of stdout.
@@ -94,8 +95,10 @@ def test_pyproject_keeps_the_extras_out_of_the_core():
     assert core == {"control", "numpy", "scipy", "networkx", "matplotlib", "numba"}
     extras = project["optional-dependencies"]
     named = {k: {d.split(">")[0].split("<")[0].split("[")[0] for d in v} for k, v in extras.items()}
-    assert named["sweep"] == {"dask", "pandas", "tqdm"} and named["ros"] == {"rosbags"}
-    assert {"test", "sweep", "ros", "irsim", "video"} <= set(named)
+    assert named["sweep"] == {"dask", "pandas", "tqdm"}
+    assert named["ros"] == {"rosbags", "ros-rclpy", "ros-geometry-msgs", "ros-nav-msgs"}
+    assert named["live"] == {"foxglove-sdk"}
+    assert {"test", "sweep", "ros", "irsim", "video", "live"} <= set(named)
 
 
 def test_the_lower_bounds_file_pins_every_lower_bound():
