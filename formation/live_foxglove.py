@@ -146,32 +146,32 @@ class FoxgloveView:
             self._retune(k + 1, pending)
 
     def _retune(self, k, pending):
-        """Rebuild the controller with the changed gains; a refused value is kept as it was."""
+        """Rebuild the controller with the changed parameters, each checked on its own: a
+        refused value keeps the old one and says why."""
         from graphs.scenario import ScenarioError
 
         from .live import build_live_engine
 
-        sc = self.scenario
-        new = {n: v for n, v in pending.items() if v != self._values.get(n)}
-        if not new:
-            return
-        try:
-            changed = sc.replace(**{n: new[n] for n in ("k1", "k2") if n in new})
-            if "alpha" in new:
-                changed = changed.replace(safety=dataclasses.replace(changed.safety,
-                                                                     alpha=new["alpha"]))
-            eng = build_live_engine(changed)
-        except (ScenarioError, ValueError) as exc:
-            warn_line(f"--foxglove: parameter change {new} refused: {exc}")
-            self.server.publish_parameter_values(self._parameters())
-            return
-        self.loop.retune(eng)
-        self.eng, self.scenario = eng, changed
-        self._values.update(new)
-        self.changes.append({"sample": k, "t": k * self.loop.period, **new})
-        sys.stderr.write(f"formation-sim: --foxglove: from sample {k} (t = "
-                         f"{k * self.loop.period:g} s): "
-                         + ", ".join(f"{n} = {v:g}" for n, v in new.items()) + "\n")
+        sc, new = self.scenario, {}
+        for name in PARAMETERS:
+            v = pending.get(name)
+            if v is None or v == self._values.get(name):
+                continue
+            try:
+                cand = (sc.replace(safety=dataclasses.replace(sc.safety, alpha=v))
+                        if name == "alpha" else sc.replace(**{name: v}))
+            except (ScenarioError, ValueError) as exc:
+                warn_line(f"--foxglove: {name} = {v:g} refused: {exc}")
+                continue
+            sc, new[name] = cand, v
+        if new:
+            self.loop.retune(build_live_engine(sc))
+            self.eng, self.scenario = self.loop.eng, sc
+            self._values.update(new)
+            self.changes.append({"sample": k, "t": k * self.loop.period, **new})
+            sys.stderr.write(f"formation-sim: --foxglove: from sample {k} (t = "
+                             f"{k * self.loop.period:g} s): "
+                             + ", ".join(f"{n} = {v:g}" for n, v in new.items()) + "\n")
         self.server.publish_parameter_values(self._parameters())
 
     def _parameters(self):
