@@ -413,7 +413,7 @@ def percentiles(values, scale=1.0):
 
     Examples
     --------
-    >>> percentiles([1.0, 2.0, 3.0, 4.0], scale=1000.0)
+    >>> {k: round(v, 9) for k, v in percentiles([1.0, 2.0, 3.0, 4.0], scale=1000.0).items()}
     {'p50': 2500.0, 'p99': 3970.0, 'max': 4000.0, 'n': 4}
     >>> percentiles([]) is None
     True
