@@ -6,7 +6,7 @@
     formation-sim run [SCENARIO.toml] [--out DIR] [--no-obstacles]
                       [--engine blocks|fused] [--t-final T] [--method M] [--quiet]
                       [--no-plots] [--bag] [--animate] [--plant exact|irsim] [--verbose]
-                      [--pairwise-distances]
+                      [--pairwise-distances] [--foxglove [PORT]]
     formation-sim export RUN_DIR --bag [--storage mcap|sqlite3] [--start-time S] [--out DIR]
     formation-sim animate RUN_DIR [--out FILE.gif|FILE.mp4] [--fps 20] [--speed 1]
                       [--max-frames 400]
@@ -88,6 +88,9 @@ def _parser():
                    "by the fused engine's sampled controller (needs [control] rate and the [irsim] extra)")
     r.add_argument("--verbose", action="store_true", help="--plant irsim: ir-sim's own log on stdout")
     r.add_argument("--animate", action="store_true", help="also write RUN_DIR/animation.gif")
+    r.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="stream a sampled run to Foxglove on ws://127.0.0.1:PORT as it is computed "
+                   "(default 8765; the [live] extra; docs/live.md)")
     e = sub.add_parser("export", help="convert a run folder (written by run) for other tools")
     e.add_argument("run_dir", metavar="RUN_DIR", help="a folder written by formation-sim run")
     e.add_argument("--bag", action="store_true", help="a ROS 2 bag (rosbag2 format 8): DIR/rosbag2/")
@@ -286,6 +289,16 @@ def _run(args):
         engine, problem = "fused", irsim.refusal(scenario, src)
         if problem:
             return refuse(problem)
+    plant = irsim.IrsimPlant(args.verbose) if args.plant == "irsim" else None
+    if args.foxglove is not None:  # docs/live.md: the sampled loop, streamed sample by sample
+        from .live_foxglove import FoxglovePlant
+
+        if args.plant == "irsim" or engine == "blocks" and args.engine:
+            return refuse("--foxglove: streams the fused engine's sampled loop on the built-in "
+                          "plant (no --plant irsim, no --engine blocks)")
+        if scenario.control.rate is None:
+            return refuse(f"{src}: --foxglove: needs a sampled scenario ([control] rate)")
+        engine, plant = "fused", FoxglovePlant(args.foxglove)
     if args.bag:  # refused before the run: nothing is written
         from .rosbag import BagError, check_output
         try:
@@ -298,8 +311,7 @@ def _run(args):
             warnings.simplefilter("ignore", RadioSilenceWarning)
             warnings.simplefilter("ignore", BarrierViolationWarning)  # one line below
             run = run_scenario(scenario, engine, progress=progress, on_warning=_warn_line,
-                               plant=irsim.IrsimPlant(args.verbose) if args.plant == "irsim"
-                               else None)
+                               plant=plant)
     except RunRefused as exc:  # nothing was computed, nothing is written
         return refuse(f"{src}: {exc}")
     result = run.result

@@ -1,5 +1,8 @@
 """``live --foxglove [PORT]``: watch a live run in Foxglove, and retune it while it runs.
 
+``formation-sim run --foxglove`` streams a sampled run the same way, as it
+is computed (:class:`FoxglovePlant`).
+
 The adapter to ``foxglove-sdk`` (the ``[live]`` extra, import
 ``foxglove``). It starts Foxglove's WebSocket server on
 ``ws://127.0.0.1:PORT`` (default 8765; open it from Foxglove with
@@ -32,7 +35,7 @@ import numpy as np
 
 from .refusal import MissingExtra, require, warn_line
 
-__all__ = ["foxglove_refusal", "load_foxglove", "FoxgloveView", "PARAMETERS"]
+__all__ = ["foxglove_refusal", "load_foxglove", "FoxgloveView", "FoxglovePlant", "PARAMETERS"]
 
 #: The parameters a Foxglove client may change while the run goes on.
 PARAMETERS = ("k1", "k2", "alpha")
@@ -268,3 +271,61 @@ class FoxgloveView:
     def close(self):
         """Stop the server."""
         self.server.stop()
+
+
+class FoxglovePlant:
+    """``formation-sim run --foxglove``: the built-in plant, with each sample streamed.
+
+    A :class:`formation.plant.Plant` for a sampled loop (the fused engine
+    on a scenario with ``[control] rate``): the loop's own controller step
+    (:class:`formation.live.CentralLoop` of the run's engine, its sensor
+    noise included) on robots that move along the exact arcs
+    (:class:`formation.live_fake.FakeRobots`, the sampled engine's plant),
+    and a :class:`FoxgloveView` after each sample, as it is computed. The
+    result is the sampled run's (``tests/test_formation/test_live_loops.py``
+    checks the loop against the engine to 1e-9); ``extra["plant_metrics"]``
+    holds the parameter changes made from Foxglove.
+    """
+
+    name = "exact"
+
+    def __init__(self, port):
+        self.port = int(port)
+
+    def refusal(self, system):
+        sc = system.formation.scenario
+        if not hasattr(system, "controller_step"):
+            return (f"{sc.source}: run --foxglove: streams the sampled loop sample by sample: "
+                    "needs [control] rate and the fused engine (--engine fused)")
+        return foxglove_refusal(self.port)
+
+    def simulate(self, system, *, progress=False):
+        import time
+
+        from .live import CentralLoop
+        from .live_fake import FakeRobots
+        from .simulate import sample_count, sampled_result
+
+        sc = system.formation.scenario
+        t0 = time.perf_counter()
+        loop, fake = CentralLoop(system), FakeRobots(system)
+        view = FoxgloveView(system, self.port)
+        view.attach(loop)
+        kf = None
+        try:
+            for k in range(sample_count(sc.simulation.t_final, system.period)):
+                sig = loop.sample(k, fake.pose)
+                if loop.faults(sig).any():
+                    kf = k
+                    break
+                v, w = loop.commands(sig)
+                fake.t[:] = 0.0
+                fake.twist[:] = np.stack([v, w], axis=1)
+                fake.advance(system.period)
+                view(k, loop, sig)
+        finally:
+            view.close()
+        _, X, Y = loop.record()  # the states at the samples, as eng.run gives them
+        return sampled_result(system, sc.simulation.t_final, sc.simulation.output_step, X, Y,
+                              kf, t0, extra={"plant_metrics": {"foxglove_parameter_changes":
+                                                               view.changes}})

@@ -360,3 +360,29 @@ def test_the_foxglove_view_streams_the_scene_and_takes_a_gain_change():
         plain.sample(k, poses[k])
     assert np.abs(redo.signals[2] - loop.signals[2]).max() < 1e-12
     assert np.abs(plain.signals[2] - loop.signals[2]).max() > 1e-6  # k1 made a difference
+
+
+def test_run_with_foxglove_streams_the_sampled_run_itself(tmp_path, capsys):
+    pytest.importorskip("foxglove", reason="the [live] extra (foxglove-sdk) is not installed")
+    import socket
+
+    from formation.cli import main
+
+    sc = tmp_path / "five.toml"
+    sc.write_text(five_toml())
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    assert main(["run", str(sc), "--foxglove", str(port), "--out", str(tmp_path / "fx"),
+                 "--quiet", "--no-plots"]) == 0
+    assert main(["run", str(sc), "--engine", "fused", "--out", str(tmp_path / "plain"),
+                 "--quiet", "--no-plots"]) == 0
+    a = np.genfromtxt(tmp_path / "fx" / "trajectory.csv", delimiter=",", names=True)
+    b = np.genfromtxt(tmp_path / "plain" / "trajectory.csv", delimiter=",", names=True)
+    assert a.shape == b.shape and a.dtype.names == b.dtype.names
+    for col in a.dtype.names:
+        assert np.all(np.abs(a[col] - b[col]) <= 1e-9 * np.maximum(1, np.abs(b[col]))), col
+    m = json.loads((tmp_path / "fx" / "metrics.json").read_text())
+    assert m["complete"] and m["foxglove_parameter_changes"] == []
+    code = main(["run", "--foxglove", str(port), "--out", str(tmp_path / "no")])
+    assert code == 2 and "needs a sampled scenario" in capsys.readouterr().err
