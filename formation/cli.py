@@ -571,7 +571,7 @@ def _live(args):
                           default=_json_default)
                 fh.write("\n")
     if not args.quiet:
-        sys.stdout.write(_live_summary(live_doc, args.out) + "\n")
+        sys.stdout.write(_live_summary(live_doc, args.out if loop.signals else None) + "\n")
     if stop.reason != "complete":
         sys.stderr.write(f"{PROG}: live: {stop.message}\n")
     return stop.code

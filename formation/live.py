@@ -233,6 +233,16 @@ class CentralLoop:
         self._r = np.array([g.r for g in (r.gains for r in lay.robots)])
         self._b = np.array([g.b for g in (r.gains for r in lay.robots)])
 
+    def warm_up(self):
+        """Run the controller once on the initial state and forget it: the first call of a
+        kernel costs more than the others (imports, caches), and sample 0 is due on time."""
+        from .engines.sampled import Link
+
+        eng = self.eng
+        eng.exchanged(0, eng.x0)
+        eng.controller_step(0, np.array(eng.x0, dtype=float), Link(eng.delay))
+        eng.cbf_seconds, eng.barrier_violations = 0.0, np.zeros(eng.n, dtype=int)
+
     def initial_poses(self):
         """The scenario's initial poses, (robots, 3)."""
         ix, iy, it = self._poses.ix
@@ -380,9 +390,15 @@ class RobotLoop(CentralLoop):
         out[self._own] = X[self._own]
         return out
 
+    def _check(self, k):
+        if not self.signals:  # a node may join a running formation at any sample
+            self.k = k
+        super()._check(k)
+
     def send(self, k, pose):
         """Sample ``k``'s first half: the robot's own ``(m_x, m_y, s_bar_x, s_bar_y)`` from its
-        measured ``pose`` (x, y, yaw)."""
+        measured ``pose`` (x, y, yaw). The first sample may be any k (a node that starts late
+        joins the running formation there, from its initial states)."""
         self._check(k)
         X = self._with_own(self._poses.put(self.X, pose))
         sent = self.eng.exchanged(k, X)

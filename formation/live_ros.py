@@ -352,6 +352,7 @@ def run_central(loop, settings, *, n_samples, lockstep=False, wait=30.0, domain_
     names, T = loop.names, loop.period
     timeout = settings.timeout(T)
     stats = LoopStats(T, names)
+    loop.warm_up()
     ses = Session("formation_live", domain_id)
     cmds = None
     try:
@@ -473,10 +474,10 @@ def _lockstep_central(ses, loop, odom, cmds, stats, n, timeout, observer):
 class _States:
     """The other robots' ``formation/state`` as it arrives: latest and by sample."""
 
-    def __init__(self, session, settings, names, period, lockstep):
+    def __init__(self, session, settings, names, period, lockstep, epoch=0.0):
         from geometry_msgs.msg import PoseArray
 
-        self.period, self.lockstep = period, lockstep
+        self.period, self.lockstep, self.epoch = period, lockstep, epoch
         self.latest = {j: None for j in names}  # (values, k, arrival monotonic)
         self.by_sample = {j: {} for j in names}
         self.topics = {j: settings.topic(r, "formation/state") for j, r in names.items()}
@@ -489,7 +490,8 @@ class _States:
             return
         m, s = msg.poses[0].position, msg.poses[1].position
         vals = (float(m.x), float(m.y), float(s.x), float(s.y))
-        k = sample_of(msg.header.stamp, self.period)
+        k = int(round((seconds_of(msg.header.stamp) - self.epoch) / self.period)) \
+            if self.epoch else sample_of(msg.header.stamp, self.period)
         self.latest[j] = (vals, k, time.monotonic())
         if self.lockstep:
             self.by_sample[j][k] = vals
@@ -530,6 +532,7 @@ def run_robot(loop, settings, *, n_samples, lockstep=False, start=None, wait=30.
     names = {j: loop.names[j] for j in loop.needs}
     timeout = settings.timeout(T)
     stats = LoopStats(T, [r])
+    loop.warm_up()
     ses = Session(f"formation_live_{r}", domain_id)
     cmds = None
     extra = {"needs": list(names.values()), "heard_lag": {n: [] for n in names.values()},
@@ -537,7 +540,8 @@ def run_robot(loop, settings, *, n_samples, lockstep=False, start=None, wait=30.
     try:
         odom = _Odometry(ses, settings, [r], T, lockstep)
         cmds = _Commands(ses, settings, [r])
-        states = _States(ses, settings, names, T, lockstep)
+        states = _States(ses, settings, names, T, lockstep,
+                         0.0 if lockstep or start is None else float(start))
         state_pub = ses.publisher(PoseArray, settings.topic(r, "formation/state"),
                                   _qos(True, 100 if lockstep else 10))
         n_listen = len(listeners(lay, i))
@@ -619,6 +623,9 @@ def _realtime_robot(ses, loop, odom, cmds, states, state_pub, stats, n, timeout,
     wall0 = time.time() if start is None else float(start)
     mono0 = time.monotonic() + (wall0 - time.time())  # sample 0 on the monotonic clock
     k = max(0, int(math.ceil((time.monotonic() - mono0) / T)))  # a node started late joins in
+    if k >= n:
+        return Stop("no_data", f"--start: sample 0 was {time.monotonic() - mono0:.3g} s ago, "
+                    f"after the run's {n} samples: this node started too late", r, k)
     while k < n:
         if ses.stopped:
             return _robot_stop(ses, "signal", "", None, k)
