@@ -440,7 +440,7 @@ def _live_setup(args):
         return refuse(f"--odom-timeout: must be a number of seconds > 0, got "
                       f"{over['odom_timeout']}"), None
     settings = dataclasses.replace(settings, **over)
-    problem = live_refusal(scenario, src, getattr(args, "robot", None))
+    problem = live_refusal(scenario, src, getattr(args, "robot", None), args.command)
     if problem:
         return refuse(problem), None
     load_rclpy(f"formation-sim {args.command}")

@@ -149,11 +149,11 @@ def load_live(path):
     return parse_scenario(doc, source=str(path)), settings
 
 
-def live_refusal(scenario, source, robot=None):
+def live_refusal(scenario, source, robot=None, verb="live"):
     """Why ``scenario`` cannot run live (one line), or None: it must be sampled, and
     ``robot`` (``--robot``) one of its robots."""
     if scenario.control.rate is None:
-        return (f"{source}: live: needs a sampled scenario ([control] rate): the controller "
+        return (f"{source}: {verb}: needs a sampled scenario ([control] rate): the controller "
                 "runs at a rate")
     names = [r.name for r in scenario.robots]
     if robot is not None and robot not in names:
@@ -291,7 +291,8 @@ class CentralLoop:
     def record(self):
         """``(ts, X, Y)``: the sample times run, the states (nstates, K + 1: the measured
         poses and the controller's states at each sample, then the state after the last)
-        and the outputs (noutputs, K) of :meth:`~formation.engines.sampled.SampledFormation.outputs_at_samples`."""
+        and the outputs (noutputs, K) of
+        :meth:`~formation.engines.sampled.SampledFormation.outputs_at_samples`."""
         eng = self.eng
         ts = np.array(self.ks, dtype=float) * self.period
         if not self.signals:

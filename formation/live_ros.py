@@ -585,9 +585,9 @@ def _lockstep_robot(ses, loop, odom, cmds, states, state_pub, stats, n, timeout,
         why = ses.wait_for(lambda: not missing(), limit, "stale")
         if why:
             j = missing()[0] if why == "stale" else None
-            return _robot_stop(ses, why, f"robot {states_name(loop, j)} went silent: no state "
+            return _robot_stop(ses, why, f"robot {_name(loop, j)} went silent: no state "
                                f"for sample {k} on {states.topics.get(j)} within {limit:g} s "
-                               "(--lockstep)", states_name(loop, j), k)
+                               "(--lockstep)", _name(loop, j), k)
         heard = {j: states.by_sample[j].pop(k) for j in states.by_sample}
         sig = loop.sample(k, heard)
         if loop.faults(sig)[loop.i]:
@@ -601,7 +601,7 @@ def _lockstep_robot(ses, loop, odom, cmds, states, state_pub, stats, n, timeout,
     return Stop("complete", f"{n} samples in lockstep", None, n)
 
 
-def states_name(loop, j):
+def _name(loop, j):
     return None if j is None else loop.names[j]
 
 
