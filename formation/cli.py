@@ -12,6 +12,8 @@
                       [--max-frames 400]
     formation-sim sweep SWEEP.toml --out DIR [--workers N] [--scheduler ADDRESS]
                         [--engine blocks|fused] [--quiet]        (formation/sweep.py)
+    formation-sim compare SUITE.toml --out DIR [--workers N] [--scheduler ADDRESS]
+                          [--keep-runs] [--quiet]                (formation/compare/)
     formation-sim live SCENARIO.toml [--robot NAME] [--lockstep] [--out DIR] [--quiet]
                        [--no-plots] [--t-final T] [--cmd-vel twist|twist_stamped]
                        [--namespace NS] [--odom-timeout S] [--wait S] [--start EPOCH]
@@ -61,7 +63,7 @@ def _parser():
     p = _Parser(prog=PROG, description="Leader-follower formation tracking with obstacle "
                 "avoidance (transverse functions + potential fields), as python-control blocks.")
     sub = p.add_subparsers(dest="command",
-                           metavar="{graph,run,export,animate,sweep,live,fake-robots}",
+                           metavar="{graph,run,export,animate,sweep,compare,live,fake-robots}",
                            parser_class=_Parser)
     g = sub.add_parser("graph", help="Lemma 1 report for a scenario's graph")
     g.add_argument("scenario", help="scenario TOML file (checked as run checks it; the report "
@@ -106,6 +108,9 @@ def _parser():
     from .sweep import add_parser as _sweep_parser  # the sweep verb's own module
 
     _sweep_parser(sub)
+    from .compare import add_parser as _compare_parser  # the compare verb's own package
+
+    _compare_parser(sub)
     _live_parsers(sub)
     return p
 
@@ -664,6 +669,10 @@ def main(argv=None):
             from .sweep import cli as _sweep
 
             return _sweep(args)
+        if args.command == "compare":
+            from .compare import cli as _compare
+
+            return _compare(args)
         if args.command == "live":
             return _live(args)
         if args.command == "fake-robots":

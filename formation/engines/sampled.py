@@ -38,7 +38,6 @@ import numpy as np
 from blocks.controller import delayed_consensus_error, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
-from blocks.barriers import barrier_broken
 from blocks.numerics import ARRAYS
 from blocks.obstacle_field import field_drift
 from blocks.robot import exact_arc
@@ -46,7 +45,7 @@ from blocks.sensor import NoiseTable
 from blocks.transformer import zeta_after_hold
 from graphs.builder import ROBOT_OUTPUTS
 
-from .barriers import array_filter
+from .barriers import applied_broken, array_filter
 from .compiled import SampleKernel, compiled_or_none
 from .fused import _keeping, build_fused
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
@@ -94,9 +93,9 @@ class Link:
             self._first = m if k == 0 else self._first
             self._sent.append(m)
 
-    def receive(self, k, hx, hy, x, layout):
-        """Each edge's m as received: None, a perfect radio (what is heard is received;
-        :class:`formation.engines.sample_step.RadioLink` is the lossy one)."""
+    def receive(self, k, hx, hy, x, layout, *more):
+        """Each edge's m (and ``more``: s_bar) as received: None, a perfect radio (what is
+        heard is received; :class:`formation.engines.sample_step.RadioLink` is the lossy one)."""
         return None
 
     def kernel_inputs(self, k, x, layout):
@@ -209,25 +208,30 @@ class SampledFormation:
             sx, sy = front[3][0], front[3][1]
             hx, hy, hsx, hsy = (mx, my, sx, sy) if heard is None else heard
             zx, zy = delayed_consensus_error(mx, my, hx, hy, ref[0], ref[1], lay.LU, self._diag)
-            rec = None if link is None else link.receive(k, hx, hy, X, lay)
+            # §23: the packet of edge i <- j carries m_j and, for the filter, s_bar_j
+            more = () if geo is None else (hsx, hsy)
+            rec = None if link is None else link.receive(k, hx, hy, X, lay, *more)
+            received = None  # each edge's s_bar as received, for the filter's pair rows
             if rec is not None:
                 rd = self.radio
                 zx, zy = held_consensus_error(zx, zy, hx, hy, rec[0], rec[1],
                                               (rd.recv, rd.send, rd.lu))
+                if more:
+                    received = (rd.recv, rd.send, rec[2], rec[3])
             est = None if est_full is None else tuple(est_full)
-            safety = (None if geo is None else
-                      self._timed(array_filter(geo, sx, sy, hsx, hsy)))  # s_bar_j heard like m_j
-            applied = {}
+            applied = {}  # §19: the filter's rows and the nu it returns, for the check
+            safety = (None if geo is None else  # s_bar_j heard like m_j, received on its edge
+                      self._timed(array_filter(geo, sx, sy, hsx, hsy, received, keep=applied)))
             if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
                 safety = _keeping(safety, applied)
             out = controller_sample(front, zx, zy, ref, est, lay.gains, lay.estimated_heading,
                                     ARRAYS, safety, drift)
-            if applied:  # the held nu (scaled, §13) against every row it could break
+            if "nu" in applied:  # the held nu (scaled, §13) against every row it could break
                 scale = out[SAMPLE_SIGNALS.index("scale")]
                 nux, nuy = scale * applied["nu"][0], scale * applied["nu"][1]
-                # rows pruned for this nu: beyond h = (|nu| + |c_dot|)/alpha none can break
-                ax_, ay_, b_, _ = geo.rows(sx, sy, hsx, hsy, nux, nuy)
-                broken = (np.asarray(out[FAULT]) == 0) & barrier_broken(nux, nuy, ax_, ay_, b_)
+                # the filter's own rows: no second query (barriers.applied_broken)
+                broken = (np.asarray(out[FAULT]) == 0) & applied_broken(
+                    geo, applied, sx, sy, hsx, hsy, nux, nuy)
                 self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])
         return sig, (mx, my, sx, sy)
@@ -256,7 +260,7 @@ class SampledFormation:
         if self.floats:
             return np.array(sample_floats(self.layout, k, np.asarray(X, float).tolist(),
                                           self.noise_table[k].tolist(),
-                                          self.reference(k * self.period), link),
+                                          self.fused.time_inputs(k * self.period), link),
                             dtype=float).T
         sig, m = self.sample(k * self.period, X, self.noise_table[k], link.heard(k), link, k)
         link.send(k, m)
@@ -334,9 +338,8 @@ class SampledFormation:
         link = self.new_link()
         lay = self.layout
         for k in range(n_samples):
-            ref = self.reference(k * T)
-            out = sample_floats(lay, k, x, noise[k], ref, link)
-            refs.append(ref)
+            refs.append(self.reference(k * T))
+            out = sample_floats(lay, k, x, noise[k], self.fused.time_inputs(k * T), link)
             sigs.append(out)
             if any(o[FAULT] for o in out):
                 fault = k if fault is None else fault  # the first
@@ -364,9 +367,9 @@ class SampledFormation:
         faults = np.arange(n) * nsig + FAULT
         x, k = X[:, 0], 0
         for k in range(n_samples):
-            ref = self.reference(k * T)
-            refs.append(ref)
-            out = kern(x, noise[k], ref, link.heard(k), link.kernel_inputs(k, x, lay))
+            refs.append(self.reference(k * T))
+            out = kern(x, noise[k], self.fused.time_inputs(k * T), link.heard(k),
+                       link.kernel_inputs(k, x, lay))
             S[k] = out[:n * nsig]
             link.send(k, out[n * nsig + ns:n * nsig + ns + 2 * n].copy())
             if self.radio is not None:
@@ -382,6 +385,32 @@ class SampledFormation:
             return X, np.zeros((self.noutputs, 0)), fault
         Sig = S[:K].reshape(K, n, nsig).transpose(2, 1, 0)  # (signals, robots, samples)
         return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], Sig, refs), fault
+
+    def replay_violations(self, X, n_samples):
+        """Per robot, how many of samples 0..n_samples-1 of the states ``X`` (nstates,
+        >= n_samples columns, the true state at each sample) hold a nu that breaks a barrier
+        row (§19), as :meth:`run` counts them in :attr:`barrier_violations`.
+
+        Each sample is evaluated again on arrays (:meth:`sample`: the sensor's noise of
+        that sample, the neighbours' data through a new link, the filter, the check), so
+        another engine's sampled run (the blocks engine's) is judged by the same rows.
+        Zeros without moving obstacles or without the CBF. :attr:`barrier_violations`
+        and :attr:`cbf_seconds` are left as they were.
+        """
+        X = np.asarray(X, dtype=float)
+        kept = self.barrier_violations, self.cbf_seconds
+        self.barrier_violations = np.zeros(self.n, dtype=int)
+        try:
+            if self.layout.moving is not None and self.layout.geometry is not None:
+                noise = self.noise(n_samples)
+                link = self.new_link()
+                for k in range(n_samples):
+                    _sig, m = self.sample(k * self.period, X[:, k], noise[k], link.heard(k),
+                                          link, k)
+                    link.send(k, m)
+            return self.barrier_violations
+        finally:
+            self.barrier_violations, self.cbf_seconds = kept
 
     def run(self, n_samples, X0=None, stop_on_fault=True):
         """Samples 0..n_samples-1: ``(X, Y, fault_index)``.
