@@ -254,7 +254,12 @@ class CentralLoop:
         X = self._poses.put(self.X, poses)
         return self._step(k, X)
 
+    #: The first sample may be any k (a distributed node joins a running formation there).
+    joins_late = False
+
     def _check(self, k):
+        if self.joins_late and not self.signals:
+            self.k = k
         if k != self.k:
             raise ValueError(f"sample {k}: the next sample is {self.k}")
 
@@ -349,7 +354,7 @@ class HeardLink:
     def send(self, k, m):
         """Nothing: the node publishes its robot's state itself."""
 
-    def receive(self, k, hx, hy, x, layout):
+    def receive(self, k, hx, hy, x, layout, *s_bar):
         """None: what arrived is what the network delivered (no simulated radio)."""
         return None
 
@@ -367,6 +372,8 @@ class RobotLoop(CentralLoop):
     which only column :attr:`i` is this robot's. The other robots' states
     stay at their initial values: their rows are never used.
     """
+
+    joins_late = True
 
     def __init__(self, eng, robot):
         super().__init__(eng)
@@ -390,11 +397,6 @@ class RobotLoop(CentralLoop):
         out = np.array(self.eng.x0, dtype=float)
         out[self._own] = X[self._own]
         return out
-
-    def _check(self, k):
-        if not self.signals:  # a node may join a running formation at any sample
-            self.k = k
-        super()._check(k)
 
     def send(self, k, pose):
         """Sample ``k``'s first half: the robot's own ``(m_x, m_y, s_bar_x, s_bar_y)`` from its
