@@ -223,13 +223,18 @@ class Session:
             self.spin(0.02)
         return None
 
-    def close(self):
-        """Let what was published be acknowledged (1 s at most), then shut rclpy down."""
+    def close(self, acked=0.5):
+        """Let what was published be acknowledged (``acked`` s at most in all: a dead peer
+        still counts as matched for a while and never acknowledges), then shut rclpy down."""
         from rclpy.duration import Duration
 
+        end = time.monotonic() + acked
         for pub in self._publishers:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
             try:
-                pub.wait_for_all_acked(Duration(seconds=0.5))
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
             except Exception:  # a publisher of a context already gone: nothing to wait for
                 pass
         try:

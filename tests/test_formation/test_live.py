@@ -232,15 +232,15 @@ def test_real_time_commands_at_the_rate_and_a_silent_robot_stops_everyone(ros, t
         killed = time.monotonic()
         fake.wait(WAIT)
         assert live.wait(WAIT) == 3
-        took = time.monotonic() - killed
         lis.wait(lambda: all(lis.got[t][-1][1].linear.x == 0.0 for t in topics), 5)
         _, err = live.communicate(timeout=WAIT)
     finally:
         lis.close()
     assert "went silent" in err and "zero twists sent to every robot" in err, err
-    # odom_timeout + one period, and the time for the process to end (measured on this
-    # machine: under 0.5 s)
-    assert took < timeout + 0.02 + 1.5, took
+    # the zeros arrive within odom_timeout + one period of the kill, with 0.3 s for the
+    # processes to be scheduled on a loaded machine
+    took = max(lis.got[t][-1][0] for t in topics) - killed
+    assert took < timeout + 0.02 + 0.3, took
     for t in topics:
         last = lis.got[t][-1][1]
         assert last.linear.x == 0.0 and last.angular.z == 0.0
