@@ -177,7 +177,7 @@ def _short(v):
 
 
 _TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
-        "control", "noise", "safety", "walls", "network"}
+        "control", "noise", "safety", "walls", "network", "live"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
 _REF = {"rho", "a", "d", "heading"}
@@ -397,6 +397,10 @@ def scenario_fields(doc, source="<scenario>"):
     if not isinstance(doc, dict):
         rd.fail("(document)", f"must be a table, got {_tname(doc)}")
     rd.no_unknown(doc, "", _TOP)
+    # [live] is the ROS 2 node's (formation.live reads and checks it); the other verbs
+    # run the same file and leave it unread
+    if "live" in doc and not isinstance(doc["live"], dict):
+        rd.fail("live", f"must be a table, got {_tname(doc['live'])}")
     for k in ("title", "description"):
         if k in doc and not isinstance(doc[k], str):
             rd.fail(k, f"must be a string, got {_tname(doc[k])}")

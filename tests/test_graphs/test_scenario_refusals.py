@@ -122,6 +122,7 @@ HALF_PI = math.pi / 2
 CASES = [
     # unknown and missing keys
     ("unknown-top-key", _set(("colour",), "red"), "colour", ["unknown key"]),
+    ("live-not-a-table", _set(("live",), 3), "live", ["must be a table"]),
     ("unknown-simulation-key", _set(("simulation", "tfinal"), 10.0), "simulation.tfinal", ["unknown key"]),
     ("unknown-robot-key", _set(("robots", 1, "omega3"), 1.0), "robots[1].omega3", ["unknown key", "omega2"]),
     ("unknown-obstacle-key", _set(("obstacles", 0, "radius"), 1.0), "obstacles[0].radius", ["unknown key"]),
@@ -320,6 +321,15 @@ def test_refused(case_id, mutate, key, fragments, tmp_path, capsys, monkeypatch)
     _cli_refuses(["run", str(path), "--out", str(out), "--quiet"], capsys, msg)
     assert_untouched(out)
     assert not (tmp_path / MARKER).exists()
+
+
+def test_a_live_table_is_carried_unread_by_run(tmp_path):
+    """``[live]`` belongs to ``formation-sim live``: ``run`` reads the same file and
+    gives the same scenario as without it."""
+    doc = copy.deepcopy(BASE)
+    doc["live"] = {"odom_timeout": 0.5, "anything": "live checks it, not run"}
+    with_live = load_scenario(write_scenario_file(tmp_path, doc))
+    assert with_live.to_document() == parse_scenario(copy.deepcopy(BASE)).to_document()
 
 
 def test_refusal_never_creates_a_missing_out_folder(tmp_path, capsys):
