@@ -180,10 +180,11 @@ class ControllerGains:
     """
 
     __slots__ = ("k1", "k2", "P", "mu", "qx", "qy", "r", "b", "gamma", "pinned", "k1P",
-                 "b_over_r", "w_max", "zeta_dot_max", "limited", "normalized")
+                 "b_over_r", "w_max", "zeta_dot_max", "limited", "normalized", "known_a")
 
     def __init__(self, k1, k2, P, mu, offset, wheel_radius, half_axle, gamma=1.0,
-                 max_wheel_speed=math.inf, zeta_dot_max=math.inf, normalized=False):
+                 max_wheel_speed=math.inf, zeta_dot_max=math.inf, normalized=False,
+                 known_a=False):
         vals = dict(k1=k1, k2=k2, P=P, wheel_radius=wheel_radius, half_axle=half_axle, gamma=gamma)
         for key, val in vals.items():
             if not (np.isfinite(val) and val > 0):
@@ -204,6 +205,7 @@ class ControllerGains:
         self.w_max, self.zeta_dot_max = float(max_wheel_speed), float(zeta_dot_max)
         self.limited = math.isfinite(self.w_max) or math.isfinite(self.zeta_dot_max)
         self.normalized = bool(normalized)
+        self.known_a = bool(known_a)  # estimate d only (docs/departures.md §22)
 
     @classmethod
     def stack(cls, gains):
@@ -461,7 +463,7 @@ def law_nominal(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside,
         adx = ady = ddx = ddy = 0.0 * z_x
     else:
         ahx, ahy, dhx, dhy = est
-        adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma, g.normalized)
+        adx, ady, ddx, ddy = adaptive_law(rx, ry, z_x, z_y, g.gamma, g.normalized, g.known_a)
         # the estimated reference rho ⊙ a_hat + d_hat and its rate (§5)
         ffx = rdx * ahx + rx * adx + ddx
         ffy = rdy * ahy + ry * ady + ddy

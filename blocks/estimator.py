@@ -7,6 +7,11 @@ is ``rho ⊙ a_hat + d_hat`` (docs/departures.md §5, plus sign) and the estimat
 
 with z the robot's local consensus error from the controller.
 
+With ``known_a`` (``[reference] estimate = "d"``, docs/departures.md §22) a
+is known and only d is estimated: ``a_hat_dot = 0`` (a_hat stays at its
+start, the true a) and ``d_hat_dot = -gamma z`` as above. The states stay
+four, so every engine has the same layout either way.
+
 Signals
 -------
 states, outputs : ``a_hat_x, a_hat_y, d_hat_x, d_hat_y``
@@ -39,14 +44,17 @@ def estimated_reference(rho_x, rho_y, a_hat_x, a_hat_y, d_hat_x, d_hat_y):
     return rho_x * a_hat_x + d_hat_x, rho_y * a_hat_y + d_hat_y
 
 
-def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False):
+def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False, known_a=False):
     """Right-hand side of (15): ``(a_hat_dot_x, a_hat_dot_y, d_hat_dot_x, d_hat_dot_y)``.
 
     The controller calls this same function for its feed-forward term, so the
     law is written once. ``normalized`` divides the gain by ``1 + |rho|^2``
     (docs/departures.md §15): the effective gain stays bounded when rho grows,
     which a sampled loop needs; (16)'s exact cancellation is then lost.
-    Floats or arrays (``normalized`` may be a boolean array over robots).
+    ``known_a`` estimates d only (docs/departures.md §22): ``a_hat_dot = 0``,
+    ``d_hat_dot = -gamma z`` (normalized or not, as above). Floats or arrays
+    (``normalized`` and ``known_a`` may be boolean arrays over robots); for
+    traced code both are structure (Python booleans).
 
     Examples
     --------
@@ -54,12 +62,21 @@ def adaptive_law(rho_x, rho_y, z_x, z_y, gamma, normalized=False):
     (-0.8, 0.4, -0.4, 0.8)
     >>> [round(v, 12) for v in adaptive_law(2.0, 0.5, 0.1, -0.2, 4.0, normalized=True)]
     [-0.152380952381, 0.07619047619, -0.07619047619, 0.152380952381]
+    >>> adaptive_law(2.0, 0.5, 0.1, -0.2, 4.0, known_a=True)
+    (0.0, 0.0, -0.4, 0.8)
     """
     if normalized is not False:
         n = 1.0 + rho_x * rho_x + rho_y * rho_y
         gamma = gamma / (n if normalized is True else namespace(n, normalized).where(
             normalized, n, 1.0))
-    return (-gamma * rho_x * z_x, -gamma * rho_y * z_y, -gamma * z_x, -gamma * z_y)
+    d_x, d_y = -gamma * z_x, -gamma * z_y
+    if known_a is True:  # a is known: it is not estimated (§22)
+        return (z_x - z_x, z_y - z_y, d_x, d_y)  # 0 of z's shape (NaN where z is not finite)
+    a_x, a_y = -gamma * rho_x * z_x, -gamma * rho_y * z_y
+    if known_a is not False:  # a boolean array over robots
+        where = namespace(a_x, known_a).where
+        a_x, a_y = where(known_a, 0.0, a_x), where(known_a, 0.0, a_y)
+    return (a_x, a_y, d_x, d_y)
 
 
 def estimate_after_hold(estimate, rate, T):
@@ -77,16 +94,17 @@ def estimate_after_hold(estimate, rate, T):
 
 
 def estimator_update(t, x, u, params):
-    """State equation (15) with ``params = {"gamma": ..., "normalized": ...}``."""
+    """State equation (15) with ``params = {"gamma": ..., "normalized": ..., "known_a": ...}``."""
     return np.array(adaptive_law(float(u[2]), float(u[3]), float(u[0]), float(u[1]),
-                                 params["gamma"], params.get("normalized", False)))
+                                 params["gamma"], params.get("normalized", False),
+                                 params.get("known_a", False)))
 
 
 def _output(t, x, u, params):
     return np.array(x[:4], dtype=float)
 
 
-def make_estimator(name, gamma, dt=None, normalized=False):
+def make_estimator(name, gamma, dt=None, normalized=False, known_a=False):
     """Adaptive estimator block, (15).
 
     Parameters
@@ -100,6 +118,9 @@ def make_estimator(name, gamma, dt=None, normalized=False):
         (forward Euler, docs/departures.md §14).
     normalized : bool
         The normalized law of docs/departures.md §15.
+    known_a : bool
+        Estimate d only (docs/departures.md §22): a_hat keeps its initial
+        value, which must then be the true a.
 
     Returns
     -------
@@ -115,7 +136,7 @@ def make_estimator(name, gamma, dt=None, normalized=False):
     """
     if not (np.isfinite(gamma) and gamma > 0):
         raise ValueError(f"{name}: gamma must be a finite number > 0, got {gamma!r}")
-    local = {"gamma": float(gamma), "normalized": bool(normalized)}
+    local = {"gamma": float(gamma), "normalized": bool(normalized), "known_a": bool(known_a)}
     T = None if dt is None else _period(dt, name)
 
     def update(t, x, u, params):

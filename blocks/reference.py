@@ -10,7 +10,12 @@ any objects with ``__call__(t)``, ``d1(t)`` and ``d2(t)``, such as those from
 
 Where the reference stands still (``|s_r_dot| = 0``) the heading is
 undefined; the block then reports ``theta_r = atan2(0, 0) = 0`` and
-``theta_r_dot = 0`` instead of dividing by zero.
+``theta_r_dot = 0`` instead of dividing by zero. A reference that never
+moves (a still target, docs/departures.md §22) is given its heading:
+``theta`` (rad), and then ``theta_r = theta``, ``theta_r_dot = 0``.
+
+A leader that follows waypoints is ``rho = spline(t)`` with a = (1, 1),
+d = (0, 0): :attr:`blocks.waypoints.WaypointPath.rho` is that basis.
 
 Signals
 -------
@@ -104,11 +109,13 @@ def _jet(f, t):
     return float(v), float(d1), float(d2)
 
 
-def reference_tuple(t, rho, a, d):
+def reference_tuple(t, rho, a, d, theta=None):
     """All outputs of the reference block at time ``t`` as a tuple of Python floats.
 
     What :func:`reference_signals` returns, without the array (the scalar
-    right-hand side of the fused engine reads it).
+    right-hand side of the fused engine reads it). ``theta`` (rad): the
+    heading of a still reference (docs/departures.md §22), ``theta_r =
+    theta`` and ``theta_r_dot = 0``; None: :func:`heading` of the velocity.
 
     Examples
     --------
@@ -117,17 +124,24 @@ def reference_tuple(t, rho, a, d):
     >>> y = reference_tuple(0.5, rho, (2.0, 3.0), (1.0, -1.0))
     >>> len(y), y == tuple(reference_signals(0.5, rho, (2.0, 3.0), (1.0, -1.0)).tolist())
     (12, True)
+    >>> still = (basis(lambda t: 2.0, lambda t: 0.0, lambda t: 0.0),
+    ...          basis(lambda t: -1.0, lambda t: 0.0, lambda t: 0.0))
+    >>> reference_tuple(3.0, still, (1.0, 1.0), (0.0, 0.0), theta=0.5)[:6]
+    (2.0, -1.0, 0.0, 0.0, 0.5, 0.0)
     """
     rx, ry = rho
     px, pdx, pddx = _jet(rx, t)
     py, pdy, pddy = _jet(ry, t)
     ax_, ay_ = a
     vx, vy = ax_ * pdx, ay_ * pdy
-    th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy, FLOATS)  # _jet gives floats
+    if theta is None:
+        th, thd = heading(vx, vy, ax_ * pddx, ay_ * pddy, FLOATS)  # _jet gives floats
+    else:  # a still reference: its given heading (§22)
+        th, thd = float(theta), 0.0
     return (ax_ * px + d[0], ay_ * py + d[1], vx, vy, th, thd, px, py, pdx, pdy, pddx, pddy)
 
 
-def reference_signals(t, rho, a, d):
+def reference_signals(t, rho, a, d, theta=None):
     """All outputs of the reference block at time ``t`` as a numpy array.
 
     Examples
@@ -139,10 +153,10 @@ def reference_signals(t, rho, a, d):
     >>> y[:6].tolist()      # s_r, s_r_dot, theta_r = atan2(1, 1), theta_r_dot
     [0.0, 0.0, 1.0, 1.0, 0.7853981633974483, -0.0]
     """
-    return np.array(reference_tuple(t, rho, a, d))
+    return np.array(reference_tuple(t, rho, a, d, theta))
 
 
-def make_reference(name, rho, a, d=(0.0, 0.0), dt=None):
+def make_reference(name, rho, a, d=(0.0, 0.0), dt=None, theta=None):
     """Reference generator block, (9).
 
     Parameters
@@ -153,6 +167,11 @@ def make_reference(name, rho, a, d=(0.0, 0.0), dt=None):
         Each with ``__call__``, ``d1`` and ``d2`` (exact derivatives).
     a, d : pair of float
         The true (leader's) parameters of (9).
+    dt : float, optional
+        The period of a sampled loop (the block is static either way).
+    theta : float, optional
+        The heading (rad) of a reference that never moves (docs/departures.md
+        §22): ``theta_r = theta``, ``theta_r_dot = 0``. None: from the velocity.
 
     Returns
     -------
@@ -178,9 +197,11 @@ def make_reference(name, rho, a, d=(0.0, 0.0), dt=None):
     rho = tuple(rho)
     a = tuple(float(v) for v in a)
     d = tuple(float(v) for v in d)
+    if theta is not None and not math.isfinite(theta):
+        raise ValueError(f"{name}: theta must be a finite number (rad), got {theta!r}")
 
     def output(t, x, u, params):
-        return reference_signals(t, rho, a, d)
+        return reference_signals(t, rho, a, d, theta)
 
     return ct.nlsys(None, output, inputs=[], outputs=OUTPUTS, name=name,
                     dt=0 if dt is None else dt)  # dt: a static block of a sampled loop

@@ -155,7 +155,8 @@ def controller_gains(scenario, spec, P_i, mu_i):
 
     The gains k1, k2 and P_i, the pinning mu_i, the offset, the wheels, gamma,
     the wheel-speed limit and, in sampled time, the zeta step limit
-    ``zeta_step * rate`` (docs/departures.md §13-§14) and the adaptation (§15).
+    ``zeta_step * rate`` (docs/departures.md §13-§14), the adaptation (§15) and
+    what is estimated (``reference.estimate``, §22: ``known_a`` for "d").
 
     Examples
     --------
@@ -173,7 +174,8 @@ def controller_gains(scenario, spec, P_i, mu_i):
         k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset,
         wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
         max_wheel_speed=getattr(spec, "max_wheel_speed", math.inf), zeta_dot_max=zd_max,
-        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized")
+        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized",
+        known_a=getattr(scenario.reference, "estimates", "a+d") == "d")  # §22: d only
 
 
 def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
@@ -381,7 +383,7 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     links = []  # the radio blocks, after the delay lines
 
     syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
-                              dt=T)]
+                              dt=T, theta=sc.reference.theta)]
     delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
     firsts = []  # their initial states, from the initial state of the rest
     connections = []  # (destination input, source output)
@@ -478,7 +480,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
         if not gains.pinned:
             estimating.append(rname)
-            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized))
+            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized,
+                                          known_a=gains.known_a))
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
             connections += [(f"{est}.{s}", f"{act}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]

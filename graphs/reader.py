@@ -24,12 +24,14 @@ import networkx as nx
 import numpy as np
 
 from blocks.expressions import Expression, ExpressionError, parse_expression
+from blocks.waypoints import WaypointError, WaypointPath
 
 from .specs import (  # the model the reader fills
     P_CHOICES,
     METHODS,
     ADAPTATIONS,
     AVOIDANCES,
+    ESTIMATES,
     _NAME,
     ScenarioError,
     MAX_OUTPUT_SAMPLES,
@@ -180,7 +182,7 @@ _TOP = {"title", "description", "simulation", "gains", "reference", "graph", "ro
         "control", "noise", "safety", "walls", "network"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
-_REF = {"rho", "a", "d", "heading"}
+_REF = {"rho", "a", "d", "heading", "waypoints", "speed", "closed", "estimate", "theta"}
 _GRAPH = {"leader", "edges"}
 _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1", "omega2",
           "gamma", "a_hat", "d_hat", "max_wheel_speed", "body_radius"}
@@ -425,40 +427,9 @@ def scenario_fields(doc, source="<scenario>"):
     k2 = rd.number(gains, "k2", "gains", lo=0.0, required=True)
     pchoice = rd.string(gains, "P", "gains", "auto", choices=P_CHOICES)
 
-    ref_t = rd.table(doc, "reference", "reference", _REF)
-    if "rho" not in ref_t:
-        rd.fail("reference.rho", "missing required key")
-    rho_raw = ref_t["rho"]
-    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
-        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
-    rho = []
     probe = np.linspace(0.0, t_final, 257)
-    for i, text in enumerate(rho_raw):
-        key = f"reference.rho[{i}]"
-        if _own_basis(text):  # from Python: the caller's own callables, not probed
-            rho.append(text)
-            continue
-        if not isinstance(text, (str, Expression)):
-            rd.fail(key, f"must be an expression string, got {_tname(text)}")
-        try:
-            f = text if isinstance(text, Expression) else parse_expression(text)
-            # Probe the horizon: a basis that is not finite on [0, t_final]
-            # is refused now, not mid-simulation.
-            f(probe), f.d1(probe), f.d2(probe)
-        except ExpressionError as exc:
-            rd.fail(key, str(exc))
-        rho.append(f)
-    reference = ReferenceSpec(
-        rho=tuple(rho),
-        a=rd.vector(ref_t, "a", "reference", 2),
-        d=rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0)),
-        heading=rd.string(ref_t, "heading", "reference", "broadcast",
-                          choices=("broadcast", "estimated")),
-    )
-    moves = None if any(_own_basis(f) for f in rho) else np.hypot(
-        reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
-    if moves is not None and np.all(moves == 0):
-        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
+    reference = _parse_reference(rd, doc, sim, probe)
+    known_a = reference.estimates == "d"
 
     robots, names = [], set()
     stems = {}  # every part of a name before one of its '_', to the name: O(N) checks, not N^2
@@ -485,7 +456,8 @@ def scenario_fields(doc, source="<scenario>"):
                 omega1=rd.number(rt, "omega1", p, lo=0.0, required=True),
                 omega2=rd.number(rt, "omega2", p, lo=0.0, hi=math.pi / 2, required=True),
                 gamma=rd.number(rt, "gamma", p, 1.0, lo=0.0),
-                a_hat=rd.vector(rt, "a_hat", p, 2, default=(0.0, 0.0)),
+                a_hat=_a_hat(rd, rt, p, reference) if known_a else rd.vector(
+                    rt, "a_hat", p, 2, default=(0.0, 0.0)),
                 d_hat=rd.vector(rt, "d_hat", p, 2, default=(0.0, 0.0)),
                 max_wheel_speed=_or_inf(rd.limit(rt, "max_wheel_speed", p)),
                 body_radius=rd.number(rt, "body_radius", p, 0.0, lo=0.0, lo_open=False),
@@ -530,6 +502,118 @@ def scenario_fields(doc, source="<scenario>"):
         extra={k: doc[k] for k in ("title", "description") if k in doc},
         control=control, noise=noise, safety=safety, walls=walls, network=network,
     )
+
+
+def _parse_reference(rd, doc, sim, probe):
+    """``[reference]``: a :class:`ReferenceSpec` whose ``rho`` are basis functions.
+
+    Either ``rho`` (expressions in t), ``a`` and ``d`` (9), or ``waypoints``,
+    ``speed`` and ``closed`` (docs/departures.md §22: ``rho`` = the spline,
+    a = (1, 1), d = (0, 0)); never both. ``estimate`` is resolved to its
+    kind's default. A reference that never moves needs ``theta`` (its
+    heading), and only it may have one.
+    """
+    ref_t = rd.table(doc, "reference", "reference", _REF)
+    estimate = None
+    if "estimate" in ref_t:
+        estimate = rd.string(ref_t, "estimate", "reference", choices=ESTIMATES)
+    heading = rd.string(ref_t, "heading", "reference", "broadcast",
+                        choices=("broadcast", "estimated"))
+    if "waypoints" in ref_t:
+        for k in ("rho", "a", "d"):
+            if k in ref_t:
+                rd.fail(f"reference.{k}", "cannot be given with reference.waypoints (a waypoint "
+                        "path is rho = the spline, a = (1, 1), d = (0, 0))")
+        if "theta" in ref_t:
+            rd.fail("reference.theta", "a waypoint path moves (its heading is that of its "
+                    "velocity): theta is only for a reference that never moves")
+        path = _waypoint_path(rd, ref_t, sim)
+        return ReferenceSpec(rho=path.rho, a=(1.0, 1.0), d=(0.0, 0.0), heading=heading,
+                             waypoints=path.points, speed=path.speed, closed=path.closed,
+                             estimate=estimate or "d")
+    for k in ("speed", "closed"):
+        if k in ref_t:
+            rd.fail(f"reference.{k}", "only with reference.waypoints (a waypoint path)")
+    if "rho" not in ref_t:
+        rd.fail("reference.rho", "missing required key (or give reference.waypoints)")
+    rho_raw = ref_t["rho"]
+    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
+        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
+    rho = []
+    for i, text in enumerate(rho_raw):
+        key = f"reference.rho[{i}]"
+        if _own_basis(text):  # from Python: the caller's own callables, not probed
+            rho.append(text)
+            continue
+        if not isinstance(text, (str, Expression)):
+            rd.fail(key, f"must be an expression string, got {_tname(text)}")
+        try:
+            f = text if isinstance(text, Expression) else parse_expression(text)
+            # Probe the horizon: a basis that is not finite on [0, t_final]
+            # is refused now, not mid-simulation.
+            f(probe), f.d1(probe), f.d2(probe)
+        except ExpressionError as exc:
+            rd.fail(key, str(exc))
+        rho.append(f)
+    a = rd.vector(ref_t, "a", "reference", 2)
+    d = rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0))
+    theta = rd.number(ref_t, "theta", "reference") if "theta" in ref_t else None
+    moves = None if any(_own_basis(f) for f in rho) else np.hypot(
+        a[0] * rho[0].d1(probe), a[1] * rho[1].d1(probe))
+    still = moves is not None and bool(np.all(moves == 0))
+    if still and theta is None:
+        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined: "
+                "give it one, reference.theta (rad)")
+    if theta is not None and moves is not None and not still:
+        rd.fail("reference.theta", f"only for a reference that never moves (its heading is "
+                f"then theta_r = theta); this one moves (|s_r_dot| up to {moves.max():.4g} m/s), "
+                "and its heading is that of its velocity")
+    if theta is not None and heading == "estimated":
+        rd.fail("reference.heading", "\"estimated\" takes the heading of the estimated "
+                "reference's velocity, and a still reference has none: use \"broadcast\" "
+                "(theta_r = reference.theta)")
+    return ReferenceSpec(rho=tuple(rho), a=a, d=d, heading=heading, estimate=estimate or "a+d",
+                         theta=theta)
+
+
+def _waypoint_path(rd, ref_t, sim):
+    """``reference.waypoints``, ``speed`` and ``closed``: the checked
+    :class:`blocks.waypoints.WaypointPath`; an open path must last the run."""
+    raw = ref_t["waypoints"]
+    if not isinstance(raw, (list, tuple)) or len(raw) < 2:
+        rd.fail("reference.waypoints", f"needs at least 2 waypoints [x, y], got {_short(raw)}")
+    pts = []
+    for j, q in enumerate(raw):
+        if not isinstance(q, (list, tuple)) or len(q) != 2:
+            rd.fail(f"reference.waypoints[{j}]", f"must be a list of 2 numbers [x, y], got "
+                    f"{_short(q)}")
+        pts.append(tuple(rd.check_number(v, f"reference.waypoints[{j}][{c}]")
+                         for c, v in enumerate(q)))
+    if "speed" not in ref_t:
+        rd.fail("reference.speed", "missing required key (m/s, the leader's speed along the "
+                "waypoints)")
+    speed = rd.check_number(ref_t["speed"], "reference.speed", lo=0.0)
+    closed = ref_t.get("closed", False)
+    if not isinstance(closed, (bool, np.bool_)):
+        rd.fail("reference.closed", f"must be true or false, got {_tname(closed)}")
+    try:
+        path = WaypointPath(pts, speed, bool(closed))
+    except WaypointError as exc:
+        rd.fail(f"reference.{exc.where}", exc.reason)
+    if not path.closed and sim.t_final > path.duration * (1.0 + 1e-12):
+        rd.fail("reference.waypoints", f"the open path ends at t = {path.duration:.6g} s "
+                f"({path.length:.6g} m at {path.speed:g} m/s), before simulation.t_final = "
+                f"{sim.t_final:g} s: shorten the run, slow down, add waypoints or close the path "
+                "(closed = true)")
+    return path
+
+
+def _a_hat(rd, rt, p, reference):
+    """With ``reference.estimate = "d"`` a is known: no ``a_hat`` (it is a)."""
+    if "a_hat" in rt:
+        rd.fail(f"{p}.a_hat", f"with reference.estimate = \"d\" a is known and not "
+                f"estimated (a_hat = a = {list(reference.a)}): remove a_hat")
+    return reference.a
 
 
 def _parse_walls(rd, doc, safety):

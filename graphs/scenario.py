@@ -194,11 +194,13 @@ class Scenario:
                                     f"or tables (dict), got {_short(value)}")
         if not isinstance(self.extra, dict):
             raise ScenarioError(self.source, "extra", f"must be a dict, got {_short(self.extra)}")
+        doc = self.to_document()
+        if self.reference.is_waypoints:  # §22: the points, speed and closed, as given
+            return doc
         rho = self.reference.rho
         if not isinstance(rho, (tuple, list)) or len(rho) != 2:
             raise ScenarioError(self.source, "reference.rho",
                                 f"must be a list of 2 expression strings, got {_short(rho)}")
-        doc = self.to_document()
         doc["reference"]["rho"] = list(rho)  # strings, Expressions or bases, as given
         return doc
 
@@ -262,10 +264,9 @@ class Scenario:
             "simulation": {"t_final": sim.t_final, "output_step": sim.output_step,
                            "method": sim.method, "rtol": sim.rtol, "atol": sim.atol},
             "gains": {"k1": self.k1, "k2": self.k2, "P": self.P},
-            "reference": {"rho": _listed(self.reference.rho_text), "a": _listed(self.reference.a),
-                          "d": _listed(self.reference.d), "heading": self.reference.heading},
+            "reference": _reference_doc(self.reference),
             "graph": {"leader": self.leader, "edges": _listed(self.edges)},
-            "robots": [_robot_doc(r) for r in self.robots],
+            "robots": [_robot_doc(r, self.reference) for r in self.robots],
             "obstacles": [_obstacle_doc(o) for o in self.obstacles],
         }
         if self.control != ControlSpec():
@@ -355,7 +356,7 @@ class Scenario:
             "edges": [[u, v, float(d.get("weight", 1.0))] for u, v, d in graph.edges(data=True)],
         }
         if robots is not None:
-            doc["robots"] = [_robot_doc(r) if isinstance(r, RobotSpec) else dict(r) for r in robots]
+            doc["robots"] = [_robot_doc(r, self.reference) if isinstance(r, RobotSpec) else dict(r) for r in robots]
         return parse_scenario(doc, source=f"{self.source} (with_graph)")
 
     def with_simulation(self, **changes):
@@ -363,14 +364,40 @@ class Scenario:
         return dataclasses.replace(self, simulation=dataclasses.replace(self.simulation, **changes))
 
 
-def _robot_doc(r):
-    """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already)."""
+def _reference_doc(ref):
+    """The ``[reference]`` table of a :class:`ReferenceSpec` (§22: waypoints or rho, the
+    estimate where it is not its kind's default, theta where given)."""
+    if ref.is_waypoints:
+        doc = {"waypoints": _listed(ref.waypoints), "speed": ref.speed,
+               "closed": bool(ref.closed), "heading": ref.heading}
+        default = "d"
+    else:
+        doc = {"rho": _listed(ref.rho_text), "a": _listed(ref.a), "d": _listed(ref.d),
+               "heading": ref.heading}
+        default = "a+d"
+    if ref.estimate is not None and ref.estimate != default:
+        doc["estimate"] = ref.estimate
+    if ref.theta is not None:
+        doc["theta"] = ref.theta
+    return doc
+
+
+def _robot_doc(r, reference=None):
+    """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already).
+
+    With ``reference.estimate = "d"`` (a known, §22) a robot has no ``a_hat``: it
+    is left out where it is a (or the default 0), and kept, to be refused, otherwise.
+    """
     if isinstance(r, dict):
         return {k: _listed(v) for k, v in r.items()}
     doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": _listed(r.offset),
            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
            "omega2": r.omega2, "gamma": r.gamma, "a_hat": _listed(r.a_hat),
            "d_hat": _listed(r.d_hat)}
+    if reference is not None and reference.estimates == "d":
+        a = reference.a if reference.a is not None else (1.0, 1.0)
+        if tuple(r.a_hat) in (tuple(float(v) for v in a), (0.0, 0.0)):
+            del doc["a_hat"]
     if r.max_wheel_speed != math.inf:  # unlimited is spelt by omitting the key (NaN is refused)
         doc["max_wheel_speed"] = r.max_wheel_speed
     if r.body_radius != 0.0:

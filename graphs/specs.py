@@ -38,12 +38,15 @@ __all__ = [
     "METHODS",
     "ADAPTATIONS",
     "AVOIDANCES",
+    "ESTIMATES",
 ]
 
 P_CHOICES = ("auto", "paper", "alternative")
 METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
 #: ``control.adaptation``: the paper's adaptive law, or its normalized variant.
 ADAPTATIONS = ("paper", "normalized")
+#: ``reference.estimate``: the paper's (15) estimates a and d; "d": a is known (§22).
+ESTIMATES = ("a+d", "d")
 #: ``safety.avoidance``: the potential field (the paper), a control barrier
 #: function, both, or nothing.
 AVOIDANCES = ("field", "cbf", "field+cbf", "none")
@@ -199,29 +202,90 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``).
+    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``), or a waypoint path.
 
     ``rho`` holds two basis functions of t. In a :class:`graphs.scenario.Scenario`
     they are :class:`blocks.expressions.Expression` objects: expression strings
     given here are parsed (and probed on the horizon) when the scenario is built,
     exactly as a file's; a :func:`blocks.reference.basis` of your own callables
     is kept as it is, unprobed.
+
+    A leader that follows waypoints (docs/departures.md §22) gives
+    ``waypoints`` (>= 2 points ``(x, y)``), ``speed`` (m/s) and ``closed``
+    in place of ``rho``, ``a`` and ``d``: in a scenario, ``rho`` is then the
+    spline (:attr:`blocks.waypoints.WaypointPath.rho`), ``a = (1, 1)`` and
+    ``d = (0, 0)``, and :attr:`path` is the :class:`blocks.waypoints.WaypointPath`.
+
+    ``estimate``: what a robot that does not hear the leader estimates, ``"a+d"``
+    (the paper's (15)) or ``"d"`` (a known, docs/departures.md §22); None
+    (not given) is the default of the kind, ``"a+d"`` for ``rho`` and ``"d"``
+    for waypoints. ``theta`` (rad): the heading of a reference that never
+    moves, required exactly then (:meth:`still` builds one).
+
+    Examples
+    --------
+    >>> ReferenceSpec(waypoints=[[0, 0], [10, 0], [10, 5]], speed=0.8).is_waypoints
+    True
+    >>> ReferenceSpec.still((2.0, -1.0), theta=0.5)
+    ReferenceSpec(rho=('2.0', '-1.0'), a=(1.0, 1.0), d=(0.0, 0.0), heading='broadcast', theta=0.5)
     """
 
-    rho: tuple
-    a: tuple
+    rho: tuple = None
+    a: tuple = None
     d: tuple = (0.0, 0.0)
     heading: str = "broadcast"
+    waypoints: tuple = None
+    speed: float = None
+    closed: bool = False
+    estimate: str = None
+    theta: float = None
+
+    @classmethod
+    def still(cls, point, theta, estimate=None, heading="broadcast"):
+        """A reference that stands at ``point`` (x, y) with heading ``theta`` (rad).
+
+        ``rho = (x, y)`` as constant expressions, ``a = (1, 1)``, ``d = (0, 0)``:
+        ``s_r_dot = 0``, ``theta_r = theta``, ``theta_r_dot = 0`` (docs/departures.md
+        §22). The transverse-function law holds each robot practically still in
+        the omega1-neighbourhood of its slot.
+        """
+        x, y = (float(v) for v in point)
+        return cls(rho=(repr(x), repr(y)), a=(1.0, 1.0), d=(0.0, 0.0), heading=heading,
+                   estimate=estimate, theta=float(theta))
+
+    @property
+    def is_waypoints(self):
+        """True for a waypoint path (``waypoints`` given)."""
+        return self.waypoints is not None
+
+    @property
+    def path(self):
+        """The :class:`blocks.waypoints.WaypointPath` of a waypoint reference in a scenario
+        (its ``rho``), else None."""
+        return getattr(self.rho[0], "path", None) if self.is_waypoints and self.rho else None
+
+    @property
+    def estimates(self):
+        """What is estimated, ``"a+d"`` or ``"d"``: ``estimate``, or its kind's default."""
+        if self.estimate is not None:
+            return self.estimate
+        return "d" if self.is_waypoints else "a+d"
 
     @property
     def rho_text(self):
         """The two basis functions as text (an expression string, or the basis's ``text``)."""
+        if self.rho is None:
+            return None
         return tuple(f if isinstance(f, str) else getattr(f, "text", repr(f)) for f in self.rho)
 
     # An Expression compares by identity; two references are the same when
     # their texts are (so that parse_scenario(sc.to_document()) == sc).
     def _key(self):
-        return (self.rho_text, self.a, self.d, self.heading)
+        if self.is_waypoints:
+            pts = tuple(tuple(float(v) for v in q) for q in self.waypoints)
+            return ("waypoints", pts, self.speed, bool(self.closed), self.heading,
+                    self.estimates, self.theta)
+        return (self.rho_text, self.a, self.d, self.heading, self.estimates, self.theta)
 
     def __eq__(self, other):
         if other.__class__ is not self.__class__:
@@ -230,6 +294,20 @@ class ReferenceSpec:
 
     def __hash__(self):
         return hash(self._key())
+
+    def __repr__(self):
+        # the fields of its kind; estimate where it is not the kind's default, theta if given
+        if self.is_waypoints:
+            parts = [f"waypoints={self.waypoints!r}", f"speed={self.speed!r}",
+                     f"closed={self.closed!r}"]
+        else:
+            parts = [f"rho={self.rho!r}", f"a={self.a!r}", f"d={self.d!r}"]
+        parts.append(f"heading={self.heading!r}")
+        if self.estimate is not None and self.estimate != ("d" if self.is_waypoints else "a+d"):
+            parts.append(f"estimate={self.estimate!r}")
+        if self.theta is not None:
+            parts.append(f"theta={self.theta!r}")
+        return f"ReferenceSpec({', '.join(parts)})"
 
 
 @dataclass(frozen=True)

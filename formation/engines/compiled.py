@@ -74,8 +74,8 @@ class KernelTooLarge(Exception):
 
 
 #: The float fields of :class:`blocks.controller.ControllerGains` that are kernel
-#: inputs; the others (pinned, limited, normalized) are structure.
-_STRUCTURE = ("pinned", "limited", "normalized")
+#: inputs; the others (pinned, limited, normalized, known_a) are structure.
+_STRUCTURE = ("pinned", "limited", "normalized", "known_a")
 
 
 def available():
