@@ -243,6 +243,19 @@ class Scene:
 
         ax.plot(srx, sry, color="0.55", ls="--", lw=0.8, zorder=1)
         handles = []
+        # a waypoint leader (§22): its waypoints, numbered when there are few
+        waypoints = getattr(sc.reference, "waypoints", None)
+        if waypoints is not None:
+            wp = np.array(waypoints, dtype=float)
+            ax.plot(wp[:, 0], wp[:, 1], ls="none", marker="s", ms=5, mfc="white", mec="0.25",
+                    mew=1.0, zorder=2)
+            if len(wp) <= 12:
+                for k, (x, y) in enumerate(wp):
+                    ax.annotate(f"W{k}", (x, y), xytext=(4, 4), textcoords="offset points",
+                                fontsize=7, color="0.25", zorder=2)
+            handles.append(Line2D([], [], ls="none", marker="s", ms=5, mfc="white", mec="0.25",
+                                  label="waypoint" + (" (closed path)" if sc.reference.closed
+                                                      else "")))
         # obstacles: R_o ring, r_o filled, each distinct radius the CBF keeps s_bar out of:
         # r_o + rho_i + delta_i, or with field+cbf the fold floor where it is larger (§16)
         cbf = sc.safety.cbf
