@@ -32,6 +32,7 @@ def _load(name):
     ("irsim_side_by_side", ["irsim_side_by_side.png"], 6.0),
     ("animation_frame", ["animation_frame.png"], 25.0),
     ("person_crossing", ["person_crossing.png"], 12.0),
+    ("waypoint_loop", ["waypoint_loop.png"], 113.4),
 ])
 def test_example_runs(name, figs, t_final, tmp_path):
     res, extra = _load(name).main(str(tmp_path), t_final=t_final)
@@ -94,3 +95,18 @@ def test_example_runs(name, figs, t_final, tmp_path):
         assert (tmp_path / "run" / "rosbag2" / "metadata.yaml").is_file()
         assert extra["messages"]["/r1/odom"] == extra["messages"]["/formation/graph"] == 201
         assert extra["messages"]["/obstacles"] == 1 and extra["obstacle_markers"] == 4
+    if name == "waypoint_loop":
+        # docs/departures.md §22, two laps of the loop: "d" forms the tree to omega1 = 0.1 m;
+        # the paper's (15) leaves r2 and r3 0.449 and 0.466 m off (0.290 and 0.309 m started
+        # at the truth a_hat = a), normalized 1.844 and 1.676 m and growing
+        for run in ("d", "d normalized"):
+            assert all(abs(e - 0.1) < 1e-3 for e in extra[run]["final_error"].values())
+            assert all(e < 0.1 + 1e-3 for e in extra[run]["late_max_error"].values())
+            assert all(e["a_hat_x"] == 1.0 and e["a_hat_y"] == 1.0
+                       for e in extra[run]["estimates"].values())
+        published = {"a+d": (0.449, 0.466), "a+d from a": (0.290, 0.309),
+                     "a+d normalized": (1.844, 1.676)}
+        for run, (r2, r3) in published.items():
+            final = extra[run]["final_error"]
+            assert abs(final["r2"] - r2) < 0.01 and abs(final["r3"] - r3) < 0.01, (run, final)
+            assert abs(final["r1"] - 0.1) < 1e-3
