@@ -185,30 +185,37 @@ def test_estimating_d_forms_the_tree_and_the_papers_estimator_does_not():
         assert final["r1"] <= 1.001 * om  # the pinned robot is not affected
 
 
-@pytest.mark.parametrize("which", ["loop", "still"])
-def test_with_d_the_formation_error_is_linear_whatever_the_path(which):
-    """Why "d" works (docs/departures.md §22): with a known, s_hat_r,i = s_r + d_hat_i - d,
-    so xi_i = m_i - s_r = e_i + d_hat_i - d, and (14) with d_hat_dot = -gamma z give
-    d xi_i/dt = -(k1 P_i + gamma_i) z_i (pinned: -k1 P_i z_i): rho is gone. Checked on the
-    run's own outputs by central differences of m_i - s_r against its z_i."""
-    sc = loop("d", t_final=4.0, output_step=0.002, rtol=1e-11, atol=1e-12) if which == "loop" \
-        else still("d", t_final=4.0)
-    if which == "still":
-        sc = sc.with_simulation(output_step=0.002, rtol=1e-11, atol=1e-12)
+def _linear_rate_misfit(sc):
+    """The largest |d(m_i - s_r)/dt + (k1 P_i + gamma_i) z_i| of a run (central differences
+    of its own outputs), relative to 1 + the largest |(k1 P_i + gamma_i) z_i|."""
     _, topo, _, pvec = prepare(scenario=sc)
     res = simulate(build_system("fused", scenario=sc))
-    t, h = res.t, res.t[1] - res.t[0]
-    inner = slice(1, -1)
+    h = res.t[1] - res.t[0]
+    worst = 0.0
     for r in sc.robots:
         i = topo.index[r.name]
         gain = sc.k1 * float(pvec[i]) + (0.0 if topo.mu[i] > 0 else r.gamma)
         for c in "xy":
             xi = res.signal(f"{r.name}_m_{c}") - res.signal(f"ref_sr_{c}")
             rate = (xi[2:] - xi[:-2]) / (2 * h)
-            want = -gain * res.signal(f"{r.name}_z_{c}")[inner]
-            np.testing.assert_allclose(rate, want, rtol=0, atol=2e-4 * (1 + np.abs(want).max()),
-                                       err_msg=f"{which} {r.name} {c}")
-    assert t[-1] == pytest.approx(4.0)
+            want = -gain * res.signal(f"{r.name}_z_{c}")[1:-1]
+            worst = max(worst, float(np.abs(rate - want).max() / (1 + np.abs(want).max())))
+    return worst
+
+
+TIGHT_DENSE = dict(t_final=4.0, output_step=0.002, rtol=1e-11, atol=1e-12)
+
+
+def test_with_d_the_formation_error_is_linear_whatever_the_path():
+    """Why "d" works (docs/departures.md §22): with a known, s_hat_r,i = s_r + d_hat_i - d,
+    so xi_i = m_i - s_r = e_i + d_hat_i - d, and (14) with d_hat_dot = -gamma z give
+    d xi_i/dt = -(k1 P_i + gamma_i) z_i (pinned: -k1 P_i z_i): rho is gone. Checked on the
+    run's own outputs, on the loop and at a still target; with "a+d" the relation is false."""
+    assert _linear_rate_misfit(loop("d", **TIGHT_DENSE)) < 2e-4
+    still_d = still("d", t_final=4.0).with_simulation(**{k: v for k, v in TIGHT_DENSE.items()
+                                                         if k != "t_final"})
+    assert _linear_rate_misfit(still_d) < 2e-4
+    assert _linear_rate_misfit(loop("a+d", a_hat=(1.0, 1.0), **TIGHT_DENSE)) > 1e-2
 
 
 def test_normalized_d_forms_and_normalized_a_plus_d_grows():
