@@ -30,6 +30,8 @@ module                 paper equations  factory                 the equations
 ``barriers``           §16 rows         :func:`make_barriers`   (``safety``'s barriers)
 ``actuation``          (13) after §16   :func:`make_actuation`  ``law_actuation``
 ``expressions``        rho(t) of (9)    :func:`parse_expression`
+``waypoints``          rho(t) of (9),   :class:`WaypointPath`  the spline through
+                       §22                                     waypoints
 =====================  ===============  ======================  ==========================
 
 docs/departures.md records where the paper is corrected and why.

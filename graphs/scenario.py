@@ -14,6 +14,12 @@ the same reader (:mod:`graphs.reader`) and with the same one-line
 :class:`ScenarioError`; expression strings given for ``rho`` are parsed as a
 file's are.
 
+``[reference]`` gives either ``rho`` (expressions in t), ``a`` and ``d``, or a
+leader that follows ``waypoints`` at a ``speed`` (``closed`` or not;
+docs/departures.md §22); ``estimate`` ("a+d" or "d") says what the robots
+that do not hear the leader estimate, and a reference that never moves
+needs its heading ``theta`` (:meth:`ReferenceSpec.still`).
+
 Optional tables describe a real robot rather than the paper's ideal one:
 ``[control]`` (sampled-data control: ``rate``, ``adaptation``,
 ``zeta_step``, ``delay_samples``), ``[noise]`` (what a sampled controller
@@ -370,6 +376,14 @@ def _reference_doc(ref):
     if ref.is_waypoints:
         doc = {"waypoints": _listed(ref.waypoints), "speed": ref.speed,
                "closed": bool(ref.closed), "heading": ref.heading}
+        # rho, a, d given from Python beside the waypoints (not the path's own): kept, and
+        # refused by the reader, rather than dropped
+        if ref.rho is not None and getattr(ref.rho[0], "path", None) is None:
+            doc["rho"] = _listed(ref.rho_text)
+        if ref.a is not None and tuple(ref.a) != (1.0, 1.0):
+            doc["a"] = _listed(ref.a)
+        if tuple(ref.d) != (0.0, 0.0):
+            doc["d"] = _listed(ref.d)
         default = "d"
     else:
         doc = {"rho": _listed(ref.rho_text), "a": _listed(ref.a), "d": _listed(ref.d),

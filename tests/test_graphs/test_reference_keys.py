@@ -123,6 +123,16 @@ def test_python_reference_spec_of_waypoints():
     assert exc.value.key == "robots[1].a_hat"
 
 
+@pytest.mark.parametrize("extra, key", [({"rho": ("t", "t")}, "reference.rho"),
+                                        ({"a": (2.0, 1.0)}, "reference.a"),
+                                        ({"d": (0.0, 1.0)}, "reference.d")])
+def test_python_waypoints_with_rho_a_or_d_are_refused_not_dropped(extra, key):
+    with pytest.raises(ScenarioError) as exc:
+        paper_without_a_hat().replace(reference=ReferenceSpec(waypoints=LOOP, speed=0.8,
+                                                              closed=True, **extra))
+    assert exc.value.key == key
+
+
 def test_still_reference_helper():
     ref = ReferenceSpec.still((20.0, -3.5), theta=1.2)
     sc = default_scenario().without_obstacles().replace(reference=ref)

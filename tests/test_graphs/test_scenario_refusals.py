@@ -256,7 +256,8 @@ CASES = [
     ("rho-number", _set(("reference", "rho"), [1.0, "t"]), "reference.rho[0]", ["expression string"]),
     ("rho-three", _set(("reference", "rho"), ["t", "t", "t"]), "reference.rho", ["list of 2"]),
     ("rho-string", _set(("reference", "rho"), "t"), "reference.rho", ["list of 2"]),
-    ("reference-still", _set(("reference", "rho"), ["1", "2"]), "reference", ["never moves"]),
+    ("reference-still", _set(("reference", "rho"), ["1", "2"]), "reference",
+     ["never moves", "reference.theta"]),
     ("bad-heading", _set(("reference", "heading"), "north"), "reference.heading", ["must be one of"]),
     # [network] (§23)
     ("network-loss-one", _radio(loss=1.0), "network.loss", ["must be < 1"]),
