@@ -153,8 +153,7 @@ def run_lyapunov(run, parts=False):
     th_r = run.column(run.leader, "theta")
     estimated = sc.reference.heading == "estimated"
     if estimated:
-        ref = np.array([reference_tuple(float(tk), sc.reference.rho, a, d, sc.reference.theta)
-                        for tk in t]).T
+        ref = np.array([reference_tuple(float(tk), *sc.reference.signal_args) for tk in t]).T
         rho_dx, rho_dy = (ref[OUTPUTS.index(s)] for s in ("rho_dot_x", "rho_dot_y"))
     spec = {r.name: r for r in sc.robots}
     rows = {k: [] for k in ("ex", "ey", "xi", "ax", "ay", "dx", "dy")}

@@ -384,8 +384,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         for e, (i, j) in enumerate(zip(radio.recv.tolist(), radio.send.tolist()))}
     links = []  # the radio blocks, after the delay lines
 
-    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
-                              dt=T, theta=sc.reference.theta)]
+    rho, a, d, theta = sc.reference.signal_args
+    syslist = [make_reference("reference", rho, a, d, dt=T, theta=theta)]
     delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
     firsts = []  # their initial states, from the initial state of the rest
     connections = []  # (destination input, source output)

@@ -265,6 +265,16 @@ class ReferenceSpec:
         return getattr(self.rho[0], "path", None) if self.is_waypoints and self.rho else None
 
     @property
+    def signal_args(self):
+        """``(rho, a, d, theta)``: what :func:`blocks.reference.reference_tuple` takes after t.
+
+        Every consumer of the reference (the block, the fused engine, the metrics, the
+        baselines) reads it through this one tuple, so a still reference's theta
+        reaches them all.
+        """
+        return (self.rho, self.a, self.d, self.theta)
+
+    @property
     def estimates(self):
         """What is estimated, ``"a+d"`` or ``"d"``: ``estimate``, or its kind's default."""
         if self.estimate is not None:

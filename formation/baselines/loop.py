@@ -115,8 +115,8 @@ def reference_at(scenario):
     The one place the baselines read the reference from (every robot knows
     it: a baseline runs only scenarios whose robots are all pinned).
     """
-    ref = scenario.reference
-    return lambda t: reference_tuple(float(t), ref.rho, ref.a, ref.d)
+    args = scenario.reference.signal_args  # rho, a, d and a still reference's theta (§22)
+    return lambda t: reference_tuple(float(t), *args)
 
 
 def slots(scenario, ref_x, ref_y):

@@ -135,7 +135,7 @@ class FusedFormation:
         self._G2 = ControllerGains.stack(self.gains)      # (N, 1): against (N, K) states
         for attr in ControllerGains.__slots__:
             setattr(self._G2, attr, getattr(self._G, attr)[:, None])
-        self._ref_args = (sc.reference.rho, sc.reference.a, sc.reference.d, sc.reference.theta)
+        self._ref_args = sc.reference.signal_args
         self._ref_cache = {}
         self.obstacles = lay.obstacles
         self.LU = lay.LU  # L + U as sparse CSR, O(N + edges)

@@ -398,3 +398,18 @@ def test_irsim_plant_takes_a_waypoint_leader(tmp_path):
     assert at_samples.sum() >= 20  # the plant reports the leader of its last sample between
     np.testing.assert_allclose(rows["leaderx"][at_samples],
                                sc.reference.path(rows["t"][at_samples])[0], atol=1e-9)
+
+
+def test_every_reader_of_the_reference_gets_a_still_targets_heading():
+    """The block, the fused engine, the metrics' reference and the baselines read the
+    reference through ReferenceSpec.signal_args: theta_r = theta, theta_r_dot = 0."""
+    from formation.baselines.loop import reference_at
+
+    sc = still("d", t_final=2.0)
+    want = reference_tuple(1.25, *sc.reference.signal_args)
+    assert want[4:6] == (0.5, 0.0) and want[:4] == (2.0, -1.0, 0.0, 0.0)
+    assert reference_at(sc)(1.25) == want
+    assert build_system("fused", scenario=sc).reference(1.25) == want
+    bl = build_system("blocks", scenario=sc)
+    y = bl.outputs(1.25, initial_state(bl)[:, None])[:, 0]
+    assert tuple(y[bl.output_labels.index(f"ref_{s}")] for s in OUTPUTS) == want
