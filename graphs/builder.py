@@ -163,7 +163,8 @@ def controller_gains(scenario, spec, P_i, mu_i):
     The gains k1, k2 and P_i, the pinning mu_i, the offset (its value at t = 0:
     an offset that changes is a time signal of its own, docs/departures.md §21), the wheels, gamma,
     the wheel-speed limit and, in sampled time, the zeta step limit
-    ``zeta_step * rate`` (docs/departures.md §13-§14) and the adaptation (§15).
+    ``zeta_step * rate`` (docs/departures.md §13-§14), the adaptation (§15) and
+    what is estimated (``reference.estimate``, §22: ``known_a`` for "d").
 
     Examples
     --------
@@ -181,7 +182,8 @@ def controller_gains(scenario, spec, P_i, mu_i):
         k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset_at(0.0),
         wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
         max_wheel_speed=getattr(spec, "max_wheel_speed", math.inf), zeta_dot_max=zd_max,
-        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized")
+        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized",
+        known_a=getattr(scenario.reference, "estimates", "a+d") == "d")  # §22: d only
 
 
 def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
@@ -389,8 +391,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     links = []  # the radio blocks, after the delay lines
     offsets = sc.offset_set(topo.followers)  # q_i(t), §21
 
-    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
-                              dt=T)]
+    rho, a, d, theta = sc.reference.signal_args
+    syslist = [make_reference("reference", rho, a, d, dt=T, theta=theta)]
     delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
     firsts = []  # their initial states, from the initial state of the rest
     connections = []  # (destination input, source output)
@@ -501,7 +503,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
         if not gains.pinned:
             estimating.append(rname)
-            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized))
+            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized,
+                                          known_a=gains.known_a))
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
             connections += [(f"{est}.{s}", f"{act}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]
