@@ -214,7 +214,7 @@ runs = expand_sweep(read_sweep(sys.argv[1]))
 loops = [build_system("fused", None, r.scenario) for r in runs]
 n = sample_count(float(runs[0].scenario.simulation.t_final), loops[0].period)
 kern = loops[0].sample_kernel
-refs = np.array([loops[0].reference(k * loops[0].period) for k in range(n)])
+refs = np.array([loops[0].fused.time_inputs(k * loops[0].period) for k in range(n)])
 args = (np.stack([lp.sample_kernel.inp for lp in loops]), np.stack([lp.x0 for lp in loops]),
         np.stack([lp.noise(n).reshape(n, -1) for lp in loops]), refs, loops[0].delay)
 kern.run_many(*[a[:1] if k < 3 else a for k, a in enumerate(args)])  # compiled or loaded

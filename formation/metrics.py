@@ -2,7 +2,8 @@
 
 All errors here are of the *actual* robot position ``s_i`` (not the
 transformed point), ``|s_i - s_r + q_i|`` (docs/departures.md §9 for the
-paper's measured values). Theorem 1 drives the *transformed* point's error to
+paper's measured values), with the offset of that time where it changes
+(q_i(t), docs/departures.md §21: :func:`offset_paths`). Theorem 1 drives the *transformed* point's error to
 zero; the robot itself stays within ``offset_bound = sqrt(2) omega1`` of its
 transformed point ((21): ``|s - s_bar| <= sqrt(2) omega1``), so its error
 settles at an offset of that order, not below it.
@@ -23,12 +24,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap, segments_cross
+from blocks.transformer import transverse_point
 from graphs.builder import wall_of_segment, wall_segments
 
 from .engines.barriers import WallIndex, geometry
 
-__all__ = ["formation_error", "formation_errors", "run_formation_errors", "run_lyapunov",
-           "collisions", "deadlocks", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
+__all__ = ["formation_error", "formation_errors", "run_formation_errors", "offset_paths",
+           "run_lyapunov",
+           "collisions", "deadlocks", "held_windows", "deadlock_allowance", "nearest_robots", "nearest_gaps", "pairwise_distances", "run_metrics", "trajectory_columns",
            "PAIRWISE_MAX_ROBOTS", "network_metrics", "silence_message", "RadioSilenceWarning", "RADIO_SILENCE_SECONDS"]
 
 #: A robot that heard none of its neighbours this long (s) is warned about (§23).
@@ -41,6 +44,9 @@ class RadioSilenceWarning(UserWarning):
 #: A robot is deadlocked while the filter leaves it less than this share of its
 #: nominal speed, that speed is above DEADLOCK_SPEED (m/s), for DEADLOCK_SECONDS.
 DEADLOCK_SHARE, DEADLOCK_SPEED, DEADLOCK_SECONDS = 0.01, 0.05, 2.0
+#: With pose noise (:func:`held_windows`): the filter active for this share of a window,
+#: and the noise's allowance this many of its standard deviations (:func:`deadlock_allowance`).
+DEADLOCK_ACTIVE, DEADLOCK_NOISE_SIGMAS = 0.9, 4.0
 
 
 #: Up to this many robots the robot-pair metrics (:func:`nearest_robots`, :func:`nearest_gaps`,
@@ -73,7 +79,7 @@ class _Signals:
 
 
 def formation_errors(response, scenario):
-    """``{robot: |s_i - s_r + q_i|}`` over the response's time grid.
+    """``{robot: |s_i - s_r + q_i(t)|}`` over the response's time grid (:func:`offset_paths`).
 
     Examples
     --------
@@ -87,8 +93,9 @@ def formation_errors(response, scenario):
     """
     sig = response if isinstance(response, _Signals) else _Signals(response)
     srx, sry = sig("ref_sr_x"), sig("ref_sr_y")
-    return {r.name: formation_error(sig(f"{r.name}_x"), sig(f"{r.name}_y"), srx, sry, r.offset)
-            for r in scenario.robots}
+    qx, qy = offset_paths(scenario, sig.time)
+    return {r.name: formation_error(sig(f"{r.name}_x"), sig(f"{r.name}_y"), srx, sry,
+                                    (qx[i], qy[i])) for i, r in enumerate(scenario.robots)}
 
 
 def formation_error(x, y, sr_x, sr_y, offset):
@@ -103,10 +110,35 @@ def formation_error(x, y, sr_x, sr_y, offset):
 
 
 def run_formation_errors(run):
-    """``{robot: |s_i - s_r + q_i|}`` of a run folder (:func:`formation.run_folder.read_run`)."""
+    """``{robot: |s_i - s_r + q_i(t)|}`` of a run folder (:func:`formation.run_folder.read_run`)."""
     srx, sry = run.column(run.leader, "x"), run.column(run.leader, "y")
+    qx, qy = offset_paths(run.scenario, run.time)
     return {r.name: formation_error(run.column(r.name, "x"), run.column(r.name, "y"), srx, sry,
-                                    r.offset) for r in run.scenario.robots}
+                                    (qx[i], qy[i])) for i, r in enumerate(run.scenario.robots)}
+
+
+def offset_paths(scenario, t):
+    """Each robot's offset over the times ``t``: ``(q_x, q_y)``, one entry per robot each.
+
+    A constant offset is its two floats (the numbers of the file, as always);
+    one that changes (an expression in t or a reshape, docs/departures.md §21)
+    an array q_i(t) of shape (T,), from :meth:`graphs.scenario.Scenario.offset_set`.
+    The formation error, the figures, the animation's slots and the bag's
+    targets are judged against the offset of that time.
+
+    Examples
+    --------
+    >>> from graphs.scenario import default_scenario
+    >>> offset_paths(default_scenario(), [0.0, 1.0])
+    ([2.0, 3.0], [3.0, -5.0])
+    """
+    if not getattr(scenario, "changing_offsets", False):
+        return [r.offset[0] for r in scenario.robots], [r.offset[1] for r in scenario.robots]
+    offs = scenario.offset_set()
+    qx, qy = offs.paths(t)
+    keep = [offs.changes(i) for i in range(len(offs))]
+    return ([q if c else r.offset[0] for q, c, r in zip(qx, keep, scenario.robots)],
+            [q if c else r.offset[1] for q, c, r in zip(qy, keep, scenario.robots)])
 
 
 def run_lyapunov(run, parts=False):
@@ -157,7 +189,7 @@ def run_lyapunov(run, parts=False):
     th_r = run.column(run.leader, "theta")
     estimated = sc.reference.heading == "estimated"
     if estimated:
-        ref = np.array([reference_tuple(float(tk), sc.reference.rho, a, d) for tk in t]).T
+        ref = np.array([reference_tuple(float(tk), *sc.reference.signal_args) for tk in t]).T
         rho_dx, rho_dy = (ref[OUTPUTS.index(s)] for s in ("rho_dot_x", "rho_dot_y"))
     spec = {r.name: r for r in sc.robots}
     rows = {k: [] for k in ("ex", "ey", "xi", "ax", "ay", "dx", "dy")}
@@ -463,20 +495,37 @@ def nearest_robots(X, Y):
 
 
 def deadlocks(response, scenario):
-    """Where the safety filter holds a robot still against its will (docs/departures.md §16).
+    """Where the safety filter holds a robot still against its will (docs/departures.md §16, §20).
 
-    A deadlock is a stretch of at least DEADLOCK_SECONDS during which
-    ``|nu| < DEADLOCK_SHARE |nu_nom|`` while ``|nu_nom| > DEADLOCK_SPEED``:
-    the controller asks to move, the filter allows almost nothing (the known
-    limit of reciprocal barriers in symmetric exchanges). One entry
-    ``{robot, t_start, t_end}`` per stretch.
+    A deadlock is a stretch of at least DEADLOCK_SECONDS during which the
+    controller asks to move and the filter allows almost nothing (the known
+    limit of reciprocal barriers in symmetric exchanges, and of a robot held
+    at a wall). One entry ``{robot, t_start, t_end}`` per stretch. A row is
+    held when
+
+    - (every run) ``|nu| < DEADLOCK_SHARE |nu_nom|`` while ``|nu_nom| >
+      DEADLOCK_SPEED``: the filter's output, sample by sample; or
+    - (runs with pose noise, ``[noise]``) it lies in a window of
+      DEADLOCK_SECONDS that is held by :func:`held_windows`: the filter is
+      active on most of the window and the robot's transformed point has
+      made no progress there beyond what the noise explains. With noise the
+      filter's output jitters (its rows are computed from a noisy s_bar), so
+      the first test breaks at every other sample; the net displacement over
+      the window does not.
+
+    Without noise only the first test applies, and its results are those of
+    the detector before the second existed.
     """
     sig = response if isinstance(response, _Signals) else _Signals(response)
-    t = np.asarray(sig.time)
+    t = np.asarray(sig.time, dtype=float)
+    noise = getattr(scenario, "noise", None)
+    noisy = noise is not None and noise.active and t.size > 1
     out = []
     for r in scenario.robots:
         v, v0 = sig(f"{r.name}_speed"), sig(f"{r.name}_speed_nom")
         stuck = (v0 > DEADLOCK_SPEED) & (v < DEADLOCK_SHARE * v0)
+        if noisy:
+            stuck = stuck | held_windows(sig, r, noise.pose_std)
         if not stuck.any():
             continue
         edges = np.flatnonzero(np.diff(np.concatenate([[0], stuck.astype(int), [0]])))
@@ -485,6 +534,88 @@ def deadlocks(response, scenario):
             if t1 - t0 >= DEADLOCK_SECONDS:
                 out.append({"robot": r.name, "t_start": t0, "t_end": t1})
     return out
+
+
+def deadlock_allowance(robot, pose_std):
+    """How far (m) pose noise alone moves a held robot's s_bar over a window: the
+    allowance of :func:`held_windows`.
+
+    The filter keeps the *measured* s_bar at its barrier. The measured point is
+    s_bar + e, with e the error the pose noise causes: (sigma_x, sigma_y) of
+    the position, and theta's sigma_theta turns R(theta_bar) h12, of length
+    at most delta = sqrt(2) omega1 (§2), by the same angle. So each coordinate
+    of e has a standard deviation of at most sigma = sqrt(max(sigma_x,
+    sigma_y)^2 + (delta sigma_theta)^2), and the true s_bar of a held robot
+    moves between two times by the difference of two such errors: per
+    coordinate at most sqrt(2) sigma, its length Rayleigh-distributed, beyond
+    DEADLOCK_NOISE_SIGMAS times that with probability exp(-k^2 / 2) (3e-4 for
+    k = 4). The allowance is ``DEADLOCK_NOISE_SIGMAS * sqrt(2) * sigma``.
+
+    Examples
+    --------
+    >>> from types import SimpleNamespace as R
+    >>> round(deadlock_allowance(R(omega1=0.1), (0.01, 0.01, 0.0)), 6)   # 4 sqrt(2) 0.01
+    0.056569
+    >>> deadlock_allowance(R(omega1=0.1), (0.0, 0.0, 0.0))
+    0.0
+    """
+    sx, sy, sth = (float(v) for v in pose_std)
+    sigma = math.hypot(max(sx, sy), margin(robot.omega1) * sth)
+    return DEADLOCK_NOISE_SIGMAS * math.sqrt(2.0) * sigma
+
+
+def held_windows(response, robot, pose_std):
+    """Per output row: does it lie in a window of DEADLOCK_SECONDS over which ``robot`` is held?
+
+    A window [t_j, t_k] (t_k - t_j >= DEADLOCK_SECONDS, the shortest such) is
+    held when, over it (each row holding until the next),
+
+    - the filter is active (``cbf_active``) for at least DEADLOCK_ACTIVE of the time,
+    - the nominal path length L = int |nu_nom| dt exceeds DEADLOCK_SPEED times the
+      window's length, and
+    - the robot's true transformed point (from its true pose and zeta by (5),
+      :func:`blocks.transformer.transverse_point`) moved less than
+      ``DEADLOCK_SHARE * L + deadlock_allowance(robot, pose_std)``.
+
+    Without noise the allowance is 0 and the test asks for less progress than
+    the per-sample share test of :func:`deadlocks` allows. A robot sliding
+    along a barrier, or one at rest whose nominal only jitters with the noise
+    (the filter inactive), is not held. Slower than about the allowance over
+    DEADLOCK_SECONDS, a crawl cannot be told from a stop at this noise level:
+    it is reported as held.
+
+    Returns
+    -------
+    numpy.ndarray of bool, one per output row.
+    """
+    sig = response if isinstance(response, _Signals) else _Signals(response)
+    t = np.asarray(sig.time, dtype=float)
+    n = t.size
+    held = np.zeros(n, dtype=bool)
+    if n < 2:
+        return held
+    name = robot.name
+    sx, sy, _ = transverse_point(sig(f"{name}_x"), sig(f"{name}_y"), sig(f"{name}_theta"),
+                                 sig(f"{name}_zeta"), robot.omega1, robot.omega2)
+    dt = np.append(np.diff(t), 0.0)  # each row holds until the next one
+    active = np.concatenate([[0.0], np.cumsum(dt * (sig(f"{name}_cbf_active") > 0))])
+    path = np.concatenate([[0.0], np.cumsum(dt * sig(f"{name}_speed_nom"))])
+    k = np.arange(n)
+    j = np.searchsorted(t, t - DEADLOCK_SECONDS * (1.0 - 1e-9), side="right") - 1
+    ok = t - t[0] >= DEADLOCK_SECONDS * (1.0 - 1e-9)
+    k, j = k[ok], j[ok]
+    if not k.size:
+        return held
+    span = t[k] - t[j]
+    on = (active[k] - active[j]) >= DEADLOCK_ACTIVE * span
+    L = path[k] - path[j]
+    moved = np.hypot(sx[k] - sx[j], sy[k] - sy[j])
+    win = on & (L > DEADLOCK_SPEED * span) & (
+        moved < DEADLOCK_SHARE * L + deadlock_allowance(robot, pose_std))
+    mark = np.zeros(n + 1, dtype=np.int64)  # rows j..k of every held window
+    np.add.at(mark, j[win], 1)
+    np.add.at(mark, k[win] + 1, -1)
+    return np.cumsum(mark[:n]) > 0
 
 
 def pairwise_distances(response, scenario):

@@ -123,7 +123,7 @@ def _judged(system, result, scenario):
 def _together(system):
     """Whether a built loop runs in :func:`formation.engines.sampled.run_many`'s compiled loop."""
     return (getattr(system, "sampled", False) and getattr(system, "sample_kernel", None) is not None
-            and system.radio is None)
+            and system.radio is None and not system.formation.scenario.safety.cbf)
 
 
 def _judged_sampled(system, got, scenario, loop_seconds):

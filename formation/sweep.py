@@ -85,6 +85,7 @@ import os
 import sys
 import time
 import warnings
+from os import _exit as _exit_process  # documented: exit without cleanup handlers
 
 import numpy as np
 
@@ -256,7 +257,7 @@ def _exit_now():
             stream.flush()
         except (OSError, ValueError, AttributeError):
             pass
-    os._exit(0)
+    _exit_process(0)
 
 
 def _versions(own_worker=False):

@@ -31,14 +31,20 @@ between it and the wheels::
 with delay, s_bar_j is heard through the delay line with m_j. With a lossy
 radio (``[network]``, docs/departures.md §23) each edge i <- j has a block
 ``radio_<i>_<j>`` between ``field_<j>`` (or ``delay_<j>``) and
-``controller_<i>``: m_j as received, the last value where the packet is lost.
+``controller_<i>``: m_j as received, the last value where the packet is lost;
+with the safety filter it carries s_bar_j too, which ``barriers_<i>`` reads
+from it (a robot that is not a neighbour is read as without a radio).
+A robot whose offset changes (docs/departures.md §21) has a block
+``offset_<n>`` (no inputs) whose q_i(t) goes into ``field_<n>`` (m_i carries
+it) and whose q_i(t), q_dot_i(t) go into ``controller_<n>``.
 
 Naming
 ------
 Blocks are ``robot_<n>``, ``transformer_<n>``, ``field_<n>``,
 ``controller_<n>``, ``estimator_<n>`` (robots not pinned to the leader),
 ``barriers_<n>``, ``cbf_<n>`` and ``actuation_<n>`` (with the safety filter),
-``sensor_<n>``, ``delay_<n>`` and ``radio_<i>_<j>`` (sampled) and one ``reference``. python-control forbids ``.`` in signal names, so the
+``sensor_<n>``, ``delay_<n>`` and ``radio_<i>_<j>`` (sampled), ``offset_<n>`` (an offset
+that changes) and one ``reference``. python-control forbids ``.`` in signal names, so the
 closed loop's outputs are ``<n>_<signal>`` (``r1_x``, ``r2_a_hat_y``) and the
 reference's are ``ref_<signal>`` (``ref_sr_x``); states are
 ``<block>_<state>`` (``robot_r1_theta``, ``transformer_r2_zeta``).
@@ -69,6 +75,7 @@ from blocks.controller import (
 )
 from blocks.estimator import STATES as ESTIMATOR_STATES, make_estimator
 from blocks.obstacle_field import MOVING_OUTPUTS, make_obstacle_field
+from blocks.offsets import OUTPUTS as OFFSET_OUTPUTS, make_offset
 from blocks.reference import OUTPUTS as REFERENCE_OUTPUTS, make_reference
 from blocks.robot import make_robot
 from blocks.delay import make_delay
@@ -153,9 +160,11 @@ def uses_field(scenario):
 def controller_gains(scenario, spec, P_i, mu_i):
     """Robot ``spec``'s constants of (13), as every engine gives them to the law.
 
-    The gains k1, k2 and P_i, the pinning mu_i, the offset, the wheels, gamma,
+    The gains k1, k2 and P_i, the pinning mu_i, the offset (its value at t = 0:
+    an offset that changes is a time signal of its own, docs/departures.md §21), the wheels, gamma,
     the wheel-speed limit and, in sampled time, the zeta step limit
-    ``zeta_step * rate`` (docs/departures.md §13-§14) and the adaptation (§15).
+    ``zeta_step * rate`` (docs/departures.md §13-§14), the adaptation (§15) and
+    what is estimated (``reference.estimate``, §22: ``known_a`` for "d").
 
     Examples
     --------
@@ -170,10 +179,11 @@ def controller_gains(scenario, spec, P_i, mu_i):
     if sampled and ctl.zeta_step is not None:
         zd_max = ctl.zeta_step * ctl.rate
     return ControllerGains(
-        k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset,
+        k1=scenario.k1, k2=scenario.k2, P=float(P_i), mu=float(mu_i), offset=spec.offset_at(0.0),
         wheel_radius=spec.wheel_radius, half_axle=spec.half_axle, gamma=spec.gamma,
         max_wheel_speed=getattr(spec, "max_wheel_speed", math.inf), zeta_dot_max=zd_max,
-        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized")
+        normalized=ctl is not None and getattr(ctl, "adaptation", "paper") == "normalized",
+        known_a=getattr(scenario.reference, "estimates", "a+d") == "d")  # §22: d only
 
 
 def prepare(graph=None, scenario=None, *, obstacles=True, P=None):
@@ -379,9 +389,10 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         (topo.followers[i], topo.followers[j]): e
         for e, (i, j) in enumerate(zip(radio.recv.tolist(), radio.send.tolist()))}
     links = []  # the radio blocks, after the delay lines
+    offsets = sc.offset_set(topo.followers)  # q_i(t), §21
 
-    syslist = [make_reference("reference", sc.reference.rho, sc.reference.a, sc.reference.d,
-                              dt=T)]
+    rho, a, d, theta = sc.reference.signal_args
+    syslist = [make_reference("reference", rho, a, d, dt=T, theta=theta)]
     delays = []  # sampled: delay lines, after every robot's blocks (the fused state order)
     firsts = []  # their initial states, from the initial state of the rest
     connections = []  # (destination input, source output)
@@ -396,15 +407,21 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         gains = controller_gains(sc, spec, pvec[i], mu)
         rb, tf, fd, ctl, est, sn = (f"{k}_{rname}" for k in ("robot", "transformer", "field",
                                                               "controller", "estimator", "sensor"))
+        changes = offsets.changes(i)  # §21: q_i(t) from its own block
         blocks = [
             make_robot(rb, spec.wheel_radius, spec.half_axle, dt=T),
             make_transformer(tf, spec.omega1, spec.omega2, dt=T),
-            make_obstacle_field(fd, obs, spec.offset, dt=T),
+            make_obstacle_field(fd, obs, spec.offset_at(0.0), dt=T, offset_inputs=changes),
             make_controller(ctl, gains, nbrs, heading=sc.reference.heading, dt=T, safety=cbf,
-                            lu_row=topo.lu_row(rname), drift=obs.moving),
+                            lu_row=topo.lu_row(rname), drift=obs.moving, offset=changes),
         ]
         if obs.moving:  # §18: the field's drift w = sum_k J_k c_dot_k
             connections += [(f"{ctl}.{s}", f"{fd}.{s}") for s in MOVING_OUTPUTS]
+        if changes:
+            ofs = f"offset_{rname}"
+            blocks.append(make_offset(ofs, offsets.robot(i), dt=T))
+            connections += [(f"{fd}.{s}", f"{ofs}.{s}") for s in ("q_x", "q_y")]
+            connections += [(f"{ctl}.{s}", f"{ofs}.{s}") for s in OFFSET_OUTPUTS]
         syslist += blocks
         act = ctl  # the block whose outputs drive the robot and are reported
         if cbf:
@@ -418,6 +435,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             connections += [(f"{brr}.{s}", f"{tf}.{s}") for s in ("sx", "sy")]
             for o in others:  # s_bar_j as heard: like m_j, through the delay line
                 src = f"delay_{o.name}" if delay else f"transformer_{o.name}"
+                if (rname, o.name) in radio_of:  # §23: a neighbour's, as received on its edge
+                    src = f"radio_{rname}_{o.name}"
                 connections += [(f"{brr}.{s}_{o.name}", f"{src}.{s}") for s in ("sx", "sy")]
             connections += [(f"{flt}.{s}", f"{brr}.{s}") for s in safety_inputs(nrows)[2:]]
             connections += [(f"{flt}.{s}", f"{ctl}.{s}") for s in ("nu_nom_x", "nu_nom_y")]
@@ -435,11 +454,13 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
             sent = ["m_x", "m_y"] + (["sx", "sy"] if cbf else [])  # s_bar_j too, for the barriers
 
             # the first message, sent at sample 0 from the measured pose: the blocks' own outputs
+            q0 = [float(v[0]) for v in offsets.robot(i).at(0.0)[:2]] if changes else []  # §21
+
             def first_message(vals, rb=rb, tf=tf, tfb=blocks[1], fdb=blocks[2], i=i, rname=rname,
-                              sent=sent):
+                              sent=sent, q0=q0):
                 pose0 = np.array([vals[f"{rb}_x"], vals[f"{rb}_y"], vals[f"{rb}_theta"]])
                 y_tf = tfb.output(0.0, [vals[f"{tf}_zeta"]], [*(pose0 + noise[0][i]), 0.0])
-                m0 = fdb.output(0.0, [], y_tf[:2])[6:8]  # m_x, m_y (then w_x, w_y if moving)
+                m0 = fdb.output(0.0, [], [*y_tf[:2], *q0])[6:8]  # m_x, m_y (then w_x, w_y)
                 msg = [*m0, *y_tf[:2]]
                 return {f"delay_{rname}_{s}_{k}": float(msg[c]) for k in range(1, delay + 1)
                         for c, s in enumerate(sent)}
@@ -462,13 +483,17 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         for j, _w in nbrs:
             if radio is not None:  # controller <- radio_<i>_<j> <- sender_<j>
                 rl = f"radio_{rname}_{j}"
-                links.append(make_radio_link(rl, radio, radio_of[rname, j], T))
+                carried = ("m_x", "m_y") + (("sx", "sy") if cbf else ())  # s_bar_j: §23
+                links.append(make_radio_link(rl, radio, radio_of[rname, j], T, carried))
                 connections += [(f"{rl}.{s}", f"{sender}_{j}.{s}") for s in ("m_x", "m_y")]
+                if cbf:  # s_bar_j as sent: the transformer's, or the delay line's
+                    s_src = f"delay_{j}" if delay else f"transformer_{j}"
+                    connections += [(f"{rl}.{s}", f"{s_src}.{s}") for s in ("sx", "sy")]
                 if radio.range is not None:  # the true positions, what the radio sees
                     connections += [(f"{rl}.{s}_{w}", f"robot_{who}.{s}") for who, w in
                                     ((rname, "i"), (j, "j")) for s in ("x", "y")]
                 connections += [(f"{ctl}.m_x_{j}", f"{rl}.m_x"), (f"{ctl}.m_y_{j}", f"{rl}.m_y")]
-                x0.update({f"{rl}_m_x": 0.0, f"{rl}_m_y": 0.0})  # sample 0 always delivers
+                x0.update({f"{rl}_{s}": 0.0 for s in carried})  # sample 0 always delivers
                 continue
             connections += [(f"{ctl}.m_x_{j}", f"{sender}_{j}.m_x"),
                             (f"{ctl}.m_y_{j}", f"{sender}_{j}.m_y")]
@@ -478,7 +503,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
         outputs += [(f"{rname}_{s}", f"{fd}.{s}") for s in ("Ex", "Ey", "inside")]
         if not gains.pinned:
             estimating.append(rname)
-            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized))
+            syslist.append(make_estimator(est, spec.gamma, dt=T, normalized=gains.normalized,
+                                          known_a=gains.known_a))
             connections += [(f"{ctl}.{s}", f"{est}.{s}") for s in ESTIMATE_INPUTS]
             connections += [(f"{est}.{s}", f"{act}.{s}") for s in ("z_x", "z_y")]
             connections += [(f"{est}.{s}", f"reference.{s}") for s in ("rho_x", "rho_y")]

@@ -24,12 +24,14 @@ import networkx as nx
 import numpy as np
 
 from blocks.expressions import Expression, ExpressionError, parse_expression
+from blocks.waypoints import WaypointError, WaypointPath
 
 from .specs import (  # the model the reader fills
     P_CHOICES,
     METHODS,
     ADAPTATIONS,
     AVOIDANCES,
+    ESTIMATES,
     _NAME,
     ScenarioError,
     MAX_OUTPUT_SAMPLES,
@@ -42,6 +44,7 @@ from .specs import (  # the model the reader fills
     RobotSpec,
     ObstacleSpec,
     WallSpec,
+    ReshapeSpec,
 )
 
 __all__ = ["scenario_fields", "graph_section", "read_toml", "did_you_mean"]
@@ -177,10 +180,10 @@ def _short(v):
 
 
 _TOP = {"title", "description", "simulation", "gains", "reference", "graph", "robots", "obstacles",
-        "control", "noise", "safety", "walls", "network"}
+        "control", "noise", "safety", "walls", "network", "reshape", "live"}
 _SIM = {"t_final", "output_step", "method", "rtol", "atol"}
 _GAINS = {"k1", "k2", "P"}
-_REF = {"rho", "a", "d", "heading"}
+_REF = {"rho", "a", "d", "heading", "waypoints", "speed", "closed", "estimate", "theta"}
 _GRAPH = {"leader", "edges"}
 _ROBOT = {"name", "pose", "zeta", "offset", "wheel_radius", "half_axle", "omega1", "omega2",
           "gamma", "a_hat", "d_hat", "max_wheel_speed", "body_radius"}
@@ -190,6 +193,7 @@ _NOISE = {"pose_std", "seed"}
 _NETWORK = {"loss", "burst", "range", "seed"}
 _SAFETY = {"avoidance", "alpha", "sensing_range"}
 _WALL = {"points", "closed"}
+_RESHAPE = {"t", "duration", "offsets"}
 _NEEDS_RATE = "needs control.rate (sampled-data control)"
 
 
@@ -224,13 +228,13 @@ def _parse_control(rd, doc):
     return control, noise
 
 
-def _parse_network(rd, doc, control, safety):
+def _parse_network(rd, doc, control):
     """``[network]``: a :class:`NetworkSpec`; an absent table gives the default (a perfect radio).
 
     ``loss`` in [0, 1); ``burst`` >= 1 and >= loss / (1 - loss) (no chain of
     loss fraction p has shorter runs on average); ``range`` > 0; ``seed`` an
-    integer >= 0. Needs ``control.rate``; the safety filter's s_bar_j are not
-    carried by the radio yet, so ``[network]`` with the CBF is refused.
+    integer >= 0. Needs ``control.rate``. With the safety filter the packet of
+    an edge carries s_bar_j with m_j (docs/departures.md §23).
     """
     nt = rd.table(doc, "network", "network", _NETWORK, required=False)
     if nt is None:
@@ -248,9 +252,6 @@ def _parse_network(rd, doc, control, safety):
                       seed=rd.integer(nt, "seed", "network", 0), present=True)
     if not control.sampled:
         rd.fail("network", f"{_NEEDS_RATE}; remove [network] for continuous time")
-    if safety.cbf:
-        rd.fail("network", f"the radio carries m_j only, not the safety filter's s_bar_j; "
-                f"[network] needs avoidance = \"field\" or \"none\", got {safety.avoidance!r}")
     return net
 
 
@@ -331,22 +332,20 @@ def _parse_graph(rd, doc, names, order):
     return leader, tuple(edges)
 
 
-def _obstacle_center(rd, ot, p, probe):
-    """``obstacles[k].center``: two numbers, or numbers and expressions in t (§18).
+def _pair_in_t(rd, tbl, name, p, probe):
+    """``tbl[name]``: two numbers, or numbers and expressions in t (§18, §21).
 
-    Returns ``(center, motion)``: the centre at t = 0 as two floats, and the
-    pair of floats and :class:`blocks.expressions.Expression` (None when both
-    are numbers). An expression is parsed, never executed, and probed on the
-    horizon like ``reference.rho``.
+    Returns the pair of floats and :class:`blocks.expressions.Expression`, or
+    None when both are numbers (then :meth:`_Reader.vector` reads it). An
+    expression is parsed, never executed, and probed on the horizon like
+    ``reference.rho``.
     """
-    key = f"{p}.center"
-    if "center" not in ot:
-        rd.fail(key, "missing required key")
-    raw = ot["center"]
+    key = f"{p}.{name}"
+    raw = tbl[name]
     if not isinstance(raw, list) or len(raw) != 2:
         rd.fail(key, f"must be a list of 2 numbers or expressions in t, got {_short(raw)}")
     if not any(isinstance(v, (str, Expression)) for v in raw):
-        return rd.vector(ot, "center", p, 2), None
+        return None
     motion = []
     for j, v in enumerate(raw):
         kj = f"{key}[{j}]"
@@ -359,27 +358,53 @@ def _obstacle_center(rd, ot, p, probe):
             motion.append(f)
         else:
             motion.append(rd.check_number(v, kj))
+    return tuple(motion)
+
+
+def _obstacle_center(rd, ot, p, probe):
+    """``obstacles[k].center``: two numbers, or numbers and expressions in t (§18).
+
+    Returns ``(center, motion)``: the centre at t = 0 as two floats, and the
+    pair of floats and :class:`blocks.expressions.Expression` (None when both
+    are numbers), :func:`_pair_in_t`.
+    """
+    if "center" not in ot:
+        rd.fail(f"{p}.center", "missing required key")
+    motion = _pair_in_t(rd, ot, "center", p, probe)
+    if motion is None:
+        return rd.vector(ot, "center", p, 2), None
     center = tuple(float(f(0.0)) if isinstance(f, Expression) else f for f in motion)
-    return center, tuple(motion)
+    return center, motion
 
 
-def _probe_moving_centers(rd, obstacles, sim, control):
-    """A moving centre must be finite where the engines evaluate it: the output grid and,
-    sampled, every sample time (on top of the horizon's probe of :func:`_obstacle_center`)."""
-    if not any(o.motion is not None for o in obstacles):
+def _robot_offset(rd, rt, p, probe):
+    """``robots[i].offset``: two numbers, or numbers and expressions in t (§21), as a tuple."""
+    if "offset" not in rt:
+        return (0.0, 0.0)
+    return _pair_in_t(rd, rt, "offset", p, probe) or rd.vector(rt, "offset", p, 2)
+
+
+def _probe_moving_centers(rd, obstacles, sim, control, robots=()):
+    """A moving centre, or an offset in t (§21), must be finite where the engines evaluate
+    it: the output grid and, sampled, every sample time (on top of the horizon's probe of
+    :func:`_pair_in_t`)."""
+    pairs = [(f"obstacles[{k}].center", o.motion) for k, o in enumerate(obstacles)
+             if o.motion is not None]
+    pairs += [(f"robots[{i}].offset", r.offset) for i, r in enumerate(robots) if r.offset_moves]
+    if not pairs:
         return
     times = [np.arange(0.0, sim.t_final + 0.5 * sim.output_step, sim.output_step)]
     if control.rate is not None:
         times.append(np.arange(0.0, sim.t_final + 0.5 * control.period, control.period))
-    for k, o in enumerate(obstacles):
-        for j, f in enumerate(o.motion or ()):
+    for key, pair in pairs:
+        for j, f in enumerate(pair):
             if not isinstance(f, Expression):
                 continue
             for grid in times:
                 try:
                     f(grid), f.d1(grid)
                 except ExpressionError as exc:
-                    rd.fail(f"obstacles[{k}].center[{j}]", str(exc))
+                    rd.fail(f"{key}[{j}]", str(exc))
 
 
 def scenario_fields(doc, source="<scenario>"):
@@ -400,6 +425,10 @@ def scenario_fields(doc, source="<scenario>"):
     if not isinstance(doc, dict):
         rd.fail("(document)", f"must be a table, got {_tname(doc)}")
     rd.no_unknown(doc, "", _TOP)
+    # [live] is the ROS 2 node's (formation.live reads and checks it); the other verbs
+    # run the same file and leave it unread
+    if "live" in doc and not isinstance(doc["live"], dict):
+        rd.fail("live", f"must be a table, got {_tname(doc['live'])}")
     for k in ("title", "description"):
         if k in doc and not isinstance(doc[k], str):
             rd.fail(k, f"must be a string, got {_tname(doc[k])}")
@@ -425,40 +454,9 @@ def scenario_fields(doc, source="<scenario>"):
     k2 = rd.number(gains, "k2", "gains", lo=0.0, required=True)
     pchoice = rd.string(gains, "P", "gains", "auto", choices=P_CHOICES)
 
-    ref_t = rd.table(doc, "reference", "reference", _REF)
-    if "rho" not in ref_t:
-        rd.fail("reference.rho", "missing required key")
-    rho_raw = ref_t["rho"]
-    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
-        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
-    rho = []
     probe = np.linspace(0.0, t_final, 257)
-    for i, text in enumerate(rho_raw):
-        key = f"reference.rho[{i}]"
-        if _own_basis(text):  # from Python: the caller's own callables, not probed
-            rho.append(text)
-            continue
-        if not isinstance(text, (str, Expression)):
-            rd.fail(key, f"must be an expression string, got {_tname(text)}")
-        try:
-            f = text if isinstance(text, Expression) else parse_expression(text)
-            # Probe the horizon: a basis that is not finite on [0, t_final]
-            # is refused now, not mid-simulation.
-            f(probe), f.d1(probe), f.d2(probe)
-        except ExpressionError as exc:
-            rd.fail(key, str(exc))
-        rho.append(f)
-    reference = ReferenceSpec(
-        rho=tuple(rho),
-        a=rd.vector(ref_t, "a", "reference", 2),
-        d=rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0)),
-        heading=rd.string(ref_t, "heading", "reference", "broadcast",
-                          choices=("broadcast", "estimated")),
-    )
-    moves = None if any(_own_basis(f) for f in rho) else np.hypot(
-        reference.a[0] * rho[0].d1(probe), reference.a[1] * rho[1].d1(probe))
-    if moves is not None and np.all(moves == 0):
-        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined")
+    reference = _parse_reference(rd, doc, sim, probe)
+    known_a = reference.estimates == "d"
 
     robots, names = [], set()
     stems = {}  # every part of a name before one of its '_', to the name: O(N) checks, not N^2
@@ -479,13 +477,14 @@ def scenario_fields(doc, source="<scenario>"):
                 name=name,
                 pose=rd.vector(rt, "pose", p, 3),
                 zeta=rd.number(rt, "zeta", p, 0.0),
-                offset=rd.vector(rt, "offset", p, 2, default=(0.0, 0.0)),
+                offset=_robot_offset(rd, rt, p, probe),
                 wheel_radius=rd.number(rt, "wheel_radius", p, lo=0.0, required=True),
                 half_axle=rd.number(rt, "half_axle", p, lo=0.0, required=True),
                 omega1=rd.number(rt, "omega1", p, lo=0.0, required=True),
                 omega2=rd.number(rt, "omega2", p, lo=0.0, hi=math.pi / 2, required=True),
                 gamma=rd.number(rt, "gamma", p, 1.0, lo=0.0),
-                a_hat=rd.vector(rt, "a_hat", p, 2, default=(0.0, 0.0)),
+                a_hat=_a_hat(rd, rt, p, reference) if known_a else rd.vector(
+                    rt, "a_hat", p, 2, default=(0.0, 0.0)),
                 d_hat=rd.vector(rt, "d_hat", p, 2, default=(0.0, 0.0)),
                 max_wheel_speed=_or_inf(rd.limit(rt, "max_wheel_speed", p)),
                 body_radius=rd.number(rt, "body_radius", p, 0.0, lo=0.0, lo_open=False),
@@ -518,18 +517,132 @@ def scenario_fields(doc, source="<scenario>"):
                 rd.fail(f"robots[{i}].pose", f"transformed start point ({sx:.4g}, {sy:.4g}) is inside "
                         f"obstacles[{k}]'s inner radius ({dist:.4g} <= {o.inner_radius:g})")
 
+    reshapes = _parse_reshapes(rd, doc, robots)
     control, noise = _parse_control(rd, doc)
-    _probe_moving_centers(rd, obstacles, sim, control)
+    _probe_moving_centers(rd, obstacles, sim, control, robots)
     safety = _parse_safety(rd, doc)
     walls = _parse_walls(rd, doc, safety)
-    network = _parse_network(rd, doc, control, safety)
+    network = _parse_network(rd, doc, control)
 
     return dict(
         simulation=sim, k1=k1, k2=k2, reference=reference, leader=leader, edges=edges,
         robots=tuple(robots), obstacles=tuple(obstacles), P=pchoice, source=str(source),
         extra={k: doc[k] for k in ("title", "description") if k in doc},
         control=control, noise=noise, safety=safety, walls=walls, network=network,
+        reshapes=reshapes,
     )
+
+
+def _parse_reference(rd, doc, sim, probe):
+    """``[reference]``: a :class:`ReferenceSpec` whose ``rho`` are basis functions.
+
+    Either ``rho`` (expressions in t), ``a`` and ``d`` (9), or ``waypoints``,
+    ``speed`` and ``closed`` (docs/departures.md §22: ``rho`` = the spline,
+    a = (1, 1), d = (0, 0)); never both. ``estimate`` is resolved to its
+    kind's default. A reference that never moves needs ``theta`` (its
+    heading), and only it may have one.
+    """
+    ref_t = rd.table(doc, "reference", "reference", _REF)
+    estimate = None
+    if "estimate" in ref_t:
+        estimate = rd.string(ref_t, "estimate", "reference", choices=ESTIMATES)
+    heading = rd.string(ref_t, "heading", "reference", "broadcast",
+                        choices=("broadcast", "estimated"))
+    if "waypoints" in ref_t:
+        for k in ("rho", "a", "d"):
+            if k in ref_t:
+                rd.fail(f"reference.{k}", "cannot be given with reference.waypoints (a waypoint "
+                        "path is rho = the spline, a = (1, 1), d = (0, 0))")
+        if "theta" in ref_t:
+            rd.fail("reference.theta", "a waypoint path moves (its heading is that of its "
+                    "velocity): theta is only for a reference that never moves")
+        path = _waypoint_path(rd, ref_t, sim)
+        return ReferenceSpec(rho=path.rho, a=(1.0, 1.0), d=(0.0, 0.0), heading=heading,
+                             waypoints=path.points, speed=path.speed, closed=path.closed,
+                             estimate=estimate or "d")
+    for k in ("speed", "closed"):
+        if k in ref_t:
+            rd.fail(f"reference.{k}", "only with reference.waypoints (a waypoint path)")
+    if "rho" not in ref_t:
+        rd.fail("reference.rho", "missing required key (or give reference.waypoints)")
+    rho_raw = ref_t["rho"]
+    if not isinstance(rho_raw, list) or len(rho_raw) != 2:
+        rd.fail("reference.rho", f"must be a list of 2 expression strings, got {_short(rho_raw)}")
+    rho = []
+    for i, text in enumerate(rho_raw):
+        key = f"reference.rho[{i}]"
+        if _own_basis(text):  # from Python: the caller's own callables, not probed
+            rho.append(text)
+            continue
+        if not isinstance(text, (str, Expression)):
+            rd.fail(key, f"must be an expression string, got {_tname(text)}")
+        try:
+            f = text if isinstance(text, Expression) else parse_expression(text)
+            # Probe the horizon: a basis that is not finite on [0, t_final]
+            # is refused now, not mid-simulation.
+            f(probe), f.d1(probe), f.d2(probe)
+        except ExpressionError as exc:
+            rd.fail(key, str(exc))
+        rho.append(f)
+    a = rd.vector(ref_t, "a", "reference", 2)
+    d = rd.vector(ref_t, "d", "reference", 2, default=(0.0, 0.0))
+    theta = rd.number(ref_t, "theta", "reference") if "theta" in ref_t else None
+    moves = None if any(_own_basis(f) for f in rho) else np.hypot(
+        a[0] * rho[0].d1(probe), a[1] * rho[1].d1(probe))
+    still = moves is not None and bool(np.all(moves == 0))
+    if still and theta is None:
+        rd.fail("reference", "the reference never moves, so its heading theta_r is undefined: "
+                "give it one, reference.theta (rad)")
+    if theta is not None and moves is not None and not still:
+        rd.fail("reference.theta", f"only for a reference that never moves (its heading is "
+                f"then theta_r = theta); this one moves (|s_r_dot| up to {moves.max():.4g} m/s), "
+                "and its heading is that of its velocity")
+    if theta is not None and heading == "estimated":
+        rd.fail("reference.heading", "\"estimated\" takes the heading of the estimated "
+                "reference's velocity, and a still reference has none: use \"broadcast\" "
+                "(theta_r = reference.theta)")
+    return ReferenceSpec(rho=tuple(rho), a=a, d=d, heading=heading, estimate=estimate or "a+d",
+                         theta=theta)
+
+
+def _waypoint_path(rd, ref_t, sim):
+    """``reference.waypoints``, ``speed`` and ``closed``: the checked
+    :class:`blocks.waypoints.WaypointPath`; an open path must last the run."""
+    raw = ref_t["waypoints"]
+    if not isinstance(raw, (list, tuple)) or len(raw) < 2:
+        rd.fail("reference.waypoints", f"needs at least 2 waypoints [x, y], got {_short(raw)}")
+    pts = []
+    for j, q in enumerate(raw):
+        if not isinstance(q, (list, tuple)) or len(q) != 2:
+            rd.fail(f"reference.waypoints[{j}]", f"must be a list of 2 numbers [x, y], got "
+                    f"{_short(q)}")
+        pts.append(tuple(rd.check_number(v, f"reference.waypoints[{j}][{c}]")
+                         for c, v in enumerate(q)))
+    if "speed" not in ref_t:
+        rd.fail("reference.speed", "missing required key (m/s, the leader's speed along the "
+                "waypoints)")
+    speed = rd.check_number(ref_t["speed"], "reference.speed", lo=0.0)
+    closed = ref_t.get("closed", False)
+    if not isinstance(closed, (bool, np.bool_)):
+        rd.fail("reference.closed", f"must be true or false, got {_tname(closed)}")
+    try:
+        path = WaypointPath(pts, speed, bool(closed))
+    except WaypointError as exc:
+        rd.fail(f"reference.{exc.where}", exc.reason)
+    if not path.closed and sim.t_final > path.duration * (1.0 + 1e-12):
+        rd.fail("reference.waypoints", f"the open path ends at t = {path.duration:.6g} s "
+                f"({path.length:.6g} m at {path.speed:g} m/s), before simulation.t_final = "
+                f"{sim.t_final:g} s: shorten the run, slow down, add waypoints or close the path "
+                "(closed = true)")
+    return path
+
+
+def _a_hat(rd, rt, p, reference):
+    """With ``reference.estimate = "d"`` a is known: no ``a_hat`` (it is a)."""
+    if "a_hat" in rt:
+        rd.fail(f"{p}.a_hat", f"with reference.estimate = \"d\" a is known and not "
+                f"estimated (a_hat = a = {list(reference.a)}): remove a_hat")
+    return reference.a
 
 
 def _parse_walls(rd, doc, safety):
@@ -580,6 +693,62 @@ def _parse_walls(rd, doc, safety):
                 f"{safety.avoidance!r}: a wall acts only through the safety filter (it has no "
                 "potential field)")
     return tuple(walls)
+
+
+def _parse_reshapes(rd, doc, robots):
+    """``[[reshape]]``: a tuple of :class:`ReshapeSpec` (docs/departures.md §21).
+
+    Each table has ``t`` (s, >= 0), ``duration`` (s, > 0) and ``offsets``, a
+    non-empty table of robot names to their new offsets ``[x, y]``. A name
+    that is not a robot, a robot whose offset is an expression in t, and two
+    reshapes of one robot that overlap in time (one starting before the
+    other ends; touching is allowed) are refused.
+    """
+    raw = doc.get("reshape", [])
+    if not isinstance(raw, list):
+        rd.fail("reshape", "must be an array of tables ([[reshape]])")
+    index = {r.name: i for i, r in enumerate(robots)}
+    out, spans = [], {}
+    for k, rt in enumerate(raw):
+        p = f"reshape[{k}]"
+        if not isinstance(rt, dict):
+            rd.fail(p, f"must be a table, got {_tname(rt)}")
+        rd.no_unknown(rt, p, _RESHAPE)
+        t0 = rd.number(rt, "t", p, lo=0.0, lo_open=False, required=True)
+        dur = rd.number(rt, "duration", p, lo=0.0, required=True)
+        if not math.isfinite(t0 + dur):
+            rd.fail(f"{p}.duration", f"t + duration must be finite, got {t0:g} + {dur:g}")
+        if "offsets" not in rt:
+            rd.fail(f"{p}.offsets", "missing required key")
+        offs = rt["offsets"]
+        if isinstance(offs, (tuple, list)) and all(isinstance(e, (tuple, list)) and len(e) == 2
+                                                   for e in offs):
+            offs = dict(offs)  # from Python: ReshapeSpec's ((name, (x, y)), ...)
+        if not isinstance(offs, dict) or not offs:
+            rd.fail(f"{p}.offsets", "must be a non-empty table of robot names to new offsets "
+                    f"[x, y], got {_short(offs)}")
+        pairs = []
+        for name in offs:
+            q = f"{p}.offsets.{name}"
+            if name not in index:
+                rd.fail(q, f"unknown robot {name!r} (not in [[robots]])"
+                        + did_you_mean(name, index))
+            i = index[name]
+            if robots[i].offset_moves:
+                rd.fail(q, f"robot {name!r}'s offset is an expression in t (robots[{i}].offset): "
+                        "only a numeric offset is reshaped")
+            value = offs[name]
+            if isinstance(value, tuple):
+                value = list(value)
+            pairs.append((name, rd.vector({name: value}, name, f"{p}.offsets", 2)))
+            for k0, a, b in spans.get(name, ()):
+                if t0 < b and a < t0 + dur:
+                    rd.fail(q, f"overlaps reshape[{k0}] ({name!r} reshapes over [{a:g}, {b:g}] "
+                            f"s there, over [{t0:g}, {t0 + dur:g}] s here): one robot's reshapes "
+                            "must not overlap")
+            spans.setdefault(name, []).append((k, t0, t0 + dur))
+        out.append(ReshapeSpec(t0, dur, tuple(pairs)))
+    return tuple(out)
 
 
 def _own_basis(f):

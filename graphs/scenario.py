@@ -14,6 +14,12 @@ the same reader (:mod:`graphs.reader`) and with the same one-line
 :class:`ScenarioError`; expression strings given for ``rho`` are parsed as a
 file's are.
 
+``[reference]`` gives either ``rho`` (expressions in t), ``a`` and ``d``, or a
+leader that follows ``waypoints`` at a ``speed`` (``closed`` or not;
+docs/departures.md §22); ``estimate`` ("a+d" or "d") says what the robots
+that do not hear the leader estimate, and a reference that never moves
+needs its heading ``theta`` (:meth:`ReferenceSpec.still`).
+
 Optional tables describe a real robot rather than the paper's ideal one:
 ``[control]`` (sampled-data control: ``rate``, ``adaptation``,
 ``zeta_step``, ``delay_samples``), ``[noise]`` (what a sampled controller
@@ -62,6 +68,7 @@ from functools import cached_property
 import networkx as nx
 
 from blocks.obstacle_field import Obstacles
+from blocks.offsets import Offsets
 
 from .reader import graph_section, read_toml, scenario_fields
 from .specs import (
@@ -76,6 +83,7 @@ from .specs import (
     NoiseSpec,
     ObstacleSpec,
     ReferenceSpec,
+    ReshapeSpec,
     RobotSpec,
     SafetySpec,
     ScenarioError,
@@ -95,6 +103,7 @@ __all__ = [
     "RobotSpec",
     "ObstacleSpec",
     "WallSpec",
+    "ReshapeSpec",
     "Scenario",
     "load_scenario",
     "read_toml",
@@ -164,6 +173,8 @@ class Scenario:
     safety: SafetySpec = SafetySpec()
     walls: tuple = ()
     network: NetworkSpec = NetworkSpec()
+    #: ``[[reshape]]`` (docs/departures.md §21): :class:`ReshapeSpec` in the file's order.
+    reshapes: tuple = ()
 
     def __post_init__(self):
         # The reader of files checks it; its values replace the ones given.
@@ -186,7 +197,7 @@ class Scenario:
                 raise ScenarioError(self.source, name, f"must be a {spec.__name__}, "
                                     f"got {type(value).__name__}")
         for name, spec in (("robots", RobotSpec), ("obstacles", ObstacleSpec),
-                           ("walls", WallSpec)):
+                           ("walls", WallSpec), ("reshapes", ReshapeSpec)):
             value = getattr(self, name)
             if not isinstance(value, (tuple, list)) or not all(isinstance(v, (spec, dict))
                                                                for v in value):
@@ -194,12 +205,17 @@ class Scenario:
                                     f"or tables (dict), got {_short(value)}")
         if not isinstance(self.extra, dict):
             raise ScenarioError(self.source, "extra", f"must be a dict, got {_short(self.extra)}")
+        doc = self.to_document()
+        if self.reference.is_waypoints:  # §22: the points, speed and closed, as given
+            return doc
         rho = self.reference.rho
         if not isinstance(rho, (tuple, list)) or len(rho) != 2:
             raise ScenarioError(self.source, "reference.rho",
                                 f"must be a list of 2 expression strings, got {_short(rho)}")
-        doc = self.to_document()
         doc["reference"]["rho"] = list(rho)  # strings, Expressions or bases, as given
+        for rt, r in zip(doc["robots"], self.robots):  # offsets as given too (§21)
+            if isinstance(r, RobotSpec):
+                rt["offset"] = list(r.offset)
         return doc
 
     def graph(self):
@@ -235,6 +251,29 @@ class Scenario:
             motion=_motions(self.obstacles),
         )
 
+    def offset_set(self, order=None):
+        """Every robot's offset q_i(t) with the reshapes, :class:`blocks.offsets.Offsets`
+        (docs/departures.md §21), robots in ``order`` (names; default the scenario's).
+
+        Examples
+        --------
+        >>> sc = default_scenario()
+        >>> [q.tolist() for q in sc.offset_set().at(3.0)]      # the paper's: constant
+        [[2.0, 3.0], [3.0, -5.0], [0.0, 0.0], [0.0, 0.0]]
+        >>> sc.offset_set(["r2", "r1"]).at(3.0)[0].tolist()
+        [3.0, 2.0]
+        """
+        names = [r.name for r in self.robots] if order is None else list(order)
+        where = {n: i for i, n in enumerate(names)}
+        moves = [(where[name], rs.t, rs.duration, q) for rs in self.reshapes
+                 for name, q in rs.offsets]
+        return Offsets([self.robot(n).offset for n in names], moves)
+
+    @property
+    def changing_offsets(self):
+        """Whether some robot's offset changes with time (an expression in t or a reshape, §21)."""
+        return bool(self.reshapes) or any(r.offset_moves for r in self.robots)
+
     @property
     def moving_obstacles(self):
         """Whether some obstacle's centre moves (docs/departures.md §18)."""
@@ -262,10 +301,9 @@ class Scenario:
             "simulation": {"t_final": sim.t_final, "output_step": sim.output_step,
                            "method": sim.method, "rtol": sim.rtol, "atol": sim.atol},
             "gains": {"k1": self.k1, "k2": self.k2, "P": self.P},
-            "reference": {"rho": _listed(self.reference.rho_text), "a": _listed(self.reference.a),
-                          "d": _listed(self.reference.d), "heading": self.reference.heading},
+            "reference": _reference_doc(self.reference),
             "graph": {"leader": self.leader, "edges": _listed(self.edges)},
-            "robots": [_robot_doc(r) for r in self.robots],
+            "robots": [_robot_doc(r, self.reference) for r in self.robots],
             "obstacles": [_obstacle_doc(o) for o in self.obstacles],
         }
         if self.control != ControlSpec():
@@ -288,6 +326,8 @@ class Scenario:
                                 if s.sensing_range != math.inf else {})}
         if self.walls:
             doc["walls"] = [_wall_doc(w) for w in self.walls]
+        if self.reshapes:
+            doc["reshape"] = [_reshape_doc(r) for r in self.reshapes]
         doc.update(self.extra)
         return doc
 
@@ -355,7 +395,7 @@ class Scenario:
             "edges": [[u, v, float(d.get("weight", 1.0))] for u, v, d in graph.edges(data=True)],
         }
         if robots is not None:
-            doc["robots"] = [_robot_doc(r) if isinstance(r, RobotSpec) else dict(r) for r in robots]
+            doc["robots"] = [_robot_doc(r, self.reference) if isinstance(r, RobotSpec) else dict(r) for r in robots]
         return parse_scenario(doc, source=f"{self.source} (with_graph)")
 
     def with_simulation(self, **changes):
@@ -363,14 +403,49 @@ class Scenario:
         return dataclasses.replace(self, simulation=dataclasses.replace(self.simulation, **changes))
 
 
-def _robot_doc(r):
-    """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already)."""
+def _reference_doc(ref):
+    """The ``[reference]`` table of a :class:`ReferenceSpec` (§22: waypoints or rho, the
+    estimate where it is not its kind's default, theta where given)."""
+    if ref.is_waypoints:
+        doc = {"waypoints": _listed(ref.waypoints), "speed": ref.speed,
+               "closed": bool(ref.closed), "heading": ref.heading}
+        # rho, a, d given from Python beside the waypoints (not the path's own): kept, and
+        # refused by the reader, rather than dropped
+        if ref.rho is not None and getattr(ref.rho[0], "path", None) is None:
+            doc["rho"] = _listed(ref.rho_text)
+        if ref.a is not None and tuple(ref.a) != (1.0, 1.0):
+            doc["a"] = _listed(ref.a)
+        if tuple(ref.d) != (0.0, 0.0):
+            doc["d"] = _listed(ref.d)
+        default = "d"
+    else:
+        doc = {"rho": _listed(ref.rho_text), "a": _listed(ref.a), "d": _listed(ref.d),
+               "heading": ref.heading}
+        default = "a+d"
+    if ref.estimate is not None and ref.estimate != default:
+        doc["estimate"] = ref.estimate
+    if ref.theta is not None:
+        doc["theta"] = ref.theta
+    return doc
+
+
+def _robot_doc(r, reference=None):
+    """A ``[[robots]]`` table from a :class:`RobotSpec` (a dict is one already).
+
+    With ``reference.estimate = "d"`` (a known, §22) a robot has no ``a_hat``: it
+    is left out where it is a (or the default 0), and kept, to be refused, otherwise.
+    """
     if isinstance(r, dict):
         return {k: _listed(v) for k, v in r.items()}
-    doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": _listed(r.offset),
+    offset = [f if isinstance(f, (int, float)) else str(f) for f in r.offset]  # §21: as text
+    doc = {"name": r.name, "pose": _listed(r.pose), "zeta": r.zeta, "offset": offset,
            "wheel_radius": r.wheel_radius, "half_axle": r.half_axle, "omega1": r.omega1,
            "omega2": r.omega2, "gamma": r.gamma, "a_hat": _listed(r.a_hat),
            "d_hat": _listed(r.d_hat)}
+    if reference is not None and reference.estimates == "d":
+        a = reference.a if reference.a is not None else (1.0, 1.0)
+        if tuple(r.a_hat) in (tuple(float(v) for v in a), (0.0, 0.0)):
+            del doc["a_hat"]
     if r.max_wheel_speed != math.inf:  # unlimited is spelt by omitting the key (NaN is refused)
         doc["max_wheel_speed"] = r.max_wheel_speed
     if r.body_radius != 0.0:
@@ -400,6 +475,21 @@ def _wall_doc(w):
     if isinstance(w, dict):
         return {k: _listed(v) for k, v in w.items()}
     return {"points": _listed(w.points), "closed": w.closed}
+
+
+def _reshape_doc(r):
+    """A ``[[reshape]]`` table from a :class:`ReshapeSpec` (a dict is one already)."""
+    if isinstance(r, dict):
+        return {k: _offsets_doc(v) if k == "offsets" else _listed(v) for k, v in r.items()}
+    return {"t": r.t, "duration": r.duration, "offsets": _offsets_doc(r.offsets)}
+
+
+def _offsets_doc(v):
+    """A reshape's ``offsets`` as a table of lists: from a dict or ``((name, (x, y)), ...)``."""
+    try:
+        return {n: _listed(q) for n, q in dict(v).items()}
+    except (TypeError, ValueError):  # not a table: the reader refuses it as it is
+        return _listed(v)
 
 
 def _listed(v):

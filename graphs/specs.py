@@ -33,17 +33,21 @@ __all__ = [
     "RobotSpec",
     "ObstacleSpec",
     "WallSpec",
+    "ReshapeSpec",
     "DEFAULT_SCENARIO",
     "P_CHOICES",
     "METHODS",
     "ADAPTATIONS",
     "AVOIDANCES",
+    "ESTIMATES",
 ]
 
 P_CHOICES = ("auto", "paper", "alternative")
 METHODS = ("LSODA", "BDF", "Radau", "RK45", "RK23", "DOP853")
 #: ``control.adaptation``: the paper's adaptive law, or its normalized variant.
 ADAPTATIONS = ("paper", "normalized")
+#: ``reference.estimate``: the paper's (15) estimates a and d; "d": a is known (§22).
+ESTIMATES = ("a+d", "d")
 #: ``safety.avoidance``: the potential field (the paper), a control barrier
 #: function, both, or nothing.
 AVOIDANCES = ("field", "cbf", "field+cbf", "none")
@@ -199,29 +203,100 @@ class SafetySpec:
 
 @dataclass(frozen=True)
 class ReferenceSpec:
-    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``).
+    """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``), or a waypoint path.
 
     ``rho`` holds two basis functions of t. In a :class:`graphs.scenario.Scenario`
     they are :class:`blocks.expressions.Expression` objects: expression strings
     given here are parsed (and probed on the horizon) when the scenario is built,
     exactly as a file's; a :func:`blocks.reference.basis` of your own callables
     is kept as it is, unprobed.
+
+    A leader that follows waypoints (docs/departures.md §22) gives
+    ``waypoints`` (>= 2 points ``(x, y)``), ``speed`` (m/s) and ``closed``
+    in place of ``rho``, ``a`` and ``d``: in a scenario, ``rho`` is then the
+    spline (:attr:`blocks.waypoints.WaypointPath.rho`), ``a = (1, 1)`` and
+    ``d = (0, 0)``, and :attr:`path` is the :class:`blocks.waypoints.WaypointPath`.
+
+    ``estimate``: what a robot that does not hear the leader estimates, ``"a+d"``
+    (the paper's (15)) or ``"d"`` (a known, docs/departures.md §22); None
+    (not given) is the default of the kind, ``"a+d"`` for ``rho`` and ``"d"``
+    for waypoints. ``theta`` (rad): the heading of a reference that never
+    moves, required exactly then (:meth:`still` builds one).
+
+    Examples
+    --------
+    >>> ReferenceSpec(waypoints=[[0, 0], [10, 0], [10, 5]], speed=0.8).is_waypoints
+    True
+    >>> ReferenceSpec.still((2.0, -1.0), theta=0.5)
+    ReferenceSpec(rho=('2.0', '-1.0'), a=(1.0, 1.0), d=(0.0, 0.0), heading='broadcast', theta=0.5)
     """
 
-    rho: tuple
-    a: tuple
+    rho: tuple = None
+    a: tuple = None
     d: tuple = (0.0, 0.0)
     heading: str = "broadcast"
+    waypoints: tuple = None
+    speed: float = None
+    closed: bool = False
+    estimate: str = None
+    theta: float = None
+
+    @classmethod
+    def still(cls, point, theta, estimate=None, heading="broadcast"):
+        """A reference that stands at ``point`` (x, y) with heading ``theta`` (rad).
+
+        ``rho = (x, y)`` as constant expressions, ``a = (1, 1)``, ``d = (0, 0)``:
+        ``s_r_dot = 0``, ``theta_r = theta``, ``theta_r_dot = 0`` (docs/departures.md
+        §22). The transverse-function law holds each robot practically still in
+        the omega1-neighbourhood of its slot.
+        """
+        x, y = (float(v) for v in point)
+        return cls(rho=(repr(x), repr(y)), a=(1.0, 1.0), d=(0.0, 0.0), heading=heading,
+                   estimate=estimate, theta=float(theta))
+
+    @property
+    def is_waypoints(self):
+        """True for a waypoint path (``waypoints`` given)."""
+        return self.waypoints is not None
+
+    @property
+    def path(self):
+        """The :class:`blocks.waypoints.WaypointPath` of a waypoint reference in a scenario
+        (its ``rho``), else None."""
+        return getattr(self.rho[0], "path", None) if self.is_waypoints and self.rho else None
+
+    @property
+    def signal_args(self):
+        """``(rho, a, d, theta)``: what :func:`blocks.reference.reference_tuple` takes after t.
+
+        Every consumer of the reference (the block, the fused engine, the metrics, the
+        baselines) reads it through this one tuple, so a still reference's theta
+        reaches them all.
+        """
+        return (self.rho, self.a, self.d, self.theta)
+
+    @property
+    def estimates(self):
+        """What is estimated, ``"a+d"`` or ``"d"``: ``estimate``, or its kind's default."""
+        if self.estimate is not None:
+            return self.estimate
+        return "d" if self.is_waypoints else "a+d"
 
     @property
     def rho_text(self):
         """The two basis functions as text (an expression string, or the basis's ``text``)."""
+        if self.rho is None:
+            return None
         return tuple(f if isinstance(f, str) else getattr(f, "text", repr(f)) for f in self.rho)
 
     # An Expression compares by identity; two references are the same when
     # their texts are (so that parse_scenario(sc.to_document()) == sc).
     def _key(self):
-        return (self.rho_text, self.a, self.d, self.heading)
+        if self.is_waypoints:
+            pts = tuple(tuple(float(v) for v in q) for q in self.waypoints)
+            return ("waypoints", pts, self.speed, bool(self.closed), self.heading,
+                    self.estimates, self.theta)
+        return (self.rho_text, self.a, self.d, self.heading, self.estimates, self.theta)
 
     def __eq__(self, other):
         if other.__class__ is not self.__class__:
@@ -231,10 +306,41 @@ class ReferenceSpec:
     def __hash__(self):
         return hash(self._key())
 
+    def __repr__(self):
+        # the fields of its kind; estimate where it is not the kind's default, theta if given
+        if self.is_waypoints:
+            parts = [f"waypoints={self.waypoints!r}", f"speed={self.speed!r}",
+                     f"closed={self.closed!r}"]
+        else:
+            parts = [f"rho={self.rho!r}", f"a={self.a!r}", f"d={self.d!r}"]
+        parts.append(f"heading={self.heading!r}")
+        if self.estimate is not None and self.estimate != ("d" if self.is_waypoints else "a+d"):
+            parts.append(f"estimate={self.estimate!r}")
+        if self.theta is not None:
+            parts.append(f"theta={self.theta!r}")
+        return f"ReferenceSpec({', '.join(parts)})"
+
+
+def _texts(pair):
+    """A pair of numbers and expressions with each expression as its text (for equality)."""
+    return tuple(f if isinstance(f, (int, float)) else getattr(f, "text", f) for f in pair)
+
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """One robot (``[[robots]]``): pose, transverse function, offset, estimator."""
+    """One robot (``[[robots]]``): pose, transverse function, offset, estimator.
+
+    ``offset`` is two numbers, or numbers and :class:`blocks.expressions.Expression`
+    in t (docs/departures.md §21; expression strings given in Python are parsed
+    when the scenario is built): :meth:`offset_at` is its value at a time,
+    :meth:`graphs.scenario.Scenario.offset_set` every robot's q_i(t) with the
+    reshapes. Two robots are the same when their offsets' texts are.
+
+    Examples
+    --------
+    >>> RobotSpec("r1", (0.0, 0.0, 0.0), 0.1, 0.2, 0.1, 1.0, offset=(1.0, 2.0)).offset_at(0.0)
+    (1.0, 2.0)
+    """
 
     name: str
     pose: tuple
@@ -258,6 +364,28 @@ class RobotSpec:
         sx, sy, _ = transverse_point(x, y, th, self.zeta, self.omega1, self.omega2)
         return sx, sy
 
+    @property
+    def offset_moves(self):
+        """Whether the offset has an expression in t (§21; a reshape is the scenario's)."""
+        return any(callable(getattr(f, "d1", None)) for f in self.offset)
+
+    def offset_at(self, t):
+        """The offset's own value at ``t`` (floats), without the scenario's reshapes."""
+        return tuple(float(f(t)) if callable(getattr(f, "d1", None)) else float(f)
+                     for f in self.offset)
+
+    def _key(self):
+        return tuple(_texts(v) if f == "offset" else v
+                     for f, v in ((f, getattr(self, f)) for f in self.__dataclass_fields__))
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
 
 @dataclass(frozen=True)
 class ObstacleSpec:
@@ -270,6 +398,20 @@ class ObstacleSpec:
     #: A moving centre (docs/departures.md §18): two numbers or
     #: :class:`blocks.expressions.Expression` in t; ``center`` is then its value at t = 0.
     motion: tuple = None
+
+    # An Expression compares by identity; two obstacles are the same when their motions'
+    # texts are (so that parse_scenario(sc.to_document()) == sc with a moving obstacle).
+    def _key(self):
+        return (self.center, self.inner_radius, self.outer_radius, self.strength,
+                None if self.motion is None else _texts(self.motion))
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
 
 
 @dataclass(frozen=True)
@@ -294,3 +436,29 @@ class WallSpec:
         pts = tuple(self.points)
         ends = pts[1:] + (pts[:1] if self.closed else ())
         return tuple(zip(pts, ends))
+
+
+@dataclass(frozen=True)
+class ReshapeSpec:
+    """One reshape (``[[reshape]]``, docs/departures.md §21).
+
+    From ``t`` (s) over ``duration`` (s, > 0), each robot named in
+    ``offsets`` goes from the numeric offset it has to the one given, along
+    the quintic of :func:`blocks.offsets.quintic`; the robots not named keep
+    theirs. ``offsets`` is ``((name, (x, y)), ...)`` in the file's order (a
+    dict given in Python becomes that).
+
+    Examples
+    --------
+    >>> ReshapeSpec(8.0, 4.0, (("r2", (1.2, 0.0)),)).end
+    12.0
+    """
+
+    t: float
+    duration: float
+    offsets: tuple
+
+    @property
+    def end(self):
+        """When the reshape ends, ``t + duration``."""
+        return self.t + self.duration

@@ -11,13 +11,24 @@ sample, §14) records when it runs on a copy of the formation's
 values (:func:`traced_layout`).
 
 Only the structure is traced: the number of robots, which are pinned, the
-graph's edges, the number of obstacles and the options (wheel limits,
-adaptation, heading). Gains, offsets, wheel geometry, amplitudes,
-obstacle positions and radii, edge weights and the period are inputs of
-the kernel. Scenarios that differ only in those numbers (a sweep over
-gains, starts or obstacle positions) share one compiled kernel, and
+graph's edges, the number of obstacles, whether they move, and the options
+(wheel limits, adaptation, heading). Gains, offsets, wheel geometry,
+amplitudes, obstacle positions and radii, edge weights and the period are
+inputs of the kernel. Scenarios that differ only in those numbers (a sweep
+over gains, starts or obstacle positions) share one compiled kernel, and
 numba's cache keeps it across processes (the user's kernel folder,
 :func:`blocks.trace.kernel_cache`).
+
+What varies in time enters each call with the reference: the kernels' *time
+inputs* u(t) are the reference's 12 signals followed by the layout's time
+signals (:mod:`formation.engines.layout`, "Time signals": the moving
+obstacles' centres c_k(t) and velocities c_dot_k(t), evaluated outside the
+kernel by the jets of the centre expressions). The traced code reads them as
+inputs and the drift of §18 is :func:`blocks.obstacle_field.field_drift`
+traced, so scenarios that differ only in the centre expressions share one
+kernel too. A new time signal joins as a :class:`~formation.engines.layout.TimeSignal`
+of the layout; the kernels here need no change (their time inputs grow by
+its size).
 
 - :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
   call, and the forward-difference Jacobian of
@@ -48,6 +59,7 @@ True
 import collections
 import dataclasses
 import threading
+import types
 import warnings
 from collections.abc import Mapping
 
@@ -58,6 +70,7 @@ from blocks.network import held, radio_edges
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, Var, compile_kernel, numba_available
 
 from .jacobian import forward_step
+from .layout import REFERENCE_SIZE, ObstaclesAt, TimeSignal
 from .sample_step import SAMPLE_SIGNALS, advance_floats, sample_floats
 from .scalar import ScalarKernel
 
@@ -78,8 +91,8 @@ class KernelTooLarge(Exception):
 
 
 #: The float fields of :class:`blocks.controller.ControllerGains` that are kernel
-#: inputs; the others (pinned, limited, normalized) are structure.
-_STRUCTURE = ("pinned", "limited", "normalized")
+#: inputs; the others (pinned, limited, normalized, known_a) are structure.
+_STRUCTURE = ("pinned", "limited", "normalized", "known_a")
 
 
 def available():
@@ -105,7 +118,7 @@ class _Params:
         return out
 
     def obstacles(self, obstacles):
-        return _Obstacles(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
+        return ObstaclesAt(tuple(tuple(self.var(v) for v in row) for row in obstacles.rows))
 
     def rows(self, rows):
         return tuple(tuple((j, self.var(w)) for j, w in row) for row in rows)
@@ -142,6 +155,11 @@ def _skeleton(v):
         return tuple(_skeleton(x) for x in v)
     if isinstance(v, Mapping):
         return ("map", tuple((k, _skeleton(x)) for k, x in v.items()))
+    if isinstance(v, TimeSignal):  # its values are computed outside the kernels, per call
+        return ("TimeSignal", v.name, v.size, _skeleton(v.place))
+    if isinstance(v, types.FunctionType):  # the code, and what it closes over
+        return ("function", v.__module__, v.__qualname__,
+                tuple(_skeleton(c.cell_contents) for c in v.__closure__ or ()))
     if dataclasses.is_dataclass(v):
         return (type(v).__qualname__,
                 tuple((f.name, _skeleton(getattr(v, f.name))) for f in dataclasses.fields(v)))
@@ -182,16 +200,6 @@ def _structure(traced):
                  if f.name not in _ARRAY_FORMS)
 
 
-class _Obstacles:
-    """What :func:`blocks.obstacle_field.field_sums` reads of an obstacle set, traced."""
-
-    def __init__(self, rows):
-        self.rows = rows
-
-    def __len__(self):
-        return len(self.rows)
-
-
 # ---------------------------------------------------------------------- continuous time
 
 _JAC = '''def {name}(i, o, f0, cols, ns, J):
@@ -224,8 +232,8 @@ _JAC_SIGNATURE = "void(float64[::1], float64[::1], float64[::1], intp[::1], intp
 class ContinuousKernel:
     """:class:`formation.engines.scalar.ScalarKernel` compiled.
 
-    Inputs: the state, the 12 reference signals, then the formation's
-    numbers. Outputs: dx/dt, each robot's fault code, each robot's
+    Inputs: the state, the time inputs (the 12 reference signals, then the
+    time signals' values), then the formation's numbers. Outputs: dx/dt, each robot's fault code, each robot's
     det(I - J_E) (0 after a non-finite value), as
     :meth:`ScalarKernel.rhs <formation.engines.scalar.ScalarKernel.rhs>` and
     :meth:`ScalarKernel.fault_codes <formation.engines.scalar.ScalarKernel.fault_codes>`
@@ -234,13 +242,14 @@ class ContinuousKernel:
 
     def __init__(self, scalar, max_lines=None):
         ns, n = scalar.nstates, scalar.n
+        nu = REFERENCE_SIZE + scalar.layout.time_size  # the time inputs
         tape = Tape()
         x = tape.inputs(0, ns)
-        ref = tuple(tape.inputs(ns, 12))
-        par = _Params(tape, ns + 12)
+        u = tuple(tape.inputs(ns, nu))
+        par = _Params(tape, ns + nu)
         view = ScalarKernel(traced_layout(scalar.layout, par), xp=TRACE)
-        tape.output(view.rhs(ref, x))
-        codes, dets = view.fault_codes(ref, x)
+        tape.output(view.rhs(u, x))
+        codes, dets = view.fault_codes(u, x)
         tape.output(codes)
         tape.output(dets)
         self.n, self.nstates = n, ns
@@ -252,8 +261,11 @@ class ContinuousKernel:
             (_JAC.format(name="jac_kernel", rhs="rhs_kernel", step="step_kernel"), "jac_kernel",
              _JAC_SIGNATURE)])  # the same list as self._sources below
         self._rhs, self._jac = fns["rhs_kernel"], fns["jac_kernel"]
-        self._inp = np.empty(ns + 12 + len(par.values))
-        self._inp[ns + 12:] = par.values
+        #: The compiled right-hand side (a numba dispatcher): one object per traced structure.
+        self.fn = self._rhs
+        self._nu = nu
+        self._inp = np.empty(ns + nu + len(par.values))
+        self._inp[ns + nu:] = par.values
         self._out = np.empty(ns + 2 * n)
         self._f0 = np.empty(ns + 2 * n)
         self._cols = scalar.jacobian_columns
@@ -268,9 +280,14 @@ class ContinuousKernel:
                           "jac_kernel", _JAC_SIGNATURE)]
         self.lines = self.source.count("\n")
 
-    def _with(self, scalar, values, max_lines):
-        """This kernel's code for ``scalar`` (a ScalarKernel of a layout of its structure) with
-        the numbers ``values``; the compiled functions are compile_kernel's (a lookup)."""
+    def with_numbers(self, scalar, values, max_lines=None):
+        """This kernel's code for ``scalar`` (a ScalarKernel of a layout of its structure,
+        :func:`layout_structure`) with that layout's numbers ``values`` (in
+        :func:`traced_layout`'s order), nothing traced; the compiled functions are
+        :func:`blocks.trace.compile_kernel`'s (kept in memory: a lookup). None if there
+        are not as many numbers as this kernel takes."""
+        if len(values) != len(self._inp) - self.nstates - self._nu:
+            return None
         if max_lines is not None and self.lines > max_lines:
             raise KernelTooLarge(f"the traced kernel has {self.lines} lines, more than "
                                  f"{max_lines}")
@@ -279,36 +296,36 @@ class ContinuousKernel:
         fns = compile_kernel(self._sources)
         other._rhs, other._jac = fns["rhs_kernel"], fns["jac_kernel"]
         other._inp = self._inp.copy()
-        other._inp[self.nstates + 12:] = values
+        other._inp[self.nstates + self._nu:] = values
         other._out, other._f0 = np.empty_like(self._out), np.empty_like(self._f0)
         other._cols = scalar.jacobian_columns
         other._J = np.empty((len(other._cols), self.nstates))
         other._scalar, other._ref = scalar, None
         return other
 
-    def _load(self, ref, x):
+    def _load(self, u, x):
         ns = self.nstates
         inp = self._inp
         inp[:ns] = x
-        if ref is not self._ref:  # the solver asks at one t several times
-            inp[ns:ns + 12] = ref
-            self._ref = ref
+        if u is not self._ref:  # the solver asks at one t several times
+            inp[ns:ns + self._nu] = u
+            self._ref = u
         return inp
 
-    def rhs(self, ref, x):
-        """dx/dt at the finite state ``x`` (a new array)."""
+    def rhs(self, u, x):
+        """dx/dt at the finite state ``x`` (a new array); ``u`` the time inputs."""
         out = self._out
-        self._rhs(self._load(ref, x), out)
+        self._rhs(self._load(u, x), out)
         return out[:self.nstates].copy()
 
-    def fault_codes(self, ref, x):
+    def fault_codes(self, u, x):
         """``(codes, det_IJ)`` at the finite state ``x``, as two lists over robots."""
         out = self._out
-        self._rhs(self._load(ref, x), out)
+        self._rhs(self._load(u, x), out)
         ns, n = self.nstates, self.n
         return out[ns:ns + n].tolist(), out[ns + n:].tolist()
 
-    def jac(self, ref, x, dense=True):
+    def jac(self, u, x, dense=True):
         """The forward-difference Jacobian of :meth:`ScalarKernel.jac
         <formation.engines.scalar.ScalarKernel.jac>` (the same columns and steps), or
         None if x or an entry is not finite."""
@@ -316,7 +333,7 @@ class ContinuousKernel:
         if not np.isfinite(x).all():
             return None
         J = self._J
-        self._jac(self._load(ref, x), self._out, self._f0, self._cols, self.nstates, J)
+        self._jac(self._load(u, x), self._out, self._f0, self._cols, self.nstates, J)
         return self._scalar.on_pattern(J, dense)
 
 
@@ -329,8 +346,8 @@ class SampleKernel:
     :func:`~formation.engines.sample_step.advance_floats` of ``layout`` with period
     ``period``, traced.
 
-    Inputs: the state, each robot's noise (x, y, theta), the 12 reference
-    signals, the messages heard (m_x, then m_y, per robot), a flag (1:
+    Inputs: the state, each robot's noise (x, y, theta), the time inputs (the
+    12 reference signals, then the time signals' values), the messages heard (m_x, then m_y, per robot), a flag (1:
     hear this sample's own messages, as without delay and at sample 0), with
     ``radio`` each edge's last received m (x for every edge, then y) and its
     delivery flag (1: delivered; :class:`formation.engines.sample_step.RadioLink`),
@@ -347,11 +364,12 @@ class SampleKernel:
         x = tape.inputs(0, ns)
         nk = [tape.inputs(ns + 3 * i, 3) for i in range(n)]
         base = ns + 3 * n
-        ref = tuple(tape.inputs(base, 12))
-        hx, hy = tape.inputs(base + 12, n), tape.inputs(base + 12 + n, n)
-        own = tape.input(base + 12 + 2 * n) > 0.5
+        nu = REFERENCE_SIZE + layout.time_size  # the time inputs
+        u = tuple(tape.inputs(base, nu))
+        hx, hy = tape.inputs(base + nu, n), tape.inputs(base + nu + n, n)
+        own = tape.input(base + nu + 2 * n) > 0.5
         E = len(radio_edges(layout.lu_rows)[0]) if radio else 0
-        at = base + 13 + 2 * n
+        at = base + nu + 1 + 2 * n
         last = (tape.inputs(at, E), tape.inputs(at + E, E)) if radio else None
         ok = [f > 0.5 for f in tape.inputs(at + 2 * E, E)] if radio else None
         par = _Params(tape, at + 3 * E)
@@ -359,7 +377,7 @@ class SampleKernel:
         #: What the code is made of (:func:`layout_structure`), with the radio's edges.
         self.structure = (_structure(traced), radio, E)
         link = _OwnOrHeard(hx, hy, own, last, ok)
-        out = sample_floats(traced, 0, x, nk, ref, link, xp=TRACE)
+        out = sample_floats(traced, 0, x, nk, u, link, xp=TRACE)
         x_next = advance_floats(traced, x, out, par.var(period), xp=TRACE)
         for o in out:
             tape.output(o)
@@ -377,7 +395,7 @@ class SampleKernel:
         self.inp = np.empty(at + 3 * E + len(par.values))
         self.inp[at + 3 * E:] = par.values
         self.out = np.empty(len(tape.outputs))
-        self._ref_at, self._heard_at, self._flag = base, base + 12, base + 12 + 2 * n
+        self._ref_at, self._heard_at, self._flag = base, base + nu, base + nu + 2 * n
         self._radio_at, self.n_edges = at, E
         self._loop = None
 
@@ -393,21 +411,27 @@ class SampleKernel:
         traced = traced_layout(layout, par)
         if (_structure(traced), *self.structure[1:]) != self.structure:
             return None
-        return self._with(par, period, max_lines)
+        return self.with_numbers(par.values, period, max_lines)
 
-    def _with(self, par, period, max_lines):
-        """A kernel of this code with the numbers ``par.values`` (of a layout of its structure)."""
+    def with_numbers(self, values, period, max_lines=None):
+        """A kernel of this code with the numbers ``values`` of a layout of its structure (in
+        :func:`traced_layout`'s order) and ``period``, nothing traced (:meth:`for_layout`
+        checks the structure)."""
         if max_lines is not None and self.lines > max_lines:
             raise KernelTooLarge(f"the traced kernel has {self.lines} lines, more than "
                                  f"{max_lines}")
-        par.var(period)
+        start = self._radio_at + 3 * self.n_edges
+        if len(values) + 1 != len(self.inp) - start:
+            raise ValueError(f"{len(values)} numbers and a period for a kernel of "
+                             f"{len(self.inp) - start}")
         other = object.__new__(SampleKernel)
         other.__dict__.update(self.__dict__)
         # the compiled function as compile_kernel has it (its cache: a lookup, no compiling)
         other.fn = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE)])[
             "sample_kernel"]
         other.inp = self.inp.copy()
-        other.inp[par.start:] = par.values
+        other.inp[start:-1] = values
+        other.inp[-1] = period  # the last input (advance_floats' T)
         other.out = np.empty_like(self.out)
         return other
 
@@ -417,6 +441,7 @@ class SampleKernel:
             n, ns, nsig = self.n, self.nstates, self.nsig
             src = _LOOP.format(
                 nout=self.out.size, ns=ns, nn=3 * n, ref=self._ref_at, flag=self._flag,
+                nu=self._heard_at - self._ref_at,
                 n2=2 * n, heard=self._heard_at, nsig=n * nsig, sent=n * nsig + ns, n=n,
                 per=nsig, fault=_FAULT, x=n * nsig)
             self._loop = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE),
@@ -437,8 +462,9 @@ class SampleKernel:
         x0 : array (R, nstates)
         noise : array (R, K, 3 n)
             Each run's pose noise at samples 0..K-1.
-        refs : array (K, 12)
-            The reference's signals at samples 0..K-1 (the same for every run).
+        refs : array (K, len(u))
+            The time inputs u at samples 0..K-1 (the reference's 12 signals, then the
+            time signals' values; the same for every run).
         delay : int
             Samples of delay of the neighbours' messages (:class:`formation.engines.sampled.Link`).
         stop_on_fault : bool
@@ -466,8 +492,11 @@ class SampleKernel:
                     info)
         return X, S, info
 
-    def __call__(self, x, noise_k, ref, heard, radio=None):
+    def __call__(self, x, noise_k, u, heard, radio=None):
         """The outputs at one sample (a work array, overwritten by the next call).
+
+        ``u``: the time inputs at the sample (the reference's 12 signals, then the
+        time signals' values).
 
         ``heard``: the messages as received (2 n floats), or None for this
         sample's own; ``radio`` (a kernel built with one): the edges' last
@@ -478,7 +507,7 @@ class SampleKernel:
         ns, n, inp = self.nstates, self.n, self.inp
         inp[:ns] = x
         inp[ns:ns + 3 * n] = noise_k
-        inp[self._ref_at:self._heard_at] = ref
+        inp[self._ref_at:self._heard_at] = u
         if heard is None:
             inp[self._flag] = 1.0
         else:
@@ -536,7 +565,7 @@ _LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, inf
         for k in range(noise.shape[1]):
             for j in range({nn}):
                 inp[{ns} + j] = noise[r, k, j]
-            for j in range(12):
+            for j in range({nu}):
                 inp[{ref} + j] = refs[k, j]
             if delay == 0 or k == 0:
                 inp[{flag}] = 1.0
@@ -602,11 +631,12 @@ def continuous_kernel(scalar, max_lines=None):
     """A :class:`ContinuousKernel` of ``scalar`` (a :class:`formation.engines.scalar.ScalarKernel`):
     one kept for the same structure (:func:`layout_structure`) with this layout's numbers,
     nothing traced, or a new one, kept (as :func:`sample_kernel`)."""
-    par = _Params(Tape(), scalar.nstates + 12)
+    par = _Params(Tape(), 0)
     key = ("continuous", _structure(traced_layout(scalar.layout, par)))
     kept = _kept(key)
-    if kept is not None and len(par.values) == len(kept._inp) - kept.nstates - 12:
-        return kept._with(scalar, par.values, max_lines)
+    other = None if kept is None else kept.with_numbers(scalar, par.values, max_lines)
+    if other is not None:
+        return other
     kern = ContinuousKernel(scalar, max_lines=max_lines)
     _keep(key, kern)
     return kern
@@ -625,8 +655,7 @@ def sample_kernel(layout, period, max_lines=None, radio=False):
     key = (_structure(traced_layout(layout, par)), bool(radio))
     kept = _kept(key)
     if kept is not None:
-        par.start = kept._radio_at + 3 * kept.n_edges  # the same numbers, at the kernel's place
-        return kept._with(par, period, max_lines)
+        return kept.with_numbers(par.values, period, max_lines)
     kern = SampleKernel(layout, period, max_lines=max_lines, radio=radio)
     _keep(key, kern)
     return kern

@@ -30,7 +30,9 @@ One state is evaluated by one of three kernels (``kernel=``):
 ``"auto"`` takes the compiled kernel up to :data:`SCALAR_MAX_ROBOTS` robots
 (the scalar one, with its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`, when
 numba is missing), numpy beyond; ``benchmarks/crossover.py`` measures the
-crossover. With the safety filter every kernel is numpy's.
+crossover. With the safety filter every kernel is numpy's. Moving obstacles
+(docs/departures.md §18) run on every kernel: the float kernels take their
+centres and velocities at t as time inputs (:meth:`FusedFormation.time_inputs`).
 
 Jacobian
 --------
@@ -54,9 +56,9 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from blocks.controller import ControllerGains, consensus_error, control_law, reported_signals
+from blocks.controller import (ControllerGains, consensus_error, control_law, known_rate,
+                               reported_signals)
 from blocks.estimator import STATES as ESTIMATOR_STATES
-from blocks.barriers import barrier_broken
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
@@ -64,7 +66,7 @@ from blocks.transformer import transformed_pose, transverse_function
 from graphs.builder import ROBOT_OUTPUTS, FormationInfo, prepare
 from graphs.scenario import default_scenario
 
-from .barriers import array_filter
+from .barriers import applied_broken, array_filter
 from .compiled import AUTO_MAX_LINES, compiled_or_none, continuous_kernel
 from .compiled import available as compiled_available
 from .jacobian import JacobianPlan
@@ -134,7 +136,7 @@ class FusedFormation:
         self._G2 = ControllerGains.stack(self.gains)      # (N, 1): against (N, K) states
         for attr in ControllerGains.__slots__:
             setattr(self._G2, attr, getattr(self._G, attr)[:, None])
-        self._ref_args = (sc.reference.rho, sc.reference.a, sc.reference.d)
+        self._ref_args = sc.reference.signal_args
         self._ref_cache = {}
         self.obstacles = lay.obstacles
         self.LU = lay.LU  # L + U as sparse CSR, O(N + edges)
@@ -155,12 +157,15 @@ class FusedFormation:
                    "compiled" if compiled_available() else "scalar")
         if lay.geometry is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
-        if lay.moving is not None:  # §18-§19: the float kernels take still obstacles only
+        if lay.offsets is not None:  # §21: the float kernels take constant offsets only
             if kernel in ("scalar", "compiled"):
-                raise ValueError(f'kernel="{kernel}" takes still obstacles only; moving '
-                                 f'obstacles (docs/departures.md §18) run on kernel="numpy" '
+                raise ValueError(f'kernel="{kernel}" takes constant offsets only; offsets that '
+                                 f'change (docs/departures.md §21) run on kernel="numpy" '
                                  f'(or "auto")')
             use = "numpy"
+        # the float kernels' inputs per time: the reference, then the time signals (moving
+        # obstacles, formation.engines.layout); the same cache when there are none
+        self._u_cache = {} if lay.time_signals else self._ref_cache
         self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
         #: (a sampled scenario compiles its own, per sample).
@@ -188,6 +193,12 @@ class FusedFormation:
         self.njev = 0
         self._block_lu = None
 
+    @property
+    def compiled_kernel(self):
+        """The compiled kernel of continuous time
+        (:class:`formation.engines.compiled.ContinuousKernel`), or None."""
+        return self._compiled
+
     def __repr__(self):
         return (f"FusedFormation(robots={self.n}, estimating={self.layout.estimating.size}, "
                 f"obstacles={len(self.obstacles)}, states={self.nstates}, kernel={self.kernel!r})")
@@ -208,12 +219,29 @@ class FusedFormation:
             val = cache[t] = reference_tuple(t, *self._ref_args)
         return val
 
+    def time_inputs(self, t):
+        """What the float kernels take at ``t`` besides the state: the reference's 12
+        signals (:meth:`reference`), then the layout's time signals' values (the moving
+        obstacles' c_k(t), c_dot_k(t); :mod:`formation.engines.layout`), cached.
+        Without time signals, :meth:`reference` itself."""
+        if self._u_cache is self._ref_cache:
+            return self.reference(t)
+        t = float(t)
+        cache = self._u_cache
+        val = cache.get(t)
+        if val is None:
+            if len(cache) >= _REF_CACHE:
+                del cache[next(iter(cache))]
+            val = cache[t] = self.reference(t) + self.layout.time_values(t)
+        return val
+
     def signals(self, ref, X, t=None):
         """Every signal of the closed loop at states ``X``, shape (nstates,) or (nstates, K).
 
         ``ref`` holds the 12 reference signals: floats, or arrays of shape (K,)
         (one time per column). ``t`` is the time (a float, or (K,) times of
-        the columns); moving obstacles need it (docs/departures.md §18-§19).
+        the columns); moving obstacles and offsets that change need it
+        (docs/departures.md §18-§19, §21).
         Returns a dict of (N,) or (N, K) arrays: the
         robot's pose, the transformer's and the field's outputs, the law's
         outputs (:data:`blocks.controller.LAW_OUTPUTS`), ``z``, ``m`` and the
@@ -242,7 +270,15 @@ class FusedFormation:
             Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obs)
             if obs.velocities is not None:  # §18: the known rate of m not caused by nu
                 drift = field_drift(sx, sy, obs)
-            mx, my = exchanged_point(sx, sy, G.qx, G.qy, Ex, Ey)
+            qx, qy = G.qx, G.qy
+            if lay.offsets is not None:  # §21: q_i(t), and q_dot_i joins the drift
+                if t is None:
+                    raise ValueError("offsets that change: signals() needs the time t")
+                qx, qy, qdx, qdy = lay.offsets.at(t)  # (N,), or (N, K) for K times
+                if two and np.ndim(t) == 0:
+                    qx, qy, qdx, qdy = col(qx), col(qy), col(qdx), col(qdy)
+                drift = known_rate((qdx, qdy), drift)
+            mx, my = exchanged_point(sx, sy, qx, qy, Ex, Ey)
             zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
             est = None
             if est_rows.size:
@@ -251,19 +287,18 @@ class FusedFormation:
                     full = np.zeros(x.shape)
                     full[est_rows] = X[ix[s]]
                     est.append(full)
-            safety = None if geo is None else array_filter(geo, sx, sy, sx, sy)
-            applied = {}
-            if safety is not None and lay.moving is not None:  # §19: keep nu to check the rows
+            applied = {}  # §19: the filter's rows and the nu it returns, for the check
+            safety = None if geo is None else array_filter(geo, sx, sy, sx, sy, keep=applied)
+            if safety is not None and lay.moving is not None:
                 safety = _keeping(safety, applied)
             law = control_law(th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, zx,
                               zy, ref, est, G, lay.estimated_heading, safety=safety, drift=drift)
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
-            if applied and not two:  # the applied nu (scaled, §13) against every row
-                ax_, ay_, b_, _ = geo.rows(sx, sy, sx, sy)
-                ok = code == 0
-                applied["broken"] = ok & barrier_broken(
-                    scale * applied["nu"][0], scale * applied["nu"][1], ax_, ay_, b_)
+            if "nu" in applied and not two:  # the applied nu (scaled, §13) against the rows
+                applied["broken"] = (code == 0) & applied_broken(  # the filter's: no new query
+                    geo, applied, sx, sy, sx, sy, scale * applied["nu"][0],
+                    scale * applied["nu"][1])
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)
         return dict(x=x, y=y, theta=th, zeta=ze, sx=sx, sy=sy, theta_bar=tb, Ex=Ex, Ey=Ey,
                     inside=inside, m_x=mx, m_y=my, z_x=zx, z_y=zy, w_r=wr, w_l=wl, zeta_dot=zd,
@@ -277,8 +312,8 @@ class FusedFormation:
         """Per robot, how many columns of ``X`` (at times ``t``) break a barrier row (§19).
 
         The applied nu (the filter's, scaled by §13) against every row of
-        :class:`formation.engines.barriers.BarrierGeometry` at that time
-        (:func:`blocks.barriers.barrier_broken`). Zeros without moving
+        :class:`formation.engines.barriers.BarrierGeometry` at that time that such
+        a nu can break (:func:`formation.engines.barriers.applied_broken`). Zeros without moving
         obstacles or without the CBF (a still barrier is never broken).
         """
         t, X = self._columns(t, X)
@@ -314,16 +349,16 @@ class FusedFormation:
         """
         self.nfev += 1
         # the cache first, without a call (the solver's t is a float)
-        ref = (self._ref_cache.get(t) if type(t) is float else None) or self.reference(t)
+        u = (self._u_cache.get(t) if type(t) is float else None) or self.time_inputs(t)
         X = np.asarray(x, dtype=float)
         if self._compiled is not None:
             if np.isfinite(X).all():
-                return self._compiled.rhs(ref, X)
+                return self._compiled.rhs(u, X)
         elif self._scalar is not None:
             xl = X.tolist()
             if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
-                return np.array(self._scalar.rhs(ref, xl, key=X.tobytes()))
-        return self._derivatives(self.signals(ref, X, t), X.shape)
+                return np.array(self._scalar.rhs(u, xl, key=X.tobytes()))
+        return self._derivatives(self.signals(self.reference(t), X, t), X.shape)
 
     def rhs_many(self, t, X):
         """dx/dt at the columns of ``X`` (nstates, K), all at time ``t``."""
@@ -343,8 +378,8 @@ class FusedFormation:
         t, X = self._columns(t, X)
         if self._one is not None and np.isfinite(X).all():
             # the kernel that computes rhs decides faults, to the last ulp
-            codes, cache = self._one.fault_codes, self._ref_cache
-            cols = [codes(cache.get(tk) or self.reference(tk), xk)
+            codes, cache = self._one.fault_codes, self._u_cache
+            cols = [codes(cache.get(tk) or self.time_inputs(tk), xk)
                     for tk, xk in zip(t.tolist(), X.T.tolist())]
             return (np.array([c for c, _ in cols], dtype=float).T.reshape(self.n, t.size),
                     np.array([d for _, d in cols], dtype=float).T.reshape(self.n, t.size))
@@ -364,7 +399,7 @@ class FusedFormation:
         """Sparse (CSC) Jacobian of :meth:`rhs` at (t, x), finite differences on the pattern."""
         self.njev += 1
         if self._jac_one is not None:
-            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=False)
+            J = self._jac_one.jac(self.time_inputs(t), np.asarray(x, dtype=float), dense=False)
             if J is not None:
                 return sp.csc_array(J, shape=(self.nstates,) * 2)
         return self._plan.batched(self, t, np.asarray(x, dtype=float))
@@ -373,7 +408,7 @@ class FusedFormation:
         """:meth:`jac` as a dense array (scipy's LSODA takes no sparse Jacobian)."""
         self.njev += 1
         if self._jac_one is not None:
-            J = self._jac_one.jac(self.reference(t), np.asarray(x, dtype=float), dense=True)
+            J = self._jac_one.jac(self.time_inputs(t), np.asarray(x, dtype=float), dense=True)
             if J is not None:
                 return J
         return self._plan.batched(self, t, np.asarray(x, dtype=float)).toarray()

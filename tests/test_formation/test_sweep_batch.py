@@ -159,7 +159,8 @@ def test_the_tables_are_the_same_whatever_the_tasks_and_workers(sweeps):
 
 def _scenarios():
     """Sampled runs of two structures (with and without an obstacle), one of them faulting,
-    a radio (sample by sample), a continuous run and one the engine refuses."""
+    three with a moving obstacle (two paths), a radio (sample by sample), a continuous run
+    and one the engine refuses."""
     out = []
     for center, delay, x in [(NEAR, 0, -0.9), (FAR, 0, -0.95), (NEAR, 2, -0.9), (FAR, 2, -0.85)]:
         doc = base_doc()  # r2 starting at x = -0.9 meets the near obstacle's fold
@@ -170,6 +171,12 @@ def _scenarios():
     bare = base_doc()
     bare["obstacles"] = []
     out.append(bare)
+    for centre, k1 in ((["3.0 - 0.2*t", "-6.0 + 1.6*t"], 2.0), (["3.0 - 0.2*t", "-6.0 + 1.6*t"],
+                                                                3.0), (["3.0", "-6.0 + 0.8*t"], 2.0)):
+        moving = base_doc()  # the obstacle's path: time inputs of the compiled kernel
+        moving["obstacles"][0]["center"] = centre
+        moving["gains"]["k1"] = k1
+        out.append(moving)
     radio = base_doc()
     radio["network"] = {"loss": 0.3, "seed": 2}
     out.append(radio)
@@ -216,10 +223,12 @@ def test_run_many_is_run_with_and_without_stopping_at_the_fault():
     from formation.engines import build_system
     from formation.engines.sampled import run_many
 
-    scs = _scenarios()[:5]
+    scs = _scenarios()[:8]
     loops = [build_system("fused", None, sc) for sc in scs]
     assert loops[0].sample_kernel.fn is loops[1].sample_kernel.fn  # one structure, one code
     assert loops[0].sample_kernel.source != loops[4].sample_kernel.source  # no obstacle
+    assert all(lp.sample_kernel is not None for lp in loops)  # moving ones compiled too
+    assert loops[5].sample_kernel.fn is loops[7].sample_kernel.fn  # two paths, one code
     for stop in (True, False):
         for (X, Y, kf), lp in zip(run_many(loops, 161, stop_on_fault=stop), loops):
             X1, Y1, kf1 = lp.run(161, stop_on_fault=stop)
