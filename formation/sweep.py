@@ -92,7 +92,7 @@ import numpy as np
 from .refusal import PROG, MissingExtra, refuse, require, warn_line
 
 __all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted",
-           "summary_figure", "captured_dask_log", "write_results"]
+           "summary_figure", "captured_dask_log", "write_results", "dask_client"]
 
 #: Per-robot columns, ``<robot>.<metric>``.
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
@@ -400,8 +400,29 @@ def _sigint_ignored():
 
 
 @contextlib.contextmanager
-def _client(workers, scheduler):
+def dask_client(workers=None, scheduler=None):
+    """A Dask client as ``formation-sim sweep`` has one (closed on exit).
+
+    ``workers``: the worker processes of a local cluster, one thread each
+    (its workers end without tearing their modules down); ``scheduler``: the
+    address of a running scheduler instead, whose workers must have the same
+    versions (:data:`SAME_VERSIONS`). Every worker has imported what a run
+    needs. Raises :class:`SweepSetupError` when the cluster cannot be had.
+    """
+    with _session(workers, scheduler) as session:
+        yield session.client
+
+
+_client = dask_client  # the name formation.compare imports
+_quiet_dask = captured_dask_log  # the same
+
+
+@contextlib.contextmanager
+def _session(workers, scheduler):
     from dask.distributed import Client, LocalCluster
+
+    if scheduler is None and workers is None:
+        workers = default_workers()
 
     cluster = session = None
     if scheduler is not None:
@@ -586,7 +607,7 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     rows, interrupted, dask_log = [], False, []
     t0 = time.perf_counter()
     try:
-        with captured_dask_log(dask_log), _client(workers, scheduler) as session:
+        with captured_dask_log(dask_log), _session(workers, scheduler) as session:
             client = session.client
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
                         versions=_all_versions())
