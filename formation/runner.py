@@ -1,8 +1,11 @@
 """One run of a scenario: build, simulate, judge. What ``formation-sim run`` computes.
 
-``formation-sim run`` and every task of a sweep (:mod:`formation.sweep`) call
-:func:`run_scenario`, so a sweep's row is the same numbers as the
-``metrics.json`` of ``formation-sim run`` on the same scenario.
+``formation-sim run`` calls :func:`run_scenario`; every task of a sweep
+(:mod:`formation.sweep`) calls :func:`iter_scenarios`, which builds and
+judges each run the same way (the same builder, :func:`formation.metrics.run_metrics`),
+running the sampled runs of one compiled kernel together: a sweep's row is
+the same numbers as the ``metrics.json`` of ``formation-sim run`` on the same
+scenario.
 
 What moves the robots is a plant object (:mod:`formation.plant`): the
 library's own model by default, or one an adapter provides
