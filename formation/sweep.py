@@ -55,8 +55,8 @@ Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
 
 - ``run``, then every swept key as spelled in the file (a list value, such
   as an edge list, as JSON text), then ``complete``, ``fault``,
-  ``fault_message``, ``wall_seconds`` (the task on its worker: build,
-  simulation and metrics);
+  ``fault_message``, ``wall_seconds`` (the run on its worker: its build, its
+  simulation, or its share of the compiled loop it ran in, and its metrics);
 - per robot: ``<robot>.final_error``, ``.rms_error``,
   ``.max_error_second_half`` (m; of the actual position, as in
   metrics.json), ``.min_obstacle_clearance`` (m: the smallest, over the
