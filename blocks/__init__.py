@@ -34,6 +34,13 @@ module                 paper equations  factory                 the equations
                        §22                                     waypoints
 =====================  ===============  ======================  ==========================
 
+python-control is imported where a block is made and nowhere else: each
+``make_<block>`` factory (and :func:`graphs.builder.build_formation`) starts
+with ``import control as ct``, no module imports it at its top. The
+equations, the fused and sampled engines and their kernels never use it, and
+importing it (with the scipy.signal and matplotlib it imports) was most of a
+run's start (docs/speed.md, "Start-up").
+
 docs/departures.md records where the paper is corrected and why.
 """
 

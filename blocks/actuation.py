@@ -20,7 +20,6 @@ inputs  : :data:`blocks.controller.NOMINAL_OUTPUTS` (``z_x, z_y, m_x, m_y``
 outputs : the controller's :data:`blocks.controller.OUTPUTS`
 """
 
-import control as ct
 import numpy as np
 
 from .controller import NOMINAL_OUTPUTS, OUTPUTS, STAGE, law_actuation, reported_signals
@@ -57,6 +56,8 @@ def make_actuation(name, gains, dt=None):
     >>> act.ninputs, act.noutputs
     (27, 16)
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     i_stage = NOMINAL_OUTPUTS.index(STAGE[0])
 
     def output(t, x, u, params):

@@ -18,7 +18,6 @@ outputs : ``a_x_<k>, a_y_<k>, b_<k>`` for k < K + N - 1 + E (K obstacles, N robo
           E wall segments)
 """
 
-import control as ct
 import numpy as np
 
 from .obstacle_field import Obstacles
@@ -116,6 +115,8 @@ def make_barriers(name, robot, others, obstacles, alpha, sensing_range=np.inf, d
     >>> blk.output(0.0, [], [0.0, 0.0]).round(6).tolist()
     [0.0, 1.0, -0.8]
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     others = list(others)
     pad_i = barrier_pad(robot.body_radius, robot.omega1)
     pads = np.array([barrier_pad(o.body_radius, o.omega1) for o in others], dtype=float)

@@ -51,7 +51,6 @@ import enum
 import math
 from math import isfinite
 
-import control as ct
 import numpy as np
 
 from .estimator import adaptive_law, estimated_reference
@@ -687,6 +686,8 @@ def make_controller(name, gains, neighbors=(), heading="broadcast", dt=None, saf
     >>> float(ctrl.output(0.0, [], u)[9])    # zero inputs (python-control's first pass): a flag, no NaN
     3.0
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     neighbors = tuple((str(j), float(w)) for j, w in neighbors)
     for j, w in neighbors:
         if not (np.isfinite(w) and w > 0):

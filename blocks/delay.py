@@ -11,7 +11,6 @@ inputs  : the signals as sent
 outputs : the signals as received (d samples old)
 """
 
-import control as ct
 import numpy as np
 
 from .transformer import _period
@@ -43,6 +42,8 @@ def make_delay(name, signals, samples, dt, initial):
     >>> x.tolist(), dl.output(0.1, x, [7.0]).tolist()     # still 5 at sample 1
     ([6.0, 5.0], [5.0])
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     T = _period(dt, name)
     if not (isinstance(samples, int) and samples >= 1):
         raise ValueError(f"{name}: samples must be an integer >= 1, got {samples!r}")

@@ -18,7 +18,6 @@ states, outputs : ``a_hat_x, a_hat_y, d_hat_x, d_hat_y``
 inputs          : ``z_x, z_y, rho_x, rho_y``
 """
 
-import control as ct
 import numpy as np
 
 from .numerics import namespace
@@ -134,6 +133,8 @@ def make_estimator(name, gamma, dt=None, normalized=False, known_a=False):
     >>> est.dynamics(0.0, [0.8, 1.2, 0.5, 0.5], [0.1, -0.2, 2.0, 0.5])
     array([-0.8,  0.4, -0.4,  0.8])
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     if not (np.isfinite(gamma) and gamma > 0):
         raise ValueError(f"{name}: gamma must be a finite number > 0, got {gamma!r}")
     local = {"gamma": float(gamma), "normalized": bool(normalized), "known_a": bool(known_a)}

@@ -40,7 +40,6 @@ outputs : ``m_x``, ``m_y`` (as received), with the filter ``sx``, ``sy``
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import FLOATS
@@ -354,6 +353,8 @@ def make_radio_link(name, radio, edge, dt, signals=("m_x", "m_y")):
     >>> both.output_labels, both.output(0.1, [5.0, 6.0, 7.0, 8.0], [1.0, 2.0, 3.0, 4.0]).tolist()
     (['m_x', 'm_y', 'sx', 'sy'], [1.0, 2.0, 3.0, 4.0])
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     T = _period(dt, name)
     ranged = radio.range is not None
     signals = list(signals)

@@ -35,7 +35,6 @@ whatever the number of robots (STYLE.md, "Wiring for speed").
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import ARRAYS, FLOATS, namespace
@@ -506,6 +505,8 @@ def make_obstacle_field(name, obstacles=None, offset=(0.0, 0.0), dt=None, offset
     >>> float(field.output(0.0, [], [0.1, 0.0])[5])    # inside r_o: flagged, no NaN
     1.0
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     obs = Obstacles.none() if obstacles is None else obstacles
     qx, qy = (float(v) for v in offset)
     local = {"obstacles": obs, "offset": (qx, qy)}

@@ -50,7 +50,6 @@ Examples
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import namespace
@@ -247,6 +246,8 @@ def make_offset(name, offset, dt=None):
     >>> blk.output(3.0, [], []).tolist()
     [6.0, 1.0, 2.0, 0.0]
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     if len(offset) != 1:
         raise ValueError(f"{name}: one robot's offset (Offsets.robot), got {len(offset)}")
 

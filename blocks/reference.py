@@ -26,7 +26,6 @@ outputs : ``sr_x, sr_y, vr_x, vr_y, theta_r, theta_r_dot,
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import FLOATS, namespace
@@ -188,6 +187,8 @@ def make_reference(name, rho, a, d=(0.0, 0.0), dt=None, theta=None):
     >>> round(float(y[5]), 12)     # a circle run at 1 rad/s turns at 1 rad/s
     1.0
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     if len(rho) != 2 or len(a) != 2 or len(d) != 2:
         raise ValueError(f"{name}: rho, a and d must each have 2 entries")
     for f in rho:

@@ -15,7 +15,6 @@ inputs          : ``w_r``, ``w_l`` (wheel angular speeds, rad/s)
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import FLOATS, namespace
@@ -216,6 +215,8 @@ def make_robot(name, wheel_radius, half_axle, dt=None):
     >>> sampled.dt, sampled.dynamics(0.0, [0.0, 0.0, 0.0], [4.0, 4.0]).tolist()  # x+ after 0.5 s
     (0.5, [0.5, 0.0, 0.0])
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     for key, val in (("wheel_radius", wheel_radius), ("half_axle", half_axle)):
         if not (np.isfinite(val) and val > 0):
             raise ValueError(f"{name}: {key} must be a finite number > 0, got {val!r}")

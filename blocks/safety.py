@@ -82,7 +82,6 @@ outputs : ``nu_x``, ``nu_y``, ``cbf_active``, ``cbf_feasible`` (1.0 or 0.0)
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import namespace
@@ -856,6 +855,8 @@ def make_safety_filter(name, n_constraints, dt=None):
     >>> cbf.output(0.0, [], [-3.0, 2.0, 1.0, 0.0, -1.0, 0.0, 0.0, -np.inf]).tolist()
     [-1.0, 2.0, 1.0, 1.0]
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     n = int(n_constraints)
     if n < 0:
         raise ValueError("n_constraints must be >= 0")

@@ -15,7 +15,6 @@ inputs  : ``x``, ``y``, ``theta`` (the true pose)
 outputs : ``x``, ``y``, ``theta`` (the measured pose)
 """
 
-import control as ct
 import numpy as np
 
 from .transformer import _period
@@ -96,6 +95,8 @@ def make_sensor(name, table, index, dt):
     >>> make_sensor("sensor_r1", tab, 0, 0.5).output(0.5, [], [1.0, 2.0, 3.0]).tolist()
     [1.0, 2.0, 3.0]
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     T = _period(dt, name)
 
     def output(t, x, u, params):

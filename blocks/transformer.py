@@ -28,7 +28,6 @@ outputs : ``sx``, ``sy``, ``theta_bar``, ``zeta``, ``h1``, ``h2``, ``h3``,
 
 import math
 
-import control as ct
 import numpy as np
 
 from .numerics import FLOATS, namespace
@@ -331,6 +330,8 @@ def make_transformer(name, omega1, omega2, dt=None):
     >>> make_transformer("transformer_r1", 0.1, 1.0, dt=0.02).dynamics(0.0, [0.1], [0, 0, 0, 5.0])
     array([0.2])
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     check_amplitudes(omega1, omega2, who=name)
     local = {"omega1": float(omega1), "omega2": float(omega2)}
     T = None if dt is None else _period(dt, name)

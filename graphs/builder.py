@@ -57,7 +57,6 @@ merged ``params`` namespace cannot mix robots up.
 import math
 from dataclasses import dataclass
 
-import control as ct
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -371,6 +370,8 @@ def build_formation(graph=None, scenario=None, *, obstacles=True, P=None, name="
     >>> sys.output_labels[:3]
     ['r1_x', 'r1_y', 'r1_theta']
     """
+    import control as ct  # python-control only where a block is made (blocks/__init__)
+
     sc, topo, report, pvec = prepare(graph, scenario, obstacles=obstacles, P=P)
     cbf = sc.safety.cbf  # §16: barriers_i -> cbf_i between controller_i and actuation_i
     barrier_obstacles = [(o.motion or o.center, o.inner_radius, f)  # every obstacle, field
