@@ -23,7 +23,6 @@ Every engine has ``engine`` (its name), ``name``, ``formation``
 
 import warnings
 
-from .blocks import BlocksEngine, build_blocks
 from .fused import KERNELS, FusedFormation, build_fused
 from .sampled import SampledFormation, build_sampled
 
@@ -33,6 +32,17 @@ __all__ = ["ENGINES", "BlocksEngine", "FusedFormation", "SampledFormation", "bui
 
 #: Engine names accepted by :func:`build_system` (and ``formation-sim run --engine``).
 ENGINES = ("blocks", "fused")
+
+
+def __getattr__(name):
+    """``BlocksEngine`` and ``build_blocks`` on first use: the blocks engine's module
+    subclasses python-control's ``InterconnectedSystem``, and the fused engine's runs
+    never import python-control (docs/speed.md, "Start-up")."""
+    if name in ("BlocksEngine", "build_blocks"):
+        from . import blocks
+
+        return getattr(blocks, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class GraphOverrideWarning(UserWarning):
@@ -146,6 +156,8 @@ def build_system(engine="blocks", graph=None, scenario=None, *, obstacles=True, 
                           f"{scenario.source}: {'; '.join(differ)} (scenario.with_graph(graph) "
                           f"says so without this warning)", GraphOverrideWarning, stacklevel=2)
     if engine == "blocks":
+        from .blocks import build_blocks
+
         return build_blocks(graph, scenario, obstacles=obstacles, P=P, **options)
     sc = scenario
     if sc is None:
@@ -163,6 +175,8 @@ def as_engine(sys):
     if hasattr(sys, "engine") and (hasattr(sys, "fault_codes") or getattr(sys, "sampled", False)):
         return sys
     if hasattr(sys, "formation"):
+        from .blocks import BlocksEngine
+
         return BlocksEngine(sys)
     raise TypeError(f"not a formation system: {type(sys).__name__} (build one with "
                     f"formation.engines.build_system or graphs.build_formation)")
