@@ -178,7 +178,7 @@ def _write_outputs(out_dir, run, scenario, plots=True):
     result, metrics = run.result, run.metrics
     os.makedirs(out_dir, exist_ok=True)
     write_scenario(scenario, os.path.join(out_dir, "scenario.toml"))
-    names, data = trajectory_columns(result.response, scenario, run.system.formation.estimating)
+    names, data = trajectory_columns(result.arrays, scenario, run.system.formation.estimating)
     np.savetxt(os.path.join(out_dir, "trajectory.csv"), data, delimiter=",",
                header=",".join(names), comments="", fmt="%.10g")
     with open(os.path.join(out_dir, "metrics.json"), "w") as fh:
@@ -203,10 +203,10 @@ def _write_plots(out_dir, result, scenario, folder):
     import matplotlib.pyplot as plt
 
     title = f"{scenario.extra.get('title', scenario.source)} ({result.engine})"
-    ax = plot_trajectories(result.response, scenario, title=title)
+    ax = plot_trajectories(result.arrays, scenario, title=title)
     ax.figure.savefig(os.path.join(out_dir, "trajectories.png"), dpi=120, bbox_inches="tight")
     plt.close(ax.figure)
-    axes = plot_errors(result.response, scenario, title="formation error $s_i - s_r + q_i$")
+    axes = plot_errors(result.arrays, scenario, title="formation error $s_i - s_r + q_i$")
     axes[0].figure.savefig(os.path.join(out_dir, "errors.png"), dpi=120, bbox_inches="tight")
     plt.close(axes[0].figure)
     from .plots import write_run_figures
@@ -324,7 +324,7 @@ def _run(args):
     if args.pairwise_distances:
         from .metrics import pairwise_distances
 
-        for name, table in pairwise_distances(result.response, scenario).items():
+        for name, table in pairwise_distances(result.arrays, scenario).items():
             run.metrics["robots"][name]["min_distance_to_each_robot"] = table
     metrics = _write_outputs(out_dir, run, scenario, plots=not args.no_plots)
     if args.bag:

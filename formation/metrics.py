@@ -733,7 +733,7 @@ def network_metrics(result, scenario):
     topo = topology(scenario.graph(), scenario.leader)
     names = list(topo.followers)
     radio = Radio(radio_edges(csr_rows(topo.M_sparse)), scenario.network)
-    labels = list(result.response.output_labels)
+    labels = list(result.arrays.output_labels)
     PX = Y[[labels.index(f"{r}_x") for r in names]]
     PY = Y[[labels.index(f"{r}_y") for r in names]]
     rep = radio_report(radio, PX, PY, float(scenario.control.period), len(names),
@@ -807,7 +807,7 @@ def run_metrics(result, scenario, lemma1=None, pairwise=False):
         With ``pairwise`` and more than :data:`PAIRWISE_MAX_ROBOTS` robots.
     """
     robots_ = list(scenario.robots)
-    resp = result.response
+    resp = result.arrays  # not result.response: nothing is made, python-control not imported
     sig = _Signals(resp)
     t = np.asarray(resp.time)
     errs = formation_errors(sig, scenario)

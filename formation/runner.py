@@ -116,7 +116,7 @@ def _build(scenario, engine, on_warning, plant):
 
 def _judged(system, result, scenario):
     """The Run of a simulated loop: RunRefused if the initial state itself faulted."""
-    if result.response.time.size == 0 or (result.fault is not None and result.nsteps == 0
+    if result.arrays.time.size == 0 or (result.fault is not None and result.nsteps == 0
                                           and result.fault.t == 0.0):
         raise RunRefused(f"(initial state): {result.fault.message}")
     info = system.formation

@@ -36,9 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy
-import scipy.integrate
 import scipy.sparse
-from control import TimeResponseData
 
 from blocks.robot import exact_arc
 from blocks.transformer import zeta_after_hold
@@ -50,7 +48,8 @@ from .engines.fused import LSODA_MAX_STATES, build_fused
 from .engines.sampled import build_sampled
 from .faults import NEAR_FOLD, Cause, Fault, first_fault, is_numerical_failure, nearest_fold
 
-__all__ = ["Fault", "SimulationResult", "SimulationFault", "simulate", "output_times",
+__all__ = ["Fault", "SimulationResult", "ResponseArrays", "SimulationFault", "simulate",
+           "output_times",
            "check_scipy_bdf", "BarrierViolationWarning", "violation_message"]
 
 
@@ -72,6 +71,62 @@ def _warn_violations(counts, unit):
         warnings.warn(violation_message(counts, unit), BarrierViolationWarning, stacklevel=3)
 
 
+class ResponseArrays:
+    """A run's outputs and states as arrays: what its ``control.TimeResponseData`` is made of.
+
+    ``time`` (T,), ``outputs`` (noutputs, T), ``states`` (nstates, T),
+    ``output_labels`` and ``state_labels``, the attributes of a
+    ``TimeResponseData`` that the metrics, the CSV and the figures read.
+    Reading them imports nothing; :meth:`response` makes the
+    ``TimeResponseData`` (and imports python-control, with the scipy.signal
+    and matplotlib it imports: most of a run's start, docs/speed.md).
+
+    Examples
+    --------
+    >>> a = ResponseArrays([0.0, 0.5], [[1.0, 2.0]], [[3.0, 4.0]], ["y"], ["x"], "demo", "sys")
+    >>> a.time.tolist(), a.outputs.tolist(), a.output_labels
+    ([0.0, 0.5], [[1.0, 2.0]], ['y'])
+    >>> r = a.response()
+    >>> r.time.tolist(), r.outputs.tolist(), r.state_labels, r.title
+    ([0.0, 0.5], [[1.0, 2.0]], ['x'], 'demo')
+    """
+
+    def __init__(self, time, outputs, states, output_labels, state_labels, title, sysname):
+        self.time = np.atleast_1d(np.asarray(time, dtype=float))
+        self.outputs = np.asarray(outputs, dtype=float)
+        self.states = np.asarray(states, dtype=float)
+        self.output_labels = list(output_labels)
+        self.state_labels = list(state_labels)
+        self.title, self.sysname = title, sysname
+
+    def response(self):
+        """The ``control.TimeResponseData`` of these arrays (a new one at each call)."""
+        from control import TimeResponseData
+
+        return TimeResponseData(
+            self.time, self.outputs, self.states, np.zeros((0, self.time.size)),
+            output_labels=self.output_labels, state_labels=self.state_labels, input_labels=[],
+            title=self.title, sysname=self.sysname, return_x=True, issiso=False)
+
+
+class _MadeOnRead:
+    """The ``response`` field of :class:`SimulationResult`: given a ``TimeResponseData`` or
+    :class:`ResponseArrays`, read as a ``TimeResponseData`` (made once, on the first read)."""
+
+    def __get__(self, obj, owner=None):
+        if obj is None:  # the dataclass asks for a default: there is none
+            raise AttributeError("response")
+        got = obj.__dict__["_response"]
+        if isinstance(got, ResponseArrays):
+            obj.__dict__["_arrays"], got = got, got.response()
+            obj.__dict__["_response"] = got
+        return got
+
+    def __set__(self, obj, value):
+        obj.__dict__["_response"] = value
+        obj.__dict__.pop("_arrays", None)
+
+
 @dataclass
 class SimulationResult:
     """A (possibly partial) run.
@@ -79,7 +134,15 @@ class SimulationResult:
     Attributes
     ----------
     response : control.TimeResponseData
-        Outputs and states at the output times reached.
+        Outputs and states at the output times reached. The simulators hand
+        over :class:`ResponseArrays`, made into the ``TimeResponseData`` when
+        ``response`` is first read: a run that is only judged and written
+        (``formation-sim run --engine fused``, a sweep) never imports
+        python-control.
+    arrays : ResponseArrays or control.TimeResponseData
+        The same outputs and states, read without making anything: what
+        ``time``, ``outputs``, ``output_labels``, ``states`` and
+        ``state_labels`` are read from.
     complete : bool
         True when ``t_final`` was reached without a fault.
     fault : Fault or None
@@ -90,7 +153,7 @@ class SimulationResult:
     method, rtol, atol, t_final : solver settings used
     """
 
-    response: TimeResponseData
+    response: object = _MadeOnRead()
     complete: bool
     fault: object
     nfev: int
@@ -104,13 +167,18 @@ class SimulationResult:
     extra: dict = field(default_factory=dict)
 
     @property
+    def arrays(self):
+        return self.__dict__.get("_arrays", self.__dict__["_response"])
+
+    @property
     def t(self):
-        return self.response.time
+        return self.arrays.time
 
     def signal(self, label):
         """One output by its closed-loop label, e.g. ``"r1_x"``."""
-        k = self.response.output_labels.index(label)
-        return np.asarray(self.response.outputs)[k]
+        arrays = self.arrays
+        k = list(arrays.output_labels).index(label)
+        return np.asarray(arrays.outputs)[k]
 
 
 class SimulationFault(RuntimeError):
@@ -154,6 +222,8 @@ def output_times(t_final, step):
 
 
 def _solver_class(method):
+    import scipy.integrate  # here, not at the top: a sampled run never integrates an ODE
+
     cls = getattr(scipy.integrate, str(method), None)
     if not (isinstance(cls, type) and issubclass(cls, scipy.integrate.OdeSolver)):
         raise ValueError(f"unknown solve_ivp method {method!r}")
@@ -226,6 +296,8 @@ def check_scipy_bdf(solver=None):
     >>> check_scipy_bdf(scipy.integrate.BDF(lambda t, y: -y, 0.0, np.ones(2), 1.0,
     ...                                     jac=scipy.sparse.eye(2, format="csc")))
     """
+    import scipy.integrate
+
     version = scipy.__version__
     where = f"formation.simulate replaces it (checked with scipy {BDF_CHECKED})"
     step = getattr(scipy.integrate.BDF, "_step_impl", None)
@@ -260,6 +332,8 @@ def _use_linear_solver(eng, solver):
     """BDF's LU through the engine's own linear solver, where it offers one
     (:meth:`formation.engines.fused.FusedFormation.linear_solver`); scipy's private
     parts are checked first (:func:`check_scipy_bdf`)."""
+    import scipy.integrate
+
     make = getattr(eng, "linear_solver", None)
     if make is None or not isinstance(solver, scipy.integrate.BDF):
         return
@@ -372,10 +446,8 @@ def sampled_result(eng, t_final, step, X, Y, kf, t0, motion=exact_arc, extra=Non
                             f"transformer_{n_}_zeta"), (*pose, zeta)):
             Xo[st(s_)] = val
     wall = time.perf_counter() - t0
-    resp = TimeResponseData(
-        t_all, Yo, Xo, np.zeros((0, t_all.size)), output_labels=eng.output_labels,
-        state_labels=eng.state_labels, input_labels=[], title=f"Formation response ({1 / T:g} Hz)",
-        sysname=eng.name, return_x=True, issiso=False)
+    resp = ResponseArrays(t_all, Yo, Xo, eng.output_labels, eng.state_labels,
+                          f"Formation response ({1 / T:g} Hz)", eng.name)
     return SimulationResult(
         response=resp, complete=fault is None, fault=fault, nfev=int(Y.shape[1]),
         wall_seconds=wall, method=f"sampled at {1 / T:g} Hz", rtol=math.nan, atol=math.nan,
@@ -597,11 +669,8 @@ def simulate(sys, t_final=None, *, output_step=None, method=None, rtol=None, ato
         t_out, X, Y = t_out[:k], X[:, :k], Y[:, :k]
     wall = time.perf_counter() - t0
 
-    resp = TimeResponseData(
-        t_out, Y, X, np.zeros((0, t_out.size)),
-        output_labels=eng.output_labels, state_labels=eng.state_labels, input_labels=[],
-        title=f"Formation response ({method})", sysname=eng.name, return_x=True, issiso=False,
-    )
+    resp = ResponseArrays(t_out, Y, X, eng.output_labels, eng.state_labels,
+                          f"Formation response ({method})", eng.name)
     extra.update(eng.extra())
     if accepted is not None:  # the steps kept (a fault drops the later ones)
         kept = [(tk, yk) for tk, yk in accepted if ts and tk <= ts[-1]]
