@@ -694,7 +694,16 @@ def entry():
     exits without tearing its modules down (``os._exit``): for the paper's run
     that teardown (numba, scipy, python-control) took 0.3-0.7 s of a 2.5 s
     process (docs/speed.md). Call :func:`main` instead from Python.
+
+    The objects made by the imports are frozen first (``gc.freeze``): they live
+    as long as the process, and the collector's full passes during a run no
+    longer walk them (for the paper's run 0.03 s of collection instead of
+    0.06 s, 0.17 s when python-control was imported; docs/speed.md
+    "Start-up"); what the run makes is collected as before.
     """
+    import gc
+
+    gc.freeze()
     try:
         code = main()
     except SystemExit as exc:  # argparse's exit, --help
