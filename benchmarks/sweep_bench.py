@@ -27,8 +27,13 @@ Monte Carlo at the speed of the kernel (issue 26, :func:`measure_goals`), as rat
   ``formation-sim run`` process's (``/usr/bin/time -f %M``); and the kernel's own cost per run
   (:meth:`formation.engines.compiled.SampleKernel.run_many` alone, warm): the physical limit;
 - **continuous**: the same 200 runs without ``[control]``: the overhead per run beyond its
-  integration, ``(2 x all in - the runs' integrations) / 200``, as a share of the mean
-  integration (``sweep.json``'s ``seconds_integrating`` over the runs);
+  integration, as a share of the mean integration (``sweep.json``'s ``seconds_integrating``
+  over the runs), two ways: **all in**, ``(2 x all in - the runs' integrations) / 200``
+  (the workers' whole time, the process's fixed costs shared by the runs: the client's
+  imports, the cluster's start and close, the table and the figure), the goal; and **in
+  the tasks**, ``(the rows' wall_seconds - the runs' integrations) / 200`` (each run's build,
+  metrics and row: each worker's first build loads numba and the compiled kernel, about
+  0.3 s). With few runs the fixed costs dominate the first;
 - **one run**: ``formation-sim run --engine fused --no-plots`` of the paper: the process's
   wall time against 2 x its integration plus the interpreter's start (``python -c pass``),
   and the imports alone (``python -c "import formation.cli"``).
@@ -244,7 +249,9 @@ def measure_goals(quick=False, folder=None):
     per run), ``worker_rss_kb`` (per worker), ``run_rss_kb``, ``memory_ratio`` (the largest
     worker / one run), ``runs_per_second_per_worker``, ``meta`` (sweep.json's timings);
     ``continuous``: ``runs``, ``all_in``, ``integrating`` (the runs' sum, s), ``overhead``
-    (per run beyond its integration, share of the mean integration), ``mean_integration``,
+    (per run beyond its integration, all in, share of the mean integration),
+    ``overhead_in_tasks`` (the same within the runs' tasks), ``all_in_per_run`` and
+    ``in_task_per_run`` (worker seconds per run, s), ``mean_integration``,
     ``runs_per_second_per_worker``; ``one_run``: ``wall``, ``integration``, ``python_start``,
     ``imports``, ``ratio`` (wall / (2 x integration + python start)).
     """
@@ -286,6 +293,7 @@ def measure_goals(quick=False, folder=None):
             "mean_integration": integ / n_c,
             "overhead": (WORKERS * wall - integ) / integ,
             "overhead_in_tasks": (tasks - integ) / integ,
+            "all_in_per_run": WORKERS * wall / n_c, "in_task_per_run": tasks / n_c,
             "runs_per_second_per_worker": n_c / wall / WORKERS, "stderr": err.strip(),
             "meta": {k: meta[k] for k in meta if k.startswith("seconds_")}}
         # (c) one run of the paper from the command line
@@ -310,8 +318,11 @@ def goal_ratios(res):
         out.append(("a sweep worker's peak RSS / one formation-sim run's", s["memory_ratio"],
                     f"<= {GOAL_MEMORY:g}", s["memory_ratio"] <= GOAL_MEMORY))
     out.append((f"sweep of {c['runs']} continuous runs: overhead per run beyond its "
-                "integration / the integration", c["overhead"], f"<= {GOAL_CONTINUOUS:g}",
+                "integration, all in / the integration", c["overhead"], f"<= {GOAL_CONTINUOUS:g}",
                 c["overhead"] <= GOAL_CONTINUOUS))
+    out.append((f"sweep of {c['runs']} continuous runs: overhead per run within its task "
+                "(build, metrics, row) / the integration", c["overhead_in_tasks"],
+                f"<= {GOAL_CONTINUOUS:g}", c["overhead_in_tasks"] <= GOAL_CONTINUOUS))
     out.append(("formation-sim run --engine fused --no-plots (paper): process / (2 x "
                 "integration + python start)", o["ratio"], f"<= {GOAL_ONE_RUN:g}",
                 o["ratio"] <= GOAL_ONE_RUN))
@@ -346,8 +357,9 @@ def goals_table(res):
         + ", ".join(f"{k[8:]} {v:.1f} s" for k, v in s["meta"].items()) + ".",
         f"Continuous: overhead per run beyond its integration {100 * c['overhead']:.1f} % of "
         f"the integration, all in ({res['workers']} x the process's wall time less the runs' "
-        f"integrations, {c['integrating']:.1f} s in all), {100 * c['overhead_in_tasks']:.1f} % "
-        f"within the runs' tasks (build, metrics, row); phases: "
+        f"integrations, {c['integrating']:.1f} s in all; {c['all_in_per_run']:.3f} s of "
+        f"worker time per run), {100 * c['overhead_in_tasks']:.1f} % within the runs' tasks "
+        f"(build, metrics, row; {c['in_task_per_run']:.3f} s per run); phases: "
         + ", ".join(f"{k[8:]} {v:.1f} s" for k, v in c["meta"].items()) + ".",
         f"One run (paper, continuous): process {o['wall']:.2f} s, integration "
         f"{o['integration']:.2f} s, python start {o['python_start']:.2f} s, "
