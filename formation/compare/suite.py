@@ -78,12 +78,13 @@ import numpy as np
 from graphs.builder import check_safe_start
 from graphs.reader import did_you_mean
 from graphs.scenario import ScenarioError, load_scenario, parse_scenario
+from graphs.specs import ReferenceSpec
 
 from ..baselines import CONTROLLERS, EXTRAS
 from ..refusal import require
 
 __all__ = ["Suite", "SuiteScenario", "CompareRun", "KINDS", "read_suite", "parse_suite",
-           "expand_suite", "goal_reference", "REFERENCE_DRIFT"]
+           "expand_suite", "goal_reference", "GOAL_HEADING"]
 
 _TOP = {"title", "description", "suite", "robot", "gains", "control", "safety", "scenarios"}
 _SUITE = {"seeds", "controllers", "t_final", "output_step", "jitter", "heading_jitter",
@@ -98,33 +99,32 @@ KINDS = {"circle_swap": {"radius"}, "random_swap": {"area"}, "doorway": {"gap", 
          "formation_gap": set(), "scenario": {"file"}}
 #: The controllers that steer a look-ahead point (their start needs 2 l of room).
 _POINT = ("nid", "barrier_certificate", "orca")
-#: How far (m) the reference of the generated kinds moves over a run (see :func:`goal_reference`).
-REFERENCE_DRIFT = 0.01
+#: The heading (rad) of the still reference of the generated kinds (see :func:`goal_reference`).
+GOAL_HEADING = 0.0
 #: Tries of the random placement per robot before a random_swap is refused.
 _TRIES = 2000
 
 
-def goal_reference(t_final, center=(0.0, 0.0)):
+def goal_reference(center=(0.0, 0.0), theta=GOAL_HEADING):
     """The reference of a generated run: ``(the [reference] table, a note for the metadata)``.
 
-    The one place the goal reference is made. Every robot's slot is
-    ``s_r(t) - q_i``; the transverse law needs a reference with a heading
-    theta_r, and this build has no still one, so s_r moves slowly along +x,
-    :data:`REFERENCE_DRIFT` m over the whole run (heading 0): ``s_r = center
-    + (drift t / t_final, 0)``. Every controller tracks the same slots and is
-    judged against them.
+    The one place the goal reference is made: a still reference with a heading,
+    :meth:`graphs.specs.ReferenceSpec.still` (docs/departures.md §22), at
+    ``center`` with heading ``theta``. Every robot's slot is ``s_r - q_i``;
+    under the transverse law each robot comes to rest within omega1 of it and
+    its wheels stop. Every controller tracks the same slots and is judged
+    against them.
 
     Examples
     --------
-    >>> table, note = goal_reference(40.0)
-    >>> table["rho"], table["a"], table["d"]
-    (['t', '0'], [0.00025, 1.0], [0.0, 0.0])
+    >>> table, note = goal_reference((1.0, -2.0), 0.5)
+    >>> table["rho"], table["a"], table["d"], table["theta"]
+    (['1.0', '-2.0'], [1.0, 1.0], [0.0, 0.0], 0.5)
     """
-    table = {"rho": ["t", "0"], "a": [REFERENCE_DRIFT / float(t_final), 1.0],
-             "d": [float(center[0]), float(center[1])]}
-    note = (f"slowly moving reference: s_r moves {REFERENCE_DRIFT:g} m along +x over the run "
-            "(this build has no still reference with a heading); every controller tracks "
-            "the same slots s_r(t) - q_i")
+    spec = ReferenceSpec.still(center, theta)
+    table = {"rho": list(spec.rho), "a": list(spec.a), "d": list(spec.d), "theta": spec.theta}
+    note = (f"still reference at ({spec.rho[0]}, {spec.rho[1]}) m, heading {spec.theta:g} rad "
+            "(docs/departures.md §22); every controller tracks the same slots s_r - q_i")
     return table, note
 
 
@@ -502,12 +502,13 @@ def _doorway(suite, sc, n, rng):
 
 
 def _run_doc(suite, name, n, seed, start, goal, walls, rng):
-    ref, note = goal_reference(suite.t_final)
+    ref, note = goal_reference()
+    cx, cy = (float(v) for v in ref["rho"])  # s_r: each slot s_r - q_i is its goal
     heading = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
     heading = heading + rng.uniform(-suite.heading_jitter, suite.heading_jitter, size=n)
     robots = [{**suite.robot, "name": f"r{i + 1}",
                "pose": [float(start[i, 0]), float(start[i, 1]), float(heading[i])],
-               "offset": [-float(goal[i, 0]) + ref["d"][0], -float(goal[i, 1]) + ref["d"][1]]}
+               "offset": [cx - float(goal[i, 0]), cy - float(goal[i, 1])]}
               for i in range(n)]
     doc = {"title": f"{name}, n = {n}, seed {seed} ({suite.source})",
            "simulation": {"t_final": suite.t_final, "output_step": suite.output_step},

@@ -56,7 +56,7 @@ def test_expansion_is_reproducible_and_seeds_differ():
     assert [r.name for r in sc.robots] == ["r1", "r2", "r3", "r4"]
     assert sc.safety.avoidance == "cbf" and sc.control.rate == 20.0
     assert all(e[0] == "leader" for e in sc.edges)  # every robot pinned
-    # the slot of each robot is its antipode (less the reference's drift), its start within
+    # the slot of each robot is its antipode (s_r = 0), its start within
     # the jitter of its place on the circle
     for k, r in enumerate(sc.robots):
         phi = 2 * math.pi * k / 4
@@ -64,9 +64,21 @@ def test_expansion_is_reproducible_and_seeds_differ():
         assert abs(r.pose[0] - 2.5 * math.cos(phi)) <= 0.3 and abs(r.pose[1] - 2.5 * math.sin(phi)) <= 0.3
 
 
-def test_the_goal_reference_moves_its_drift_over_the_run():
-    table, note = goal_reference(40.0)
-    assert table["a"][0] * 40.0 == pytest.approx(0.01) and "slowly moving" in note
+def test_the_goal_reference_is_still_with_its_heading():
+    from graphs.scenario import parse_scenario
+    from blocks.reference import reference_tuple
+
+    table, note = goal_reference((1.5, -0.5), 0.3)
+    assert "still reference" in note
+    doc = {"reference": table, "gains": {"k1": 1.0, "k2": 2.0},
+           "graph": {"leader": "leader", "edges": [["leader", "r1"]]},
+           "robots": [{"name": "r1", "pose": [0.0, 0.0, 0.0], "offset": [0.0, 0.0],
+                       "wheel_radius": 0.05, "half_axle": 0.15, "omega1": 0.1, "omega2": 1.0}]}
+    ref = parse_scenario(doc, source="t").reference
+    for t in (0.0, 7.0, 40.0):  # s_r = (1.5, -0.5), no velocity, theta_r = 0.3 at every t
+        sig = reference_tuple(t, *ref.signal_args)
+        assert sig[0] == pytest.approx(1.5) and sig[1] == pytest.approx(-0.5)
+        assert sig[2] == 0.0 and sig[3] == 0.0 and sig[4] == pytest.approx(0.3)
 
 
 def test_doorway_starts_go_through_the_gap_to_the_mirrored_block():
@@ -237,7 +249,7 @@ def test_the_results_have_one_complete_row_per_run(compared):
     assert parquet.shape == table.shape
     meta = json.loads((out / "compare.json").read_text())
     assert meta["runs"] == 8 and meta["runs_finished"] == 8 and meta["workers"] == 1
-    assert "slowly moving" in meta["reference"][0]
+    assert "still reference" in meta["reference"][0]
     text = (out / "summary.md").read_text()
     assert "| circle_swap | 2 | transverse |" in text and "| door | 3 | orca |" in text
     assert text.splitlines()[3].startswith("formation-sim compare ")  # the command, with it

@@ -110,7 +110,7 @@ def _two_robots_and_an_obstacle():
 
     robot = {"wheel_radius": 0.05, "half_axle": 0.15, "max_wheel_speed": 30.0,
              "body_radius": 0.2, "omega1": 0.1, "omega2": 1.0}
-    doc = {"gains": {"k1": 1.0, "k2": 2.0}, "reference": {"rho": ["t", "0"], "a": [1e-9, 1.0]},
+    doc = {"gains": {"k1": 1.0, "k2": 2.0}, "reference": {"rho": ["0", "0"], "a": [1.0, 1.0], "theta": 0.7},
            "graph": {"leader": "leader", "edges": [["leader", "r1"], ["leader", "r2"]]},
            "control": {"rate": 20.0}, "safety": {"avoidance": "cbf"},
            "obstacles": [{"center": [1.2, 0.0], "inner_radius": 0.3, "outer_radius": 1.0}],

@@ -13,11 +13,11 @@ from graphs.scenario import parse_scenario
 
 
 def _scenario(offsets, body=0.2, omega1=0.1, poses=None):
-    """Robots r1..rn pinned to a still-ish reference at the origin (s_r = (0, 0) + 0 t)."""
+    """Robots r1..rn pinned to a still reference at the origin (heading 0.7 rad)."""
     n = len(offsets)
     poses = poses or [[float(i), 5.0 * i, 0.0] for i in range(n)]
     doc = {"gains": {"k1": 1.0, "k2": 2.0},
-           "reference": {"rho": ["t", "0"], "a": [1e-9, 1.0]},
+           "reference": {"rho": ["0", "0"], "a": [1.0, 1.0], "theta": 0.7},
            "graph": {"leader": "leader", "edges": [["leader", f"r{i + 1}"] for i in range(n)]},
            "control": {"rate": 20.0},
            "robots": [{"name": f"r{i + 1}", "pose": poses[i], "offset": list(offsets[i]),
