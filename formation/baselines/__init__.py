@@ -14,9 +14,9 @@ control rate), and is judged from the same :class:`.loop.Trajectory` by the
 same collision judge and metrics (:mod:`formation.compare`).
 """
 
-from .loop import BaselineRefused, ControllerFault, Trajectory, run_baseline
+from .loop import BaselineRefused, ControllerFault, Trajectory, UnsafeStart, run_baseline
 
-__all__ = ["CONTROLLERS", "EXTRAS", "run_controller", "BaselineRefused", "ControllerFault",
+__all__ = ["CONTROLLERS", "EXTRAS", "run_controller", "BaselineRefused", "UnsafeStart", "ControllerFault",
            "Trajectory", "run_baseline"]
 
 #: The controllers, in the order the reports list them.

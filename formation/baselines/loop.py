@@ -53,12 +53,21 @@ from blocks.robot import exact_arc
 from formation.faults import Cause, Fault
 from formation.simulate import output_times, sample_count
 
-__all__ = ["BaselineRefused", "ControllerFault", "Trajectory", "run_baseline", "reference_at",
+__all__ = ["BaselineRefused", "UnsafeStart", "ControllerFault", "Trajectory", "run_baseline", "reference_at",
            "slots"]
 
 
 class BaselineRefused(ValueError):
     """The controller cannot start from the initial state; ``str(err)`` is one line."""
+
+
+class UnsafeStart(BaselineRefused):
+    """The controller's own safety margins are already violated at the start.
+
+    What one controller cannot start, others may: ``formation-sim compare``
+    makes it a row (``fault = "unsafe_start"``, not a success, no metrics),
+    never a refused suite.
+    """
 
 
 class ControllerFault(RuntimeError):

@@ -32,7 +32,7 @@ from graphs.builder import wall_segments
 
 from ..engines.barriers import BarrierGeometry, array_filter
 from .consensus import LookAheadLaw
-from .loop import BaselineRefused
+from .loop import UnsafeStart
 
 __all__ = ["Nid"]
 
@@ -65,7 +65,7 @@ class Nid:
         h = self.geometry.margins(px, py, px, py)
         if (h < 0).any():
             i = int(np.argmin(h))
-            raise BaselineRefused(f"unsafe start: robot {self.law.robots[i]}'s look-ahead point "
+            raise UnsafeStart(f"unsafe start: robot {self.law.robots[i]}'s look-ahead point "
                                   f"is within a safety margin (h = {h[i]:.4g} m < 0)")
 
     def step(self, t, x, y, theta, ref):

@@ -20,8 +20,10 @@ Examples
 
 import numpy as np
 
+from graphs.builder import check_safe_start
+
 from ..runner import RunRefused, run_scenario
-from .loop import BaselineRefused, Trajectory
+from .loop import BaselineRefused, Trajectory, UnsafeStart
 
 __all__ = ["run_transverse"]
 
@@ -34,13 +36,19 @@ def run_transverse(scenario, t_final=None, output_step=None):
 
     Raises
     ------
+    UnsafeStart
+        The start check of the safety filter (:func:`graphs.builder.check_safe_start`).
     BaselineRefused
-        What :func:`formation.runner.run_scenario` refuses (an unsafe start, ...).
+        What else :func:`formation.runner.run_scenario` refuses.
     """
     sim = scenario.simulation
     sc = scenario.with_simulation(t_final=float(sim.t_final if t_final is None else t_final),
                                   output_step=float(sim.output_step if output_step is None
                                                     else output_step))
+    try:
+        check_safe_start(sc)
+    except ValueError as exc:
+        raise UnsafeStart(str(exc)) from None
     try:
         run = run_scenario(sc, "fused", on_warning=lambda w: None)
     except RunRefused as exc:

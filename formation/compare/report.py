@@ -63,7 +63,11 @@ def summary_rows(table):
                "collisions": int(g["collisions"].fillna(0).sum()),
                "runs_with_collisions": int((g["collisions"].fillna(0) > 0).sum()),
                "deadlocks": int(g["deadlocks"].fillna(0).sum()),
-               "incomplete": int((~g["complete"]).sum())}
+               "incomplete": int((~g["complete"]).sum()),
+               "faults": {f: int(k) for f, k in g.loc[g["fault"] != "none", "fault"]
+                          .value_counts(sort=False).items()},
+               "fault_example": next((m for m in g.loc[g["fault"] != "none", "fault_message"]),
+                                     "")}
         for col, _ in _MEDIANS:
             row[col] = _quartiles(g[col])
         out.append(row)
@@ -87,7 +91,7 @@ def summary_markdown(table, suite, meta=None, command=None):
     for note in (meta or {}).get("reference", []):
         lines += [f"Reference: {note}.", ""]
     head = ["scenario", "n", "controller", "success [95 % Wilson]", "collisions (runs)",
-            "deadlocks", "incomplete"] + [t for _, t in _MEDIANS]
+            "deadlocks", "incomplete (why)"] + [t for _, t in _MEDIANS]
     lines += ["Medians [quartiles] over the runs that have the value.", "",
               "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in summary_rows(table):
@@ -95,9 +99,18 @@ def summary_markdown(table, suite, meta=None, command=None):
         cells = [r["scenario"], str(r["n"]), r["controller"],
                  f"{r['successes']}/{r['runs']} [{lo:.2f}, {hi:.2f}]",
                  f"{r['collisions']} ({r['runs_with_collisions']})", str(r["deadlocks"]),
-                 str(r["incomplete"])]
+                 str(r["incomplete"]) + "".join(f", {f} {k}" for f, k in r["faults"].items())]
         cells += [_fmt(r[col]) for col, _ in _MEDIANS]
         lines.append("| " + " | ".join(cells) + " |")
+    failed = [r for r in summary_rows(table) if r["faults"]]
+    if failed:
+        lines += ["", "Runs that did not run to the end (the fault of each row of "
+                  "`results.csv`: `unsafe_start` the controller cannot start from these poses, "
+                  "its own margins already violated; counted as no success, no metrics):", ""]
+        for r in failed:
+            kinds = ", ".join(f"{k} {f}" for f, k in r["faults"].items())
+            lines.append(f"- {r['scenario']}, n = {r['n']}, {r['controller']}: {kinds} of "
+                         f"{r['runs']} (e.g. {r['fault_example']})")
     lines += ["", "Figures: `success.png`, `makespan.png` (against n), `paths.png` (seed 0).",
               ""]
     return "\n".join(lines)

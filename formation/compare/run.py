@@ -19,7 +19,7 @@ import tomllib
 
 import numpy as np
 
-from ..baselines import BaselineRefused, run_controller
+from ..baselines import BaselineRefused, UnsafeStart, run_controller
 from ..refusal import PROG, require
 from .scores import ROW_METRICS, run_scores
 
@@ -31,6 +31,8 @@ COLUMNS = ("scenario", "n", "controller", "seed", "run", *ROW_METRICS, "complete
            "fault_message", "wall_seconds")
 #: The ``fault`` of a row that completed (a word: pandas reads "" and "None" as NaN).
 NO_FAULT = "none"
+#: The ``fault`` of a run whose controller cannot start from its poses (its own margins).
+UNSAFE_START = "unsafe_start"
 #: Rows are appended here as they finish (removed once results.csv is written).
 JOURNAL = "results.partial.jsonl"
 #: Paths of seed 0 are thinned to at most this many rows for the figure.
@@ -140,6 +142,8 @@ def run_task(task):
                                        if w.closed else []) for w in scenario.walls],
                              "obstacles": [[*o.center, o.inner_radius]
                                            for o in scenario.obstacles]}
+    except UnsafeStart as exc:  # this controller cannot start here; the others may
+        row = _failed(UNSAFE_START, exc)
     except (BaselineRefused, RunRefused) as exc:
         row = _failed("refused", exc)
     except MissingExtra as exc:

@@ -75,7 +75,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graphs.builder import check_safe_start
 from graphs.reader import did_you_mean
 from graphs.scenario import ScenarioError, load_scenario, parse_scenario
 from graphs.specs import ReferenceSpec
@@ -422,14 +421,17 @@ def _check_geometry(rd, suite, sc):
     p = f"scenarios[{sc.index}]"
     need = _spacing(suite)
     if sc.kind == "circle_swap":
-        R = sc.params["radius"]
+        # A controller that cannot start from these poses gives rows of unsafe_start; only
+        # bodies that may overlap (no controller can start) are refused.
+        R, rho = sc.params["radius"], float(suite.robot.get("body_radius", 0.0))
+        bodies = 2.0 * rho + 2.0 * math.sqrt(2.0) * suite.jitter
         for n in sc.n:
             chord = 2.0 * R * math.sin(math.pi / n)
-            if chord < need:
+            if chord <= bodies:
                 rd.fail(f"{p}.n", f"{n} robots on a circle of radius {R:g} m start "
-                        f"{chord:.3g} m apart, closer than the {need:.3g} m every controller "
-                        f"needs to start safely; a radius of at least "
-                        f"{need / (2.0 * math.sin(math.pi / n)):.3g} m fits them")
+                        f"{chord:.3g} m apart: their bodies (2 body_radius + the jitter of "
+                        f"both, {bodies:.3g} m) may overlap; a radius of more than "
+                        f"{bodies / (2.0 * math.sin(math.pi / n)):.3g} m fits them")
     elif sc.kind == "random_swap":
         side, need = math.sqrt(sc.params["area"]), _spacing(suite, jittered=False)
         for n in sc.n:
@@ -537,9 +539,9 @@ def _from_file(suite, sc, seed, rng):
 def expand_suite(suite):
     """Every ``(scenario, n, seed)`` of the suite as a :class:`CompareRun`, checked.
 
-    Each run's scenario goes through the scenario reader, and, with
-    ``transverse``, through its start check (:func:`graphs.builder.check_safe_start`),
-    before anything runs. The starts of seed k are the same for every
+    Each run's scenario goes through the scenario reader before anything runs.
+    A controller whose own margins the start already violates is not a refusal:
+    its rows say ``unsafe_start`` (:class:`formation.baselines.UnsafeStart`). The starts of seed k are the same for every
     controller (``numpy.random.default_rng([suite seed, scenario index, n, k])``).
 
     Raises
@@ -566,8 +568,6 @@ def expand_suite(suite):
                     doc, note = _run_doc(suite, sc.name, n, seed, start, goal, walls, rng)
                 try:
                     scenario = parse_scenario(doc, source=f"{suite.source} {where}")
-                    if "transverse" in suite.controllers:
-                        check_safe_start(scenario)
                 except ScenarioError as exc:
                     raise ScenarioError(suite.source, where, f"{exc.key}: {exc.reason}") from None
                 except ValueError as exc:

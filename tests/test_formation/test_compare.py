@@ -145,7 +145,8 @@ def test_a_scenario_file_runs_for_every_seed(tmp_path):
     ({"scenarios__0__n": [4.0]}, "scenarios[0].n", "must be an integer >= 2, got 4.0"),
     ({"scenarios__0__radius": None}, "scenarios[0].radius", "missing required key"),
     ({"scenarios__0__gap": 1.0}, "scenarios[0].gap", "unknown key"),
-    ({"scenarios__0__n": [32]}, "scenarios[0].n", "32 robots on a circle of radius 2.5 m"),
+    ({"scenarios__0__n": [32]}, "scenarios[0].n", "32 robots on a circle of radius 2.5 m "
+     "start 0.49 m apart: their bodies (2 body_radius + the jitter of both, 1.25 m) may overlap"),
     ({"scenarios__0": {"kind": "doorway", "n": [4], "gap": 0.5}}, "scenarios[0].gap",
      "narrower than two bodies plus margins"),
     ({"scenarios__0": {"kind": "formation_gap", "n": [3]}}, "scenarios[0].kind",
@@ -210,6 +211,47 @@ def test_the_command_refuses_in_one_line_and_writes_nothing(tmp_path, capsys, te
 def test_a_suite_that_does_not_exist_is_refused(tmp_path, capsys):
     assert main(["compare", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "none.toml: (file): no such file" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ a start one controller cannot take
+
+ISSUE_SUITE = {"suite": {"seeds": 1, "controllers": ["transverse", "nid", "barrier_certificate",
+                                                     "orca"], "t_final": 0.5},
+               "robot": {k: v for k, v in ROBOT.items() if k != "zeta"},
+               "control": {"rate": 50.0}, "safety": {"alpha": 10.0},
+               "scenarios": [{"kind": "circle_swap", "n": [4, 8, 16, 32], "radius": 3.0}]}
+
+
+def test_the_issues_suite_is_kept_though_transverse_cannot_start_n_32(tmp_path):
+    """32 robots on a circle of radius 3 m start 2 R sin(pi/32) = 0.588 m apart: more than
+    the bodies and jitter (0.4 + 2 sqrt(2) 0.05 = 0.541 m), less than the transverse barrier
+    needs (2 rho + 2 (omega1 + sqrt(2) omega1) = 0.883 m between s_bar's at worst; its own
+    check decides). The suite runs; those rows say unsafe_start, no success, no metrics."""
+    pytest.importorskip("dask.distributed")
+    chord = 2 * 3.0 * math.sin(math.pi / 32)
+    assert 0.4 + 2 * math.sqrt(2) * 0.05 < chord < 0.4 + 2 * (0.1 + math.sqrt(2) * 0.1)
+    suite = parse_suite(copy.deepcopy(ISSUE_SUITE), source="issue.toml")
+    assert [len(r.scenario.robots) for r in expand_suite(suite)] == [4, 8, 16, 32]
+    doc = copy.deepcopy(ISSUE_SUITE)
+    doc["scenarios"][0]["n"] = [32]
+    path, out = tmp_path / "issue.toml", tmp_path / "out"
+    path.write_text(_toml(doc))
+    assert main(["compare", str(path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    pd = pytest.importorskip("pandas")
+    table = pd.read_csv(out / "results.csv")
+    by = {c: r for c, r in zip(table["controller"], table.to_dict("records"))}
+    assert set(by) == set(ISSUE_SUITE["suite"]["controllers"])
+    for c in ("transverse", "nid"):  # both barriers are violated at these starts
+        r = by[c]
+        assert r["fault"] == "unsafe_start" and not r["success"] and not r["complete"]
+        assert "unsafe start" in r["fault_message"]
+        assert all(math.isnan(r[k]) for k in ("makespan", "path_length_ratio", "min_separation",
+                                               "ldj", "wheel_effort"))
+    for c in ("barrier_certificate", "orca"):  # they check nothing at the start: they run
+        assert by[c]["fault"] == "none" and by[c]["complete"]
+    summary = (out / "summary.md").read_text()
+    assert "circle_swap, n = 32, transverse: 1 unsafe_start of 1 (e.g. unsafe start" in summary
+    assert "circle_swap, n = 32, nid: 1 unsafe_start of 1" in summary
 
 
 # ------------------------------------------------------------------ a whole comparison

@@ -161,8 +161,11 @@ def test_summary_rows_count_successes_and_quartiles():
                           "makespan": [4.0, np.nan, 6.0, 8.0], "path_length_ratio": [1.0] * 4,
                           "min_separation": [0.1, -0.1, 0.2, 0.3], "ldj": [-5.0] * 4,
                           "wheel_effort": [1.0] * 4, "wheel_effort_last10": [0.0] * 4,
-                          "compute_ms_per_step": [1.0] * 4})
+                          "compute_ms_per_step": [1.0] * 4,
+                          "fault": ["none", "none", "none", "unsafe_start"],
+                          "fault_message": ["none", "none", "none", "unsafe start: r2"]})
     (r,) = summary_rows(table)
+    assert r["faults"] == {"unsafe_start": 1} and r["fault_example"] == "unsafe start: r2"
     assert (r["runs"], r["successes"], r["runs_with_collisions"], r["deadlocks"]) == (4, 3, 1, 2)
     assert r["makespan"] == (6.0, 5.0, 7.0)  # the median and quartiles of the finite values
     assert r["wilson"] == wilson_interval(3, 4)
