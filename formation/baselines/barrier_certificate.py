@@ -99,6 +99,7 @@ class BarrierCertificate:
         self.cvxopt = require("cvxopt", "baselines", "the barrier_certificate controller")
         require("cvxopt.solvers", "baselines", "the barrier_certificate controller")
         self.scenario = scenario
+        self.offsets = scenario.offset_set() if scenario.changing_offsets else None
         robots = scenario.robots
         self.names = tuple(r.name for r in robots)
         self.l = np.array([default_look_ahead(r.omega1) if look_ahead is None
@@ -185,7 +186,7 @@ class BarrierCertificate:
 
     def step(self, t, x, y, theta, ref):
         px, py = lookahead_point(x, y, theta, self.l)
-        gx, gy = slots(self.scenario, ref[0], ref[1])
+        gx, gy = slots(self.scenario, ref[0], ref[1], t, self.offsets)  # q_i(t) if it changes
         ux, uy = self.certificate(*self.goal_velocity(px, py, gx, gy), px, py)
         return self.unicycle_commands(ux, uy, theta)
 

@@ -37,7 +37,8 @@ import warnings
 
 import numpy as np
 
-from blocks.controller import ControllerGains, consensus_error, nominal_rate, wheel_scaling
+from blocks.controller import (ControllerGains, consensus_error, known_rate, nominal_rate,
+                               wheel_scaling)
 from blocks.obstacle_field import exchanged_point
 from blocks.robot import lookahead_inputs, lookahead_point, wheels_for
 from graphs.builder import controller_gains
@@ -90,18 +91,32 @@ class LookAheadLaw:
         self.look_ahead = np.array([default_look_ahead(r.omega1) if look_ahead is None
                                     else float(look_ahead) for r in scenario.robots])
         self.robots = tuple(names)
+        #: q_i(t), q_dot_i(t) where some offset changes (docs/departures.md §21), else None.
+        self.offsets = scenario.offset_set() if scenario.changing_offsets else None
 
     def points(self, x, y, theta):
         """The look-ahead points ``(px, py)`` of the poses (arrays over robots)."""
         return lookahead_point(x, y, theta, self.look_ahead)
 
-    def nominal(self, x, y, theta, ref):
-        """``(px, py, Omega0_x, Omega0_y)``: the points and the rate (13) asks of them."""
+    def nominal(self, x, y, theta, ref, t=0.0):
+        """``(px, py, nu_x, nu_y)``: the points and the rate (13) asks of them at time t.
+
+        With constant offsets nu = Omega0 of (13). Where an offset changes (§21)
+        m_i = p_i + q_i(t) and dm_i/dt = nu_i + q_dot_i, so asking dm_i/dt =
+        Omega0 gives nu_i = Omega0 - w with w = q_dot_i
+        (:func:`blocks.controller.known_rate`), as the transverse law does.
+        """
         px, py = self.points(x, y, theta)
         g = self.gains
-        mx, my = exchanged_point(px, py, g.qx, g.qy, 0.0, 0.0)
+        qx, qy, w = g.qx, g.qy, None
+        if self.offsets is not None:
+            qx, qy, qdx, qdy = self.offsets.at(t)
+            w = known_rate((qdx, qdy))
+        mx, my = exchanged_point(px, py, qx, qy, 0.0, 0.0)
         zx, zy = consensus_error(mx, my, ref[0], ref[1], self.LU)
         ox, oy = nominal_rate(zx, zy, ref[2], ref[3], g.k1P)  # pinned: ff = s_r_dot
+        if w is not None:
+            ox, oy = ox - w[0], oy - w[1]
         return px, py, ox, oy
 
     def wheels(self, nu_x, nu_y, theta):

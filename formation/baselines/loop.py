@@ -128,11 +128,14 @@ def reference_at(scenario):
     return lambda t: reference_tuple(float(t), *args)
 
 
-def slots(scenario, ref_x, ref_y):
+def slots(scenario, ref_x, ref_y, t=None, offsets=None):
     """Each robot's slot ``s_r - q_i`` at the reference points given: ``(gx, gy)``.
 
     ``ref_x, ref_y`` floats or arrays of shape (T,); the slots have shape
-    (N,) or (N, T).
+    (N,) or (N, T). Where an offset changes (an expression in t or a
+    ``[[reshape]]``, docs/departures.md §21) give the times ``t`` of those
+    points: q_i(t) is :meth:`graphs.scenario.Scenario.offset_set`'s (or of
+    ``offsets``, that object made once); without ``t`` the offsets of the file.
 
     Examples
     --------
@@ -141,8 +144,12 @@ def slots(scenario, ref_x, ref_y):
     >>> gx.tolist(), gy.tolist()         # q_1 = (2, 3), q_2 = (3, -5)
     ([[-2.0, -1.0], [-3.0, -2.0]], [[-3.0, -3.0], [5.0, 5.0]])
     """
-    q = np.array([r.offset for r in scenario.robots], dtype=float).reshape(-1, 2)
     rx, ry = np.asarray(ref_x, dtype=float), np.asarray(ref_y, dtype=float)
+    if t is not None and getattr(scenario, "changing_offsets", False):
+        offsets = scenario.offset_set() if offsets is None else offsets
+        qx, qy = offsets.at(t if np.ndim(t) == 0 else np.asarray(t, dtype=float))[:2]
+        return rx - qx, ry - qy
+    q = np.array([r.offset for r in scenario.robots], dtype=float).reshape(-1, 2)
     shape = (-1,) + (1,) * rx.ndim
     return rx - q[:, 0].reshape(shape), ry - q[:, 1].reshape(shape)
 

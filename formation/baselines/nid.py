@@ -69,7 +69,7 @@ class Nid:
                                   f"is within a safety margin (h = {h[i]:.4g} m < 0)")
 
     def step(self, t, x, y, theta, ref):
-        px, py, ox, oy = self.law.nominal(x, y, theta, ref)
+        px, py, ox, oy = self.law.nominal(x, y, theta, ref, t)
         nu_x, nu_y, active = array_filter(self.geometry, px, py, px, py)(ox, oy)
         self.steps += 1
         self.active += int(np.count_nonzero(active))

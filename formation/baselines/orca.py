@@ -100,7 +100,7 @@ class Orca:
         """ORCA starts from any state."""
 
     def step(self, t, x, y, theta, ref):
-        px, py, ox, oy = self.law.nominal(x, y, theta, ref)
+        px, py, ox, oy = self.law.nominal(x, y, theta, ref, t)
         sim = self.sim
         for i, a in enumerate(self.agents):
             sim.set_agent_position(a, (float(px[i]), float(py[i])))

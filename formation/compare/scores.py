@@ -162,7 +162,7 @@ def run_scores(traj, scenario):
     each robot's arrival time, for the run's ``metrics.json``.
     """
     names = list(traj.robots)
-    gx, gy = slots(scenario, traj.ref_x, traj.ref_y)
+    gx, gy = slots(scenario, traj.ref_x, traj.ref_y, traj.time)  # q_i(t) of each row (§21)
     dist = np.hypot(traj.x - gx, traj.y - gy)
     tol = tolerance([r.omega1 for r in scenario.robots])
     t = traj.time

@@ -95,7 +95,12 @@ _CONTROL = {"rate", "zeta_step"}
 _SAFETY = {"alpha", "sensing_range"}
 #: Each kind's own keys (besides ``kind``, ``name`` and, but for ``scenario``, ``n``).
 KINDS = {"circle_swap": {"radius"}, "random_swap": {"area"}, "doorway": {"gap", "distance"},
-         "formation_gap": set(), "scenario": {"file"}}
+         "formation_gap": {"gap", "speed"}, "scenario": {"file"}}
+#: The defaults of the kinds' optional keys.
+_DEFAULTS = {"distance": 3.0, "speed": 0.5}
+#: formation_gap: the reshapes' duration (s), the column's spacing (m), the wedge's ranks
+#: (m behind, m aside per rank), the blocks' length (m), the time the column forms (s).
+GAP_RESHAPE, GAP_COLUMN, GAP_WEDGE, GAP_BLOCKS, GAP_FORMED = 4.0, 1.0, (1.5, 1.0), 6.0, 12.0
 #: The controllers that steer a look-ahead point (their start needs 2 l of room).
 _POINT = ("nid", "barrier_certificate", "orca")
 #: The heading (rad) of the still reference of the generated kinds (see :func:`goal_reference`).
@@ -333,8 +338,6 @@ def parse_suite(doc, source="<suite>", base_dir=None):
                     + (did_you_mean(kind, KINDS) if isinstance(kind, str) else ""))
         allowed = KINDS[kind] | {"kind", "name"} | (set() if kind == "scenario" else {"n"})
         rd.known(entry, p, allowed)
-        if kind == "formation_gap":
-            rd.fail(f"{p}.kind", "formation_gap needs [[reshape]] (not available in this build)")
         name = entry.get("name", kind if kind != "scenario" else None)
         params, ns = {}, (None,)
         if kind == "scenario":
@@ -348,8 +351,8 @@ def parse_suite(doc, source="<suite>", base_dir=None):
                 rd.fail(f"{p}.n", "must list at least one robot count")
             ns = tuple(rd.integer(v, f"{p}.n", 2) for v in n_raw)
             for key in sorted(KINDS[kind]):
-                if key == "distance":
-                    params[key] = rd.number(entry, key, p, 3.0, lo=0.0)
+                if key in _DEFAULTS:
+                    params[key] = rd.number(entry, key, p, _DEFAULTS[key], lo=0.0)
                 else:
                     params[key] = rd.number(entry, key, p, lo=0.0)
         if not isinstance(name, str) or not name:
@@ -417,6 +420,24 @@ def _spacing(suite, jittered=True):
     return 2.0 * rho + 2.0 * margin + spread + 0.05
 
 
+def _least_gap(suite):
+    """The narrowest gap a robot fits through: 2 (rho + max(sqrt(2) omega1, l)) (m)."""
+    rho = float(suite.robot.get("body_radius", 0.0))
+    return 2.0 * (rho + max(math.sqrt(2.0) * float(suite.robot["omega1"]), _look(suite)))
+
+
+def _gap_times(speed, n):
+    """formation_gap: ``(where the blocks start (m), when the wedge forms again (s))``.
+
+    The reference moves along +x at ``speed``; the column forms over
+    [GAP_FORMED - GAP_RESHAPE, GAP_FORMED] and the tip reaches the blocks at
+    GAP_FORMED; the wedge forms again once the last robot of the column,
+    (n - 1) GAP_COLUMN behind the tip, is 1 m past the blocks' end.
+    """
+    x0 = speed * GAP_FORMED
+    return x0, (x0 + GAP_BLOCKS + (n - 1) * GAP_COLUMN + 1.0) / speed
+
+
 def _check_geometry(rd, suite, sc):
     p = f"scenarios[{sc.index}]"
     need = _spacing(suite)
@@ -438,9 +459,20 @@ def _check_geometry(rd, suite, sc):
             if n * need * need > 0.35 * side * side:
                 rd.fail(f"{p}.area", f"{sc.params['area']:g} m^2 is too small for {n} random "
                         f"starts {need:.3g} m apart (at least {n * need * need / 0.35:.3g} m^2)")
+    elif sc.kind == "formation_gap":
+        least = _least_gap(suite)
+        if sc.params["gap"] < least:
+            rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
+                    f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
+                    f"{least:.3g} m: the column does not fit through")
+        for n in sc.n:
+            end = _gap_times(sc.params["speed"], n)[1] + GAP_RESHAPE + 2.0
+            if suite.t_final < end:
+                rd.fail("suite.t_final", f"{suite.t_final:g} s is too short for scenarios[{sc.index}] "
+                        f"with n = {n}: its wedge forms again at "
+                        f"{end - 2.0:g} s; give t_final >= {end:g} s (or a larger speed)")
     elif sc.kind == "doorway":
-        rho = float(suite.robot.get("body_radius", 0.0))
-        least = 2.0 * (rho + max(math.sqrt(2.0) * float(suite.robot["omega1"]), _look(suite)))
+        least = _least_gap(suite)
         if sc.params["gap"] < least:
             rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
                     f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
@@ -503,14 +535,58 @@ def _doorway(suite, sc, n, rng):
     return _jittered(rng, start, suite.jitter), -start, walls  # mirrored through the gap
 
 
-def _run_doc(suite, name, n, seed, start, goal, walls, rng):
-    ref, note = goal_reference()
-    cx, cy = (float(v) for v in ref["rho"])  # s_r: each slot s_r - q_i is its goal
-    heading = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
+def _formation_gap(suite, sc, n, rng):
+    """The wedge -> column -> wedge of the missions issue (examples/doorway.toml), n robots.
+
+    ``(start, offsets, walls, reference table, reshape tables, note)``: the tip
+    r1 on the reference, robot k (k >= 1) of the wedge at rank j = ceil(k / 2),
+    GAP_WEDGE[0] j behind and GAP_WEDGE[1] j to the left (k odd) or right; the
+    column puts robot k GAP_COLUMN k behind the tip. Two blocks GAP_BLOCKS long
+    leave a gap ``gap`` wide on the reference's line. The starts are the slots
+    at t = 0, jittered, heading along +x.
+    """
+    v, gap = sc.params["speed"], sc.params["gap"]
+    back, side = GAP_WEDGE
+    wedge, column = [(0.0, 0.0)], [(0.0, 0.0)]
+    for k in range(1, n):
+        j = (k + 1) // 2
+        wedge.append((back * j, -side * j if k % 2 else side * j))
+        column.append((GAP_COLUMN * k, 0.0))
+    wedge, column = np.array(wedge), np.array(column)
+    x0, t_back = _gap_times(v, n)
+    top = gap / 2.0 + max(3.4, float(np.abs(wedge[:, 1]).max()) + 2.0)
+    x1 = x0 + GAP_BLOCKS
+    walls = ({"points": [[x0, gap / 2.0], [x1, gap / 2.0], [x1, top], [x0, top]], "closed": True},
+             {"points": [[x0, -top], [x1, -top], [x1, -gap / 2.0], [x0, -gap / 2.0]],
+              "closed": True})
+    names = [f"r{k + 1}" for k in range(n)]
+    reshape = [{"t": GAP_FORMED - GAP_RESHAPE, "duration": GAP_RESHAPE,
+                "offsets": {nm: [float(q[0]), float(q[1])] for nm, q in zip(names[1:], column[1:])}},
+               {"t": t_back, "duration": GAP_RESHAPE,
+                "offsets": {nm: [float(q[0]), float(q[1])] for nm, q in zip(names[1:], wedge[1:])}}]
+    ref = {"rho": ["t", "0"], "a": [float(v), 1.0]}
+    note = (f"formation_gap: the reference moves along +x at {v:g} m/s; the wedge becomes a "
+            f"column {GAP_COLUMN:g} m apart over [{GAP_FORMED - GAP_RESHAPE:g}, {GAP_FORMED:g}] s "
+            f"and a wedge again from {t_back:g} s (docs/departures.md §21); every controller "
+            "tracks the same moving slots s_r(t) - q_i(t)")
+    return _jittered(rng, -wedge, suite.jitter), wedge, walls, ref, reshape, note
+
+
+def _run_doc(suite, name, n, seed, start, goal, walls, rng, moving=None):
+    """One generated run's scenario document; ``moving`` = (offsets, reference, reshape,
+    note) for a formation that moves (formation_gap), else still goals ``goal``."""
+    if moving is None:
+        ref, note = goal_reference()
+        cx, cy = (float(v) for v in ref["rho"])  # s_r: each slot s_r - q_i is its goal
+        offsets = np.column_stack([cx - goal[:, 0], cy - goal[:, 1]])
+        heading = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
+    else:
+        offsets, ref, reshape, note = moving
+        heading = np.zeros(n)  # along the reference
     heading = heading + rng.uniform(-suite.heading_jitter, suite.heading_jitter, size=n)
     robots = [{**suite.robot, "name": f"r{i + 1}",
                "pose": [float(start[i, 0]), float(start[i, 1]), float(heading[i])],
-               "offset": [cx - float(goal[i, 0]), cy - float(goal[i, 1])]}
+               "offset": [float(offsets[i, 0]), float(offsets[i, 1])]}
               for i in range(n)]
     doc = {"title": f"{name}, n = {n}, seed {seed} ({suite.source})",
            "simulation": {"t_final": suite.t_final, "output_step": suite.output_step},
@@ -520,6 +596,8 @@ def _run_doc(suite, name, n, seed, start, goal, walls, rng):
            "safety": {"avoidance": "cbf", **suite.safety}, "robots": robots}
     if walls:
         doc["walls"] = [dict(w) for w in walls]
+    if moving is not None:
+        doc["reshape"] = [dict(r) for r in reshape]
     return doc, note
 
 
@@ -563,9 +641,14 @@ def expand_suite(suite):
                         start, goal, walls = _circle(suite, sc, n, rng)
                     elif sc.kind == "random_swap":
                         start, goal, walls = _random(suite, sc, n, rng, sc.name, seed)
-                    else:
+                    elif sc.kind == "doorway":
                         start, goal, walls = _doorway(suite, sc, n, rng)
-                    doc, note = _run_doc(suite, sc.name, n, seed, start, goal, walls, rng)
+                    if sc.kind == "formation_gap":
+                        start, offs, walls, ref, reshape, note = _formation_gap(suite, sc, n, rng)
+                        doc, note = _run_doc(suite, sc.name, n, seed, start, None, walls, rng,
+                                             (offs, ref, reshape, note))
+                    else:
+                        doc, note = _run_doc(suite, sc.name, n, seed, start, goal, walls, rng)
                 try:
                     scenario = parse_scenario(doc, source=f"{suite.source} {where}")
                 except ScenarioError as exc:
