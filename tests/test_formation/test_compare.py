@@ -96,6 +96,44 @@ def test_doorway_starts_go_through_the_gap_to_the_mirrored_block():
                                            ((0.0, -sc.walls[0].points[1][1]), (0.0, -0.6))]
 
 
+def _quintic_offset(t, t0, D, q0, q1):
+    """docs/departures.md §21 written out: q0 + (q1 - q0) sigma((t - t0) / D), clamped."""
+    s = min(max((t - t0) / D, 0.0), 1.0)
+    return np.asarray(q0) + (np.asarray(q1) - np.asarray(q0)) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+
+
+def test_formation_gap_is_a_wedge_a_column_and_a_wedge_through_the_gap():
+    suite = parse_suite(_suite(suite__t_final=40.0, scenarios__0={
+        "kind": "formation_gap", "n": [5], "gap": 1.3, "speed": 0.6}), source="s.toml")
+    run = expand_suite(suite)[0]
+    sc = run.scenario
+    assert len(sc.robots) == 5 and len(sc.reshapes) == 2 and "formation_gap" in run.note
+    # the reference moves along +x at 0.6 m/s
+    from blocks.reference import reference_tuple
+    sig = reference_tuple(10.0, *sc.reference.signal_args)
+    assert sig[0] == pytest.approx(6.0) and sig[2] == pytest.approx(0.6) and sig[4] == 0.0
+    wedge = [(0, 0), (1.5, -1.0), (1.5, 1.0), (3.0, -2.0), (3.0, 2.0)]
+    column = [(k * 1.0, 0.0) for k in range(5)]
+    # the blocks: the tip reaches them at 12 s; the last robot of the column (4 m behind)
+    # is 1 m past their 6 m when the wedge forms again
+    x0 = 0.6 * 12.0
+    t_back = (x0 + 6.0 + 4.0 + 1.0) / 0.6
+    offs = sc.offset_set()
+    for t in (0.0, 9.3, 12.0, 20.0, t_back + 1.7, 40.0):
+        q = np.array(offs.at(t)[:2]).T
+        for k in range(5):
+            want = _quintic_offset(t, t_back, 4.0, _quintic_offset(t, 8.0, 4.0, wedge[k],
+                                                                   column[k]), wedge[k]) \
+                if t >= t_back else _quintic_offset(t, 8.0, 4.0, wedge[k], column[k])
+            assert q[k] == pytest.approx(want, abs=1e-12), (t, k)
+    ys = sorted(p[1] for w in sc.walls for p in w.points)
+    assert all(w.closed for w in sc.walls) and -0.65 in ys and 0.65 in ys
+    assert min(p[0] for w in sc.walls for p in w.points) == pytest.approx(x0)
+    assert max(p[0] for w in sc.walls for p in w.points) == pytest.approx(x0 + 6.0)
+    for r, q in zip(sc.robots, wedge):  # each starts at its slot s_r(0) - q_i, jittered
+        assert abs(r.pose[0] + q[0]) <= 0.3 and abs(r.pose[1] + q[1]) <= 0.3
+
+
 def test_random_swap_keeps_its_robots_apart():
     suite = parse_suite(_suite(scenarios__0={"kind": "random_swap", "n": [5], "area": 60.0}),
                         source="s.toml")
@@ -149,8 +187,13 @@ def test_a_scenario_file_runs_for_every_seed(tmp_path):
      "start 0.49 m apart: their bodies (2 body_radius + the jitter of both, 1.25 m) may overlap"),
     ({"scenarios__0": {"kind": "doorway", "n": [4], "gap": 0.5}}, "scenarios[0].gap",
      "narrower than two bodies plus margins"),
-    ({"scenarios__0": {"kind": "formation_gap", "n": [3]}}, "scenarios[0].kind",
-     "needs [[reshape]] (not available in this build)"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3], "gap": 0.5}}, "scenarios[0].gap",
+     "the column does not fit through"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3], "gap": 1.2}}, "suite.t_final",
+     "10 s is too short for scenarios[0] with n = 3: its wedge forms again at 34 s; give "
+     "t_final >= 36 s"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3]}}, "scenarios[0].gap",
+     "missing required key"),
     ({"scenarios__0": {"kind": "random_swap", "n": [20], "area": 4.0}}, "scenarios[0].area",
      "too small"),
     ({"scenarios": [{"kind": "doorway", "n": [4], "gap": 1.2},

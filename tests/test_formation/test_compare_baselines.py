@@ -184,3 +184,39 @@ def test_the_same_task_gives_the_same_row():
         assert {k: v for k, v in a.items() if k not in timing} == \
             {k: v for k, v in b.items() if k not in timing}, task["controller"]
         assert a["complete"], a["fault_message"]
+
+
+# ------------------------------------------------------------------ formation_gap: moving slots
+
+
+def _formation_gap(controllers):
+    doc = copy.deepcopy(SUITE)
+    doc["suite"].update(controllers=controllers, t_final=40.0, jitter=0.05, heading_jitter=0.2)
+    doc["control"]["rate"] = 50.0
+    doc["scenarios"] = [{"kind": "formation_gap", "n": [3], "gap": 1.2}]
+    return expand_suite(parse_suite(doc, source="gap.toml"))[0].scenario
+
+
+def test_the_baselines_follow_the_reshaped_slots_through_the_gap():
+    """nid feeds q_dot(t) forward (nu = Omega0 - q_dot), so its look-ahead point sits on the
+    moving slot and each body rests l behind it: |s_i - slot_i| -> l = sqrt(2) omega1. The
+    Robotarium's position controller k1 (g - p) has no feed-forward: a first-order lag
+    behind goals moving at v, |p - g| -> v / k1, the body l further (its heading along +x)."""
+    from formation.baselines.loop import slots
+
+    sc = _formation_gap(["nid", "barrier_certificate"])
+    t = np.array([0.0, 10.0, 33.0])
+    gx, gy = slots(sc, 0.5 * t, 0 * t, t)  # s_r = (0.5 t, 0); q_i(t) of the reshapes
+    q = np.array(sc.offset_set().at(t)[:2])
+    assert np.allclose(gx, 0.5 * t - q[0]) and np.allclose(gy, -q[1])
+    assert not np.allclose(q[:, :, 0], q[:, :, 1])  # the offsets do change
+    l, v, k1 = math.sqrt(2) * 0.1, 0.5, 1.0
+    walls_end = max(p[0] for w in sc.walls for p in w.points)
+    for c, want in (("nid", l), ("barrier_certificate", v / k1 + l)):
+        traj, _ = run_controller(c, sc)
+        row, details = run_scores(traj, sc)
+        assert traj.complete and row["collisions"] == 0, c
+        assert np.all(traj.x[:, -1] > walls_end + 1.0), c  # every robot came through
+        final = np.array(list(details["final_distance_to_slot"].values()))
+        assert np.allclose(final, want, atol=5e-3), (c, final)
+    assert not row["success"]  # barrier_certificate: its lag, 0.64 m, is beyond 2 omega1 + 0.05
