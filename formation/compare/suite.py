@@ -45,8 +45,10 @@ and the reason (:class:`graphs.scenario.ScenarioError`).
 Kinds: ``circle_swap`` (``radius``); ``random_swap`` (``area``, m^2: random
 starts and goals in a square of that area); ``doorway`` (``gap``, m, and
 ``distance``, m, default 3: a block of robots passes a gap in a wall at x = 0
-to the block mirrored through the gap's centre); ``formation_gap`` (refused:
-it needs reshaping); ``scenario`` (``file``: a scenario file, relative to the
+to the block mirrored through the gap's centre); ``formation_gap`` (``gap``,
+m, and ``speed``, m/s, default 0.5: a wedge moving along +x becomes a column
+through a gap between two blocks and a wedge again, by ``[[reshape]]``,
+docs/departures.md §21); ``scenario`` (``file``: a scenario file, relative to the
 suite, run as it is for every seed with the starts jittered). Every kind but
 ``scenario`` takes ``n`` (a list, or one integer >= 2) and an optional
 ``name`` (default: the kind, or the file's stem).
