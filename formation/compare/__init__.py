@@ -8,7 +8,7 @@
 A suite file (:mod:`formation.compare.suite`) names the controllers
 (:mod:`formation.baselines`: ``transverse``, ``nid``, ``barrier_certificate``,
 ``orca``), one robot model, the control rate and the scenarios (``circle_swap``,
-``random_swap``, ``doorway``, ``scenario``). Every ``(scenario, n, seed)``
+``random_swap``, ``doorway``, ``formation_gap``, ``scenario``). Every ``(scenario, n, seed)``
 becomes one library scenario that each controller runs on the same plant;
 each run is one task on the Dask machinery of ``formation-sim sweep``
 (:mod:`formation.compare.run`), scored from its own trajectory
