@@ -26,6 +26,9 @@ Cases (benchmarks/README.md says how to read the table)
 - the whole ``formation-sim run`` (CSV, metrics, figures) of N = 1,000 and 10,000 robots, one
   process each (benchmarks/run_scale.py);
 - the crossover of the fused engine's kernels (benchmarks/crossover.py);
+- the live loop over ROS 2: ``formation-sim live --lockstep`` against ``fake-robots
+  --lockstep`` in another process at N = 5, 50 and 500 robots, its cost per sample against
+  the 20 ms period (benchmarks/live_bench.py; skipped, with a note, without the [ros] extra);
 - sweeps on Dask: runs per second with 1 and 2 local workers, and Monte Carlo sweeps of the
   paper (sampled and continuous, 2 workers) with one run from the command line against their
   integrations (benchmarks/sweep_bench.py).
@@ -739,6 +742,19 @@ def main(argv=None):
         s0 = time.perf_counter()
         scale_run = scale_measure(sizes, t_final=5.0 if args.quick else 20.0)
         scale_s = time.perf_counter() - s0
+    live_rows, live_skip, live_s = None, None, 0.0
+    if not args.only or re.search(args.only, "live"):
+        from benchmarks.live_bench import CASES as LIVE_CASES, QUICK_CASES as LIVE_QUICK
+        from benchmarks.live_bench import available as live_available, measure as live_measure
+
+        live_skip = live_available()
+        if live_skip:
+            print(f"[live loop over ROS 2: skipped: {live_skip}]", flush=True)
+        else:
+            print("[live loop over ROS 2: lockstep against fake-robots]", flush=True)
+            s0 = time.perf_counter()
+            live_rows = live_measure(LIVE_QUICK if args.quick else LIVE_CASES)
+            live_s = time.perf_counter() - s0
     cross, cross_s = None, 0.0
     if run_crossover:
         from benchmarks.crossover import QUICK_SIZES, SIZES, measure, table as crossover_table
@@ -794,7 +810,8 @@ def main(argv=None):
     md = f"""## Results
 
 Command: {_command(argv)}, started {started}, {total / 60:.1f} min in all
-({durations}, crossover {cross_s / 60:.1f} min, whole runs {scale_s / 60:.1f} min).
+({durations}, crossover {cross_s / 60:.1f} min, whole runs {scale_s / 60:.1f} min, live loop
+{live_s / 60:.1f} min).
 Machine: {machine}; load average {load0[0]:.2f} at the start, {load1[0]:.2f} at the end
 (other processes share these cores, so compare the CPU column too).
 
@@ -867,6 +884,25 @@ figure: CSV, metrics.json and every figure included, under `/usr/bin/time -f %M`
 | N | seconds | peak RSS (MB) | exit |
 |---|---|---|---|
 {chr(10).join(lines)}
+"""
+    if live_rows is not None or live_skip:
+        from benchmarks.live_bench import notes as live_notes, table as live_table
+
+        body = (f"Skipped: {live_skip}." if live_skip else
+                live_table(live_rows) + "\n\n" + "\n".join(live_notes(live_rows)))
+        md += f"""
+### The live loop
+
+`benchmarks/live_bench.py`, in the same run ({live_s:.0f} s): `formation-sim live --lockstep`
+(centralized) against `formation-sim fake-robots --lockstep` in another process over loopback
+DDS, on the binary-tree grid at 50 Hz with the CBF (the full run: also without it, at N = 5
+and 50); ms per sample, p50 / p99.
+Compute and cycle are the node's own `compute_ms` and `interval_ms` (its `metrics.json`):
+from sample k's odometry in hand to its commands published, and from one sample to the next
+(the fake robots' round trip included). The controller step is the law alone, replayed
+without ROS on the poses the node read. The period is 20 ms.
+
+{body}
 """
     if cross is not None:
         md += f"""
