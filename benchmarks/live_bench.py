@@ -55,13 +55,12 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
-__all__ = ["CASES", "QUICK_CASES", "N500_WITHOUT_CBF", "PERIOD_MS", "available", "write_case", "run_pair",
-           "replay", "measure", "table", "notes", "main"]
+__all__ = ["CASES", "QUICK_CASES", "N500_WITHOUT_CBF", "PERIOD_MS", "available", "write_case",
+           "run_pair", "replay", "measure", "table", "notes", "main"]
 
 #: (robots, scenario seconds, with the CBF) of the full run. N = 500 runs 31 samples, with
-#: the CBF only: its lockstep cycle is about 1.2 s here and its start-up about 35 s, so each
-#: of its runs takes over a minute (the one without the CBF took 66 s; ``--n500-without-cbf``
-#: adds it).
+#: the CBF only: its lockstep cycle is 0.7-1.3 s here, and each of its runs took 40-75 s,
+#: start-up included (``--n500-without-cbf`` adds the run without the CBF).
 CASES = ((5, 4.0, True), (5, 4.0, False), (50, 2.0, True), (50, 2.0, False), (500, 0.6, True))
 #: The run at N = 500 without the CBF (``--n500-without-cbf``).
 N500_WITHOUT_CBF = (500, 0.6, False)
@@ -115,14 +114,21 @@ def _env(folder, domain):
                 MKL_NUM_THREADS="1")
 
 
-def run_pair(path, out, env, timeout=300.0, wait=60.0):
+def _last_line(text, default):
+    lines = [ln for ln in text.strip().splitlines() if "warning:" not in ln]
+    return lines[-1] if lines else default
+
+
+def run_pair(path, out, env, timeout=300.0, wait=120.0):
     """``fake-robots --lockstep`` and ``live --lockstep --out out`` of ``path``; the ``live``
     section of the run folder's ``metrics.json`` plus ``seconds`` (the live process's wall
-    time) and ``code`` (its exit code), or ``{"error": ...}``."""
+    time) and ``code`` (its exit code), or ``{"error": ...}``. ``wait`` (s): how long the
+    node waits for the robots' first odometry (``live --wait``); ``timeout`` (s): for the
+    whole live process."""
     cli = [sys.executable, "-m", "formation.cli"]
+    err = open(out + ".fake.err", "w+")
     fake = subprocess.Popen(cli + ["fake-robots", path, "--lockstep", "--quiet"], env=env,
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err, text=True)
     try:
         t0 = time.perf_counter()
         live = subprocess.run(cli + ["live", path, "--lockstep", "--out", out, "--quiet",
@@ -135,14 +141,19 @@ def run_pair(path, out, env, timeout=300.0, wait=60.0):
         if fake.poll() is None:
             fake.send_signal(signal.SIGTERM)
         try:
-            fake.communicate(timeout=30)
+            fake.wait(timeout=30)
         except subprocess.TimeoutExpired:
             fake.kill()
-            fake.communicate()
+            fake.wait()
+        err.seek(0)
+        fake_err = err.read()
+        err.close()
     metrics = os.path.join(out, "metrics.json")
     if not os.path.exists(metrics):
-        why = (live.stderr.strip().splitlines() or [f"exit {live.returncode}"])[-1]
-        return {"error": f"no run folder (exit {live.returncode}): {why}"}
+        why = _last_line(live.stderr, f"exit {live.returncode}")
+        fake_why = _last_line(fake_err, "")
+        return {"error": f"no run folder (live exit {live.returncode}): {why}"
+                         + (f"; fake-robots: {fake_why}" if fake_why else "")}
     with open(metrics) as fh:
         doc = json.load(fh)["live"]
     doc.update(seconds=seconds, code=live.returncode)
