@@ -22,11 +22,13 @@ numba's cache keeps it across processes (the user's kernel folder,
 What varies in time enters each call with the reference: the kernels' *time
 inputs* u(t) are the reference's 12 signals followed by the layout's time
 signals (:mod:`formation.engines.layout`, "Time signals": the moving
-obstacles' centres c_k(t) and velocities c_dot_k(t), evaluated outside the
-kernel by the jets of the centre expressions). The traced code reads them as
-inputs and the drift of §18 is :func:`blocks.obstacle_field.field_drift`
-traced, so scenarios that differ only in the centre expressions share one
-kernel too. A new time signal joins as a :class:`~formation.engines.layout.TimeSignal`
+obstacles' centres c_k(t) and velocities c_dot_k(t), and the offsets q_i(t)
+and rates q_dot_i(t) where they change, evaluated outside the kernel by the
+jets of the scenario's expressions and the reshapes' quintic). The traced
+code reads them as inputs and the drift of §18 and §21 is
+:func:`blocks.obstacle_field.field_drift` and :func:`blocks.controller.known_rate`
+traced, so scenarios that differ only in the centre or offset expressions, or
+in the reshapes' times and targets, share one kernel too. A new time signal joins as a :class:`~formation.engines.layout.TimeSignal`
 of the layout; the kernels here need no change (their time inputs grow by
 its size).
 

@@ -31,8 +31,9 @@ One state is evaluated by one of three kernels (``kernel=``):
 (the scalar one, with its Jacobian up to :data:`SCALAR_JAC_MAX_ROBOTS`, when
 numba is missing), numpy beyond; ``benchmarks/crossover.py`` measures the
 crossover. With the safety filter every kernel is numpy's. Moving obstacles
-(docs/departures.md §18) run on every kernel: the float kernels take their
-centres and velocities at t as time inputs (:meth:`FusedFormation.time_inputs`).
+(docs/departures.md §18) and offsets that change (§21) run on every kernel:
+the float kernels take the centres and velocities, the offsets and their
+rates at t as time inputs (:meth:`FusedFormation.time_inputs`).
 
 Jacobian
 --------
@@ -157,14 +158,9 @@ class FusedFormation:
                    "compiled" if compiled_available() else "scalar")
         if lay.geometry is not None:
             use = "numpy"  # the filter couples the robots' QPs through their s_bar: arrays
-        if lay.offsets is not None:  # §21: the float kernels take constant offsets only
-            if kernel in ("scalar", "compiled"):
-                raise ValueError(f'kernel="{kernel}" takes constant offsets only; offsets that '
-                                 f'change (docs/departures.md §21) run on kernel="numpy" '
-                                 f'(or "auto")')
-            use = "numpy"
         # the float kernels' inputs per time: the reference, then the time signals (moving
-        # obstacles, formation.engines.layout); the same cache when there are none
+        # obstacles, offsets that change: formation.engines.layout); the same cache when
+        # there are none
         self._u_cache = {} if lay.time_signals else self._ref_cache
         self._scalar = ScalarKernel(lay, self._plan) if use in ("scalar", "compiled") else None
         #: The compiled kernel of continuous time (formation.engines.compiled), or None
@@ -221,7 +217,8 @@ class FusedFormation:
     def time_inputs(self, t):
         """What the float kernels take at ``t`` besides the state: the reference's 12
         signals (:meth:`reference`), then the layout's time signals' values (the moving
-        obstacles' c_k(t), c_dot_k(t); :mod:`formation.engines.layout`), cached.
+        obstacles' c_k(t), c_dot_k(t), the offsets' q_i(t), q_dot_i(t);
+        :mod:`formation.engines.layout`), cached.
         Without time signals, :meth:`reference` itself."""
         if self._u_cache is self._ref_cache:
             return self.reference(t)

@@ -27,7 +27,8 @@ traced values (``dataclasses.replace`` of ``robots``, ``lu_rows`` and
 Time signals
 ------------
 Some numbers of a formation are functions of time only: the centres c_k(t)
-and velocities c_dot_k(t) of moving obstacles (docs/departures.md §18). They
+and velocities c_dot_k(t) of moving obstacles (docs/departures.md §18), and
+the offsets q_i(t) and their rates q_dot_i(t) where an offset changes (§21). They
 are :attr:`FormationLayout.time_signals`, each a :class:`TimeSignal`
 evaluated *outside* the kernels at every call (:meth:`FormationLayout.time_values`,
 the jets of the scenario's expressions) and handed to them as inputs, after
@@ -42,16 +43,18 @@ the values are inputs like the reference's, so the traced structure does
 not depend on them: scenarios that differ only in the centre expressions
 share one compiled kernel.
 
-A new time signal (time-varying formation offsets q_i(t), say) joins in two
-steps: a :class:`TimeSignal` in :func:`time_signals` (its ``size``, its
-``values(t)`` from the scenario's jets, and ``place(layout, values)`` that
-puts the values, floats or traced, into the layout fields the equations
-read: e.g. each robot's ``gains.qx, gains.qy``); and, where the equations
-need a rate of it (a known rate of m_i goes into the law's ``drift``, as the
-field's w does), the blocks function that turns it into that term, called where
+A new time signal joins in two steps: a :class:`TimeSignal` in
+:func:`time_signals` (its ``size``, its ``values(t)`` from the scenario's
+jets, and ``place(layout, values)`` that puts the values, floats or traced,
+into the layout fields the equations read); and, where the equations need a
+rate of it (a known rate of m_i goes into the law's ``drift``), the blocks
+function that turns it into that term, called where
 :class:`formation.engines.scalar.ScalarKernel` and
 :func:`formation.engines.sample_step.sample_floats` compute the drift. No
-kernel signature changes.
+kernel signature changes. The offsets joined so: their signal places q_i in
+each robot's ``gains.qx, gains.qy`` (where the constant offset sits) and
+q_dot_i in its :attr:`RobotSlots.offset_rate`, which the drift takes through
+:func:`blocks.controller.known_rate`.
 
 Examples
 --------
@@ -106,7 +109,12 @@ class RobotSlots:
     omega1, omega2 : float
         The amplitudes of its transverse function (3).
     gains : blocks.controller.ControllerGains
-        Its constants of (13) and (15).
+        Its constants of (13) and (15); with offsets that change, its ``qx, qy``
+        are q_i at the time placed (:func:`time_signals`).
+    offset_rate : tuple or None
+        ``(q_dot_x, q_dot_y)`` at the time placed where offsets change
+        (docs/departures.md §21, :func:`time_signals`); None: a constant offset
+        (the layout as built, before any time is placed).
     """
 
     k: int
@@ -116,6 +124,7 @@ class RobotSlots:
     omega1: Any
     omega2: Any
     gains: Any
+    offset_rate: Any = None
 
     @property
     def pose(self):
@@ -186,9 +195,9 @@ class FormationLayout:
         Every robot's offset q_i(t) with the reshapes, in :attr:`names` order,
         when some offset changes (docs/departures.md §21): the numpy kernel and
         the sampled loop on arrays take :meth:`~blocks.offsets.Offsets.at` of it
-        at each time, in place of the gains' constant offset (the float kernels
-        refuse it: it is not one of :attr:`time_signals` yet). None when every
-        offset is constant.
+        at each time, in place of the gains' constant offset; the float kernels
+        take the same numbers as the time signal ``"offsets"``
+        (:func:`time_signals`). None when every offset is constant.
     """
 
     names: tuple
@@ -314,13 +323,20 @@ class _Pairs(tuple):
         return [list(p) for p in self]
 
 
-def time_signals(obstacles):
-    """The :class:`TimeSignal` s of a formation whose field obstacles are ``obstacles``.
+def time_signals(obstacles, offsets=None):
+    """The :class:`TimeSignal` s of a formation whose field obstacles are ``obstacles`` and
+    whose offsets are ``offsets`` (:class:`blocks.offsets.Offsets` in the robots' order, or
+    None: every offset constant), in this order:
 
-    With a moving centre among them, one signal ``"obstacles"`` of 4 values per
-    obstacle (cx, cy, vx, vy at t, from :meth:`blocks.obstacle_field.Obstacles.motion_at`;
-    a still obstacle's velocity is 0), every obstacle's, so that which one moves
-    is not structure. Placed, the layout's ``obstacles`` is an :class:`ObstaclesAt`.
+    - with a moving centre among the obstacles, ``"obstacles"``: 4 values per
+      obstacle (cx, cy, vx, vy at t, from :meth:`blocks.obstacle_field.Obstacles.motion_at`;
+      a still obstacle's velocity is 0), every obstacle's, so that which one moves
+      is not structure. Placed, the layout's ``obstacles`` is an :class:`ObstaclesAt`.
+    - with an offset that changes, ``"offsets"``: 4 values per robot (q_x, q_y,
+      q_dot_x, q_dot_y at t, from :meth:`blocks.offsets.Offsets.at`), every robot's,
+      so that which offset changes, its expressions and the reshapes are not
+      structure. Placed, each robot's ``gains.qx, gains.qy`` are q_i and its
+      :attr:`RobotSlots.offset_rate` is q_dot_i (docs/departures.md §21).
 
     Examples
     --------
@@ -333,9 +349,21 @@ def time_signals(obstacles):
     ('obstacles', 8, (2.0, 1.0, -0.5, 0.0, 5.0, 1.0, 0.0, 0.0))
     >>> time_signals(Obstacles([[0.0, 0.0]], 0.5, 2.0))
     ()
+    >>> from blocks.offsets import Offsets
+    >>> (sig,) = time_signals(Obstacles([[0.0, 0.0]], 0.5, 2.0),
+    ...                       Offsets([(1.0, 0.0), (parse_expression("2*t"), 3.0)]))
+    >>> sig.name, sig.size, sig.values(0.5)
+    ('offsets', 8, (1.0, 0.0, 0.0, 0.0, 1.0, 3.0, 2.0, 0.0))
     """
-    if not getattr(obstacles, "moving", False):
-        return ()
+    out = ()
+    if getattr(obstacles, "moving", False):
+        out += (_obstacle_signal(obstacles),)
+    if offsets is not None and offsets.changing:
+        out += (_offset_signal(offsets),)
+    return out
+
+
+def _obstacle_signal(obstacles):
     K = len(obstacles)
 
     def values(t):
@@ -348,7 +376,33 @@ def time_signals(obstacles):
         vel = tuple((vals[4 * k + 2], vals[4 * k + 3]) for k in range(K))
         return dataclasses.replace(layout, obstacles=ObstaclesAt(rows, vel))
 
-    return (TimeSignal("obstacles", 4 * K, values, place),)
+    return TimeSignal("obstacles", 4 * K, values, place)
+
+
+def _offset_signal(offsets):
+    N = len(offsets)
+
+    def values(t):
+        # robot by robot: q_x, q_y, q_dot_x, q_dot_y (the numbers of offsets.at(t))
+        return tuple(np.column_stack(offsets.at(float(t))).ravel().tolist())
+
+    def place(layout, vals):
+        robots = tuple(
+            dataclasses.replace(r, gains=_with_offset(r.gains, vals[4 * i], vals[4 * i + 1]),
+                                offset_rate=(vals[4 * i + 2], vals[4 * i + 3]))
+            for i, r in enumerate(layout.robots))
+        return dataclasses.replace(layout, robots=robots)
+
+    return TimeSignal("offsets", 4 * N, values, place)
+
+
+def _with_offset(g, qx, qy):
+    """A copy of the gains ``g`` with the offset ``(qx, qy)`` (floats or traced values)."""
+    out = object.__new__(type(g))
+    for name in type(g).__slots__:
+        setattr(out, name, getattr(g, name))
+    out.qx, out.qy = qx, qy
+    return out
 
 
 def formation_layout(scenario, topo, report=None, pvec=None):
@@ -406,6 +460,7 @@ def formation_layout(scenario, topo, report=None, pvec=None):
         np.repeat(np.arange(A.shape[0], dtype=np.intp), np.diff(A.indptr)),
         A.indices.astype(np.intp), A.data.astype(float)))
     field = (sc if uses_field(sc) else sc.without_obstacles()).obstacle_set()
+    offsets = sc.offset_set(names) if sc.changing_offsets else None
     return FormationLayout(
         names=tuple(names), state_labels=tuple(labels), output_labels=tuple(olabels),
         x0=_readonly(np.array([initial[s] for s in labels], dtype=float)), initial=initial,
@@ -418,8 +473,8 @@ def formation_layout(scenario, topo, report=None, pvec=None):
         estimated_heading=sc.reference.heading == "estimated",
         geometry=geometry(sc, robots),
         moving=sc.obstacle_set() if sc.moving_obstacles else None,
-        time_signals=time_signals(field),
-        offsets=sc.offset_set(names) if sc.changing_offsets else None)
+        time_signals=time_signals(field, offsets),
+        offsets=offsets)
 
 
 def _rows(LU):

@@ -7,7 +7,8 @@ a :class:`formation.engines.layout.FormationLayout` whose numbers are traced.
 No formula is written here:
 
     controller_front:  transverse_function -> transformed_pose -> field_sums -> exchanged_point
-                       (and field_drift with moving obstacles, §18)
+                       (and field_drift with moving obstacles, §18; known_rate of it and
+                       the offsets' q_dot where they change, §21)
     z:                 delayed_consensus_error (the neighbours' m as heard), and with a
                        radio (§23) held_consensus_error (as received on each edge)
     controller_sample: control_law
@@ -29,7 +30,7 @@ True
 
 import numpy as np
 
-from blocks.controller import control_law, delayed_consensus_error
+from blocks.controller import control_law, delayed_consensus_error, known_rate
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import held, held_consensus_error, radio_edges
 from blocks.numerics import FLOATS
@@ -93,7 +94,8 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
     ref : sequence
         The time inputs at sample k: the reference's 12 signals, then the
         layout's time signals (:mod:`formation.engines.layout`, "Time
-        signals": moving obstacles' c_k(t), c_dot_k(t)), placed here.
+        signals": moving obstacles' c_k(t), c_dot_k(t), the offsets' q_i(t),
+        q_dot_i(t)), placed here.
     link
         What the neighbours hear: ``link.hear(k, (m_x, m_y))`` gives the
         m heard, ``link.send(k, (m_x, m_y))`` sends this sample's
@@ -110,7 +112,10 @@ def sample_floats(layout, k, x, noise_k, ref, link, xp=FLOATS):
         f = controller_front(x[i] + nk[0], x[i + 1] + nk[1], x[i + 2] + nk[2], x[i + 3],
                              r.omega1, r.omega2, r.gains, obstacles, xp)
         fronts.append(f)
-        drifts.append(field_drift(f[3][0], f[3][1], obstacles, xp) if moving else None)
+        drift = field_drift(f[3][0], f[3][1], obstacles, xp) if moving else None
+        if r.offset_rate is not None:  # §21: q_dot_i (placed with q_i in the gains)
+            drift = known_rate(r.offset_rate, drift)
+        drifts.append(drift)
     mx = [f[0] for f in fronts]
     my = [f[1] for f in fronts]
     hx, hy = link.hear(k, (mx, my))

@@ -6,15 +6,16 @@ functions of :mod:`blocks` as the numpy kernel, only on floats (they pick
 ``math`` for floats, :mod:`blocks.numerics`):
 
     front(k): transverse_function -> transformed_pose -> field_sums -> exchanged_point
-              (-> field_drift, with moving obstacles)
+              (-> field_drift, with moving obstacles; -> known_rate, with offsets
+              that change)
     z:        consensus_error over the rows of L + U
     back(k):  control_law -> unicycle_rates
 
 Each method takes the kernel's *time inputs* ``u`` where it would take the
 reference: the reference's 12 signals, then the layout's time signals
 (:mod:`formation.engines.layout`, "Time signals"; the moving obstacles'
-c_k(t), c_dot_k(t)), evaluated by the caller from t alone. Without time
-signals u is the reference itself.
+c_k(t), c_dot_k(t), the offsets' q_i(t), q_dot_i(t)), evaluated by the caller
+from t alone. Without time signals u is the reference itself.
 
 Its Jacobian (:meth:`ScalarKernel.jac`) is forward differences column by
 column on the fused pattern, evaluating again only what a perturbed state
@@ -34,7 +35,7 @@ import math
 
 import numpy as np
 
-from blocks.controller import FaultCode, consensus_error, control_law
+from blocks.controller import FaultCode, consensus_error, control_law, known_rate
 from blocks.numerics import FLOATS
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.robot import unicycle_rates
@@ -71,6 +72,7 @@ class ScalarKernel:
         self.nstates = layout.nstates
         self.robots = self._robot_rows(layout)
         self.obstacles = layout.obstacles
+        self._rates = None  # each robot's q_dot where offsets change (placed by at), else None
         self._timed = bool(layout.time_signals)
         self._u = self._ref = None  # the time inputs placed last, their reference
         self.LU = layout.lu_rows
@@ -95,8 +97,9 @@ class ScalarKernel:
             ref, lay = self.layout.split_inputs(u)
             self._u, self._ref = u, ref
             self.obstacles = lay.obstacles
-            if lay.robots is not self.layout.robots:
+            if lay.robots is not self.layout.robots:  # §21: q_i(t) in the gains, q_dot_i
                 self.robots = self._robot_rows(lay)
+                self._rates = [r.offset_rate for r in lay.robots]
         return self._ref
 
     def _plan_jacobian(self, plan):
@@ -139,9 +142,10 @@ class ScalarKernel:
 
         Returns ``(theta, theta_bar, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, m_x,
         m_y, drift)``: the first arguments of :func:`blocks.controller.control_law`, and
-        its ``drift`` (:func:`blocks.obstacle_field.field_drift` with moving obstacles,
-        placed by :meth:`at`; else None). ``tf`` is robot k's :meth:`transverse` at x
-        when the caller has it.
+        its ``drift`` (:func:`blocks.controller.known_rate` of the offset's q_dot and
+        :func:`blocks.obstacle_field.field_drift`, with offsets that change and moving
+        obstacles, placed by :meth:`at`; else None). ``tf`` is robot k's
+        :meth:`transverse` at x when the caller has it.
         """
         o, w1, w2, g, _ie = self.robots[k]
         th = x[o + 2]
@@ -152,6 +156,8 @@ class ScalarKernel:
         Ex, Ey, Jxx, Jxy, Jyy, inside = field_sums(sx, sy, obs, xp)
         mx, my = exchanged_point(sx, sy, g.qx, g.qy, Ex, Ey)
         drift = None if obs.velocities is None else field_drift(sx, sy, obs, xp)  # §18
+        if self._rates is not None:  # §21: q_dot_k joins the drift
+            drift = known_rate(self._rates[k], drift)
         return th, tb, h1, h2, dh1, dh2, dh3, Jxx, Jxy, Jyy, inside, mx, my, drift
 
     def fronts(self, x):

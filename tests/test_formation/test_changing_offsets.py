@@ -5,8 +5,9 @@
   test_closed_loop_math): q_dot_i and sum_k J_k c_dot_k add in the law; the same run with
   q_dot dropped from the law (a test-only construction) misses (14) by about |q_dot|;
 - e and m against their definitions with q(t) evaluated here, independently;
-- fused numpy vs blocks, continuous and sampled, with the field and with the CBF; the float
-  kernels refused, "auto" on numpy, constant offsets on the kernels of today;
+- fused vs blocks, continuous and sampled, with the field and with the CBF; the float
+  kernels take changing offsets (test_changing_offsets_kernels checks them against numpy),
+  constant offsets on the kernels of before, to the bit;
 - the formation error of metrics, figures, the animation's slots and the bag's
   ``/formation/error`` with the offset of that time;
 - a run folder's scenario.toml runs again; a sweep over ``reshape[0].t``.
@@ -114,7 +115,7 @@ def test_without_q_dot_14_fails(monkeypatch):
     """The test-only construction: the law without q_dot (the drift of the field alone).
     Then d e_2/dt misses -k1 P z_2 by about |q_dot_2| = 0.5 m/s."""
     monkeypatch.setattr(fused_module, "known_rate", lambda offset_rate, field_rate: field_rate)
-    sys = _build("fused", _scenario(changing_doc()))
+    sys = _build("fused", _scenario(changing_doc()), kernel="numpy")  # the patched call
     res = simulate(sys, 9.0, output_step=STEP, **TIGHT)
     run = Run(sys, res, res.rtol, res.atol)
     P = run.sys.formation.P["r2"]
@@ -183,7 +184,8 @@ def test_sampled_fused_equals_blocks(avoidance):
         doc["network"] = {"loss": 0.3, "burst": 2.0, "seed": 3}
     sc = _scenario(doc)
     fz, bl = _build("fused", sc), _build("blocks", sc)
-    assert fz.kernel == "numpy" and not fz.floats
+    # without the CBF "auto" runs a float kernel (the offsets are a time signal), with it numpy
+    assert fz.floats == (avoidance != "cbf") and (fz.kernel == "numpy") == (avoidance == "cbf")
     rf, rb = simulate(fz, 4.0), simulate(bl, 4.0)
     assert rf.complete and rb.complete
     for n in ("r1", "r2", "r3"):
@@ -194,35 +196,52 @@ def test_sampled_fused_equals_blocks(avoidance):
 
 @pytest.mark.parametrize("kernel", ["scalar", "compiled"])
 @pytest.mark.parametrize("rate", [None, 50.0])
-def test_float_kernels_refuse_changing_offsets(kernel, rate):
+def test_float_kernels_take_changing_offsets(kernel, rate):
+    """Once refused, now run: asked for by name, the float kernels take q_i(t) as a time
+    signal and give the numpy kernel's numbers (still world: the offsets alone)."""
+    if kernel == "compiled":
+        pytest.importorskip("numba")
     doc = changing_doc()
-    del doc["obstacles"]  # still world: the offsets alone are refused
+    del doc["obstacles"]
     if rate:
         doc["control"] = {"rate": rate}
-    with pytest.raises(ValueError, match=r"constant offsets only.*§21.*numpy"):
-        _build("fused", _scenario(doc), kernel=kernel)
+    sc = _scenario(doc)
+    fz, fv = _build("fused", sc, kernel=kernel), _build("fused", sc, kernel="numpy")
+    assert fz.kernel == kernel and [s.name for s in fz.layout.time_signals] == ["offsets"]
+    if rate:
+        (Xk, Yk, fk), (Xv, Yv, fv_) = fz.run(150), fv.run(150)
+        assert fk is None and fv_ is None
+        np.testing.assert_allclose(Xk, Xv, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Yk, Yv, rtol=1e-12, atol=1e-12 * np.abs(Yv).max())
+    else:
+        x = fv.x0 + 0.1 * np.sin(np.arange(fv.nstates))
+        for t in (0.7, 2.5, 6.0):  # before, during and after r1's reshape; r2 turns
+            f = fv.rhs(t, x)
+            np.testing.assert_allclose(fz.rhs(t, x), f, rtol=1e-12, atol=1e-12 * np.abs(f).max())
 
 
 def test_constant_offsets_keep_todays_kernels_and_numbers():
-    """Offsets written as constant expressions ("2", "3") take the time-signal path (numpy);
-    its right-hand side is the constant offsets' one, to the bit."""
+    """Offsets written as constant expressions ("2", "3") take the time-signal path; its
+    right-hand side is the constant offsets' one, to the bit, kernel for kernel."""
     const = copy.deepcopy(moving_cycle3_doc())
-    del const["obstacles"]  # still world: the float kernels are allowed
+    del const["obstacles"]  # still world
     sc = _scenario(const)
     auto = _build("fused", sc)
     assert auto.kernel in ("compiled", "scalar") and auto.layout.offsets is None
+    assert auto.layout.time_signals == ()
     as_text = copy.deepcopy(const)
     for r in as_text["robots"]:
         r["offset"] = [repr(v) for v in r["offset"]]
     same = copy.deepcopy(const)
     same["reshape"] = [{"t": 1.0, "duration": 2.0, "offsets": {"r2": [3.0, -5.0]}}]
-    ref = _build("fused", sc, kernel="numpy")
-    for other in (as_text, same):
-        fz = _build("fused", _scenario(other))
-        assert fz.kernel == "numpy" and fz.layout.offsets is not None
-        for t in (0.0, 1.6, 4.0):
-            x = ref.x0 + 0.1 * np.sin(np.arange(ref.nstates) + t)
-            np.testing.assert_array_equal(fz.rhs(t, x), ref.rhs(t, x))
+    for kernel in ("numpy", "scalar") + (("compiled",) if auto.kernel == "compiled" else ()):
+        ref = _build("fused", sc, kernel=kernel)
+        for other in (as_text, same):
+            fz = _build("fused", _scenario(other), kernel=kernel)
+            assert fz.kernel == kernel and fz.layout.offsets is not None
+            for t in (0.0, 1.6, 4.0):
+                x = ref.x0 + 0.1 * np.sin(np.arange(ref.nstates) + t)
+                np.testing.assert_array_equal(fz.rhs(t, x), ref.rhs(t, x))
 
 
 # ---------------------------------------------------------------- the outputs
