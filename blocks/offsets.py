@@ -59,6 +59,8 @@ __all__ = ["quintic", "Offsets", "make_offset", "OUTPUTS"]
 
 OUTPUTS = ["q_x", "q_y", "q_dot_x", "q_dot_y"]
 
+_CACHE = 8  # times whose q, q_dot Offsets.at keeps
+
 
 def quintic(s, xp=None):
     """``(sigma(s), sigma'(s))`` of the reshape, with s clamped to [0, 1]; floats or arrays.
@@ -107,7 +109,7 @@ class Offsets:
     """
 
     __slots__ = ("n", "base", "expressions", "who", "start", "duration", "target", "step",
-                 "_changes")
+                 "_changes", "_distinct", "_where", "_cache")
 
     def __init__(self, offsets, reshapes=()):
         offsets = [tuple(q) for q in offsets]
@@ -160,6 +162,21 @@ class Offsets:
         for a in (self.who, self.start, self.duration, self.target, self.step):
             a.setflags(write=False)
         self._changes = frozenset(with_expr) | frozenset(who)
+        # the distinct expressions (one text, one jet per time however many robots share
+        # it), and per coordinate the robots that read one and which
+        distinct, key_of = [], {}
+        where = ([], [], [], [])  # robots of q_x, their expressions; robots of q_y, theirs
+        for i, c, f in exprs:
+            text = getattr(f, "text", None)
+            key = ("text", text) if isinstance(text, str) else ("object", id(f))
+            if key not in key_of:
+                key_of[key] = len(distinct)
+                distinct.append(f)
+            where[2 * c].append(i)
+            where[2 * c + 1].append(key_of[key])
+        self._distinct = tuple(distinct)
+        self._where = tuple(np.array(w, dtype=np.intp) for w in where)
+        self._cache = {}  # t -> at(t), the last _CACHE times asked for
 
     @property
     def changing(self):
@@ -176,9 +193,27 @@ class Offsets:
         ``t`` a float: arrays of shape (N,) (expressions evaluated on floats,
         as :meth:`blocks.expressions.Expression.jet` does for one time); an
         array of times (K,): arrays (N, K).
+
+        Each distinct expression is evaluated once per call, however many
+        coordinates share it. For a float t the result is kept for the last
+        few times asked (an engine asks again at one t: the solver's Newton
+        iterations, the Jacobian, the kernels' time inputs), read-only.
         """
-        scalar = np.ndim(t) == 0
-        t = float(t) if scalar else np.asarray(t, dtype=float).reshape(-1)
+        if np.ndim(t) == 0:
+            t = float(t)
+            cache = self._cache
+            got = cache.get(t)
+            if got is None:
+                if len(cache) >= _CACHE:  # forget the oldest: the solver's t moves on
+                    del cache[next(iter(cache))]
+                got = cache[t] = self._at(t)
+                for a in got:
+                    a.setflags(write=False)
+            return got
+        return self._at(np.asarray(t, dtype=float).reshape(-1))
+
+    def _at(self, t):
+        scalar = type(t) is float
         shape = (self.n,) if scalar else (self.n, t.size)
         qx = np.array(np.broadcast_to(self.base[:, 0].reshape(-1, *(() if scalar else (1,))), shape))
         qy = np.array(np.broadcast_to(self.base[:, 1].reshape(-1, *(() if scalar else (1,))), shape))
@@ -193,10 +228,12 @@ class Offsets:
                 np.add.at(out, self.who, step[:, c] * sig)
             for out, c in ((dx, 0), (dy, 1)):
                 np.add.at(out, self.who, step[:, c] * rate)
-        for i, c, f in self.expressions:
-            v, d1, _ = f.jet(t)
-            (qx, qy)[c][i] = v
-            (dx, dy)[c][i] = d1
+        if self._distinct:
+            # (U, 3) jets at one time, (U, 3, K) at K times
+            jets = np.array([f.jet(t) for f in self._distinct], dtype=float)
+            rows_x, use_x, rows_y, use_y = self._where
+            qx[rows_x], dx[rows_x] = jets[use_x, 0], jets[use_x, 1]
+            qy[rows_y], dy[rows_y] = jets[use_y, 0], jets[use_y, 1]
         return qx, qy, dx, dy
 
     def paths(self, times):

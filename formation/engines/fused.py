@@ -344,16 +344,17 @@ class FusedFormation:
         True
         """
         self.nfev += 1
-        # the cache first, without a call (the solver's t is a float)
-        u = (self._u_cache.get(t) if type(t) is float else None) or self.time_inputs(t)
         X = np.asarray(x, dtype=float)
-        if self._compiled is not None:
-            if np.isfinite(X).all():
-                return self._compiled.rhs(u, X)
-        elif self._scalar is not None:
-            xl = X.tolist()
-            if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
-                return np.array(self._scalar.rhs(u, xl, key=X.tobytes()))
+        if self._one is not None:  # a float kernel: the time inputs (numpy takes t itself)
+            # the cache first, without a call (the solver's t is a float)
+            u = (self._u_cache.get(t) if type(t) is float else None) or self.time_inputs(t)
+            if self._compiled is not None:
+                if np.isfinite(X).all():
+                    return self._compiled.rhs(u, X)
+            else:
+                xl = X.tolist()
+                if math.isfinite(sum(xl)):  # math.cos(inf) raises; numpy handles the rest
+                    return np.array(self._scalar.rhs(u, xl, key=X.tobytes()))
         return self._derivatives(self.signals(self.reference(t), X, t), X.shape)
 
     def rhs_many(self, t, X):

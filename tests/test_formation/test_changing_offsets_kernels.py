@@ -272,3 +272,53 @@ def test_constant_offsets_have_no_time_signal_and_the_kernels_of_before():
         assert [s.name for s in fz.layout.time_signals] == names
         assert all(r.offset_rate is None for r in fz.layout.robots)
     assert fz.time_inputs(1.5) is fz.reference(1.5)
+
+
+# ---------------------------------------------------------------- Offsets per call
+
+class _Counted:
+    """An expression in t (the interface Offsets reads) that counts its evaluations."""
+
+    def __init__(self, text, calls):
+        from blocks.expressions import parse_expression
+
+        self.text, self._f, self.calls = text, parse_expression(text), calls
+
+    def d1(self, t):
+        return self._f.d1(t)
+
+    def jet(self, t):
+        self.calls.append(self.text)
+        return self._f.jet(t)
+
+
+def test_offsets_evaluate_each_expression_once_per_time():
+    """A text shared by several coordinates is one jet per call; a float t asked again is
+    kept (read-only), at many times each expression is evaluated once on the array; the
+    numbers are those of each expression evaluated alone."""
+    from blocks.offsets import Offsets
+
+    calls = []
+    a, a2, b = (_Counted(s, calls) for s in ("0.5*cos(0.3*t)", "0.5*cos(0.3*t)", "2 - 0.1*t"))
+    offs = Offsets([(a, 1.0), (a2, b), (3.0, -2.0)], reshapes=[(2, 1.0, 2.0, (2.0, -1.0))])
+    t = 1.7
+    got = offs.at(t)
+    assert sorted(calls) == ["0.5*cos(0.3*t)", "2 - 0.1*t"]
+    va, da, _ = a.jet(t)
+    vb, db, _ = b.jet(t)
+    s = (t - 1.0) / 2.0
+    sig, dsig = 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 * (1 - s)**2 / 2.0
+    want = ([va, va, 3.0 - sig], [1.0, vb, -2.0 + sig], [da, da, -dsig], [0.0, db, dsig])
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-15, atol=1e-15)
+    calls.clear()
+    again = offs.at(t)
+    assert calls == [] and all(x is y for x, y in zip(again, got))
+    assert not any(x.flags.writeable for x in got)
+    times = np.array([0.2, 1.7, 2.9])
+    many = offs.at(times)
+    assert sorted(calls) == ["0.5*cos(0.3*t)", "2 - 0.1*t"]
+    for k, tk in enumerate(times.tolist()):
+        for col, one in zip(many, Offsets([(a, 1.0), (a2, b), (3.0, -2.0)],
+                                          reshapes=[(2, 1.0, 2.0, (2.0, -1.0))]).at(tk)):
+            np.testing.assert_allclose(col[:, k], one, rtol=1e-14, atol=1e-15)
