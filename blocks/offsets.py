@@ -48,6 +48,7 @@ Examples
 ([2.0, 0.960170286650366], [0.9375, 0.27941549819892586])
 """
 
+import itertools
 import math
 
 import control as ct
@@ -230,7 +231,9 @@ class Offsets:
                 np.add.at(out, self.who, step[:, c] * rate)
         if self._distinct:
             # (U, 3) jets at one time, (U, 3, K) at K times
-            jets = np.array([f.jet(t) for f in self._distinct], dtype=float)
+            jets = [f.jet(t) for f in self._distinct]
+            jets = (np.fromiter(itertools.chain.from_iterable(jets), float, 3 * len(jets))
+                    .reshape(-1, 3) if scalar else np.array(jets, dtype=float))
             rows_x, use_x, rows_y, use_y = self._where
             qx[rows_x], dx[rows_x] = jets[use_x, 0], jets[use_x, 1]
             qy[rows_y], dy[rows_y] = jets[use_y, 0], jets[use_y, 1]
