@@ -30,6 +30,7 @@ Examples
 """
 
 import collections
+import threading
 import time
 import weakref
 
@@ -46,12 +47,14 @@ from blocks.transformer import zeta_after_hold
 from graphs.builder import ROBOT_OUTPUTS
 
 from .barriers import applied_broken, array_filter
-from .compiled import SampleKernel, compiled_or_none
+from .compiled import compiled_or_none, sample_kernel
 from .fused import _keeping, build_fused
+from .layout import REFERENCE_SIZE
 from .sample_step import (ESTIMATE_RATES, FAULT, SAMPLE_SIGNALS, W_L, W_R, ZETA_DOT, RadioLink,
                           advance_floats, controller_front, controller_sample, sample_floats)
 
-__all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS"]
+__all__ = ["SampledFormation", "Link", "build_sampled", "controller_sample", "SAMPLE_SIGNALS",
+           "run_many", "iter_many", "RUN_MANY_BYTES"]
 
 
 class Link:
@@ -156,9 +159,9 @@ class SampledFormation:
         self.sample_kernel = None
         if self.floats and fused.kernel == "compiled":
             limit = fused.max_kernel_lines  # None: asked for by name, any length
-            self.sample_kernel = compiled_or_none(
-                lambda: SampleKernel(lay, self.period, max_lines=limit,
-                                     radio=self.radio is not None),
+            self.sample_kernel = compiled_or_none(  # one kept for the structure, if any
+                lambda: sample_kernel(lay, self.period, max_lines=limit,
+                                      radio=self.radio is not None),
                 auto=fused.requested_kernel == "auto")
             if self.sample_kernel is None:
                 self.kernel = "scalar"  # this loop's own choice; the fused engine keeps its own
@@ -452,6 +455,122 @@ class SampledFormation:
         S = np.stack(sigs, axis=2)
         K = S.shape[2]
         return X, self.outputs_at_samples(np.arange(K) * T, X[:, :K], S), fault
+
+
+#: :func:`run_many` runs at most this many bytes of states and signals in one compiled call.
+RUN_MANY_BYTES = 32 << 20
+_REFS = collections.OrderedDict()  # (reference, period, samples) -> the reference's table
+_REFS_LOCK = threading.Lock()
+
+
+def _time_key(loop):
+    """What a loop's time inputs u(t) at its samples depend on: its reference, its period, and
+    (with time signals: moving obstacles) its obstacles as the scenario gives them."""
+    sc = loop.formation.scenario
+    ref = sc.reference
+    moving = repr(sc.obstacles) if loop.layout.time_size else None
+    return (ref.rho_text, tuple(ref.a), tuple(ref.d), ref.heading, loop.period, moving)
+
+
+def _time_table(loop, n_samples):
+    """``loop.fused.time_inputs(k T)`` for k < n_samples, as an array (n_samples, len(u)),
+    kept for the next loop with the same :func:`_time_key` (the values of the
+    sample-by-sample run: the reference's 12 signals first)."""
+    key = (_time_key(loop), n_samples)
+    with _REFS_LOCK:
+        table = _REFS.get(key)
+    if table is None:
+        T = loop.period
+        table = np.array([loop.fused.time_inputs(k * T) for k in range(n_samples)], dtype=float)
+        table = table.reshape(n_samples, -1)
+        table.setflags(write=False)
+        with _REFS_LOCK:
+            _REFS[key] = table
+            while len(_REFS) > 4:
+                _REFS.popitem(last=False)
+    return table
+
+
+def run_many(loops, n_samples, X0s=None, stop_on_fault=True):
+    """:meth:`SampledFormation.run` of several loops: ``[(X, Y, fault_index), ...]``, the same
+    numbers, with the loops of one compiled kernel run together in one compiled loop.
+
+    The list of :func:`iter_many`'s results, in the order of ``loops``.
+    """
+    out = [None] * len(loops)
+    for i, got, _ in iter_many(loops, n_samples, X0s, stop_on_fault):
+        out[i] = got
+    return out
+
+
+def iter_many(loops, n_samples, X0s=None, stop_on_fault=True):
+    """:meth:`SampledFormation.run` of several loops, as ``(index, (X, Y, fault_index),
+    seconds)`` in the order they are done: the same numbers, the loops of one compiled kernel
+    together. ``seconds`` is the run's share of the wall time of the loop it ran in (its
+    own time when it ran alone), its outputs' included.
+
+    Loops whose sample kernels share their code (:func:`formation.engines.compiled.sample_kernel`),
+    with the same period, delay and time inputs (the reference; moving obstacles' paths),
+    and no radio, run through
+    :meth:`formation.engines.compiled.SampleKernel.run_many`: one compiled call
+    for up to :data:`RUN_MANY_BYTES` of states and signals, sample by sample,
+    each run stopped at its own first fault; the others run by
+    :meth:`SampledFormation.run`. Each result is made as it is yielded, so that
+    a caller who judges it and lets it go holds one run's outputs at a time.
+
+    Parameters
+    ----------
+    loops : sequence of SampledFormation
+    n_samples : int
+    X0s : sequence of arrays, optional
+        Each loop's initial state (default its ``x0``).
+    stop_on_fault : bool
+    """
+    loops = list(loops)
+    X0s = [lp.x0 if X0s is None or X0s[i] is None else X0s[i] for i, lp in enumerate(loops)]
+    groups = {}
+    for i, lp in enumerate(loops):
+        kern = lp.sample_kernel
+        if kern is None or lp.radio is not None or n_samples < 1:
+            t0 = time.perf_counter()
+            got = lp.run(n_samples, X0s[i], stop_on_fault)
+            yield i, got, time.perf_counter() - t0
+            continue
+        key = (id(kern.fn), kern.structure, lp.delay, _time_key(lp))
+        groups.setdefault(key, []).append(i)
+    for members in groups.values():
+        first = loops[members[0]]
+        kern, n, ns, nsig = first.sample_kernel, first.n, first.nstates, first.sample_kernel.nsig
+        refs = _time_table(first, n_samples)  # u(t): the reference's 12 signals first
+        per_run = 8 * (n_samples + 1) * (ns + n * nsig + 3 * n)  # X, S and the noise
+        chunk = max(1, RUN_MANY_BYTES // per_run)
+        for at in range(0, len(members), chunk):
+            part = members[at:at + chunk]
+            for i in part:
+                loops[i].cbf_seconds = 0.0
+                loops[i].barrier_violations = np.zeros(n, dtype=int)
+            t0 = time.perf_counter()
+            X, S, info = kern.run_many(
+                np.stack([loops[i].sample_kernel.inp for i in part]),
+                np.stack([np.asarray(X0s[i], dtype=float) for i in part]),
+                np.stack([loops[i].noise(n_samples).reshape(n_samples, -1) for i in part]),
+                refs, first.delay, stop_on_fault)
+            share = (time.perf_counter() - t0) / len(part)
+            for r, i in enumerate(part):
+                t1 = time.perf_counter()
+                kf, K = int(info[r, 0]), int(info[r, 1])
+                fault = None if kf < 0 else kf
+                keep = K + 1 if fault is None or not stop_on_fault else K
+                Xr = X[r, :, :keep].copy()  # its own: the chunk's arrays go with the chunk
+                if not K:
+                    yield i, (Xr, np.zeros((loops[i].noutputs, 0)), fault), share
+                    continue
+                # (signals, robots, samples); each row contiguous, as outputs_at_samples reads it
+                Sig = S[r, :, :K].reshape(n, nsig, K).transpose(1, 0, 2)
+                Y = loops[i].outputs_at_samples(np.arange(K) * loops[i].period, Xr[:, :K], Sig,
+                                                refs[:K, :REFERENCE_SIZE])
+                yield i, (Xr, Y, fault), share + time.perf_counter() - t1
+            del X, S
 
 
 def build_sampled(graph=None, scenario=None, *, obstacles=True, P=None, kernel="auto"):
