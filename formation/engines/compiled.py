@@ -28,9 +28,9 @@ jets of the scenario's expressions and the reshapes' quintic). The traced
 code reads them as inputs and the drift of §18 and §21 is
 :func:`blocks.obstacle_field.field_drift` and :func:`blocks.controller.known_rate`
 traced, so scenarios that differ only in the centre or offset expressions, or
-in the reshapes' times and targets, share one kernel too. A new time signal joins as a :class:`~formation.engines.layout.TimeSignal`
-of the layout; the kernels here need no change (their time inputs grow by
-its size).
+in the reshapes' times and targets, share one kernel too. A new time signal
+joins as a :class:`~formation.engines.layout.TimeSignal` of the layout; the
+kernels here need no change (their time inputs grow by its size).
 
 - :class:`ContinuousKernel`: dx/dt, the fault codes and det(I - J_E) in one
   call, and the forward-difference Jacobian of
@@ -138,8 +138,9 @@ def traced_layout(layout, par):
 
 #: The fields of a :class:`formation.engines.layout.FormationLayout` that hold the array
 #: kernels' copies of its numbers (and the initial state): the float kernels, so the traced
-#: ones, read ``robots``, ``lu_rows`` and ``obstacles`` instead, which are traced.
-_ARRAY_FORMS = ("x0", "initial", "gains", "omega1", "omega2", "LU", "edges")
+#: ones, read ``robots``, ``lu_rows`` and ``obstacles`` instead, which are traced, and the
+#: time signals' values (``moving``'s paths, ``offsets``' q_i(t)) as inputs per call.
+_ARRAY_FORMS = ("x0", "initial", "gains", "omega1", "omega2", "LU", "edges", "moving", "offsets")
 
 
 def _skeleton(v):

@@ -465,11 +465,17 @@ _REFS_LOCK = threading.Lock()
 
 def _time_key(loop):
     """What a loop's time inputs u(t) at its samples depend on: its reference, its period, and
-    (with time signals: moving obstacles) its obstacles as the scenario gives them."""
+    with time signals its obstacles as the scenario gives them (moving obstacles) and the
+    robots' offsets and reshapes (offsets that change, §21), robot by robot in the layout's
+    order."""
     sc = loop.formation.scenario
     ref = sc.reference
-    moving = repr(sc.obstacles) if loop.layout.time_size else None
-    return (ref.rho_text, tuple(ref.a), tuple(ref.d), ref.heading, loop.period, moving)
+    lay = loop.layout
+    moving = repr(sc.obstacles) if lay.time_size else None
+    offsets = None
+    if lay.offsets is not None:
+        offsets = (tuple((r, repr(sc.robot(r).offset)) for r in lay.names), repr(sc.reshapes))
+    return (ref.rho_text, tuple(ref.a), tuple(ref.d), ref.heading, loop.period, moving, offsets)
 
 
 def _time_table(loop, n_samples):
@@ -510,7 +516,8 @@ def iter_many(loops, n_samples, X0s=None, stop_on_fault=True):
     own time when it ran alone), its outputs' included.
 
     Loops whose sample kernels share their code (:func:`formation.engines.compiled.sample_kernel`),
-    with the same period, delay and time inputs (the reference; moving obstacles' paths),
+    with the same period, delay and time inputs (the reference; moving obstacles' paths;
+    offsets that change),
     and no radio, run through
     :meth:`formation.engines.compiled.SampleKernel.run_many`: one compiled call
     for up to :data:`RUN_MANY_BYTES` of states and signals, sample by sample,

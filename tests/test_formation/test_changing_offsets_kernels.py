@@ -322,3 +322,46 @@ def test_offsets_evaluate_each_expression_once_per_time():
         for col, one in zip(many, Offsets([(a, 1.0), (a2, b), (3.0, -2.0)],
                                           reshapes=[(2, 1.0, 2.0, (2.0, -1.0))]).at(tk)):
             np.testing.assert_allclose(col[:, k], one, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.skipif(not compiled_available(), reason="numba is not installed")
+def test_runs_of_one_kernel_run_together_each_with_its_own_offsets():
+    """formation.engines.sampled.run_many runs loops of one compiled kernel in one compiled
+    loop, with one table of time inputs per group: loops whose offsets differ (expressions,
+    reshape times) have other time inputs, so each gets its own numbers, those of its own
+    sample-by-sample run."""
+    from formation.engines.sampled import run_many
+
+    rate = {"rate": 50.0, "adaptation": "normalized"}
+    docs = [changing_doc(control=rate),
+            changing_doc(control=rate, reshape=[{"t": 0.5, "duration": 2.5,
+                                                 "offsets": {"r3": [1.5, -1.4]}}]),
+            changing_doc(control=rate, turn=["3 - 0.9*sin(0.7*t)", "-5.2 + 0.1*t"])]
+    loops = [build_sampled(scenario=_scenario(d, source=f"run {k}"), kernel="compiled")
+             for k, d in enumerate(docs)]
+    assert len({lp.sample_kernel.fn for lp in loops}) == 1  # one compiled kernel
+    together = run_many(loops, 150)
+    alone = [build_sampled(scenario=lp.formation.scenario, kernel="numpy").run(150)
+             for lp in loops]
+    for (X, Y, f), (Xa, Ya, fa) in zip(together, alone):
+        assert f is None and fa is None
+        np.testing.assert_allclose(X, Xa, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(Y, Ya, rtol=1e-12, atol=1e-12 * np.abs(Ya).max())
+    assert not np.allclose(together[0][0], together[1][0])
+    assert not np.allclose(together[0][0], together[2][0])
+
+
+@pytest.mark.skipif(not compiled_available(), reason="numba is not installed")
+def test_offsets_are_not_structure():
+    """formation.engines.compiled.layout_structure (the key of the kernels kept for a sweep)
+    is the same for layouts that differ only in their offsets, before and after they are
+    evaluated, and differs from constant offsets (no time signal)."""
+    from formation.engines.compiled import layout_structure
+
+    a = _fused(_scenario(changing_doc()), "numpy").layout
+    b = _fused(_scenario(changing_doc(turn=["3 - 0.9*sin(0.7*t)", "-5.2 + 0.1*t"],
+                                      reshape=[]), source="b"), "numpy").layout
+    c = _fused(_scenario(changing_doc(turn=[3.0, -5.0], reshape=[]), source="c"), "numpy").layout
+    key = layout_structure(a)
+    a.time_values(1.25)  # evaluated: Offsets keeps q(1.25)
+    assert layout_structure(a) == key == layout_structure(b) != layout_structure(c)
