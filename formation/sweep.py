@@ -3,11 +3,25 @@
 The adapter between this library's runs and Dask (``dask[distributed]``),
 pandas and tqdm. The sweep file is read and expanded by
 :mod:`graphs.sweep_file` (every run's scenario validated before anything
-runs); here each run becomes one Dask task, which receives the scenario as
-TOML text (:func:`graphs.writer.scenario_toml`), builds it on the worker and
-computes exactly what ``formation-sim run`` computes
-(:func:`formation.runner.run_scenario`). The rows come back in any order and
-are sorted by run number.
+runs); here the runs go to Dask in tasks, each receiving its runs' scenarios
+(as validated here), and each run computes what ``formation-sim run``
+computes: :func:`formation.runner.run_scenarios` builds each run as
+:func:`formation.runner.run_scenario` does and judges it by the same
+:func:`formation.metrics.run_metrics`, so a row is the numbers of the
+``metrics.json`` of ``formation-sim run`` on the same scenario.
+
+Speed (docs/speed.md, "Monte Carlo"): the runs are grouped by structure
+(:func:`graphs.sweep_file.run_group`: the robots, the graph, the obstacles'
+count, the options; runs of a group differ only in numbers). A task holds up
+to :data:`MAX_TASK_RUNS` sampled runs of one group (about
+:data:`TASKS_PER_WORKER` tasks per worker), so that a worker traces each
+structure's sample kernel once (the compiled code is shared,
+:func:`formation.engines.compiled.sample_kernel`) and runs the task's runs in
+one compiled loop over runs and samples, each stopped at its own first fault
+(:func:`formation.engines.sampled.run_many`); a continuous run is a task of
+its own. The rows come back in any order and are sorted by run number; the
+progress bar counts runs. A task that Dask loses (a worker died) is run
+again run by run, so that only the run that kills a worker is ``lost``.
 
 ::
 
@@ -28,14 +42,21 @@ are sorted by run number.
   columns load as strings with a plain ``pandas.read_csv``).
 - Ctrl-C cancels the remaining runs, writes the rows finished so far and
   exits 130.
+- Dask's own log (its teardown's ``CommClosedError`` and the like) is kept
+  off stderr: its WARNING and ERROR lines are in ``sweep.json``
+  (``dask_log``, :func:`captured_dask_log`).
+- ``summary.png`` is drawn whatever the rows hold (constant columns, one
+  row, NaN, inf); what a panel cannot show is named in it, and should the
+  figure fail all the same, ``sweep.json`` (``summary``) and one line on
+  stderr say why, and the rows are written.
 
 Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
 ``metrics.json``):
 
 - ``run``, then every swept key as spelled in the file (a list value, such
   as an edge list, as JSON text), then ``complete``, ``fault``,
-  ``fault_message``, ``wall_seconds`` (the task on its worker: build,
-  simulation and metrics);
+  ``fault_message``, ``wall_seconds`` (the run on its worker: its build, its
+  simulation, or its share of the compiled loop it ran in, and its metrics);
 - per robot: ``<robot>.final_error``, ``.rms_error``,
   ``.max_error_second_half`` (m; of the actual position, as in
   metrics.json), ``.min_obstacle_clearance`` (m: the smallest, over the
@@ -46,6 +67,13 @@ Columns of ``results.csv`` (:data:`METRICS` per robot, from the run's
   ``network.packets_lost``, ``network.packets_out_of_range`` and
   ``network.mean_burst`` (NaN without a loss), from metrics.json's ``network`` object;
 - ``collisions``: the number of contact episodes (metrics.json's list).
+
+``sweep.json`` records the sweep (its file resolved, every run's values, the
+versions) and its times: ``seconds_total`` (to the table), ``seconds_starting``
+(the cluster up and its workers' imports done), ``seconds_running`` (the
+first task submitted to the last row), ``seconds_integrating`` (the runs'
+simulations alone, summed), and ``worker_peak_rss_kb`` (each worker's peak
+resident memory).
 """
 
 import contextlib
@@ -56,12 +84,15 @@ import math
 import os
 import sys
 import time
-import tomllib
 import warnings
+from os import _exit as _exit_process  # documented: exit without cleanup handlers
 
-from .refusal import PROG, MissingExtra, refuse, require
+import numpy as np
 
-__all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted", "summary_figure"]
+from .refusal import PROG, MissingExtra, refuse, require, warn_line
+
+__all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted",
+           "summary_figure", "captured_dask_log", "write_results", "dask_client"]
 
 #: Per-robot columns, ``<robot>.<metric>``.
 METRICS = ("final_error", "rms_error", "max_error_second_half", "min_obstacle_clearance",
@@ -137,32 +168,112 @@ def _failed_row(cause, message):
     return {"complete": False, "fault": cause, "fault_message": " ".join(str(message).split())}
 
 
-def _task(run, text, source, engine):
-    """One run on a worker: the scenario from its TOML text, then :func:`run_scenario`."""
-    from graphs.scenario import parse_scenario
+def _task(runs, engine):
+    """Runs of a sweep on a worker: ``[(run, scenario), ...]`` to their rows, in order.
 
+    :func:`formation.runner.run_scenarios` runs them (the sampled ones of one
+    compiled kernel together); each row is :func:`result_row` of the run's
+    ``metrics.json`` document, or the row of its refusal or exception.
+    ``wall_seconds`` is the run's own share of the task.
+    """
     from .metrics import RadioSilenceWarning
-    from .runner import RunRefused, run_scenario
+    from .runner import RunRefused, iter_scenarios
 
-    t0 = time.perf_counter()
-    try:
-        scenario = parse_scenario(tomllib.loads(text), source=source)
-        with warnings.catch_warnings():  # the network columns say how the radio did
-            warnings.simplefilter("ignore", RadioSilenceWarning)
-            row = result_row(run_scenario(scenario, engine, on_warning=lambda w: None).metrics,
-                             scenario)
-    except RunRefused as exc:
-        row = _failed_row("refused", exc)
-    except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
-        row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
-    row["wall_seconds"] = time.perf_counter() - t0
+    rows = [None] * len(runs)
+    with warnings.catch_warnings():  # the network columns say how the radio did
+        warnings.simplefilter("ignore", RadioSilenceWarning)
+        for k, res, seconds in iter_scenarios([sc for _, sc in runs], engine,
+                                              on_warning=lambda w: None):
+            rows[k] = _row(*runs[k], res, seconds)  # the run let go: one run held at a time
+    return rows
+
+
+def _row(run, scenario, res, seconds):
+    """The row of one run: ``res`` is its :class:`formation.runner.Run` or exception, which
+    took ``seconds``."""
+    from .runner import RunRefused
+
+    t1 = time.perf_counter()
+    if isinstance(res, RunRefused):
+        row = _failed_row("refused", res)
+    elif isinstance(res, Exception):
+        row = _failed_row("exception", f"{type(res).__name__}: {res}")
+    else:
+        try:
+            row = result_row(res.metrics, scenario)
+        except Exception as exc:  # noqa: BLE001  (any failure is a row, never a lost sweep)
+            row = _failed_row("exception", f"{type(exc).__name__}: {exc}")
+    row["wall_seconds"] = seconds + time.perf_counter() - t1
     row["run"] = run
+    result = getattr(res, "result", None)
+    row[_INTEGRATING] = math.nan if result is None else float(result.wall_seconds)
     return row
 
 
-def _versions():
-    """The versions of :data:`SAME_VERSIONS` here (run on every worker, which also warms it)."""
+#: A row's integration seconds (the simulation alone), summed in ``sweep.json``, not a column.
+_INTEGRATING = "_seconds_integrating"
+
+
+def _peak_rss_kb():
+    """This process's peak resident memory, kB (``ru_maxrss``; Linux counts kB, macOS bytes)."""
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak // 1024 if sys.platform == "darwin" else peak
+
+
+#: At most this many runs in one task (sampled runs of one structure run together in it).
+MAX_TASK_RUNS = 64
+#: About this many tasks per worker (the tail where one worker has finished and another
+#: still runs is at most one task).
+TASKS_PER_WORKER = 4
+
+
+def _tasks(runs, workers):
+    """The runs in tasks: ``[[run, ...], ...]``, by group (:func:`graphs.sweep_file.run_group`).
+
+    Sampled runs (a few ms to a few hundred ms each) go in tasks of up to
+    :data:`MAX_TASK_RUNS` of one group, about :data:`TASKS_PER_WORKER` per
+    worker; a continuous run (LSODA, a fraction of a second to minutes) is a
+    task of its own.
+    """
+    from graphs.sweep_file import run_group
+
+    groups = {}
+    for r in runs:
+        groups.setdefault(run_group(r.document), []).append(r)
+    tasks = []
+    for members in groups.values():
+        sampled = members[0].scenario.control.rate is not None
+        size = (min(MAX_TASK_RUNS, max(1, math.ceil(len(members) / (TASKS_PER_WORKER * workers))))
+                if sampled else 1)
+        tasks += [members[k:k + size] for k in range(0, len(members), size)]
+    return tasks
+
+
+def _exit_now():
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):
+            pass
+    _exit_process(0)
+
+
+def _versions(own_worker=False):
+    """The versions of :data:`SAME_VERSIONS` here (run on every worker, which also warms it).
+
+    ``own_worker``: a worker of the sweep's own local cluster, which ends with it. Its
+    interpreter then exits without tearing its modules down (``os._exit`` from its last
+    ``atexit`` handler, after Dask has closed it and flushed its streams): closing two
+    workers that imported scipy, numba and python-control took 1.5-1.8 s, and 0.1 s so.
+    """
     from . import runner  # noqa: F401  (the imports a task needs, once per worker)
+
+    if own_worker:
+        import atexit
+
+        atexit.register(_exit_now)  # registered last: runs first, after Dask's close
 
     out = {}
     for p in SAME_VERSIONS:
@@ -176,18 +287,78 @@ def _versions():
 # --------------------------------------------------------------------------- the client
 
 
+#: The loggers whose records a sweep keeps off stderr (:func:`captured_dask_log`).
+DASK_LOGGERS = ("distributed", "dask", "tornado", "bokeh", "asyncio")
+#: At most this many of Dask's log lines are kept in ``sweep.json`` (``dask_log``).
+DASK_LOG_LINES = 50
+
+
+class _Capture(logging.Handler):
+    def __init__(self, lines):
+        super().__init__(logging.WARNING)
+        self.lines = lines
+
+    def emit(self, record):
+        if len(self.lines) < DASK_LOG_LINES:
+            try:
+                text = record.getMessage()
+            except Exception:  # noqa: BLE001  (a record that cannot format itself)
+                text = str(record.msg)
+            self.lines.append(f"{record.name} {record.levelname}: {' '.join(text.split())[:300]}")
+
+
 @contextlib.contextmanager
-def _quiet_dask():
-    """Dask's loggers at ERROR while the sweep runs (restored after)."""
-    loggers = [logging.getLogger(n) for n in ("distributed", "dask", "tornado", "asyncio")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        for lg, lv in zip(loggers, levels):
-            lg.setLevel(lv)
+def captured_dask_log(lines=None):
+    """Dask's own log and warnings off stderr while a sweep runs: kept in a list instead.
+
+    Every logger of :data:`DASK_LOGGERS` and below (distributed sets its own
+    handlers on some, ``distributed.client`` among them) writes its records
+    of WARNING and above to the list yielded (at most :data:`DASK_LOG_LINES`),
+    and so do the warnings that distributed raises; everything is restored
+    after. What such records say about a run is in its row already (a task
+    Dask lost is a row with ``fault`` ``lost``); the teardown after the last
+    result (``CommClosedError`` and the like) says nothing about the runs.
+    ``run_sweep`` writes the list to ``sweep.json`` (``dask_log``).
+
+    Examples
+    --------
+    >>> import logging
+    >>> with captured_dask_log() as log:
+    ...     logging.getLogger("distributed.client").error("CommClosedError: in <TCP (closed)>")
+    >>> log
+    ['distributed.client ERROR: CommClosedError: in <TCP (closed)>']
+    """
+    lines = [] if lines is None else lines
+    handler = _Capture(lines)
+    names = {n for n in logging.root.manager.loggerDict
+             if any(n == r or n.startswith(r + ".") for r in DASK_LOGGERS)}
+    saved = []
+    for name in sorted(names | set(DASK_LOGGERS)):
+        lg = logging.getLogger(name)
+        if name in DASK_LOGGERS or lg.handlers or not lg.propagate:
+            saved.append((lg, lg.level, lg.handlers[:], lg.propagate))
+            lg.handlers = [handler]
+            lg.propagate = False
+            if name in DASK_LOGGERS or lg.level:
+                lg.setLevel(logging.WARNING)
+    with warnings.catch_warnings():
+        shown = warnings.showwarning
+
+        def show(message, category, filename, lineno, file=None, line=None):
+            if f"{os.sep}distributed{os.sep}" in str(filename) or f"{os.sep}dask{os.sep}" in str(
+                    filename):
+                if len(lines) < DASK_LOG_LINES:
+                    lines.append(f"warning {category.__name__}: {' '.join(str(message).split())}")
+            else:
+                shown(message, category, filename, lineno, file, line)
+
+        warnings.showwarning = show
+        try:
+            yield lines
+        finally:
+            for lg, level, handlers, propagate in saved:
+                lg.handlers, lg.propagate = handlers, propagate
+                lg.setLevel(level)
 
 
 def default_workers():
@@ -229,10 +400,31 @@ def _sigint_ignored():
 
 
 @contextlib.contextmanager
-def _client(workers, scheduler):
+def dask_client(workers=None, scheduler=None):
+    """A Dask client as ``formation-sim sweep`` has one (closed on exit).
+
+    ``workers``: the worker processes of a local cluster, one thread each
+    (its workers end without tearing their modules down); ``scheduler``: the
+    address of a running scheduler instead, whose workers must have the same
+    versions (:data:`SAME_VERSIONS`). Every worker has imported what a run
+    needs. Raises :class:`SweepSetupError` when the cluster cannot be had.
+    """
+    with _session(workers, scheduler) as session:
+        yield session.client
+
+
+_client = dask_client  # the name formation.compare imports
+_quiet_dask = captured_dask_log  # the same
+
+
+@contextlib.contextmanager
+def _session(workers, scheduler):
     from dask.distributed import Client, LocalCluster
 
-    cluster = None
+    if scheduler is None and workers is None:
+        workers = default_workers()
+
+    cluster = session = None
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout=CONNECT_TIMEOUT, set_as_default=False)
@@ -248,12 +440,12 @@ def _client(workers, scheduler):
     else:
         with _sigint_ignored():  # the worker processes inherit it: Ctrl-C is the client's
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   silence_logs=logging.ERROR, dashboard_address=None)
+                                   silence_logs=logging.CRITICAL, dashboard_address=None)
         client = Client(cluster, set_as_default=False)
     try:
         here = _versions()
         try:
-            there = client.run(_versions)
+            there = client.run(_versions, cluster is not None)
         except Exception as exc:  # noqa: BLE001  (a worker that cannot import formation)
             raise SweepSetupError("--scheduler" if scheduler else "--workers",
                                   f"the workers cannot run formation-tf ({type(exc).__name__}: "
@@ -265,9 +457,41 @@ def _client(workers, scheduler):
                 raise SweepSetupError("--scheduler" if scheduler else "--workers",
                                       f"worker {addr} has other versions: {', '.join(diff)}; "
                                       "the workers need the same package versions")
-        yield client
+        session = _Session(client, cluster)
+        yield session
     finally:
+        if session is None:
+            _close(client, cluster)
+        else:
+            session.join()
+
+
+class _Session:
+    """The client of a sweep, and the closing of it and its cluster, which may run while the
+    rows are written (:meth:`close_in_background`)."""
+
+    def __init__(self, client, cluster):
+        self.client, self.cluster, self._closing = client, cluster, None
+
+    def close_in_background(self):
+        import threading
+
+        if self._closing is None:
+            self._closing = threading.Thread(target=_close, args=(self.client, self.cluster),
+                                             name="formation-sweep-close", daemon=True)
+            self._closing.start()
+
+    def join(self):
+        if self._closing is None:
+            _close(self.client, self.cluster)
+        else:
+            self._closing.join()
+
+
+def _close(client, cluster):
+    try:
         client.close()
+    finally:
         if cluster is not None:
             cluster.close()
 
@@ -365,7 +589,6 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
     from tqdm import tqdm
 
     from graphs.sweep_file import expand_sweep
-    from graphs.writer import scenario_toml
 
     from .engines import ENGINES
 
@@ -379,58 +602,90 @@ def run_sweep(path_or_text, out=None, *, workers=None, scheduler=None, engine="b
         raise SweepSetupError("--workers", f"must be an integer >= 1, got {workers!r}")
     sweep = _read(path_or_text, base_dir)
     runs = expand_sweep(sweep)  # every scenario validated, before anything runs
-    texts = [scenario_toml(r.scenario) for r in runs]
-    sources = [f"{sweep.source} (run {r.run})" for r in runs]
     meta = {"sweep": sweep.to_dict(), "engine": engine, "started": _now()}
     journal = None
-    rows, interrupted = [], False
+    rows, interrupted, dask_log = [], False, []
     t0 = time.perf_counter()
     try:
-        with _quiet_dask(), _client(workers, scheduler) as client:
+        with captured_dask_log(dask_log), _session(workers, scheduler) as session:
+            client = session.client
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()),
                         versions=_all_versions())
             if out is not None:  # only now: a sweep refused above writes nothing
                 os.makedirs(out, exist_ok=True)
                 journal = open(os.path.join(out, JOURNAL), "w")
             t_ready = time.perf_counter()
-            futures = client.map(_task, [r.run for r in runs], texts, sources,
-                                 [engine] * len(runs), pure=False)
-            which = {f.key: r.run for f, r in zip(futures, runs)}
+            tasks = _tasks(runs, len(client.nthreads()) or 1)
+
+            def submit(task):
+                return client.submit(_task, [(r.run, r.scenario) for r in task], engine,
+                                     pure=False)
+
+            pending = as_completed(loop=client.loop)
+            futures = {}
+            for task in tasks:
+                fut = submit(task)
+                futures[fut.key] = (fut, task)
+                pending.add(fut)
             bar = tqdm(total=len(runs), unit="run", disable=not progress, file=sys.stderr,
                        dynamic_ncols=True)
             failed = 0
             try:
-                for fut in as_completed(futures, loop=client.loop):
+                for fut in pending:
+                    _, task = futures.pop(fut.key)
                     try:
-                        row = fut.result()
-                    except Exception as exc:  # noqa: BLE001  (lost task: a row all the same)
-                        row = _failed_row("lost", f"{type(exc).__name__}: {exc}")
-                        row.update(run=which[fut.key], wall_seconds=math.nan)
+                        got = fut.result()
+                    except Exception as exc:  # noqa: BLE001  (a lost task: rows all the same)
+                        if len(task) > 1:  # its runs again one by one: one lost run, not all
+                            for r in task:
+                                again = submit([r])
+                                futures[again.key] = (again, [r])
+                                pending.add(again)
+                            fut.release()
+                            continue
+                        got = [_failed_row("lost", f"{type(exc).__name__}: {exc}")]
+                        got[0].update(run=task[0].run, wall_seconds=math.nan)
                     fut.release()
-                    rows.append(row)
-                    failed += not row["complete"]
+                    for row in got:
+                        rows.append(row)
+                        failed += not row["complete"]
+                        if journal is not None:
+                            journal.write(json.dumps({k: v for k, v in row.items()
+                                                      if k != _INTEGRATING}, allow_nan=True)
+                                          + "\n")
                     if journal is not None:
-                        journal.write(json.dumps(row, allow_nan=True) + "\n")
                         journal.flush()
-                    bar.update(1)
+                    bar.update(len(got))
                     bar.set_postfix(incomplete=failed, refresh=False)
             except KeyboardInterrupt:
                 interrupted = True
-                client.cancel(futures)
+                client.cancel([f for f, _ in futures.values()])
             finally:
                 bar.close()
             t_done = time.perf_counter()
+            try:
+                peaks = client.run(_peak_rss_kb)
+            except Exception:  # noqa: BLE001  (a worker gone: no figure, the rows are there)
+                peaks = {}
+            if journal is not None:
+                journal.close()
+                journal = None
+            session.close_in_background()  # the workers stop while the rows are written
+            table = _table(rows, runs, sweep)
+            meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
+                        runs_incomplete=int((~table["complete"]).sum()),
+                        seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
+                        seconds_starting=t_ready - t0,
+                        seconds_integrating=math.fsum(
+                            v for r in rows if math.isfinite(v := r.pop(_INTEGRATING, math.nan))),
+                        worker_peak_rss_kb=peaks, dask_log=dask_log,
+                        runs=[{"run": r.run, "values": r.values} for r in runs])
+            table.attrs["sweep"] = meta
+            if out is not None:
+                write_results(out, table, sweep, meta)
     finally:
         if journal is not None:
             journal.close()
-    table = _table(rows, runs, sweep)
-    meta.update(finished=_now(), interrupted=interrupted, runs_finished=len(rows),
-                runs_incomplete=int((~table["complete"]).sum()),
-                seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready,
-                runs=[{"run": r.run, "values": r.values} for r in runs])
-    table.attrs["sweep"] = meta
-    if out is not None:
-        write_results(out, table, sweep, meta)
     if interrupted:
         raise SweepInterrupted(table)
     return table
@@ -461,13 +716,37 @@ def write_results(out, table, sweep, meta):
         meta["parquet"] = "not written: pyarrow is not installed"
     else:
         table.to_parquet(os.path.join(out, "results.parquet"), index=False)
+    figure = os.path.join(out, "summary.png")
+    try:
+        summary_figure(table, sweep, figure)
+    except Exception as exc:  # noqa: BLE001  (a figure never loses a sweep: the rows are written)
+        reason = " ".join(f"{type(exc).__name__}: {exc}".split())[:300]
+        meta["summary"] = f"summary.png: the figure failed ({reason})"
+        warn_line(f"{meta['summary']}; the rows are in {out}/results.csv")
+        _failed_figure(figure, reason)
     with open(os.path.join(out, "sweep.json"), "w") as fh:
         json.dump(_jsonable(meta), fh, indent=2, allow_nan=False)
         fh.write("\n")
-    summary_figure(table, sweep, os.path.join(out, "summary.png"))
     journal = os.path.join(out, JOURNAL)
     if os.path.exists(journal):
         os.remove(journal)
+
+
+def _failed_figure(path, reason):
+    """``summary.png`` saying why the summary could not be drawn (if even that fails, none)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(6, 1.5))
+        fig.text(0.02, 0.5, f"the summary figure failed:\n{reason}\nthe rows are in results.csv",
+                 va="center", fontsize=8, wrap=True)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    except Exception:  # noqa: BLE001, S110  (already said on stderr and in sweep.json)
+        pass
 
 
 def _jsonable(o):
@@ -484,6 +763,12 @@ def _jsonable(o):
 
 # --------------------------------------------------------------------------- the figure
 
+#: A panel's finite values within this share of their magnitude of each other are one value:
+#: drawn as one bar and named in a note (numpy refuses 20 bins on 20.0 and 20.000000000000004).
+SAME_VALUE = 1e-12
+#: Histograms have at most this many bins (and at least 5).
+MAX_BINS = 20
+
 
 def _worst(table, robots, metric):
     """Per run, the worst robot: the largest error or wheel speed, the smallest clearance."""
@@ -491,18 +776,71 @@ def _worst(table, robots, metric):
     return cols.min(axis=1) if metric == "min_obstacle_clearance" else cols.max(axis=1)
 
 
+def _drawable(y):
+    """``(y with inf as NaN, how many were inf)``: matplotlib scales nothing to an inf."""
+    y = np.asarray(y, dtype=float)
+    inf = np.isinf(y)
+    return np.where(inf, np.nan, y), int(inf.sum())
+
+
+def _one_value(vals):
+    """The value the finite ``vals`` all are (to :data:`SAME_VALUE`), or None.
+
+    Examples
+    --------
+    >>> _one_value(np.array([20.0, 20.000000000000004])), _one_value(np.array([1.0, 1.1]))
+    (20.0, None)
+    """
+    lo, hi = float(vals.min()), float(vals.max())
+    half = hi / 2 - lo / 2  # half the spread, finite even between -1e308 and 1e308
+    return lo if half <= 0.5 * SAME_VALUE * max(abs(lo), abs(hi)) else None
+
+
+def _bin_edges(vals):
+    """Bin edges of finite ``vals``: up to :data:`MAX_BINS` between their extremes, or one bin
+    about the value they all are (:func:`_one_value`). Always finite and increasing.
+
+    Examples
+    --------
+    >>> _bin_edges(np.array([20.0] * 59 + [20.000000000000004])).tolist()
+    [19.98, 20.02]
+    >>> len(_bin_edges(np.arange(100.0))) - 1
+    20
+    """
+    big = np.finfo(float).max
+    c = _one_value(vals)
+    if c is None:
+        lo, hi = float(vals.min()), float(vals.max())
+        n = min(MAX_BINS, max(5, vals.size // 3))
+        edges = 2.0 * np.linspace(lo / 2, hi / 2, n + 1)  # halves: no overflow of hi - lo
+        edges[0], edges[-1] = lo, hi
+        if np.all(edges[1:] > edges[:-1]):
+            return edges
+        c = lo
+    w = 1e-3 * abs(c) if c else 0.5
+    return np.clip(np.array([c - w, c + w]), -big, big)
+
+
+def _notes(ax, notes):
+    """What a panel could not draw, in a few words at its top left."""
+    if notes:
+        ax.text(0.02, 0.97, "\n".join(notes), transform=ax.transAxes, va="top", ha="left",
+                fontsize=7, color="0.2", bbox=dict(facecolor="white", alpha=0.8, lw=0))
+
+
 def summary_figure(table, sweep, path):
     """``summary.png``: each metric against the parameter (one grid key), a heatmap per metric
     (two grid keys, the worst robot), histograms (random draws), else each metric by run.
 
     Incomplete runs are drawn as crosses (1-D, by run) or marked ``F`` (heatmaps) and left out
-    of the histograms.
+    of the histograms. Whatever the table holds, the figure is drawn: what a panel cannot show
+    is named in it (values that are inf, a panel with no finite value, a column that is one
+    value, shown as one bar; on a heatmap, ``-`` marks a run without a row).
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     robots = [c[:-len(".final_error")] for c in table.columns if c.endswith(".final_error")]
     metrics = [m for m in METRICS if not table[[f"{n}.{m}" for n in robots]].isna().all().all()]
@@ -515,87 +853,132 @@ def summary_figure(table, sweep, path):
     grid = list(sweep.grid)
     kind = ("random" if sweep.samples else "1d" if len(grid) == 1 else "2d" if len(grid) == 2
             else "runs")
+    runs = table["run"].to_numpy(dtype=int)
 
     def values(metric):
         if metric == "collisions":
             return {"all robots": table["collisions"].astype(float).to_numpy()}
         return {nm: table[f"{nm}.{metric}"].to_numpy(dtype=float) for nm in robots}
 
+    def worst(metric):
+        return (table["collisions"].astype(float) if metric == "collisions"
+                else _worst(table, robots, metric)).to_numpy(dtype=float)
+
     legend_values = None
-    for ax, metric in zip(axes.flat, metrics):
-        ax.set_title(metric.replace("_", " "), fontsize=10)
-        if kind in ("1d", "runs"):
-            xs = table[grid[0]] if kind == "1d" else table["run"]
-            numeric = kind == "runs" or all(isinstance(v, (int, float)) and not isinstance(v, bool)
-                                            for v in xs)
-            x = xs.to_numpy(dtype=float) if numeric else np.arange(len(xs))
-            for name, y in values(metric).items():
-                line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
-                if (~ok).any():
-                    ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
-            if not numeric:  # lists (edge lists, centres): numbered, listed under the figure
-                short = all(len(str(v)) <= 12 for v in xs)
-                ax.set_xticks(x, [str(v) if short else f"({k})" for k, v in enumerate(xs)],
-                              fontsize=7)
-                legend_values = None if short else list(xs)
-            ax.set_xlabel(grid[0] if kind == "1d" else "run")
-            if len(robots) > 1 and metric != "collisions":
-                ax.legend(fontsize=7)
-        elif kind == "2d":
-            a, b = grid
-            va, vb = sweep.grid[a], sweep.grid[b]
-            z = (table["collisions"].astype(float) if metric == "collisions"
-                 else _worst(table, robots, metric)).to_numpy(dtype=float).reshape(len(va), len(vb))
-            im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
-            ax.grid(False)
-            fig.colorbar(im, ax=ax, shrink=0.85)
-            bad = ~ok.reshape(len(va), len(vb))
-            for i, j in np.ndindex(z.shape):
-                if bad[i, j]:
-                    ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
-                elif z.size <= 64 and np.isfinite(z[i, j]):
-                    light = sum(im.cmap(im.norm(z[i, j]))[:3]) > 1.5  # dark text on light
-                    ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
-                            color="k" if light else "w")
-            ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
-            ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
-            ax.set_ylabel(a, fontsize=8)
-            ax.set_xlabel(b, fontsize=8)
-            if metric != "collisions":
-                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
-        else:  # random draws: a histogram per grid point (pooled beyond 6 points)
-            m = max(sweep.samples, 1)
-            y = (table["collisions"].astype(float) if metric == "collisions"
-                 else _worst(table, robots, metric)).to_numpy(dtype=float)
-            groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
-            for g in groups:
-                sel = ok.copy()
-                if g is not None:
-                    sel &= (table["run"].to_numpy() // m) == g
-                vals = y[sel & np.isfinite(y)]
-                if vals.size:
+    with np.errstate(all="ignore"):
+        for ax, metric in zip(axes.flat, metrics):
+            ax.set_title(metric.replace("_", " "), fontsize=10)
+            notes = []
+            if kind in ("1d", "runs"):
+                xs = table[grid[0]] if kind == "1d" else table["run"]
+                numeric = kind == "runs" or all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in xs)
+                x = xs.to_numpy(dtype=float) if numeric else np.arange(len(xs), dtype=float)
+                inf = 0
+                drawn = False
+                for name, y in values(metric).items():
+                    y, k = _drawable(y)
+                    inf += k
+                    drawn |= bool(np.isfinite(y).any())
+                    line, = ax.plot(x, np.where(ok, y, np.nan), "o-", ms=3, label=name)
+                    if (~ok).any():
+                        ax.plot(x[~ok], y[~ok], "x", color=line.get_color())
+                if not numeric:  # lists (edge lists, centres): numbered, listed under the figure
+                    short = all(len(str(v)) <= 12 for v in xs)
+                    ax.set_xticks(x, [str(v) if short else f"({k})" for k, v in enumerate(xs)],
+                                  fontsize=7)
+                    legend_values = None if short else list(xs)
+                ax.set_xlabel(grid[0] if kind == "1d" else "run")
+                if len(robots) > 1 and metric != "collisions":
+                    ax.legend(fontsize=7)
+                if inf:
+                    notes.append(f"{inf} values inf: not drawn")
+                if not drawn:
+                    notes.append("no finite value")
+            elif kind == "2d":
+                a, b = grid
+                va, vb = sweep.grid[a], sweep.grid[b]
+                shape = (len(va), len(vb))
+                z = np.full(shape, np.nan)
+                bad = np.zeros(shape, dtype=bool)
+                have = np.zeros(shape, dtype=bool)
+                inside = (runs >= 0) & (runs < z.size)
+                w, inf = _drawable(worst(metric))
+                z.flat[runs[inside]] = w[inside]  # by run number: an interrupted sweep has holes
+                bad.flat[runs[inside]] = ~ok[inside]
+                have.flat[runs[inside]] = True
+                im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
+                ax.grid(False)
+                fig.colorbar(im, ax=ax, shrink=0.85)
+                for i, j in np.ndindex(shape):
+                    if not have[i, j]:
+                        ax.text(j, i, "-", ha="center", va="center", color="0.4", fontsize=9)
+                    elif bad[i, j]:
+                        ax.text(j, i, "F", ha="center", va="center", color="red", fontsize=9)
+                    elif z.size <= 64 and np.isfinite(z[i, j]):
+                        light = sum(im.cmap(im.norm(z[i, j]))[:3]) > 1.5  # dark text on light
+                        ax.text(j, i, f"{z[i, j]:.3g}", ha="center", va="center", fontsize=7,
+                                color="k" if light else "w")
+                ax.set_yticks(range(len(va)), [str(v)[:14] for v in va], fontsize=7)
+                ax.set_xticks(range(len(vb)), [str(v)[:14] for v in vb], fontsize=7, rotation=30)
+                ax.set_ylabel(a, fontsize=8)
+                ax.set_xlabel(b, fontsize=8)
+                if metric != "collisions":
+                    ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+                if inf:
+                    notes.append(f"{inf} values inf: not drawn")
+                if not np.isfinite(z).any():
+                    notes.append("no finite value")
+                if not have.all():
+                    notes.append(f"{int((~have).sum())} runs without a row (-)")
+            else:  # random draws: a histogram per grid point (pooled beyond 6 points)
+                m = max(sweep.samples, 1)
+                y = worst(metric)
+                groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
+                labelled = False
+                for g in groups:
+                    sel = ok.copy()
+                    if g is not None:
+                        sel &= (runs // m) == g
                     label = None if g is None else ", ".join(
                         f"{k}={_cell(v)}" for k, v in zip(grid, _point(sweep, g)))
-                    ax.hist(vals, bins=min(20, max(5, vals.size // 3)), alpha=0.6, label=label)
-            if len(groups) > 1:
-                ax.legend(fontsize=6)
-            ax.set_ylabel("runs")
-            if metric != "collisions":
-                ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
-    for ax in list(axes.flat)[n:]:
-        ax.set_visible(False)
-    bad = int((~ok).sum())
-    fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
-                 + (f", {bad} incomplete" if bad else ""), fontsize=11)
-    if legend_values is not None:
-        notes = [f"({k}) {str(v)[:110]}" for k, v in enumerate(legend_values[:8])]
-        fig.text(0.01, 0.005, f"{grid[0]}:\n" + "\n".join(notes), fontsize=7, va="bottom",
-                 family="monospace")
-        fig.tight_layout(rect=(0, 0.04 + 0.025 * len(notes), 1, 1))
-    else:
-        fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+                    vals = y[sel & np.isfinite(y)]
+                    odd = int((sel & ~np.isfinite(y)).sum())
+                    if odd:
+                        notes.append(f"{label + ': ' if label else ''}{odd} complete runs not "
+                                     "finite: not drawn")
+                    if not vals.size:
+                        continue
+                    c = _one_value(vals)
+                    if c is not None:
+                        notes.append(f"{label + ': ' if label else ''}all {vals.size} runs: "
+                                     f"{c:.6g}")
+                    ax.hist(vals, bins=_bin_edges(vals), alpha=0.6, label=label)
+                    labelled |= label is not None
+                if labelled:
+                    ax.legend(fontsize=6)
+                if not (ok & np.isfinite(y)).any():
+                    notes.append("no finite value among the complete runs")
+                ax.set_ylabel("runs")
+                if metric != "collisions":
+                    ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
+            _notes(ax, notes)
+        for ax in list(axes.flat)[n:]:
+            ax.set_visible(False)
+        bad = int((~ok).sum())
+        fig.suptitle(f"{os.path.basename(sweep.source)}: {len(table)} runs"
+                     + (f", {bad} incomplete" if bad else ""), fontsize=11)
+        if legend_values is not None:
+            notes = [f"({k}) {str(v)[:110]}" for k, v in enumerate(legend_values[:8])]
+            fig.text(0.01, 0.005, f"{grid[0]}:\n" + "\n".join(notes), fontsize=7, va="bottom",
+                     family="monospace")
+            fig.tight_layout(rect=(0, 0.04 + 0.025 * len(notes), 1, 1))
+        else:
+            fig.tight_layout()
+        try:
+            fig.savefig(path, dpi=110)
+        finally:
+            plt.close(fig)
     return path
 
 
