@@ -244,7 +244,7 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     from tqdm import tqdm
 
     # the cluster of formation-sim sweep (formation/sweep.py: same workers, same checks)
-    from ..sweep import SweepSetupError, _client as sweep_client, _quiet_dask, default_workers
+    from ..sweep import SweepSetupError, captured_dask_log, dask_client, default_workers
     from .report import write_report
     from .suite import Suite, expand_suite, read_suite
 
@@ -258,10 +258,10 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     meta = {"suite": suite.to_dict(), "started": _now(), "controllers": list(suite.controllers),
             "reference": sorted({r.note for r in runs}), "versions": _versions(),
             "command": command}
-    rows, interrupted, journal = [], False, None
+    rows, interrupted, journal, dask_log = [], False, None, []
     t0 = time.perf_counter()
     try:
-        with _quiet_dask(), sweep_client(workers, scheduler) as client:
+        with captured_dask_log(dask_log), dask_client(workers, scheduler) as client:
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()))
             if out is not None:  # only now: a refused suite writes nothing
                 os.makedirs(out, exist_ok=True)
@@ -302,7 +302,7 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     paths = {(r["scenario"], r["n"], r["controller"]): r.pop("_paths")
              for r in rows if "_paths" in r}
     table = _table(rows, tasks)
-    meta.update(finished=_now(), interrupted=interrupted, runs=len(tasks),
+    meta.update(finished=_now(), interrupted=interrupted, dask_log=list(dask_log), runs=len(tasks),
                 runs_finished=len(rows), runs_incomplete=int((~table["complete"]).sum()),
                 seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready)
     table.attrs["compare"] = meta
