@@ -42,7 +42,7 @@ import numpy as np
 
 from formation.engines import ENGINES
 from formation.metrics import PAIRWISE_MAX_ROBOTS, RadioSilenceWarning, silence_message
-from formation.refusal import PROG, MissingExtra, refuse, warn_line
+from formation.refusal import PROG, MissingExtra, out_folder_problem, refuse, warn_line
 from formation.simulate import BarrierViolationWarning, violation_message
 from graphs.scenario import (MAX_OUTPUT_SAMPLES, METHODS, ScenarioError, default_scenario,
                              load_scenario)
@@ -272,13 +272,9 @@ def _run(args):
         scenario = scenario.without_obstacles()
     stem = "paper" if args.scenario is None else os.path.splitext(os.path.basename(args.scenario))[0]
     out_dir = args.out or os.path.join("out", stem)
-    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
-        return refuse(f"--out: {out_dir} exists and is not a folder")
-    probe = os.path.abspath(out_dir)
-    while not os.path.exists(probe):  # nearest existing ancestor decides
-        probe = os.path.dirname(probe)
-    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
-        return refuse(f"--out: {out_dir} cannot be created or written ({probe})")
+    problem = out_folder_problem(out_dir)
+    if problem:
+        return refuse(problem)
 
     if args.pairwise_distances and len(scenario.robots) > PAIRWISE_MAX_ROBOTS:
         return refuse(f"--pairwise-distances: {src} has {len(scenario.robots)} robots, more "
@@ -496,14 +492,8 @@ def _live(args):
                       "same for every node: their reference clocks must agree; docs/live.md)")
     if not (math.isfinite(args.wait) and args.wait > 0):
         return refuse(f"--wait: must be a number of seconds > 0, got {args.wait}")
-    if args.out is not None:
-        probe = os.path.abspath(args.out)
-        if os.path.exists(probe) and not os.path.isdir(probe):
-            return refuse(f"--out: {args.out} exists and is not a folder")
-        while not os.path.exists(probe):
-            probe = os.path.dirname(probe)
-        if not os.access(probe, os.W_OK):
-            return refuse(f"--out: {args.out} cannot be created or written ({probe})")
+    if args.out is not None and out_folder_problem(args.out):
+        return refuse(out_folder_problem(args.out))
     if args.robot is not None:
         scenario = _distributed_scenario(scenario)
     eng = _build_live(scenario, src)

@@ -20,9 +20,11 @@ formation.refusal.MissingExtra: formation-sim sweep needs the [sweep] extra: pip
 """
 
 import importlib
+import os
 import sys
 
-__all__ = ["PROG", "MissingExtra", "refuse", "require", "warn_line"]
+__all__ = ["PROG", "MissingExtra", "cluster_problem", "out_folder_problem", "refuse", "require",
+           "warn_line"]
 
 PROG = "formation-sim"
 
@@ -58,3 +60,35 @@ def require(module, extra, what):
             raise
         raise MissingExtra(f"{what} needs the [{extra}] extra: "
                            f"pip install 'formation-tf[{extra}]'") from exc
+
+
+def out_folder_problem(out):
+    """Why ``--out out`` cannot be used, as one ``--out: ...`` line, or None.
+
+    A folder that exists, or one that can be created: its nearest existing
+    ancestor decides, and must be a writable folder. Nothing is created.
+
+    >>> out_folder_problem(__file__).startswith("--out: ")
+    True
+    """
+    if os.path.exists(out) and not os.path.isdir(out):
+        return f"--out: {out} exists and is not a folder"
+    probe = os.path.abspath(out)
+    while not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
+        return f"--out: {out} cannot be created or written ({probe})"
+    return None
+
+
+def cluster_problem(workers, scheduler):
+    """Why ``--workers`` / ``--scheduler`` cannot be used together or as given, or None.
+
+    >>> cluster_problem(0, None)
+    '--workers: must be an integer >= 1, got 0'
+    """
+    if scheduler is not None and workers is not None:
+        return "--scheduler: give --workers or --scheduler, not both"
+    if workers is not None and workers < 1:
+        return f"--workers: must be an integer >= 1, got {workers}"
+    return None

@@ -89,7 +89,8 @@ from os import _exit as _exit_process  # documented: exit without cleanup handle
 
 import numpy as np
 
-from .refusal import PROG, MissingExtra, refuse, require, warn_line
+from .refusal import (PROG, MissingExtra, cluster_problem, out_folder_problem, refuse, require,
+                      warn_line)
 
 __all__ = ["METRICS", "NETWORK_COLUMNS", "FAULTS", "NO_FAULT", "run_sweep", "result_row", "SweepInterrupted",
            "summary_figure", "captured_dask_log", "write_results", "dask_client"]
@@ -1015,18 +1016,10 @@ def cli(args):
         _imports()
     except MissingExtra as exc:
         return refuse(exc)
-    if args.scheduler is not None and args.workers is not None:
-        return refuse("--scheduler: give --workers or --scheduler, not both")
-    if args.workers is not None and args.workers < 1:
-        return refuse(f"--workers: must be an integer >= 1, got {args.workers}")
+    problem = cluster_problem(args.workers, args.scheduler) or out_folder_problem(args.out)
+    if problem:
+        return refuse(problem)
     out = args.out
-    if os.path.exists(out) and not os.path.isdir(out):
-        return refuse(f"--out: {out} exists and is not a folder")
-    probe = os.path.abspath(out)
-    while not os.path.exists(probe):  # the nearest existing ancestor decides
-        probe = os.path.dirname(probe)
-    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
-        return refuse(f"--out: {out} cannot be created or written ({probe})")
     progress = not args.quiet and sys.stderr.isatty()
     try:  # every run is validated before a cluster starts or anything is written
         table = run_sweep(args.sweep, out, workers=args.workers, scheduler=args.scheduler,

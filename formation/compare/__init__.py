@@ -18,10 +18,9 @@ each run is one task on the Dask machinery of ``formation-sim sweep``
 under ``DIR/runs/``. See docs/compare.md.
 """
 
-import os
 import sys
 
-from ..refusal import PROG, MissingExtra, refuse
+from ..refusal import PROG, MissingExtra, cluster_problem, out_folder_problem, refuse
 
 __all__ = ["add_parser", "cli"]
 
@@ -54,18 +53,10 @@ def cli(args):
         require_extras()
     except MissingExtra as exc:
         return refuse(exc)
-    if args.scheduler is not None and args.workers is not None:
-        return refuse("--scheduler: give --workers or --scheduler, not both")
-    if args.workers is not None and args.workers < 1:
-        return refuse(f"--workers: must be an integer >= 1, got {args.workers}")
+    problem = cluster_problem(args.workers, args.scheduler) or out_folder_problem(args.out)
+    if problem:
+        return refuse(problem)
     out = args.out
-    if os.path.exists(out) and not os.path.isdir(out):
-        return refuse(f"--out: {out} exists and is not a folder")
-    probe = os.path.abspath(out)
-    while not os.path.exists(probe):  # the nearest existing ancestor decides
-        probe = os.path.dirname(probe)
-    if not os.path.isdir(probe) or not os.access(probe, os.W_OK):
-        return refuse(f"--out: {out} cannot be created or written ({probe})")
     try:
         suite = read_suite(args.suite)
     except (ScenarioError, MissingExtra) as exc:
