@@ -32,7 +32,7 @@ from graphs.builder import wall_segments
 
 from ..engines.barriers import BarrierGeometry, array_filter
 from .consensus import LookAheadLaw
-from .loop import BaselineRefused
+from .loop import UnsafeStart
 
 __all__ = ["Nid"]
 
@@ -65,11 +65,11 @@ class Nid:
         h = self.geometry.margins(px, py, px, py)
         if (h < 0).any():
             i = int(np.argmin(h))
-            raise BaselineRefused(f"unsafe start: robot {self.law.robots[i]}'s look-ahead point "
+            raise UnsafeStart(f"unsafe start: robot {self.law.robots[i]}'s look-ahead point "
                                   f"is within a safety margin (h = {h[i]:.4g} m < 0)")
 
     def step(self, t, x, y, theta, ref):
-        px, py, ox, oy = self.law.nominal(x, y, theta, ref)
+        px, py, ox, oy = self.law.nominal(x, y, theta, ref, t)
         nu_x, nu_y, active = array_filter(self.geometry, px, py, px, py)(ox, oy)
         self.steps += 1
         self.active += int(np.count_nonzero(active))

@@ -19,7 +19,7 @@ import tomllib
 
 import numpy as np
 
-from ..baselines import BaselineRefused, run_controller
+from ..baselines import BaselineRefused, UnsafeStart, run_controller
 from ..refusal import PROG, require
 from .scores import ROW_METRICS, run_scores
 
@@ -31,6 +31,8 @@ COLUMNS = ("scenario", "n", "controller", "seed", "run", *ROW_METRICS, "complete
            "fault_message", "wall_seconds")
 #: The ``fault`` of a row that completed (a word: pandas reads "" and "None" as NaN).
 NO_FAULT = "none"
+#: The ``fault`` of a run whose controller cannot start from its poses (its own margins).
+UNSAFE_START = "unsafe_start"
 #: Rows are appended here as they finish (removed once results.csv is written).
 JOURNAL = "results.partial.jsonl"
 #: Paths of seed 0 are thinned to at most this many rows for the figure.
@@ -140,6 +142,8 @@ def run_task(task):
                                        if w.closed else []) for w in scenario.walls],
                              "obstacles": [[*o.center, o.inner_radius]
                                            for o in scenario.obstacles]}
+    except UnsafeStart as exc:  # this controller cannot start here; the others may
+        row = _failed(UNSAFE_START, exc)
     except (BaselineRefused, RunRefused) as exc:
         row = _failed("refused", exc)
     except MissingExtra as exc:
@@ -240,7 +244,7 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     from tqdm import tqdm
 
     # the cluster of formation-sim sweep (formation/sweep.py: same workers, same checks)
-    from ..sweep import SweepSetupError, _client as sweep_client, _quiet_dask, default_workers
+    from ..sweep import SweepSetupError, captured_dask_log, dask_client, default_workers
     from .report import write_report
     from .suite import Suite, expand_suite, read_suite
 
@@ -254,10 +258,10 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     meta = {"suite": suite.to_dict(), "started": _now(), "controllers": list(suite.controllers),
             "reference": sorted({r.note for r in runs}), "versions": _versions(),
             "command": command}
-    rows, interrupted, journal = [], False, None
+    rows, interrupted, journal, dask_log = [], False, None, []
     t0 = time.perf_counter()
     try:
-        with _quiet_dask(), sweep_client(workers, scheduler) as client:
+        with captured_dask_log(dask_log), dask_client(workers, scheduler) as client:
             meta.update(dask_address=client.scheduler.address, workers=len(client.nthreads()))
             if out is not None:  # only now: a refused suite writes nothing
                 os.makedirs(out, exist_ok=True)
@@ -298,7 +302,7 @@ def run_compare(suite, out=None, *, workers=None, scheduler=None, keep_runs=Fals
     paths = {(r["scenario"], r["n"], r["controller"]): r.pop("_paths")
              for r in rows if "_paths" in r}
     table = _table(rows, tasks)
-    meta.update(finished=_now(), interrupted=interrupted, runs=len(tasks),
+    meta.update(finished=_now(), interrupted=interrupted, dask_log=list(dask_log), runs=len(tasks),
                 runs_finished=len(rows), runs_incomplete=int((~table["complete"]).sum()),
                 seconds_total=time.perf_counter() - t0, seconds_running=t_done - t_ready)
     table.attrs["compare"] = meta

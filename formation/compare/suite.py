@@ -45,8 +45,10 @@ and the reason (:class:`graphs.scenario.ScenarioError`).
 Kinds: ``circle_swap`` (``radius``); ``random_swap`` (``area``, m^2: random
 starts and goals in a square of that area); ``doorway`` (``gap``, m, and
 ``distance``, m, default 3: a block of robots passes a gap in a wall at x = 0
-to the block mirrored through the gap's centre); ``formation_gap`` (refused:
-it needs reshaping); ``scenario`` (``file``: a scenario file, relative to the
+to the block mirrored through the gap's centre); ``formation_gap`` (``gap``,
+m, and ``speed``, m/s, default 0.5: a wedge moving along +x becomes a column
+through a gap between two blocks and a wedge again, by ``[[reshape]]``,
+docs/departures.md §21); ``scenario`` (``file``: a scenario file, relative to the
 suite, run as it is for every seed with the starts jittered). Every kind but
 ``scenario`` takes ``n`` (a list, or one integer >= 2) and an optional
 ``name`` (default: the kind, or the file's stem).
@@ -75,15 +77,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graphs.builder import check_safe_start
 from graphs.reader import did_you_mean
 from graphs.scenario import ScenarioError, load_scenario, parse_scenario
+from graphs.specs import ReferenceSpec
 
 from ..baselines import CONTROLLERS, EXTRAS
 from ..refusal import require
 
 __all__ = ["Suite", "SuiteScenario", "CompareRun", "KINDS", "read_suite", "parse_suite",
-           "expand_suite", "goal_reference", "REFERENCE_DRIFT"]
+           "expand_suite", "goal_reference", "GOAL_HEADING"]
 
 _TOP = {"title", "description", "suite", "robot", "gains", "control", "safety", "scenarios"}
 _SUITE = {"seeds", "controllers", "t_final", "output_step", "jitter", "heading_jitter",
@@ -95,36 +97,40 @@ _CONTROL = {"rate", "zeta_step"}
 _SAFETY = {"alpha", "sensing_range"}
 #: Each kind's own keys (besides ``kind``, ``name`` and, but for ``scenario``, ``n``).
 KINDS = {"circle_swap": {"radius"}, "random_swap": {"area"}, "doorway": {"gap", "distance"},
-         "formation_gap": set(), "scenario": {"file"}}
+         "formation_gap": {"gap", "speed"}, "scenario": {"file"}}
+#: The defaults of the kinds' optional keys.
+_DEFAULTS = {"distance": 3.0, "speed": 0.5}
+#: formation_gap: the reshapes' duration (s), the column's spacing (m), the wedge's ranks
+#: (m behind, m aside per rank), the blocks' length (m), the time the column forms (s).
+GAP_RESHAPE, GAP_COLUMN, GAP_WEDGE, GAP_BLOCKS, GAP_FORMED = 4.0, 1.0, (1.5, 1.0), 6.0, 12.0
 #: The controllers that steer a look-ahead point (their start needs 2 l of room).
 _POINT = ("nid", "barrier_certificate", "orca")
-#: How far (m) the reference of the generated kinds moves over a run (see :func:`goal_reference`).
-REFERENCE_DRIFT = 0.01
+#: The heading (rad) of the still reference of the generated kinds (see :func:`goal_reference`).
+GOAL_HEADING = 0.0
 #: Tries of the random placement per robot before a random_swap is refused.
 _TRIES = 2000
 
 
-def goal_reference(t_final, center=(0.0, 0.0)):
+def goal_reference(center=(0.0, 0.0), theta=GOAL_HEADING):
     """The reference of a generated run: ``(the [reference] table, a note for the metadata)``.
 
-    The one place the goal reference is made. Every robot's slot is
-    ``s_r(t) - q_i``; the transverse law needs a reference with a heading
-    theta_r, and this build has no still one, so s_r moves slowly along +x,
-    :data:`REFERENCE_DRIFT` m over the whole run (heading 0): ``s_r = center
-    + (drift t / t_final, 0)``. Every controller tracks the same slots and is
-    judged against them.
+    The one place the goal reference is made: a still reference with a heading,
+    :meth:`graphs.specs.ReferenceSpec.still` (docs/departures.md §22), at
+    ``center`` with heading ``theta``. Every robot's slot is ``s_r - q_i``;
+    under the transverse law each robot comes to rest within omega1 of it and
+    its wheels stop. Every controller tracks the same slots and is judged
+    against them.
 
     Examples
     --------
-    >>> table, note = goal_reference(40.0)
-    >>> table["rho"], table["a"], table["d"]
-    (['t', '0'], [0.00025, 1.0], [0.0, 0.0])
+    >>> table, note = goal_reference((1.0, -2.0), 0.5)
+    >>> table["rho"], table["a"], table["d"], table["theta"]
+    (['1.0', '-2.0'], [1.0, 1.0], [0.0, 0.0], 0.5)
     """
-    table = {"rho": ["t", "0"], "a": [REFERENCE_DRIFT / float(t_final), 1.0],
-             "d": [float(center[0]), float(center[1])]}
-    note = (f"slowly moving reference: s_r moves {REFERENCE_DRIFT:g} m along +x over the run "
-            "(this build has no still reference with a heading); every controller tracks "
-            "the same slots s_r(t) - q_i")
+    spec = ReferenceSpec.still(center, theta)
+    table = {"rho": list(spec.rho), "a": list(spec.a), "d": list(spec.d), "theta": spec.theta}
+    note = (f"still reference at ({spec.rho[0]}, {spec.rho[1]}) m, heading {spec.theta:g} rad "
+            "(docs/departures.md §22); every controller tracks the same slots s_r - q_i")
     return table, note
 
 
@@ -334,8 +340,6 @@ def parse_suite(doc, source="<suite>", base_dir=None):
                     + (did_you_mean(kind, KINDS) if isinstance(kind, str) else ""))
         allowed = KINDS[kind] | {"kind", "name"} | (set() if kind == "scenario" else {"n"})
         rd.known(entry, p, allowed)
-        if kind == "formation_gap":
-            rd.fail(f"{p}.kind", "formation_gap needs [[reshape]] (not available in this build)")
         name = entry.get("name", kind if kind != "scenario" else None)
         params, ns = {}, (None,)
         if kind == "scenario":
@@ -349,8 +353,8 @@ def parse_suite(doc, source="<suite>", base_dir=None):
                 rd.fail(f"{p}.n", "must list at least one robot count")
             ns = tuple(rd.integer(v, f"{p}.n", 2) for v in n_raw)
             for key in sorted(KINDS[kind]):
-                if key == "distance":
-                    params[key] = rd.number(entry, key, p, 3.0, lo=0.0)
+                if key in _DEFAULTS:
+                    params[key] = rd.number(entry, key, p, _DEFAULTS[key], lo=0.0)
                 else:
                     params[key] = rd.number(entry, key, p, lo=0.0)
         if not isinstance(name, str) or not name:
@@ -418,27 +422,59 @@ def _spacing(suite, jittered=True):
     return 2.0 * rho + 2.0 * margin + spread + 0.05
 
 
+def _least_gap(suite):
+    """The narrowest gap a robot fits through: 2 (rho + max(sqrt(2) omega1, l)) (m)."""
+    rho = float(suite.robot.get("body_radius", 0.0))
+    return 2.0 * (rho + max(math.sqrt(2.0) * float(suite.robot["omega1"]), _look(suite)))
+
+
+def _gap_times(speed, n):
+    """formation_gap: ``(where the blocks start (m), when the wedge forms again (s))``.
+
+    The reference moves along +x at ``speed``; the column forms over
+    [GAP_FORMED - GAP_RESHAPE, GAP_FORMED] and the tip reaches the blocks at
+    GAP_FORMED; the wedge forms again once the last robot of the column,
+    (n - 1) GAP_COLUMN behind the tip, is 1 m past the blocks' end.
+    """
+    x0 = speed * GAP_FORMED
+    return x0, (x0 + GAP_BLOCKS + (n - 1) * GAP_COLUMN + 1.0) / speed
+
+
 def _check_geometry(rd, suite, sc):
     p = f"scenarios[{sc.index}]"
     need = _spacing(suite)
     if sc.kind == "circle_swap":
-        R = sc.params["radius"]
+        # A controller that cannot start from these poses gives rows of unsafe_start; only
+        # bodies that may overlap (no controller can start) are refused.
+        R, rho = sc.params["radius"], float(suite.robot.get("body_radius", 0.0))
+        bodies = 2.0 * rho + 2.0 * math.sqrt(2.0) * suite.jitter
         for n in sc.n:
             chord = 2.0 * R * math.sin(math.pi / n)
-            if chord < need:
+            if chord <= bodies:
                 rd.fail(f"{p}.n", f"{n} robots on a circle of radius {R:g} m start "
-                        f"{chord:.3g} m apart, closer than the {need:.3g} m every controller "
-                        f"needs to start safely; a radius of at least "
-                        f"{need / (2.0 * math.sin(math.pi / n)):.3g} m fits them")
+                        f"{chord:.3g} m apart: their bodies (2 body_radius + the jitter of "
+                        f"both, {bodies:.3g} m) may overlap; a radius of more than "
+                        f"{bodies / (2.0 * math.sin(math.pi / n)):.3g} m fits them")
     elif sc.kind == "random_swap":
         side, need = math.sqrt(sc.params["area"]), _spacing(suite, jittered=False)
         for n in sc.n:
             if n * need * need > 0.35 * side * side:
                 rd.fail(f"{p}.area", f"{sc.params['area']:g} m^2 is too small for {n} random "
                         f"starts {need:.3g} m apart (at least {n * need * need / 0.35:.3g} m^2)")
+    elif sc.kind == "formation_gap":
+        least = _least_gap(suite)
+        if sc.params["gap"] < least:
+            rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
+                    f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
+                    f"{least:.3g} m: the column does not fit through")
+        for n in sc.n:
+            end = _gap_times(sc.params["speed"], n)[1] + GAP_RESHAPE + 2.0
+            if suite.t_final < end:
+                rd.fail("suite.t_final", f"{suite.t_final:g} s is too short for scenarios[{sc.index}] "
+                        f"with n = {n}: its wedge forms again at "
+                        f"{end - 2.0:g} s; give t_final >= {end:g} s (or a larger speed)")
     elif sc.kind == "doorway":
-        rho = float(suite.robot.get("body_radius", 0.0))
-        least = 2.0 * (rho + max(math.sqrt(2.0) * float(suite.robot["omega1"]), _look(suite)))
+        least = _least_gap(suite)
         if sc.params["gap"] < least:
             rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
                     f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
@@ -501,13 +537,58 @@ def _doorway(suite, sc, n, rng):
     return _jittered(rng, start, suite.jitter), -start, walls  # mirrored through the gap
 
 
-def _run_doc(suite, name, n, seed, start, goal, walls, rng):
-    ref, note = goal_reference(suite.t_final)
-    heading = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
+def _formation_gap(suite, sc, n, rng):
+    """The wedge -> column -> wedge of the missions issue (examples/doorway.toml), n robots.
+
+    ``(start, offsets, walls, reference table, reshape tables, note)``: the tip
+    r1 on the reference, robot k (k >= 1) of the wedge at rank j = ceil(k / 2),
+    GAP_WEDGE[0] j behind and GAP_WEDGE[1] j to the left (k odd) or right; the
+    column puts robot k GAP_COLUMN k behind the tip. Two blocks GAP_BLOCKS long
+    leave a gap ``gap`` wide on the reference's line. The starts are the slots
+    at t = 0, jittered, heading along +x.
+    """
+    v, gap = sc.params["speed"], sc.params["gap"]
+    back, side = GAP_WEDGE
+    wedge, column = [(0.0, 0.0)], [(0.0, 0.0)]
+    for k in range(1, n):
+        j = (k + 1) // 2
+        wedge.append((back * j, -side * j if k % 2 else side * j))
+        column.append((GAP_COLUMN * k, 0.0))
+    wedge, column = np.array(wedge), np.array(column)
+    x0, t_back = _gap_times(v, n)
+    top = gap / 2.0 + max(3.4, float(np.abs(wedge[:, 1]).max()) + 2.0)
+    x1 = x0 + GAP_BLOCKS
+    walls = ({"points": [[x0, gap / 2.0], [x1, gap / 2.0], [x1, top], [x0, top]], "closed": True},
+             {"points": [[x0, -top], [x1, -top], [x1, -gap / 2.0], [x0, -gap / 2.0]],
+              "closed": True})
+    names = [f"r{k + 1}" for k in range(n)]
+    reshape = [{"t": GAP_FORMED - GAP_RESHAPE, "duration": GAP_RESHAPE,
+                "offsets": {nm: [float(q[0]), float(q[1])] for nm, q in zip(names[1:], column[1:])}},
+               {"t": t_back, "duration": GAP_RESHAPE,
+                "offsets": {nm: [float(q[0]), float(q[1])] for nm, q in zip(names[1:], wedge[1:])}}]
+    ref = {"rho": ["t", "0"], "a": [float(v), 1.0]}
+    note = (f"formation_gap: the reference moves along +x at {v:g} m/s; the wedge becomes a "
+            f"column {GAP_COLUMN:g} m apart over [{GAP_FORMED - GAP_RESHAPE:g}, {GAP_FORMED:g}] s "
+            f"and a wedge again from {t_back:g} s (docs/departures.md §21); every controller "
+            "tracks the same moving slots s_r(t) - q_i(t)")
+    return _jittered(rng, -wedge, suite.jitter), wedge, walls, ref, reshape, note
+
+
+def _run_doc(suite, name, n, seed, start, goal, walls, rng, moving=None):
+    """One generated run's scenario document; ``moving`` = (offsets, reference, reshape,
+    note) for a formation that moves (formation_gap), else still goals ``goal``."""
+    if moving is None:
+        ref, note = goal_reference()
+        cx, cy = (float(v) for v in ref["rho"])  # s_r: each slot s_r - q_i is its goal
+        offsets = np.column_stack([cx - goal[:, 0], cy - goal[:, 1]])
+        heading = np.arctan2(goal[:, 1] - start[:, 1], goal[:, 0] - start[:, 0])
+    else:
+        offsets, ref, reshape, note = moving
+        heading = np.zeros(n)  # along the reference
     heading = heading + rng.uniform(-suite.heading_jitter, suite.heading_jitter, size=n)
     robots = [{**suite.robot, "name": f"r{i + 1}",
                "pose": [float(start[i, 0]), float(start[i, 1]), float(heading[i])],
-               "offset": [-float(goal[i, 0]) + ref["d"][0], -float(goal[i, 1]) + ref["d"][1]]}
+               "offset": [float(offsets[i, 0]), float(offsets[i, 1])]}
               for i in range(n)]
     doc = {"title": f"{name}, n = {n}, seed {seed} ({suite.source})",
            "simulation": {"t_final": suite.t_final, "output_step": suite.output_step},
@@ -517,6 +598,8 @@ def _run_doc(suite, name, n, seed, start, goal, walls, rng):
            "safety": {"avoidance": "cbf", **suite.safety}, "robots": robots}
     if walls:
         doc["walls"] = [dict(w) for w in walls]
+    if moving is not None:
+        doc["reshape"] = [dict(r) for r in reshape]
     return doc, note
 
 
@@ -536,9 +619,9 @@ def _from_file(suite, sc, seed, rng):
 def expand_suite(suite):
     """Every ``(scenario, n, seed)`` of the suite as a :class:`CompareRun`, checked.
 
-    Each run's scenario goes through the scenario reader, and, with
-    ``transverse``, through its start check (:func:`graphs.builder.check_safe_start`),
-    before anything runs. The starts of seed k are the same for every
+    Each run's scenario goes through the scenario reader before anything runs.
+    A controller whose own margins the start already violates is not a refusal:
+    its rows say ``unsafe_start`` (:class:`formation.baselines.UnsafeStart`). The starts of seed k are the same for every
     controller (``numpy.random.default_rng([suite seed, scenario index, n, k])``).
 
     Raises
@@ -560,13 +643,16 @@ def expand_suite(suite):
                         start, goal, walls = _circle(suite, sc, n, rng)
                     elif sc.kind == "random_swap":
                         start, goal, walls = _random(suite, sc, n, rng, sc.name, seed)
-                    else:
+                    elif sc.kind == "doorway":
                         start, goal, walls = _doorway(suite, sc, n, rng)
-                    doc, note = _run_doc(suite, sc.name, n, seed, start, goal, walls, rng)
+                    if sc.kind == "formation_gap":
+                        start, offs, walls, ref, reshape, note = _formation_gap(suite, sc, n, rng)
+                        doc, note = _run_doc(suite, sc.name, n, seed, start, None, walls, rng,
+                                             (offs, ref, reshape, note))
+                    else:
+                        doc, note = _run_doc(suite, sc.name, n, seed, start, goal, walls, rng)
                 try:
                     scenario = parse_scenario(doc, source=f"{suite.source} {where}")
-                    if "transverse" in suite.controllers:
-                        check_safe_start(scenario)
                 except ScenarioError as exc:
                     raise ScenarioError(suite.source, where, f"{exc.key}: {exc.reason}") from None
                 except ValueError as exc:

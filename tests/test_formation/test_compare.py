@@ -56,7 +56,7 @@ def test_expansion_is_reproducible_and_seeds_differ():
     assert [r.name for r in sc.robots] == ["r1", "r2", "r3", "r4"]
     assert sc.safety.avoidance == "cbf" and sc.control.rate == 20.0
     assert all(e[0] == "leader" for e in sc.edges)  # every robot pinned
-    # the slot of each robot is its antipode (less the reference's drift), its start within
+    # the slot of each robot is its antipode (s_r = 0), its start within
     # the jitter of its place on the circle
     for k, r in enumerate(sc.robots):
         phi = 2 * math.pi * k / 4
@@ -64,9 +64,21 @@ def test_expansion_is_reproducible_and_seeds_differ():
         assert abs(r.pose[0] - 2.5 * math.cos(phi)) <= 0.3 and abs(r.pose[1] - 2.5 * math.sin(phi)) <= 0.3
 
 
-def test_the_goal_reference_moves_its_drift_over_the_run():
-    table, note = goal_reference(40.0)
-    assert table["a"][0] * 40.0 == pytest.approx(0.01) and "slowly moving" in note
+def test_the_goal_reference_is_still_with_its_heading():
+    from graphs.scenario import parse_scenario
+    from blocks.reference import reference_tuple
+
+    table, note = goal_reference((1.5, -0.5), 0.3)
+    assert "still reference" in note
+    doc = {"reference": table, "gains": {"k1": 1.0, "k2": 2.0},
+           "graph": {"leader": "leader", "edges": [["leader", "r1"]]},
+           "robots": [{"name": "r1", "pose": [0.0, 0.0, 0.0], "offset": [0.0, 0.0],
+                       "wheel_radius": 0.05, "half_axle": 0.15, "omega1": 0.1, "omega2": 1.0}]}
+    ref = parse_scenario(doc, source="t").reference
+    for t in (0.0, 7.0, 40.0):  # s_r = (1.5, -0.5), no velocity, theta_r = 0.3 at every t
+        sig = reference_tuple(t, *ref.signal_args)
+        assert sig[0] == pytest.approx(1.5) and sig[1] == pytest.approx(-0.5)
+        assert sig[2] == 0.0 and sig[3] == 0.0 and sig[4] == pytest.approx(0.3)
 
 
 def test_doorway_starts_go_through_the_gap_to_the_mirrored_block():
@@ -82,6 +94,44 @@ def test_doorway_starts_go_through_the_gap_to_the_mirrored_block():
     assert np.all(np.abs(y0) < 0.6)
     assert [w.points for w in sc.walls] == [((0.0, 0.6), (0.0, sc.walls[0].points[1][1])),
                                            ((0.0, -sc.walls[0].points[1][1]), (0.0, -0.6))]
+
+
+def _quintic_offset(t, t0, D, q0, q1):
+    """docs/departures.md §21 written out: q0 + (q1 - q0) sigma((t - t0) / D), clamped."""
+    s = min(max((t - t0) / D, 0.0), 1.0)
+    return np.asarray(q0) + (np.asarray(q1) - np.asarray(q0)) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+
+
+def test_formation_gap_is_a_wedge_a_column_and_a_wedge_through_the_gap():
+    suite = parse_suite(_suite(suite__t_final=40.0, scenarios__0={
+        "kind": "formation_gap", "n": [5], "gap": 1.3, "speed": 0.6}), source="s.toml")
+    run = expand_suite(suite)[0]
+    sc = run.scenario
+    assert len(sc.robots) == 5 and len(sc.reshapes) == 2 and "formation_gap" in run.note
+    # the reference moves along +x at 0.6 m/s
+    from blocks.reference import reference_tuple
+    sig = reference_tuple(10.0, *sc.reference.signal_args)
+    assert sig[0] == pytest.approx(6.0) and sig[2] == pytest.approx(0.6) and sig[4] == 0.0
+    wedge = [(0, 0), (1.5, -1.0), (1.5, 1.0), (3.0, -2.0), (3.0, 2.0)]
+    column = [(k * 1.0, 0.0) for k in range(5)]
+    # the blocks: the tip reaches them at 12 s; the last robot of the column (4 m behind)
+    # is 1 m past their 6 m when the wedge forms again
+    x0 = 0.6 * 12.0
+    t_back = (x0 + 6.0 + 4.0 + 1.0) / 0.6
+    offs = sc.offset_set()
+    for t in (0.0, 9.3, 12.0, 20.0, t_back + 1.7, 40.0):
+        q = np.array(offs.at(t)[:2]).T
+        for k in range(5):
+            want = _quintic_offset(t, t_back, 4.0, _quintic_offset(t, 8.0, 4.0, wedge[k],
+                                                                   column[k]), wedge[k]) \
+                if t >= t_back else _quintic_offset(t, 8.0, 4.0, wedge[k], column[k])
+            assert q[k] == pytest.approx(want, abs=1e-12), (t, k)
+    ys = sorted(p[1] for w in sc.walls for p in w.points)
+    assert all(w.closed for w in sc.walls) and -0.65 in ys and 0.65 in ys
+    assert min(p[0] for w in sc.walls for p in w.points) == pytest.approx(x0)
+    assert max(p[0] for w in sc.walls for p in w.points) == pytest.approx(x0 + 6.0)
+    for r, q in zip(sc.robots, wedge):  # each starts at its slot s_r(0) - q_i, jittered
+        assert abs(r.pose[0] + q[0]) <= 0.3 and abs(r.pose[1] + q[1]) <= 0.3
 
 
 def test_random_swap_keeps_its_robots_apart():
@@ -133,11 +183,17 @@ def test_a_scenario_file_runs_for_every_seed(tmp_path):
     ({"scenarios__0__n": [4.0]}, "scenarios[0].n", "must be an integer >= 2, got 4.0"),
     ({"scenarios__0__radius": None}, "scenarios[0].radius", "missing required key"),
     ({"scenarios__0__gap": 1.0}, "scenarios[0].gap", "unknown key"),
-    ({"scenarios__0__n": [32]}, "scenarios[0].n", "32 robots on a circle of radius 2.5 m"),
+    ({"scenarios__0__n": [32]}, "scenarios[0].n", "32 robots on a circle of radius 2.5 m "
+     "start 0.49 m apart: their bodies (2 body_radius + the jitter of both, 1.25 m) may overlap"),
     ({"scenarios__0": {"kind": "doorway", "n": [4], "gap": 0.5}}, "scenarios[0].gap",
      "narrower than two bodies plus margins"),
-    ({"scenarios__0": {"kind": "formation_gap", "n": [3]}}, "scenarios[0].kind",
-     "needs [[reshape]] (not available in this build)"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3], "gap": 0.5}}, "scenarios[0].gap",
+     "the column does not fit through"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3], "gap": 1.2}}, "suite.t_final",
+     "10 s is too short for scenarios[0] with n = 3: its wedge forms again at 34 s; give "
+     "t_final >= 36 s"),
+    ({"scenarios__0": {"kind": "formation_gap", "n": [3]}}, "scenarios[0].gap",
+     "missing required key"),
     ({"scenarios__0": {"kind": "random_swap", "n": [20], "area": 4.0}}, "scenarios[0].area",
      "too small"),
     ({"scenarios": [{"kind": "doorway", "n": [4], "gap": 1.2},
@@ -200,6 +256,47 @@ def test_a_suite_that_does_not_exist_is_refused(tmp_path, capsys):
     assert "none.toml: (file): no such file" in capsys.readouterr().err
 
 
+# ------------------------------------------------------------------ a start one controller cannot take
+
+ISSUE_SUITE = {"suite": {"seeds": 1, "controllers": ["transverse", "nid", "barrier_certificate",
+                                                     "orca"], "t_final": 0.5},
+               "robot": {k: v for k, v in ROBOT.items() if k != "zeta"},
+               "control": {"rate": 50.0}, "safety": {"alpha": 10.0},
+               "scenarios": [{"kind": "circle_swap", "n": [4, 8, 16, 32], "radius": 3.0}]}
+
+
+def test_the_issues_suite_is_kept_though_transverse_cannot_start_n_32(tmp_path):
+    """32 robots on a circle of radius 3 m start 2 R sin(pi/32) = 0.588 m apart: more than
+    the bodies and jitter (0.4 + 2 sqrt(2) 0.05 = 0.541 m), less than the transverse barrier
+    needs (2 rho + 2 (omega1 + sqrt(2) omega1) = 0.883 m between s_bar's at worst; its own
+    check decides). The suite runs; those rows say unsafe_start, no success, no metrics."""
+    pytest.importorskip("dask.distributed")
+    chord = 2 * 3.0 * math.sin(math.pi / 32)
+    assert 0.4 + 2 * math.sqrt(2) * 0.05 < chord < 0.4 + 2 * (0.1 + math.sqrt(2) * 0.1)
+    suite = parse_suite(copy.deepcopy(ISSUE_SUITE), source="issue.toml")
+    assert [len(r.scenario.robots) for r in expand_suite(suite)] == [4, 8, 16, 32]
+    doc = copy.deepcopy(ISSUE_SUITE)
+    doc["scenarios"][0]["n"] = [32]
+    path, out = tmp_path / "issue.toml", tmp_path / "out"
+    path.write_text(_toml(doc))
+    assert main(["compare", str(path), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    pd = pytest.importorskip("pandas")
+    table = pd.read_csv(out / "results.csv")
+    by = {c: r for c, r in zip(table["controller"], table.to_dict("records"))}
+    assert set(by) == set(ISSUE_SUITE["suite"]["controllers"])
+    for c in ("transverse", "nid"):  # both barriers are violated at these starts
+        r = by[c]
+        assert r["fault"] == "unsafe_start" and not r["success"] and not r["complete"]
+        assert "unsafe start" in r["fault_message"]
+        assert all(math.isnan(r[k]) for k in ("makespan", "path_length_ratio", "min_separation",
+                                               "ldj", "wheel_effort"))
+    for c in ("barrier_certificate", "orca"):  # they check nothing at the start: they run
+        assert by[c]["fault"] == "none" and by[c]["complete"]
+    summary = (out / "summary.md").read_text()
+    assert "circle_swap, n = 32, transverse: 1 unsafe_start of 1 (e.g. unsafe start" in summary
+    assert "circle_swap, n = 32, nid: 1 unsafe_start of 1" in summary
+
+
 # ------------------------------------------------------------------ a whole comparison
 
 
@@ -237,7 +334,7 @@ def test_the_results_have_one_complete_row_per_run(compared):
     assert parquet.shape == table.shape
     meta = json.loads((out / "compare.json").read_text())
     assert meta["runs"] == 8 and meta["runs_finished"] == 8 and meta["workers"] == 1
-    assert "slowly moving" in meta["reference"][0]
+    assert "still reference" in meta["reference"][0]
     text = (out / "summary.md").read_text()
     assert "| circle_swap | 2 | transverse |" in text and "| door | 3 | orca |" in text
     assert text.splitlines()[3].startswith("formation-sim compare ")  # the command, with it
