@@ -83,6 +83,24 @@ class ScenarioError(ValueError):
 MAX_OUTPUT_SAMPLES = 1_000_000
 
 
+class _ComparedByKey:
+    """Equality and hash from ``self._key()``, for specs holding expressions.
+
+    An :class:`blocks.expressions.Expression` compares by identity; a spec that
+    holds one compares by its text instead (so that
+    ``parse_scenario(sc.to_document()) == sc``). The dataclasses using it are
+    declared with ``eq=False``, so that dataclass does not replace these.
+    """
+
+    def __eq__(self, other):
+        if other.__class__ is not self.__class__:
+            return NotImplemented
+        return self._key() == other._key()
+
+    def __hash__(self):
+        return hash(self._key())
+
+
 @dataclass(frozen=True)
 class SimulationSpec:
     """Horizon, output grid and solver settings (``[simulation]``)."""
@@ -201,8 +219,8 @@ class SafetySpec:
         return self.avoidance in ("cbf", "field+cbf")
 
 
-@dataclass(frozen=True)
-class ReferenceSpec:
+@dataclass(frozen=True, eq=False)
+class ReferenceSpec(_ComparedByKey):
     """Reference (9): ``s_r = a ⊙ rho(t) + d`` (``[reference]``), or a waypoint path.
 
     ``rho`` holds two basis functions of t. In a :class:`graphs.scenario.Scenario`
@@ -298,14 +316,6 @@ class ReferenceSpec:
                     self.estimates, self.theta)
         return (self.rho_text, self.a, self.d, self.heading, self.estimates, self.theta)
 
-    def __eq__(self, other):
-        if other.__class__ is not self.__class__:
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self):
-        return hash(self._key())
-
     def __repr__(self):
         # the fields of its kind; estimate where it is not the kind's default, theta if given
         if self.is_waypoints:
@@ -326,8 +336,8 @@ def _texts(pair):
     return tuple(f if isinstance(f, (int, float)) else getattr(f, "text", f) for f in pair)
 
 
-@dataclass(frozen=True)
-class RobotSpec:
+@dataclass(frozen=True, eq=False)
+class RobotSpec(_ComparedByKey):
     """One robot (``[[robots]]``): pose, transverse function, offset, estimator.
 
     ``offset`` is two numbers, or numbers and :class:`blocks.expressions.Expression`
@@ -378,17 +388,9 @@ class RobotSpec:
         return tuple(_texts(v) if f == "offset" else v
                      for f, v in ((f, getattr(self, f)) for f in self.__dataclass_fields__))
 
-    def __eq__(self, other):
-        if other.__class__ is not self.__class__:
-            return NotImplemented
-        return self._key() == other._key()
 
-    def __hash__(self):
-        return hash(self._key())
-
-
-@dataclass(frozen=True)
-class ObstacleSpec:
+@dataclass(frozen=True, eq=False)
+class ObstacleSpec(_ComparedByKey):
     """One circular obstacle (``[[obstacles]]``)."""
 
     center: tuple
@@ -404,14 +406,6 @@ class ObstacleSpec:
     def _key(self):
         return (self.center, self.inner_radius, self.outer_radius, self.strength,
                 None if self.motion is None else _texts(self.motion))
-
-    def __eq__(self, other):
-        if other.__class__ is not self.__class__:
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self):
-        return hash(self._key())
 
 
 @dataclass(frozen=True)
