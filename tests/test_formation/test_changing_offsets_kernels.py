@@ -17,20 +17,16 @@ reshaped over [2, 6] s, and two obstacles move (test_moving_kernels' world).
 """
 
 import copy
-import warnings
 
 import numpy as np
 import pytest
 
-from formation.engines import build_system
 from formation.engines.compiled import available as compiled_available
 from formation.engines.sampled import build_sampled
 from formation.simulate import simulate
-from graphs.lemma1 import Lemma1Warning
-from graphs.scenario import parse_scenario
 
 from test_closed_loop_math import TIGHT
-from test_moving_kernels import moving_doc
+from test_moving_kernels import _fused, _scenario, _state, moving_doc
 
 FLOAT_KERNELS = ["scalar", pytest.param("compiled", marks=pytest.mark.skipif(
     not compiled_available(), reason="numba is not installed"))]
@@ -48,18 +44,6 @@ def changing_doc(turn=TURN, reshape=RESHAPE, control=None):
     doc["robots"][1]["offset"] = list(turn)
     doc["reshape"] = copy.deepcopy(reshape)
     return doc
-
-
-def _scenario(doc, source="changing"):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Lemma1Warning)
-        return parse_scenario(doc, source=source)
-
-
-def _fused(sc, kernel):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", Lemma1Warning)
-        return build_system("fused", None, sc, kernel=kernel)
 
 
 @pytest.fixture(scope="module")
@@ -81,22 +65,6 @@ def q_here(t):
             "r2": ((3 + 0.6 * np.cos(0.4 * t), -5 + 0.6 * np.sin(0.4 * t)),
                    (-0.24 * np.sin(0.4 * t), 0.24 * np.cos(0.4 * t))),
             "r3": ((2.0 - 0.5 * sig, -1.0 - 0.4 * sig), (-0.5 * dsig, -0.4 * dsig))}
-
-
-def _state(fz, t=T_STATE):
-    """r3 and r1 inside the rings of obstacles 0 and 1 at time t; every heading, zeta and
-    estimate off its start."""
-    lay = fz.layout
-    ix = lay.index
-    c = lay.moving.at(t).centers
-    x = fz.x0.copy()
-    x[ix["x"][2]], x[ix["y"][2]] = c[0, 0] + 0.9, c[0, 1] - 0.5
-    x[ix["x"][0]], x[ix["y"][0]] = c[1, 0] + 0.5, c[1, 1] + 0.8
-    x[ix["theta"]] += [0.4, -0.7, 1.1]
-    x[ix["zeta"]] += [0.3, 0.5, -0.2]
-    for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y"):
-        x[ix[s]] += [0.05, -0.1]
-    return x
 
 
 def _rows(lay, k):
