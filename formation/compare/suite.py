@@ -422,6 +422,15 @@ def _spacing(suite, jittered=True):
     return 2.0 * rho + 2.0 * margin + spread + 0.05
 
 
+def _check_gap(rd, p, sc, suite, what):
+    """Refuse ``sc``'s ``gap`` narrower than two bodies plus margins (:func:`_least_gap`)."""
+    least = _least_gap(suite)
+    if sc.params["gap"] < least:
+        rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
+                f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
+                f"{least:.3g} m: {what}")
+
+
 def _least_gap(suite):
     """The narrowest gap a robot fits through: 2 (rho + max(sqrt(2) omega1, l)) (m)."""
     rho = float(suite.robot.get("body_radius", 0.0))
@@ -462,11 +471,7 @@ def _check_geometry(rd, suite, sc):
                 rd.fail(f"{p}.area", f"{sc.params['area']:g} m^2 is too small for {n} random "
                         f"starts {need:.3g} m apart (at least {n * need * need / 0.35:.3g} m^2)")
     elif sc.kind == "formation_gap":
-        least = _least_gap(suite)
-        if sc.params["gap"] < least:
-            rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
-                    f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
-                    f"{least:.3g} m: the column does not fit through")
+        _check_gap(rd, p, sc, suite, "the column does not fit through")
         for n in sc.n:
             end = _gap_times(sc.params["speed"], n)[1] + GAP_RESHAPE + 2.0
             if suite.t_final < end:
@@ -474,11 +479,7 @@ def _check_geometry(rd, suite, sc):
                         f"with n = {n}: its wedge forms again at "
                         f"{end - 2.0:g} s; give t_final >= {end:g} s (or a larger speed)")
     elif sc.kind == "doorway":
-        least = _least_gap(suite)
-        if sc.params["gap"] < least:
-            rd.fail(f"{p}.gap", f"{sc.params['gap']:g} m is narrower than two bodies plus "
-                    f"margins, 2 (body_radius + max(sqrt(2) omega1, look_ahead)) = "
-                    f"{least:.3g} m: no robot fits through")
+        _check_gap(rd, p, sc, suite, "no robot fits through")
         if sc.params["distance"] < need:
             rd.fail(f"{p}.distance", f"{sc.params['distance']:g} m puts the robots within "
                     f"{need:.3g} m of the wall")
