@@ -86,7 +86,7 @@ def _folder(traj, run, scenario, row, details, task):
     if run is not None:  # transverse: the run folder of formation-sim run
         from ..metrics import trajectory_columns
 
-        names, data = trajectory_columns(run.result.response, scenario,
+        names, data = trajectory_columns(run.result.arrays, scenario,
                                          run.system.formation.estimating)
         metrics = dict(run.metrics)
     else:

@@ -35,9 +35,9 @@ positions.
 import math
 
 import numpy as np
-from control import TimeResponseData
 
 from ..metrics import DEADLOCK_SECONDS, DEADLOCK_SPEED, collisions, nearest_gaps
+from ..simulate import ResponseArrays
 from ..baselines.loop import slots
 
 __all__ = ["ROW_METRICS", "tolerance", "arrival_times", "path_length_ratio",
@@ -149,10 +149,11 @@ def stuck_episodes(t, X, Y, dist, tol, names):
 
 
 def _response(traj):
-    """The trajectory as a response with ``<robot>_x``, ``<robot>_y`` outputs (for the judge)."""
+    """The trajectory as a response with ``<robot>_x``, ``<robot>_y`` outputs (for the judge:
+    :class:`formation.simulate.ResponseArrays`, which imports no python-control)."""
     labels = [f"{n}_{s}" for s in ("x", "y") for n in traj.robots]
-    return TimeResponseData(traj.time, np.vstack([traj.x, traj.y]), output_labels=labels,
-                            issiso=False)
+    return ResponseArrays(traj.time, np.vstack([traj.x, traj.y]), np.zeros((0, len(traj.time))),
+                          labels, [], "", "compare")
 
 
 def run_scores(traj, scenario):
