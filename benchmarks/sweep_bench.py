@@ -118,6 +118,9 @@ def ratio(rows):
 #: <= 2 x its integration + the interpreter's start.
 GOAL_SAMPLED, GOAL_MEMORY, GOAL_CONTINUOUS, GOAL_ONE_RUN = 1.0, 2.0, 0.20, 1.0
 PAPER = ROOT / "graphs" / "scenarios" / "paper.toml"
+#: What a fused continuous run of the paper cannot do without: the solver (LSODA), the
+#: scenario's graph, the compiled kernel's compiler (the one-run goal's floor).
+LIBRARIES = "import numpy, scipy.integrate, networkx, numba"
 MONTE_CARLO = """base = "{base}"
 title = "Monte Carlo of the paper ({kind})"
 [set]
@@ -253,7 +256,9 @@ def measure_goals(quick=False, folder=None):
     ``overhead_in_tasks`` (the same within the runs' tasks), ``all_in_per_run`` and
     ``in_task_per_run`` (worker seconds per run, s), ``mean_integration``,
     ``runs_per_second_per_worker``; ``one_run``: ``wall``, ``integration``, ``python_start``,
-    ``imports``, ``ratio`` (wall / (2 x integration + python start)).
+    ``imports``, ``libraries`` (a process importing only :data:`LIBRARIES`, s), ``ratio``
+    (wall / (2 x integration + python start)), ``floor_ratio`` ((libraries + integration) /
+    the same: no process that imports those libraries and integrates can be below it).
     """
     own = folder is None
     folder = Path(tempfile.mkdtemp(prefix="sweep_goals_") if own else folder)
@@ -300,8 +305,13 @@ def measure_goals(quick=False, folder=None):
         paper = _one_run(PAPER, folder, 1 if quick else 3)
         start = min(_timed([sys.executable, "-c", "pass"])[0] for _ in range(3))
         imports = min(_timed([sys.executable, "-c", "import formation.cli"])[0] for _ in range(3))
-        res["one_run"] = dict(paper, python_start=start, imports=imports,
-                              ratio=paper["wall"] / (2 * paper["integration"] + start))
+        # the floor: a process that only imports the libraries such a run needs (the solver,
+        # the graph, the compiled kernel's compiler) and then integrates for as long as the run
+        libraries = min(_timed([sys.executable, "-c", LIBRARIES])[0] for _ in range(3))
+        two = 2 * paper["integration"] + start
+        res["one_run"] = dict(paper, python_start=start, imports=imports, libraries=libraries,
+                              ratio=paper["wall"] / two,
+                              floor_ratio=(libraries + paper["integration"]) / two)
         return res
     finally:
         if own:
@@ -326,6 +336,9 @@ def goal_ratios(res):
     out.append(("formation-sim run --engine fused --no-plots (paper): process / (2 x "
                 "integration + python start)", o["ratio"], f"<= {GOAL_ONE_RUN:g}",
                 o["ratio"] <= GOAL_ONE_RUN))
+    out.append(("the same, floor: (a process importing numpy, scipy.integrate, networkx and numba "
+                "+ the integration) / (2 x integration + python start)", o["floor_ratio"],
+                f"<= {GOAL_ONE_RUN:g}", o["floor_ratio"] <= GOAL_ONE_RUN))
     return out
 
 
@@ -363,7 +376,10 @@ def goals_table(res):
         + ", ".join(f"{k[8:]} {v:.1f} s" for k, v in c["meta"].items()) + ".",
         f"One run (paper, continuous): process {o['wall']:.2f} s, integration "
         f"{o['integration']:.2f} s, python start {o['python_start']:.2f} s, "
-        f"`import formation.cli` {o['imports']:.2f} s, peak RSS {_mb(o['rss_kb'])}.",
+        f"`import formation.cli` {o['imports']:.2f} s, peak RSS {_mb(o['rss_kb'])}; a process "
+        f"that only imports what the run needs (`python -c \"{LIBRARIES}\"`) takes "
+        f"{o['libraries']:.2f} s, so (that + the integration) / (2 x integration + python "
+        f"start) = {o['floor_ratio']:.2f}: the floor of any such process.",
     ]
     return "\n".join(lines)
 
