@@ -131,3 +131,16 @@ def test_plain_pytest_runs_a_test_file(tmp_path, how):
                           text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert " passed" in proc.stdout and "error" not in proc.stdout.lower(), proc.stdout
+
+
+def test_pytest_on_the_checkout_from_elsewhere_collects_the_suite_and_nothing_else(tmp_path):
+    """`python -m pytest ROOT` from another folder collects what plain `pytest` does (the
+    testpaths), not benchmarks/ (whose modules import `benchmarks.*`: a collection error)."""
+    proc = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p",
+                           "no:cacheprovider", str(ROOT)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr
+    ids = [line for line in proc.stdout.splitlines() if "::" in line]
+    testpaths = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"][
+        "ini_options"]["testpaths"]
+    assert ids and {Path(i.split("::")[0]).parts[0] for i in ids} == set(testpaths)
