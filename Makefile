@@ -30,7 +30,7 @@ test-lower: pyproject.toml constraints/lower-bounds.txt
 	$(PYTHON) -m venv .venv-lower
 	.venv-lower/bin/python -m pip install --quiet --upgrade pip
 	.venv-lower/bin/python -m pip install --quiet -c constraints/lower-bounds.txt \
-		-e '.[test,sweep,ros,irsim,video]'
+		-e '.[test,sweep,ros,irsim,video,baselines,live]'
 	.venv-lower/bin/python -m pip list --format=freeze > .venv-lower/versions.txt
 	MPLBACKEND=Agg .venv-lower/bin/python -m pytest -q -p no:cacheprovider
 

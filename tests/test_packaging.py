@@ -144,3 +144,20 @@ def test_pytest_on_the_checkout_from_elsewhere_collects_the_suite_and_nothing_el
     testpaths = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["pytest"][
         "ini_options"]["testpaths"]
     assert ids and {Path(i.split("::")[0]).parts[0] for i in ids} == set(testpaths)
+
+
+def test_make_test_and_make_test_lower_install_every_extra():
+    """README: `make test` installs every extra, and `make test-lower` installs them all on
+    constraints/lower-bounds.txt (which pins every extra's lower bound)."""
+    import re
+
+    extras = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"])
+    make = (ROOT / "Makefile").read_text().replace("\\\n", " ")
+    installs = {}
+    for target, body in re.findall(r"^(\S+):[^\n]*\n((?:\t[^\n]*\n)+)", make, re.M):
+        found = re.findall(r"pip install [^\n]*?-e '\.\[([^\]]*)\]'", body)
+        if found:
+            installs[target] = set(found[0].split(","))
+    assert installs["test-lower"] == extras, installs
+    assert installs["$(VENV)/.installed-test"] == extras, installs
