@@ -548,8 +548,9 @@ def samples_table(loop):
     W = np.array([c[1] for c in cmds], dtype=float).reshape(K, n)
     ix = loop.eng.layout.index
     names, cols = ["k", "t"], [np.array(loop.ks, dtype=float), ts]
-    for r in ([loop.robot] if isinstance(loop, RobotLoop) else loop.names):
-        i = loop.names.index(r)
+    for i, r in enumerate(loop.names):
+        if isinstance(loop, RobotLoop) and r != loop.robot:
+            continue
         names += [f"{r}.{c}" for c in ("x", "y", "theta", "v", "omega")]
         cols += [X[ix["x"][i], :K], X[ix["y"][i], :K], X[ix["theta"][i], :K], V[:, i], W[:, i]]
     return names, np.column_stack(cols)

@@ -733,9 +733,9 @@ def network_metrics(result, scenario):
     topo = topology(scenario.graph(), scenario.leader)
     names = list(topo.followers)
     radio = Radio(radio_edges(csr_rows(topo.M_sparse)), scenario.network)
-    labels = list(result.arrays.output_labels)
-    PX = Y[[labels.index(f"{r}_x") for r in names]]
-    PY = Y[[labels.index(f"{r}_y") for r in names]]
+    row = {label: k for k, label in enumerate(result.arrays.output_labels)}  # not list.index: N^2
+    PX = Y[[row[f"{r}_x"] for r in names]]
+    PY = Y[[row[f"{r}_y"] for r in names]]
     rep = radio_report(radio, PX, PY, float(scenario.control.period), len(names),
                        silence=RADIO_SILENCE_SECONDS)
     rep["robots"] = {names[i]: v for i, v in rep["robots"].items()}

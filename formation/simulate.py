@@ -467,9 +467,15 @@ def _barrier_violations(eng, t, X):
     fz = eng if hasattr(eng, "barrier_violations") else build_fused(
         scenario=eng.formation.scenario, kernel="numpy")
     if fz is not eng:
-        rows = [list(eng.state_labels).index(s) for s in fz.state_labels]
+        rows = _rows_by_label(eng.state_labels, fz.state_labels)
         X = X[rows]
     return dict(zip(fz.formation.robots, fz.barrier_violations(t, X).tolist()))
+
+
+def _rows_by_label(labels, wanted):
+    """The position in ``labels`` of each label of ``wanted`` (one dict, not list.index: N^2)."""
+    where = {label: k for k, label in enumerate(labels)}
+    return [where[s] for s in wanted]
 
 
 def _sampled_violations(eng, X, n_samples):
@@ -477,7 +483,7 @@ def _sampled_violations(eng, X, n_samples):
     held nu breaks a barrier row (§19): replayed by the fused loop on arrays on the run's
     own states (mapped by label), so every engine is judged by the same rows."""
     sf = build_sampled(scenario=eng.formation.scenario, kernel="numpy")
-    rows = [list(eng.state_labels).index(s) for s in sf.state_labels]
+    rows = _rows_by_label(eng.state_labels, sf.state_labels)
     return sf.replay_violations(np.asarray(X)[rows], n_samples)
 
 

@@ -136,3 +136,46 @@ def test_the_private_read_check_can_fail(tmp_path):
     probe.write_text("class K:\n    def g(self, other):\n        return self._a, other._a\n"
                      "def f(fz):\n    return fz._idx\n")
     assert _private_reads(probe) == ["probe.py:5: fz._idx"]
+
+
+def _index_in_loops(path):
+    """``seq.index(...)`` inside a loop or a comprehension: O(len(seq)) per item, N^2 over the
+    robots (issue 21: no quadratic step in a run). A module constant (UPPER_CASE) or a
+    literal of fixed size is not counted."""
+    bad = []
+
+    def fixed(call):
+        r = call.func.value
+        return isinstance(r, ast.Constant) or (isinstance(r, ast.Name) and r.id.isupper())
+
+    def visit(node, looping):
+        if (looping and isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "index" and not fixed(node)):
+            where = path.relative_to(ROOT) if path.is_relative_to(ROOT) else path.name
+            bad.append(f"{where}:{node.lineno}: {ast.unparse(node)}")
+        loop = isinstance(node, (ast.For, ast.While, ast.ListComp, ast.SetComp, ast.DictComp,
+                                 ast.GeneratorExp))
+        for child in ast.iter_child_nodes(node):
+            visit(child, (looping or loop) and not isinstance(child, (ast.FunctionDef,
+                                                                      ast.Lambda)))
+
+    visit(ast.parse(path.read_text()), False)
+    return bad
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_no_list_index_in_a_loop(module):
+    bad = _index_in_loops(MODULES[module])
+    assert not bad, "\n".join(bad)
+
+
+def test_the_list_index_check_can_fail(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("NAMES = ['a']\n"
+                     "def f(labels, names):\n"
+                     "    ok = [NAMES.index(n) for n in names] + ['xy'.index(n) for n in names]\n"
+                     "    for n in names:\n"
+                     "        labels.index(n)\n"
+                     "    return [list(labels).index(n) for n in names], labels.index('a')\n")
+    assert _index_in_loops(probe) == ["probe.py:5: labels.index(n)",
+                                      "probe.py:6: list(labels).index(n)"]
