@@ -38,7 +38,7 @@ import numpy as np
 
 from .trace import TRACE, Var
 
-__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace", "wrap"]
+__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace", "wrap", "unwrap"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -77,6 +77,22 @@ def wrap(a, xp=None):
     r = xp.fmod(a, _TWO_PI)
     r = xp.where(r > math.pi, r - _TWO_PI, r)
     return xp.where(r < -math.pi, r + _TWO_PI, r)
+
+
+def unwrap(theta, previous, xp=None):
+    """The angle equal to ``theta`` modulo 2 pi that is closest to ``previous``:
+    ``previous + wrap(theta - previous)``.
+
+    A heading reported wrapped (ir-sim's state, a quaternion's yaw) made continuous
+    against the last one, as the law's theta is. Floats or arrays, in the namespace ``xp``
+    as for :func:`wrap`.
+
+    Examples
+    --------
+    >>> round(unwrap(-3.1, 3.1), 6), round(unwrap(0.5, 2 * math.pi), 12)
+    (3.183185, 6.78318530718)
+    """
+    return previous + wrap(theta - previous, xp)
 
 
 #: The ``math`` module for one robot's Python floats.

@@ -78,7 +78,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blocks.numerics import ARRAYS, wrap
+from blocks.numerics import ARRAYS, unwrap
 from blocks.robot import body_velocity, euler_step
 
 from .refusal import MissingExtra, require
@@ -400,7 +400,7 @@ def collision_onsets(irsim_collisions, scenario, period):
 
 def _unwrap(theta_irsim, theta_prev):
     """ir-sim's heading (wrapped) as the continuous heading closest to the last one."""
-    return theta_prev + wrap(np.asarray(theta_irsim, dtype=float) - theta_prev, ARRAYS)
+    return unwrap(np.asarray(theta_irsim, dtype=float), theta_prev, ARRAYS)
 
 
 def simulate_irsim(eng, t_final=None, *, output_step=None, x0=None, verbose=False):

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blocks.numerics import ARRAYS, wrap
+from blocks.numerics import ARRAYS, unwrap
 from blocks.robot import body_velocity
 from graphs.reader import did_you_mean, read_toml
 from graphs.scenario import ScenarioError, parse_scenario
@@ -205,7 +205,7 @@ class _Poses:
         P = np.asarray(poses, dtype=float)
         ix, iy, it = self.ix
         X[ix], X[iy] = P[..., 0], P[..., 1]
-        X[it] = X[it] + wrap(P[..., 2] - X[it], ARRAYS)  # the yaw is wrapped; theta is not
+        X[it] = unwrap(P[..., 2], X[it], ARRAYS)  # the yaw is wrapped; theta is not
         return X
 
 
