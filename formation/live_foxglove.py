@@ -249,7 +249,7 @@ class FoxgloveView:
                         continue
                     edges += [Point3(x=float(h[0]), y=float(h[1]), z=0.0),
                               Point3(x=float(sx[i]), y=float(sy[i]), z=0.0)]
-            if lay.LU[i].sum() > 1e-12:  # ... and the leader's point for a pinned robot
+            if lay.robots[i].gains.pinned:  # ... and the leader's point for a pinned robot
                 edges += [Point3(x=float(ref[0]), y=float(ref[1]), z=0.0),
                           Point3(x=float(sx[i]), y=float(sy[i]), z=0.0)]
         if edges:
