@@ -148,9 +148,11 @@ def test_random_swap_keeps_its_robots_apart():
 def test_a_scenario_file_runs_for_every_seed(tmp_path):
     from graphs.scenario import load_scenario
 
-    src = "examples/swap_places.toml"
-    doc = _suite(scenarios__0={"kind": "scenario", "file": str(__import__("pathlib").Path(src)
-                                                                   .resolve())})
+    from pathlib import Path
+
+    # the checkout's example, wherever pytest is started from
+    src = str(Path(__file__).resolve().parents[2] / "examples" / "swap_places.toml")
+    doc = _suite(scenarios__0={"kind": "scenario", "file": src})
     suite = parse_suite(doc, source="s.toml")
     runs = expand_suite(suite)
     base = load_scenario(src)
