@@ -160,8 +160,10 @@ def _moving_refusal(scenario, source):
 
     Examples
     --------
+    >>> from pathlib import Path
     >>> from graphs.scenario import load_scenario
-    >>> doc = load_scenario("examples/person_crossing.toml").to_document()
+    >>> example = Path(__file__).resolve().parents[1] / "examples" / "person_crossing.toml"
+    >>> doc = load_scenario(example).to_document()
     >>> doc["simulation"]["t_final"] = 2.0
     >>> doc["obstacles"][1]["center"] = ["2.1", "-6 + sqrt(2.01 - t)"]
     >>> from graphs.scenario import parse_scenario
@@ -215,8 +217,10 @@ def obstacle_path_points(scenario, t_final, count=200):
 
     Examples
     --------
+    >>> from pathlib import Path
     >>> from graphs.scenario import load_scenario
-    >>> pts = obstacle_path_points(load_scenario("examples/person_crossing.toml"), 10.0, count=2)
+    >>> example = Path(__file__).resolve().parents[1] / "examples" / "person_crossing.toml"
+    >>> pts = obstacle_path_points(load_scenario(example), 10.0, count=2)
     >>> [(round(x, 6), round(y, 6)) for x, y in pts]   # the box (4, 1.1) +- 1, the person
     ... # (2.1, -6 + 0.9 t) +- 0.6, at t = 0 and 10
     [(3.0, 0.1), (3.0, 0.1), (5.0, 2.1), (5.0, 2.1), (1.5, -6.6), (1.5, 2.4), (2.7, -5.4), (2.7, 3.6)]
