@@ -81,11 +81,11 @@ def first_fault(ts, codes, robots):
     codes = np.asarray(codes)
     if codes.size == 0:
         return None, None
-    bad = np.flatnonzero((codes != 0).any(axis=0))
+    bad = np.flatnonzero((codes != FaultCode.OK).any(axis=0))
     if bad.size == 0:
         return None, None
     j = int(bad[0])
-    k = int(np.flatnonzero(codes[:, j] != 0)[0])
+    k = int(np.flatnonzero(codes[:, j] != FaultCode.OK)[0])
     t, code = float(ts[j]), int(round(float(codes[k, j])))
     robot = robots[k]
     return j, Fault(t, robot, Cause.from_code(code),

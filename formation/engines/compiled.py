@@ -67,7 +67,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from blocks.controller import ControllerGains
+from blocks.controller import ControllerGains, FaultCode
 from blocks.network import held, radio_edges
 from blocks.trace import KERNEL_SIGNATURE, TRACE, Tape, Var, compile_kernel, numba_available
 
@@ -446,7 +446,7 @@ class SampleKernel:
                 nout=self.out.size, ns=ns, nn=3 * n, ref=self._ref_at, flag=self._flag,
                 nu=self._heard_at - self._ref_at,
                 n2=2 * n, heard=self._heard_at, nsig=n * nsig, sent=n * nsig + ns, n=n,
-                per=nsig, fault=_FAULT, x=n * nsig)
+                per=nsig, fault=_FAULT, ok=float(FaultCode.OK), x=n * nsig)
             self._loop = compile_kernel([(self.source, "sample_kernel", KERNEL_SIGNATURE),
                                          (src, "sample_loop", _LOOP_SIGNATURE)])["sample_loop"]
         return self._loop
@@ -585,7 +585,7 @@ _LOOP = '''def sample_loop(inputs, x0, noise, refs, delay, stop, X, S, sent, inf
             done = k + 1
             bad = False
             for f in range({n}):
-                if o[{per} * f + {fault}] != 0.0:
+                if o[{per} * f + {fault}] != {ok!r}:
                     bad = True
             if bad:
                 if kf < 0:

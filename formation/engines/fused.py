@@ -57,8 +57,8 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
-from blocks.controller import (ControllerGains, consensus_error, control_law, known_rate,
-                               reported_signals)
+from blocks.controller import (ControllerGains, FaultCode, consensus_error, control_law,
+                               known_rate, reported_signals)
 from blocks.estimator import STATES as ESTIMATOR_STATES
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
@@ -293,7 +293,8 @@ class FusedFormation:
             (wr, wl, zd, adx, ady, ddx, ddy, ex, ey, code, det_ij, det_q, scale, active, speed,
              speed_nom) = law
             if "nu" in applied and not two:  # the applied nu (scaled, §13) against the rows
-                applied["broken"] = (code == 0) & applied_broken(  # the filter's: no new query
+                # the filter's rows: no new query
+                applied["broken"] = (code == FaultCode.OK) & applied_broken(
                     geo, applied, sx, sy, sx, sy, scale * applied["nu"][0],
                     scale * applied["nu"][1])
             xd, yd, thd = unicycle_rates(th, wr, wl, G.r, G.b)

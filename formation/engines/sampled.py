@@ -36,7 +36,7 @@ import weakref
 
 import numpy as np
 
-from blocks.controller import delayed_consensus_error, known_rate, reported_signals
+from blocks.controller import FaultCode, delayed_consensus_error, known_rate, reported_signals
 from blocks.estimator import STATES as ESTIMATOR_STATES, estimate_after_hold
 from blocks.network import Radio, held_consensus_error, radio_edges
 from blocks.numerics import ARRAYS
@@ -238,7 +238,7 @@ class SampledFormation:
                 scale = out[SAMPLE_SIGNALS.index("scale")]
                 nux, nuy = scale * applied["nu"][0], scale * applied["nu"][1]
                 # the filter's own rows: no second query (barriers.applied_broken)
-                broken = (np.asarray(out[FAULT]) == 0) & applied_broken(
+                broken = (np.asarray(out[FAULT]) == FaultCode.OK) & applied_broken(
                     geo, applied, sx, sy, hsx, hsy, nux, nuy)
                 self.barrier_violations = self.barrier_violations + broken
         sig = np.array([np.broadcast_to(np.asarray(v, dtype=float), (self.n,)) for v in out])

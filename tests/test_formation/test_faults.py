@@ -524,3 +524,21 @@ def test_numerical_failures_are_told_from_bugs_by_kind_and_origin(module, exc, n
     from formation.faults import is_numerical_failure
 
     assert is_numerical_failure(_raised_from(module, exc)) is numerical
+
+
+def test_first_fault_takes_the_engines_float_codes_in_time_then_graph_order():
+    """formation.faults.first_fault on the law's ``fault`` output as the engines give it
+    (floats, robots x times): the first time with any robot not OK, and at that time the
+    first robot in graph order; all OK (0.0) is no fault."""
+    from blocks.controller import FaultCode
+    from formation.faults import Cause, first_fault
+
+    ok, fold, coll = float(FaultCode.OK), float(FaultCode.FOLD), float(FaultCode.COLLISION)
+    codes = np.array([[ok, ok, fold, fold],
+                      [ok, ok, ok, coll],
+                      [ok, ok, coll, ok]])
+    j, fault = first_fault([0.0, 0.5, 1.0, 1.5], codes, ["a", "b", "c"])
+    assert (j, fault.t, fault.robot, fault.cause) == (2, 1.0, "a", Cause.FOLD)
+    j, fault = first_fault([0.0, 0.5, 1.0, 1.5], codes[1:], ["b", "c"])
+    assert (j, fault.robot, fault.cause) == (2, "c", Cause.COLLISION)
+    assert first_fault([0.0, 0.5], np.zeros((3, 2)), ["a", "b", "c"]) == (None, None)
