@@ -93,6 +93,7 @@ __all__ = [
     "FOLD_MARGIN",
     "margin",
     "barrier_pad",
+    "obstacle_reach",
     "obstacle_gap",
     "in_contact",
     "obstacle_clearance",
@@ -160,14 +161,35 @@ def barrier_pad(body_radius, omega1):
     return body_radius + margin(omega1)
 
 
+def obstacle_reach(inner_radius, body_radius):
+    """``r_o + rho_i``: the contact reach of robot i against an obstacle (§17).
+
+    Robot i touches obstacle k when the distance from its real position s
+    (not s_bar) to the centre drops below this (:func:`in_contact`): the
+    obstacle's inner radius plus the robot's body radius. It is the circle
+    round the centre that a robot's centre must stay out of; the barrier
+    keeps s_bar further out, by the margin as well (:func:`obstacle_clearance`
+    of :func:`barrier_pad`). Floats or arrays (broadcasting).
+
+    Examples
+    --------
+    >>> obstacle_reach(0.5, 0.25)
+    0.75
+    >>> obstacle_reach(0.5, np.array([[0.0], [0.1]])).tolist()
+    [[0.5], [0.6]]
+    """
+    return inner_radius + body_radius
+
+
 def in_contact(distance, reach):
     """The contact test of docs/departures.md §17: True while ``distance < reach``.
 
     ``distance`` is between real positions s (not s_bar): to an obstacle's
-    centre with ``reach = r_o + rho_i``, to another robot with ``reach = rho_i +
-    rho_j``. Touching (equality) is not a contact; with ``body_radius`` 0 two
-    robots are in contact only at a distance below 0, never. A NaN distance
-    is not a contact. Floats or arrays (elementwise).
+    centre with ``reach = r_o + rho_i`` (:func:`obstacle_reach`), to another
+    robot with ``reach = rho_i + rho_j``. Touching (equality) is not a
+    contact; with ``body_radius`` 0 two robots are in contact only at a
+    distance below 0, never. A NaN distance is not a contact. Floats or
+    arrays (elementwise).
 
     Examples
     --------

@@ -30,6 +30,7 @@ from _common import out_path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from blocks.safety import obstacle_reach
 from formation.engines import build_system
 from formation.metrics import formation_errors, run_metrics
 from formation.simulate import simulate
@@ -115,8 +116,8 @@ def _panel(ax, res, sc, numbers, title):
     o = sc.obstacles[0]
     body = sc.robots[0].body_radius
     ax.add_patch(plt.Circle(o.center, o.inner_radius, color="0.55", alpha=0.7, lw=0))
-    ax.add_patch(plt.Circle(o.center, o.inner_radius + body, fill=False, ls="--", color="0.3",
-                            lw=0.8))
+    ax.add_patch(plt.Circle(o.center, obstacle_reach(o.inner_radius, body), fill=False,
+                            ls="--", color="0.3", lw=0.8))
     k_end = int(np.flatnonzero(show)[-1])
     srx, sry = res.signal("ref_sr_x"), res.signal("ref_sr_y")
     slots = np.array([(srx[k_end] - r.offset[0], sry[k_end] - r.offset[1]) for r in sc.robots])

@@ -31,6 +31,7 @@ from _common import out_path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from blocks.safety import obstacle_reach
 from formation.engines import build_system
 from formation.metrics import formation_errors, run_metrics
 from formation.plots import plot_trajectories
@@ -83,8 +84,8 @@ def _figure(res, off, scenario, path):
     o = scenario.obstacles[0]
     body = scenario.robots[0].body_radius
     ax.add_patch(plt.Circle(o.center, o.inner_radius, color="0.6", alpha=0.6, lw=0))
-    ax.add_patch(plt.Circle(o.center, o.inner_radius + body, fill=False, ls="--", color="r",
-                            lw=0.8, label="contact: $r_o$ + body radius"))
+    ax.add_patch(plt.Circle(o.center, obstacle_reach(o.inner_radius, body), fill=False,
+                            ls="--", color="r", lw=0.8, label="contact: $r_o$ + body radius"))
     colors = [line.get_color() for line in ax.get_lines()[1:1 + 2 * len(scenario.robots):2]]
     for r, c in zip(scenario.robots, colors):
         ax.plot(_sig(off, f"{r.name}_x"), _sig(off, f"{r.name}_y"), ":", color=c, lw=1.0)

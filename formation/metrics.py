@@ -23,7 +23,8 @@ import numpy as np
 
 from scipy.spatial import cKDTree
 
-from blocks.safety import in_contact, inside_polygon, margin, obstacle_gap, segments_cross
+from blocks.safety import (in_contact, inside_polygon, margin, obstacle_gap, obstacle_reach,
+                           segments_cross)
 from blocks.transformer import transverse_point
 from graphs.builder import wall_of_segment, wall_segments
 
@@ -224,7 +225,8 @@ def collisions(response, scenario):
     """Contacts judged on the real positions s (docs/departures.md §17).
 
     Robot i hits obstacle k while :func:`blocks.safety.in_contact` of
-    ``|s_i - c_k|`` and ``r_o,k + body_radius_i``, and robot j while that of
+    ``|s_i - c_k|`` and ``r_o,k + body_radius_i``
+    (:func:`blocks.safety.obstacle_reach`), and robot j while that of
     ``|s_i - s_j|`` and ``body_radius_i + body_radius_j``. One entry
     ``{t, robot, with}`` per contact episode, at its first row of the output
     grid; a pair of robots is listed once (``robot`` first in scenario order).
@@ -250,8 +252,8 @@ def collisions(response, scenario):
     out = []
     cx, cy = obstacle_paths(scenario, t)
     for k, o in enumerate(scenario.obstacles):
-        inside = in_contact(np.hypot(X - cx[k], Y - cy[k]),
-                            o.inner_radius + rho[:, None])
+        reach_k = obstacle_reach(o.inner_radius, rho[:, None])
+        inside = in_contact(np.hypot(X - cx[k], Y - cy[k]), reach_k)
         for i, j in zip(*np.nonzero(_starts(inside))):
             out.append({"t": float(t[j]), "robot": names[i], "with": f"obstacle {k}"})
     reach = 2.0 * float(rho.max(initial=0.0))

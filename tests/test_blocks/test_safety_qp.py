@@ -461,6 +461,31 @@ def test_scale_invariance():
 
 # ------------------------------------------------------------------ barriers
 
+def test_obstacle_reach_is_where_the_gap_changes_sign_and_inside_the_barriers_clearance():
+    """§17: a robot whose centre is nearer an obstacle's centre than r_o + rho (and only
+    then) is in contact, which is where the body-to-surface gap is negative; the barrier
+    keeps s_bar out by the margin more (§16)."""
+    from blocks.safety import (barrier_pad, in_contact, obstacle_clearance, obstacle_gap,
+                               obstacle_reach)
+
+    rng = np.random.default_rng(4)
+    r_o = rng.uniform(0.1, 1.0, 200)
+    rho = rng.choice([0.0, 0.105, 0.25], 200)
+    d = rng.uniform(0.0, 2.5, 200)
+    ang = rng.uniform(-math.pi, math.pi, 200)
+    x, y = 1.0 + d * np.cos(ang), -2.0 + d * np.sin(ang)
+    reach = obstacle_reach(r_o, rho)
+    np.testing.assert_array_equal(reach, r_o + rho)
+    gap = obstacle_gap(x, y, 1.0, -2.0, r_o, rho)
+    far = np.abs(gap) > 1e-9  # off the boundary, where rounding decides
+    assert 20 < int((gap < 0).sum()) < 180 and far.sum() > 190
+    np.testing.assert_array_equal(in_contact(np.hypot(x - 1.0, y + 2.0), reach)[far],
+                                  (gap < 0)[far])
+    assert obstacle_reach(0.5, 0.25) == 0.75
+    assert obstacle_clearance(0.5, barrier_pad(0.25, 0.1)) == pytest.approx(
+        obstacle_reach(0.5, 0.25) + math.sqrt(2) * 0.1, rel=1e-15)
+
+
 def test_obstacle_barrier_formulas():
     s, c = (2.3, -1.7), (0.4, 0.9)
     r_o, rho, omega1, alpha = 0.5, 0.25, 0.1, 7.5
