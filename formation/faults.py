@@ -22,10 +22,14 @@ import numpy as np
 
 from blocks.controller import FAULTS, FaultCode
 
-__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD", "is_numerical_failure"]
+__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD", "NO_FAULT",
+           "is_numerical_failure"]
 
 #: det(I - J_E) below this (it is 1 away from obstacles) is "close to the fold".
 NEAR_FOLD = 1e-3
+#: ``fault`` and ``fault_message`` of a results.csv row (formation-sim sweep and compare)
+#: whose run completed: a word, not an empty cell (pandas reads "" and "None" as NaN).
+NO_FAULT = "none"
 
 
 class Cause(str, enum.Enum):

@@ -38,7 +38,7 @@ again run by run, so that only the run that kills a worker is ``lost``.
   (the cause: a :class:`formation.faults.Cause` name, ``refused``,
   ``exception`` or ``lost``, a task Dask lost) and ``fault_message``; the
   others go on. A run that completed has ``fault`` and ``fault_message``
-  ``"none"`` (:data:`NO_FAULT`, a word and not an empty cell, so that both
+  ``"none"`` (:data:`formation.faults.NO_FAULT`, a word and not an empty cell, so that both
   columns load as strings with a plain ``pandas.read_csv``).
 - Ctrl-C cancels the remaining runs, writes the rows finished so far and
   exits 130.
@@ -89,6 +89,7 @@ from os import _exit as _exit_process  # documented: exit without cleanup handle
 
 import numpy as np
 
+from .faults import NO_FAULT
 from .refusal import (PROG, MissingExtra, cluster_problem, out_folder_problem, refuse, require,
                       warn_line)
 
@@ -104,8 +105,6 @@ NETWORK_COLUMNS = ("packets_sent", "packets_lost", "packets_out_of_range", "mean
 FAULTS = {"refused": "the engine refused the scenario, or its initial state is unusable",
           "exception": "the task raised",
           "lost": "Dask lost the task (a worker died, or it was cancelled)"}
-#: ``fault`` and ``fault_message`` of a row that completed (pandas reads "" and "None" as NaN).
-NO_FAULT = "none"
 #: Packages whose versions the workers of ``--scheduler`` must share with the client.
 SAME_VERSIONS = ("formation-tf", "control", "numpy", "scipy", "networkx")
 #: Seconds to wait for a scheduler to answer, and for its first worker.

@@ -20,6 +20,7 @@ import tomllib
 import numpy as np
 
 from ..baselines import BaselineRefused, UnsafeStart, run_controller
+from ..faults import NO_FAULT
 from ..refusal import PROG, require
 from .scores import ROW_METRICS, run_scores
 
@@ -29,8 +30,6 @@ __all__ = ["COLUMNS", "require_extras", "run_task", "tasks_of", "run_compare", "
 #: The columns of ``results.csv``, in order.
 COLUMNS = ("scenario", "n", "controller", "seed", "run", *ROW_METRICS, "complete", "fault",
            "fault_message", "wall_seconds")
-#: The ``fault`` of a row that completed (a word: pandas reads "" and "None" as NaN).
-NO_FAULT = "none"
 #: The ``fault`` of a run whose controller cannot start from its poses (its own margins).
 UNSAFE_START = "unsafe_start"
 #: Rows are appended here as they finish (removed once results.csv is written).

@@ -367,3 +367,44 @@ def test_a_row_can_be_recomputed_from_its_run_folder(compared):
         assert run.metrics["compare"]["metrics"]["success"] == bool(row["success"])
         assert list(final) == pytest.approx(list(run.metrics["compare"]
                                                  ["final_distance_to_slot"].values()), abs=1e-8)
+
+
+def test_sweep_and_compare_write_one_no_fault_word_and_compare_imports_neither_dask_nor_pandas():
+    """``fault`` of a completed row: the one formation.faults.NO_FAULT in both tables, a
+    word pandas keeps as a string; importing formation.compare.run (which uses it) loads
+    neither dask nor pandas, nor the sweep."""
+    import io
+    import os
+    import subprocess
+    from pathlib import Path
+
+    import pandas as pd
+
+    root = Path(__file__).resolve().parents[2]
+    probe = ("import json, sys\n"
+             "import formation.compare.run as c\n"
+             "import formation.faults as f\n"
+             "mods = [m for m in ('dask', 'distributed', 'pandas', 'formation.sweep')"
+             " if m in sys.modules]\n"
+             "print(json.dumps({'same': c.NO_FAULT is f.NO_FAULT, 'mods': mods}))\n")
+    env = dict(os.environ, PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env,
+                       cwd=root, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"same": True, "mods": []}
+
+    import formation.compare.run as compare_run
+    import formation.faults as faults
+    import formation.sweep as sweep
+
+    assert sweep.NO_FAULT is compare_run.NO_FAULT is faults.NO_FAULT
+    # equal strings are often the same object anyway: the definitions are counted too
+    import ast
+
+    defined = sorted(str(f.relative_to(root)) for f in (root / "formation").rglob("*.py")
+                     for node in ast.walk(ast.parse(f.read_text()))
+                     if isinstance(node, ast.Assign)
+                     and any(getattr(t, "id", None) == "NO_FAULT" for t in node.targets))
+    assert defined == ["formation/faults.py"]
+    table = pd.read_csv(io.StringIO(f"fault,fault_message\n{faults.NO_FAULT},{faults.NO_FAULT}\n"))
+    assert table.isna().sum().sum() == 0 and list(table.iloc[0]) == [faults.NO_FAULT] * 2
