@@ -148,7 +148,13 @@ class Stop:
 
 def _log_dir():
     """ROS 2 writes its logs to ``$ROS_LOG_DIR`` or ``~/.ros/log``: a writable one, or a
-    temporary folder (rclpy cannot start without one)."""
+    temporary folder (rclpy cannot start without one).
+
+    The temporary folder is the process's own, made by :func:`tempfile.mkdtemp`
+    (mode 0700, a name nobody can guess): never a fixed name in the shared
+    temporary folder, where another user could have put a symbolic link first.
+    It is set as ``$ROS_LOG_DIR``, so the process makes one at most.
+    """
     if os.environ.get("ROS_LOG_DIR"):
         return
     home = os.environ.get("ROS_HOME") or os.path.join(os.path.expanduser("~"), ".ros")
@@ -156,7 +162,7 @@ def _log_dir():
     while probe and not os.path.exists(probe):
         probe = os.path.dirname(probe)
     if not (os.environ.get("HOME") and probe and os.access(probe, os.W_OK)):
-        os.environ["ROS_LOG_DIR"] = os.path.join(tempfile.gettempdir(), "formation-ros-log")
+        os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="formation-ros-log-")
 
 
 class Session:

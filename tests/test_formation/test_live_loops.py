@@ -220,6 +220,60 @@ def test_yaw_from_the_quaternion():
     assert abs(yaw_of(q) - math.atan2(R10, R00)) < 1e-15
 
 
+@pytest.mark.parametrize("home", ["unset", "read-only"])
+def test_without_a_writable_home_ros_logs_go_to_a_private_folder_not_a_fixed_tmp_name(
+        home, tmp_path, monkeypatch):
+    """rclpy needs a log folder: without a writable home, a folder of the process's own
+    (owned by this user, mode 0700), not the fixed name another user could plant a link at."""
+    import os
+    import stat
+    import tempfile
+
+    from formation.live_ros import _log_dir
+
+    shared = tmp_path / "tmp"
+    shared.mkdir()
+    elsewhere = tmp_path / "someone-elses"
+    elsewhere.mkdir()
+    (shared / "formation-ros-log").symlink_to(elsewhere)  # planted at the old fixed name
+    monkeypatch.setattr(tempfile, "tempdir", str(shared))
+    monkeypatch.setenv("ROS_LOG_DIR", "")
+    monkeypatch.delenv("ROS_HOME", raising=False)
+    if home == "unset":
+        monkeypatch.delenv("HOME")
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root may write to any folder: there is no read-only home")
+        locked = tmp_path / "home"
+        locked.mkdir(mode=0o500)
+        monkeypatch.setenv("HOME", str(locked))
+    _log_dir()
+    chosen = os.environ["ROS_LOG_DIR"]
+    assert os.path.dirname(chosen) == str(shared)
+    assert os.path.basename(chosen) != "formation-ros-log"
+    st = os.lstat(chosen)
+    assert stat.S_ISDIR(st.st_mode) and not stat.S_ISLNK(st.st_mode)
+    assert st.st_uid == os.getuid() and stat.S_IMODE(st.st_mode) == 0o700
+    assert list(elsewhere.iterdir()) == []
+    _log_dir()  # set now: the process makes one folder at most
+    assert os.environ["ROS_LOG_DIR"] == chosen and len(list(shared.iterdir())) == 2
+
+
+def test_a_writable_home_or_a_given_log_folder_is_left_to_ros(tmp_path, monkeypatch):
+    import os
+
+    from formation.live_ros import _log_dir
+
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "given"))
+    _log_dir()
+    assert os.environ["ROS_LOG_DIR"] == str(tmp_path / "given")
+    monkeypatch.delenv("ROS_LOG_DIR")
+    monkeypatch.delenv("ROS_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    _log_dir()  # ~/.ros/log, made by ROS itself
+    assert "ROS_LOG_DIR" not in os.environ
+
+
 def test_the_live_table():
     s = parse_live({"cmd_vel": "twist_stamped", "namespace": "/fleet/", "odom_timeout": 0.25})
     assert s.topic("r2", "cmd_vel") == "/fleet/r2/cmd_vel" and s.timeout(0.02) == 0.25
