@@ -22,10 +22,14 @@ import numpy as np
 
 from blocks.controller import FAULTS, FaultCode
 
-__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD", "is_numerical_failure"]
+__all__ = ["Cause", "Fault", "first_fault", "nearest_fold", "NEAR_FOLD", "NO_FAULT",
+           "is_numerical_failure"]
 
 #: det(I - J_E) below this (it is 1 away from obstacles) is "close to the fold".
 NEAR_FOLD = 1e-3
+#: ``fault`` and ``fault_message`` of a results.csv row (formation-sim sweep and compare)
+#: whose run completed: a word, not an empty cell (pandas reads "" and "None" as NaN).
+NO_FAULT = "none"
 
 
 class Cause(str, enum.Enum):
@@ -81,11 +85,11 @@ def first_fault(ts, codes, robots):
     codes = np.asarray(codes)
     if codes.size == 0:
         return None, None
-    bad = np.flatnonzero((codes != 0).any(axis=0))
+    bad = np.flatnonzero((codes != FaultCode.OK).any(axis=0))
     if bad.size == 0:
         return None, None
     j = int(bad[0])
-    k = int(np.flatnonzero(codes[:, j] != 0)[0])
+    k = int(np.flatnonzero(codes[:, j] != FaultCode.OK)[0])
     t, code = float(ts[j]), int(round(float(codes[k, j])))
     robot = robots[k]
     return j, Fault(t, robot, Cause.from_code(code),
