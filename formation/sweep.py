@@ -768,6 +768,9 @@ def _jsonable(o):
 SAME_VALUE = 1e-12
 #: Histograms have at most this many bins (and at least 5).
 MAX_BINS = 20
+#: A value beyond ±this in a panel is named, not drawn (a blow-up; and an axis reaching the
+#: largest float is one matplotlib 3.8, the lower bound, cannot tick).
+DRAW_MAX = 1e300
 
 
 def _worst(table, robots, metric):
@@ -777,10 +780,11 @@ def _worst(table, robots, metric):
 
 
 def _drawable(y):
-    """``(y with inf as NaN, how many were inf)``: matplotlib scales nothing to an inf."""
+    """``(y with inf and what lies beyond ±DRAW_MAX as NaN, how many)``: matplotlib scales
+    nothing to an inf, and matplotlib 3.8 cannot tick an axis that reaches the largest float."""
     y = np.asarray(y, dtype=float)
-    inf = np.isinf(y)
-    return np.where(inf, np.nan, y), int(inf.sum())
+    out = np.abs(y) > DRAW_MAX  # inf too; NaN compares False
+    return np.where(out, np.nan, y), int(out.sum())
 
 
 def _one_value(vals):
@@ -806,6 +810,8 @@ def _bin_edges(vals):
     [19.98, 20.02]
     >>> len(_bin_edges(np.arange(100.0))) - 1
     20
+    >>> _bin_edges(np.array([5e-324, 5e-324])).tolist()  # 1e-3 of it is 0: a bin of width 1
+    [-0.5, 0.5]
     """
     big = np.finfo(float).max
     c = _one_value(vals)
@@ -817,7 +823,9 @@ def _bin_edges(vals):
         if np.all(edges[1:] > edges[:-1]):
             return edges
         c = lo
-    w = 1e-3 * abs(c) if c else 0.5
+    w = 1e-3 * abs(c)
+    if not (abs(c) > 1e-300 and c - w < c + w):  # zero, or so small that 1e-3 of it underflows
+        w = 0.5
     return np.clip(np.array([c - w, c + w]), -big, big)
 
 
@@ -892,7 +900,7 @@ def summary_figure(table, sweep, path):
                 if len(robots) > 1 and metric != "collisions":
                     ax.legend(fontsize=7)
                 if inf:
-                    notes.append(f"{inf} values inf: not drawn")
+                    notes.append(f"{inf} values inf or beyond ±{DRAW_MAX:g}: not drawn")
                 if not drawn:
                     notes.append("no finite value")
             elif kind == "2d":
@@ -926,14 +934,14 @@ def summary_figure(table, sweep, path):
                 if metric != "collisions":
                     ax.set_title(f"{metric.replace('_', ' ')} (worst robot)", fontsize=10)
                 if inf:
-                    notes.append(f"{inf} values inf: not drawn")
+                    notes.append(f"{inf} values inf or beyond ±{DRAW_MAX:g}: not drawn")
                 if not np.isfinite(z).any():
                     notes.append("no finite value")
                 if not have.all():
                     notes.append(f"{int((~have).sum())} runs without a row (-)")
             else:  # random draws: a histogram per grid point (pooled beyond 6 points)
                 m = max(sweep.samples, 1)
-                y = worst(metric)
+                y = _drawable(worst(metric))[0]
                 groups = (range(sweep.n_grid) if 1 < sweep.n_grid <= 6 else [None])
                 labelled = False
                 for g in groups:
@@ -946,7 +954,7 @@ def summary_figure(table, sweep, path):
                     odd = int((sel & ~np.isfinite(y)).sum())
                     if odd:
                         notes.append(f"{label + ': ' if label else ''}{odd} complete runs not "
-                                     "finite: not drawn")
+                                     f"finite or beyond ±{DRAW_MAX:g}: not drawn")
                     if not vals.size:
                         continue
                     c = _one_value(vals)

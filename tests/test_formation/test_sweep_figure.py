@@ -148,9 +148,27 @@ def test_the_crash_of_the_issue_draws(tmp_path):
         cols[f"{r}.max_error_second_half"] = rng.uniform(0.1, 0.7, 200)
         cols[f"{r}.min_obstacle_clearance"] = [0.5926402128012189] * 200
         cols[f"{r}.max_abs_wheel"] = np.where(np.arange(200) % 17 == 3, 20.000000000000004, 20.0)
-    with np.errstate(all="raise"):  # numpy's own refusal stays an error here
-        np.testing.assert_raises(ValueError, np.histogram, cols["r1.max_abs_wheel"], 20)
+    if np.lib.NumpyVersion(np.__version__) >= "2.0.0":  # numpy 1.26 (the lower bound) bins it
+        with np.errstate(all="raise"):  # numpy's own refusal stays an error here
+            np.testing.assert_raises(ValueError, np.histogram, cols["r1.max_abs_wheel"], 20)
     table = _table(sweep, cols, [True] * 200, [0] * 200, list(range(200)))
+    summary_figure(table, sweep, str(tmp_path / "s.png"))
+    _check_png(tmp_path / "s.png")
+
+
+@pytest.mark.parametrize("value", [5e-324, -5e-324, 0.0, -np.finfo(float).max,
+                                   np.finfo(float).max, 1e301])
+@pytest.mark.parametrize("alone", [True, False], ids=["one value", "among others"])
+def test_a_column_with_an_extreme_value_draws(tmp_path, value, alone):
+    """A column that is one value so small that a thousandth of it underflows to 0 (a
+    denormal), or zero, or that reaches the largest float, alone or with its opposite among
+    ordinary values:
+    matplotlib 3.8 (the lower bound) failed in tight_layout on an axis reaching -1.8e308
+    (hypothesis found it there)."""
+    sweep = _sweep("random, 3 points", samples=4)
+    cols = {f"r1.{m}": np.linspace(0.1, 0.9, 12) for m in METRICS}
+    cols["r1.min_obstacle_clearance"] = [value] * 12 if alone else [value, -value] + [0.5] * 10
+    table = _table(sweep, cols, [True] * 12, [0] * 12, list(range(12)))
     summary_figure(table, sweep, str(tmp_path / "s.png"))
     _check_png(tmp_path / "s.png")
 
