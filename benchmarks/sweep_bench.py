@@ -121,6 +121,7 @@ PAPER = ROOT / "graphs" / "scenarios" / "paper.toml"
 #: What a fused continuous run of the paper cannot do without: the solver (LSODA), the
 #: scenario's graph, the compiled kernel's compiler (the one-run goal's floor).
 LIBRARIES = "import numpy, scipy.integrate, networkx, numba"
+_EXIT = "; import os; os._exit(0)"  # how formation-sim ends (formation.cli.entry)
 MONTE_CARLO = """base = "{base}"
 title = "Monte Carlo of the paper ({kind})"
 [set]
@@ -304,10 +305,13 @@ def measure_goals(quick=False, folder=None):
         # (c) one run of the paper from the command line
         paper = _one_run(PAPER, folder, 1 if quick else 3)
         start = min(_timed([sys.executable, "-c", "pass"])[0] for _ in range(3))
-        imports = min(_timed([sys.executable, "-c", "import formation.cli"])[0] for _ in range(3))
+        # both end as formation-sim does (os._exit: no teardown of numba's and scipy's modules,
+        # 0.3-0.7 s of a plain exit, docs/speed.md), so that they are parts of its process
+        imports = min(_timed([sys.executable, "-c", "import formation.cli" + _EXIT])[0]
+                      for _ in range(3))
         # the floor: a process that only imports the libraries such a run needs (the solver,
         # the graph, the compiled kernel's compiler) and then integrates for as long as the run
-        libraries = min(_timed([sys.executable, "-c", LIBRARIES])[0] for _ in range(3))
+        libraries = min(_timed([sys.executable, "-c", LIBRARIES + _EXIT])[0] for _ in range(3))
         two = 2 * paper["integration"] + start
         res["one_run"] = dict(paper, python_start=start, imports=imports, libraries=libraries,
                               ratio=paper["wall"] / two,
