@@ -38,7 +38,7 @@ import numpy as np
 
 from .trace import TRACE, Var
 
-__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace", "wrap", "unwrap"]
+__all__ = ["FLOATS", "ARRAYS", "TRACE", "namespace", "wrap", "unwrap", "kept"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -93,6 +93,28 @@ def unwrap(theta, previous, xp=None):
     (3.183185, 6.78318530718)
     """
     return previous + wrap(theta - previous, xp)
+
+
+def kept(cache, key, limit, compute):
+    """``cache[key]``, made by ``compute(key)`` when it is missing; beyond ``limit``
+    entries the oldest is forgotten first.
+
+    The values an engine asks for again at one time (the solver's Newton iterations,
+    its Jacobian, the kernels' time inputs): a dict in insertion order, so the oldest
+    is the first key, and the solver's t moves on.
+
+    Examples
+    --------
+    >>> cache = {}
+    >>> [kept(cache, t, 2, lambda t: 10 * t) for t in (1.0, 2.0, 1.0, 3.0)], list(cache)
+    ([10.0, 20.0, 10.0, 30.0], [2.0, 3.0])
+    """
+    val = cache.get(key)
+    if val is None:
+        if len(cache) >= limit:
+            del cache[next(iter(cache))]
+        val = cache[key] = compute(key)
+    return val
 
 
 #: The ``math`` module for one robot's Python floats.

@@ -53,7 +53,7 @@ import math
 
 import numpy as np
 
-from .numerics import namespace
+from .numerics import kept, namespace
 
 __all__ = ["quintic", "Offsets", "make_offset", "OUTPUTS"]
 
@@ -200,17 +200,14 @@ class Offsets:
         iterations, the Jacobian, the kernels' time inputs), read-only.
         """
         if np.ndim(t) == 0:
-            t = float(t)
-            cache = self._cache
-            got = cache.get(t)
-            if got is None:
-                if len(cache) >= _CACHE:  # forget the oldest: the solver's t moves on
-                    del cache[next(iter(cache))]
-                got = cache[t] = self._at(t)
-                for a in got:
-                    a.setflags(write=False)
-            return got
+            return kept(self._cache, float(t), _CACHE, self._read_only_at)
         return self._at(np.asarray(t, dtype=float).reshape(-1))
+
+    def _read_only_at(self, t):
+        got = self._at(t)
+        for a in got:
+            a.setflags(write=False)
+        return got
 
     def _at(self, t):
         scalar = type(t) is float

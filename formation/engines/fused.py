@@ -60,6 +60,7 @@ import scipy.sparse as sp
 from blocks.controller import (ControllerGains, FaultCode, consensus_error, control_law,
                                known_rate, reported_signals)
 from blocks.estimator import STATES as ESTIMATOR_STATES
+from blocks.numerics import kept
 from blocks.obstacle_field import exchanged_point, field_drift, field_sums
 from blocks.reference import reference_tuple
 from blocks.robot import unicycle_rates
@@ -206,14 +207,8 @@ class FusedFormation:
 
         The solver asks again at the same t (Jacobians, corrector iterations).
         """
-        t = float(t)
-        cache = self._ref_cache
-        val = cache.get(t)
-        if val is None:
-            if len(cache) >= _REF_CACHE:  # forget the oldest: the solver's t moves on
-                del cache[next(iter(cache))]
-            val = cache[t] = reference_tuple(t, *self._ref_args)
-        return val
+        return kept(self._ref_cache, float(t), _REF_CACHE,
+                    lambda t: reference_tuple(t, *self._ref_args))
 
     def time_inputs(self, t):
         """What the float kernels take at ``t`` besides the state: the reference's 12
@@ -223,14 +218,8 @@ class FusedFormation:
         Without time signals, :meth:`reference` itself."""
         if self._u_cache is self._ref_cache:
             return self.reference(t)
-        t = float(t)
-        cache = self._u_cache
-        val = cache.get(t)
-        if val is None:
-            if len(cache) >= _REF_CACHE:
-                del cache[next(iter(cache))]
-            val = cache[t] = self.reference(t) + self.layout.time_values(t)
-        return val
+        return kept(self._u_cache, float(t), _REF_CACHE,
+                    lambda t: self.reference(t) + self.layout.time_values(t))
 
     def signals(self, ref, X, t=None):
         """Every signal of the closed loop at states ``X``, shape (nstates,) or (nstates, K).
