@@ -31,7 +31,8 @@ from graphs.scenario import ScenarioError, parse_scenario
 from graphs.sweep_file import expand_sweep, parse_sweep
 from graphs.writer import write_scenario
 
-from test_closed_loop_math import STEP, TIGHT, Run, check_error_dynamics, d4
+from test_closed_loop_math import (STEP, TIGHT, Run, check_error_dynamics,
+                                   error_dynamics_miss)
 from test_moving_obstacles import moving_cycle3_doc
 
 R2 = ("3*cos(0.25*t)", "-5 + 2*sin(0.25*t)")  # r2 turns about its old slot at 0.5 m/s
@@ -116,12 +117,7 @@ def test_without_q_dot_14_fails(monkeypatch):
     Then d e_2/dt misses -k1 P z_2 by about |q_dot_2| = 0.5 m/s."""
     monkeypatch.setattr(fused_module, "known_rate", lambda offset_rate, field_rate: field_rate)
     sys = _build("fused", _scenario(changing_doc()), kernel="numpy")  # the patched call
-    res = simulate(sys, 9.0, output_step=STEP, **TIGHT)
-    run = Run(sys, res, res.rtol, res.atol)
-    P = run.sys.formation.P["r2"]
-    D, i = d4(run["r2_e_x"], STEP, 1)
-    miss = np.abs(D - (-run.sc.k1 * P * run["r2_z_x"])[i]).max()
-    assert miss > 0.2
+    assert error_dynamics_miss(sys, "r2", "x") > 0.2
 
 
 def test_e_and_m_carry_q_of_t(changing):

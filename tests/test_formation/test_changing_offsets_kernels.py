@@ -26,7 +26,8 @@ from formation.engines.sampled import build_sampled
 from formation.simulate import simulate
 
 from test_closed_loop_math import TIGHT
-from test_moving_kernels import _fused, _scenario, _state, moving_doc
+from test_moving_kernels import (_fused, _rows, _scenario, _state,
+                                 jacobian_and_central_differences, moving_doc)
 
 FLOAT_KERNELS = ["scalar", pytest.param("compiled", marks=pytest.mark.skipif(
     not compiled_available(), reason="numba is not installed"))]
@@ -65,14 +66,6 @@ def q_here(t):
             "r2": ((3 + 0.6 * np.cos(0.4 * t), -5 + 0.6 * np.sin(0.4 * t)),
                    (-0.24 * np.sin(0.4 * t), 0.24 * np.cos(0.4 * t))),
             "r3": ((2.0 - 0.5 * sig, -1.0 - 0.4 * sig), (-0.5 * dsig, -0.4 * dsig))}
-
-
-def _rows(lay, k):
-    rows = [lay.index[s][k] for s in ("x", "y", "theta", "zeta")]
-    if k in lay.estimating.tolist():
-        p = lay.estimating.tolist().index(k)
-        rows += [lay.index[s][p] for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
-    return rows
 
 
 # ---------------------------------------------------------------- one state
@@ -136,17 +129,7 @@ def test_jacobian_equals_central_differences_of_the_numpy_rhs(engines, kernel):
     fz, fv = engines[kernel], engines["numpy"]
     t = T_STATE
     x = _state(fv)
-    J = fz.jac_dense(t, x)
-    np.testing.assert_array_equal(fz.jac(t, x).toarray(), J)
-    fd = np.empty_like(J)
-    for c in range(x.size):
-        h = 1e-6 * max(1.0, abs(x[c]))
-        xp, xm = x.copy(), x.copy()
-        xp[c] += h
-        xm[c] -= h
-        fd[:, c] = (fv.rhs(t, xp) - fv.rhs(t, xm)) / (2 * h)
-    scale = np.maximum(1.0, np.abs(fd))
-    np.testing.assert_allclose(J / scale, fd / scale, rtol=0, atol=2e-5)
+    J, fd = jacobian_and_central_differences(fz, fv, t, x)
     assert np.abs(fd).max() > 1.0 and np.count_nonzero(J) > 3 * x.size
     assert not (J[~fz.jac_sparsity.toarray().astype(bool)]).any()
 

@@ -137,6 +137,16 @@ def check_error_dynamics(run):
     return worst
 
 
+def error_dynamics_miss(sys, robot, axis, t_final=9.0):
+    """How far d e/dt of ``robot``'s ``axis`` misses -k1 P z (14) in a tight run of ``sys``
+    to ``t_final``: the largest |difference| on the output grid (d4's derivative)."""
+    res = simulate(sys, t_final, output_step=STEP, **TIGHT)
+    run = Run(sys, res, res.rtol, res.atol)
+    P = run.sys.formation.P[robot]
+    D, i = d4(run[f"{robot}_e_{axis}"], STEP, 1)
+    return np.abs(D - (-run.sc.k1 * P * run[f"{robot}_z_{axis}"])[i]).max()
+
+
 # ---------------------------------------------------------------- (14)
 
 def test_error_dynamics_14_without_obstacles(paper_short):

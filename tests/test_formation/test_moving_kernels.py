@@ -89,6 +89,33 @@ def _state(fz, t=T_STATE):
     return x
 
 
+def _rows(lay, k):
+    """The state rows of robot ``k``: its pose and zeta, and its estimates if it has any."""
+    rows = [lay.index[s][k] for s in ("x", "y", "theta", "zeta")]
+    if k in lay.estimating.tolist():
+        p = lay.estimating.tolist().index(k)
+        rows += [lay.index[s][p] for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
+    return rows
+
+
+def jacobian_and_central_differences(fz, fv, t, x):
+    """``(J, fd)``: ``fz``'s Jacobian at (t, x), checked equal dense and sparse and against
+    central differences of the numpy engine ``fv``'s rhs (entries scaled by max(1, |fd|),
+    to 2e-5)."""
+    J = fz.jac_dense(t, x)
+    np.testing.assert_array_equal(fz.jac(t, x).toarray(), J)
+    fd = np.empty_like(J)
+    for c in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[c]))
+        xp, xm = x.copy(), x.copy()
+        xp[c] += h
+        xm[c] -= h
+        fd[:, c] = (fv.rhs(t, xp) - fv.rhs(t, xm)) / (2 * h)
+    scale = np.maximum(1.0, np.abs(fd))
+    np.testing.assert_allclose(J / scale, fd / scale, rtol=0, atol=2e-5)
+    return J, fd
+
+
 def test_the_state_puts_two_robots_in_moving_fields(engines):
     """The checks below are about the moving field: the drift is far from 0 for r1 and r3
     (and 0 for r2, outside every field)."""
@@ -126,10 +153,7 @@ def test_only_the_drift_separates_moving_centres_from_the_same_centres_frozen(en
     f, g = fz.rhs(T_STATE, x), frozen.rhs(T_STATE, x)
     lay = fz.layout
     for k, moved in ((0, True), (1, False), (2, True)):
-        rows = [lay.index[s][k] for s in ("x", "y", "theta", "zeta")]
-        if k in lay.estimating.tolist():
-            p = lay.estimating.tolist().index(k)
-            rows += [lay.index[s][p] for s in ("a_hat_x", "a_hat_y", "d_hat_x", "d_hat_y")]
+        rows = _rows(lay, k)
         if moved:
             assert np.abs(f[rows] - g[rows]).max() > 1e-2
         else:
@@ -141,18 +165,7 @@ def test_jacobian_equals_central_differences_of_the_numpy_rhs(engines, kernel):
     fz, fv = engines[kernel], engines["numpy"]
     t = T_STATE
     x = _state(fv)
-    J = fz.jac_dense(t, x)
-    Js = fz.jac(t, x).toarray()
-    np.testing.assert_array_equal(Js, J)
-    fd = np.empty_like(J)
-    for c in range(x.size):
-        h = 1e-6 * max(1.0, abs(x[c]))
-        xp, xm = x.copy(), x.copy()
-        xp[c] += h
-        xm[c] -= h
-        fd[:, c] = (fv.rhs(t, xp) - fv.rhs(t, xm)) / (2 * h)
-    scale = np.maximum(1.0, np.abs(fd))
-    np.testing.assert_allclose(J / scale, fd / scale, rtol=0, atol=2e-5)
+    J, fd = jacobian_and_central_differences(fz, fv, t, x)
     # the moving fields couple r1 and r3 to their own poses: entries well away from 0
     assert np.abs(fd).max() > 1.0 and np.count_nonzero(J) > 3 * x.size
     assert not (J[~fz.jac_sparsity.toarray().astype(bool)]).any()

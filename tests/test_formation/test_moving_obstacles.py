@@ -28,7 +28,8 @@ from graphs.builder import build_formation
 from graphs.lemma1 import Lemma1Warning
 from graphs.scenario import ScenarioError, load_scenario, parse_scenario
 
-from test_closed_loop_math import STEP, TIGHT, Run, check_error_dynamics, cycle3_doc, d4
+from test_closed_loop_math import (STEP, TIGHT, Run, check_error_dynamics, cycle3_doc,
+                                   error_dynamics_miss)
 
 EXAMPLES = __import__("pathlib").Path(__file__).resolve().parents[2] / "examples"
 
@@ -169,12 +170,7 @@ def test_without_the_drift_term_14_fails(monkeypatch):
     replaces). Then d e_3/dt misses -k1 P z by ~ |w|."""
     monkeypatch.setattr(fused_module, "field_drift", lambda px, py, obs, xp=None: (0 * px, 0 * py))
     sys = _fused(moving_cycle3_doc(), kernel="numpy")
-    res = simulate(sys, 9.0, output_step=STEP, **TIGHT)
-    run = Run(sys, res, res.rtol, res.atol)
-    P = run.sys.formation.P["r3"]
-    D, i = d4(run["r3_e_y"], STEP, 1)
-    miss = np.abs(D - (-run.sc.k1 * P * run["r3_z_y"])[i]).max()
-    assert miss > 0.05
+    assert error_dynamics_miss(sys, "r3", "y") > 0.05
 
 
 # ---------------------------------------------------------------- engines agree
